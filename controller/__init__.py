@@ -1,0 +1,1 @@
+"""TR+ controller, map database, global planner, ZeroMQ client (later issues)."""

@@ -1,0 +1,92 @@
+"""Initial estimates of the log potential log V (V = 1 - U; 0 at the goal).
+
+The estimate sets where relaxation starts.  ``corridor`` uses the decay of the
+harmonic function along a channel: in a strip w cells wide between walls V falls by
+exp(-pi / (w + 1)) per cell (exactly 0.209 for the nine-point kernel in a one-cell
+corridor, against exp(-pi/2) = 0.208), so log V is minus a geodesic distance
+weighted by pi / (w + 1), w taken from the clearance to the nearest obstacle.
+"""
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from numba import njit
+
+_SQ2 = np.sqrt(2.0)
+
+
+@njit(cache=True)
+def _chamfer(blocked):
+    """Octile distance (cells) from each cell centre to the nearest blocked or outside cell."""
+    h, w = blocked.shape
+    big = 1e18
+    d = np.empty((h + 2, w + 2))
+    for i in range(h + 2):
+        for j in range(w + 2):
+            inside = 1 <= i <= h and 1 <= j <= w
+            d[i, j] = big if inside and not blocked[i - 1, j - 1] else 0.0
+    s2 = np.sqrt(2.0)
+    for i in range(1, h + 1):
+        for j in range(1, w + 1):
+            v = min(d[i, j], d[i - 1, j] + 1.0, d[i, j - 1] + 1.0,
+                    d[i - 1, j - 1] + s2, d[i - 1, j + 1] + s2)
+            d[i, j] = v
+    for i in range(h, 0, -1):
+        for j in range(w, 0, -1):
+            v = min(d[i, j], d[i + 1, j] + 1.0, d[i, j + 1] + 1.0,
+                    d[i + 1, j + 1] + s2, d[i + 1, j - 1] + s2)
+            d[i, j] = v
+    return d[1:-1, 1:-1]
+
+
+@njit(cache=True)
+def _weighted_geodesic(rate, moves_p, goal):
+    """Dijkstra over the legal moves with cost = step length * mean rate of its ends."""
+    h, w = goal.shape
+    dist = np.full((h, w), np.inf)
+    heap = [(0.0, 0)]
+    heap.pop()
+    for i in range(h):
+        for j in range(w):
+            if goal[i, j]:
+                dist[i, j] = 0.0
+                heap.append((0.0, i * w + j))
+    heapq.heapify(heap)
+    di = (0, -1, 0, 1, -1, -1, 1, 1)
+    dj = (1, 0, -1, 0, 1, -1, -1, 1)
+    s2 = np.sqrt(2.0)
+    while len(heap) > 0:
+        t, c = heapq.heappop(heap)
+        i, j = divmod(c, w)
+        if t > dist[i, j]:
+            continue
+        b = moves_p[i + 1, j + 1]
+        for k in range(8):
+            if (b >> k) & 1:
+                a, e = i + di[k], j + dj[k]
+                step = 1.0 if k < 4 else s2
+                nt = t + step * 0.5 * (rate[i, j] + rate[a, e])
+                if nt < dist[a, e]:
+                    dist[a, e] = nt
+                    heapq.heappush(heap, (nt, a * w + e))
+    return dist
+
+
+def corridor(problem) -> np.ndarray:
+    """log V estimate from the clearance-weighted geodesic distance to the goal."""
+    clearance = _chamfer(problem.blocked)
+    rate = np.pi / (2.0 * np.maximum(clearance, 1.0))
+    est = -_weighted_geodesic(rate, problem.moves_p, problem.goal)
+    est[~problem.reach] = -np.inf
+    return est
+
+
+def flat(problem) -> np.ndarray:
+    """No knowledge: V = 1 on every reachable cell (an upper bound; relaxation descends)."""
+    est = np.zeros(problem.shape)
+    est[~problem.reach] = -np.inf
+    return est
+
+
+ESTIMATES = {"corridor": corridor, "flat": flat}

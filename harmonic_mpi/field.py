@@ -1,0 +1,43 @@
+"""The field in extended-exponent form and its conversion to and from log V.
+
+V = 1 - U lies in (0, 1]; far from the goal it falls far below float64's range
+(e^-745), so it is held as mantissa ``m`` and level ``lev`` with
+V = m * 2**(LEVEL_BITS * lev).  The kernels renormalise as they go.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .kernels.layout import LEVEL_BITS, LN2
+
+_LEVEL_LOG = LEVEL_BITS * LN2
+
+
+class ExtField:
+    """Mantissa and level arrays of a block with one ghost layer (Dirichlet ghosts: V=0)."""
+
+    def __init__(self, m_p: np.ndarray, lev_p: np.ndarray):
+        self.m = m_p
+        self.lev = lev_p
+
+    @classmethod
+    def from_log(cls, log_v: np.ndarray) -> "ExtField":
+        """From log V (-inf where V = 0) on the H x W interior."""
+        h, w = log_v.shape
+        m = np.zeros((h + 2, w + 2))
+        lev = np.zeros((h + 2, w + 2), dtype=np.int16)
+        ok = np.isfinite(log_v)
+        level = np.zeros((h, w))
+        level[ok] = np.round(log_v[ok] / _LEVEL_LOG)
+        mant = np.where(ok, np.exp(np.where(ok, log_v - level * _LEVEL_LOG, 0.0)), 0.0)
+        m[1:-1, 1:-1] = mant
+        lev[1:-1, 1:-1] = level.astype(np.int16)
+        return cls(m, lev)
+
+    def to_log(self) -> np.ndarray:
+        m = self.m[1:-1, 1:-1]
+        with np.errstate(divide="ignore"):
+            return np.log(m) + self.lev[1:-1, 1:-1].astype(np.float64) * _LEVEL_LOG
+
+    def copy(self) -> "ExtField":
+        return ExtField(self.m.copy(), self.lev.copy())

@@ -1,0 +1,105 @@
+"""The discrete Dirichlet problem: which cells relax, and how they are coupled.
+
+Built once per map and goal; every solver, backend and decomposition reads it.
+A diagonal coupling needs both orthogonal neighbours free, exactly as a diagonal
+step of the path does, so the field's connectivity is the path's: the potential
+cannot leak through a pinch point, and every coupled neighbour is a legal move.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .kernels.layout import DI, DJ, kernel_weights
+
+
+def move_bits(free_padded: np.ndarray) -> np.ndarray:
+    """Byte per cell: bit k set where a step to neighbour k is legal (both cells free;
+    for a diagonal also both orthogonal neighbours, i.e. no corner cutting)."""
+    f = free_padded
+    h, w = f.shape
+    bits = np.zeros((h, w), dtype=np.uint8)
+    core = (slice(1, h - 1), slice(1, w - 1))
+
+    def nb(k):
+        return f[1 + DI[k]:h - 1 + DI[k], 1 + DJ[k]:w - 1 + DJ[k]]
+
+    for k in range(4):
+        bits[core] |= (f[core] & nb(k)).astype(np.uint8) << k
+    for k, (a, b) in zip(range(4, 8), ((0, 1), (1, 2), (2, 3), (3, 0))):
+        ok = f[core] & nb(k) & nb(a) & nb(b)
+        bits[core] |= ok.astype(np.uint8) << k
+    return bits
+
+
+@njit(cache=True)
+def _flood(free, seeds):
+    """Cells 4-connected to a seed (8-connectivity without corner cutting is the same)."""
+    h, w = free.shape
+    seen = seeds.copy()
+    stack = np.empty(h * w, dtype=np.int64)
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if seen[i, j]:
+                stack[n] = i * w + j
+                n += 1
+    while n > 0:
+        n -= 1
+        i, j = divmod(stack[n], w)
+        for di, dj in ((0, 1), (-1, 0), (0, -1), (1, 0)):
+            a, b = i + di, j + dj
+            if 0 <= a < h and 0 <= b < w and free[a, b] and not seen[a, b]:
+                seen[a, b] = True
+                stack[n] = a * w + b
+                n += 1
+    return seen
+
+
+@dataclass
+class Problem:
+    """Blocked cells and the outside high, goal cells low, on an H x W grid.
+
+    Arrays ending in ``_p`` carry the ghost layer (shape H+2 x W+2)."""
+
+    blocked: np.ndarray
+    goal: np.ndarray
+    kernel: int
+    moves_p: np.ndarray     # legal steps of every free cell
+    links_p: np.ndarray     # kernel couplings of the cells that relax
+    reach: np.ndarray       # free cells connected to a goal
+
+    @classmethod
+    def build(cls, blocked: np.ndarray, goal_cells, kernel: int = 9) -> "Problem":
+        kernel_weights(kernel)
+        blocked = np.asarray(blocked, dtype=bool)
+        h, w = blocked.shape
+        goal = np.zeros((h, w), dtype=bool)
+        for x, y in goal_cells:
+            goal[y, x] = True
+        if not goal.any():
+            raise ValueError("a problem needs at least one goal cell")
+        if (goal & blocked).any():
+            raise ValueError("a goal cell lies on a blocked cell")
+        free_p = np.zeros((h + 2, w + 2), dtype=bool)
+        free_p[1:-1, 1:-1] = ~blocked
+        moves_p = move_bits(free_p)
+        reach = _flood(~blocked, goal)
+        active = np.zeros_like(free_p)
+        active[1:-1, 1:-1] = reach & ~goal
+        mask = 0xFF if kernel == 9 else 0x0F
+        links_p = np.where(active, moves_p & mask, 0).astype(np.uint8)
+        return cls(blocked, goal, int(kernel), moves_p, links_p, reach)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.blocked.shape
+
+    @property
+    def weights(self) -> tuple[float, float]:
+        return kernel_weights(self.kernel)
+
+    def reachable(self, x: int, y: int) -> bool:
+        return bool(self.reach[y, x])

@@ -1,0 +1,203 @@
+"""Solvers of the discrete harmonic problem, all on the same kernels.
+
+Convergence: the largest residual of the discrete equation in the log
+representation, max |log V_i - log sum_j w_ij V_j| over relaxing cells, below ``tol``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import direct
+from .estimate import ESTIMATES
+from .field import ExtField
+from .kernels import backend as get_backend
+from .problem import Problem
+
+
+@dataclass
+class SolveResult:
+    log_v: np.ndarray            # log V = log(1 - U): 0 at the goal, -inf where unreachable
+    solver: str
+    sweeps: int
+    seconds: float
+    residual: float
+    converged: bool
+    history: list = field(default_factory=list)   # (sweep, monitored residual)
+    omega: float = 1.0
+    factorisations: int = 0
+
+
+def _log_gap(gap: float) -> float:
+    return math.log1p(gap) if math.isfinite(gap) else math.inf
+
+
+def _initial(problem: Problem, estimate, kb) -> ExtField:
+    if isinstance(estimate, np.ndarray):
+        log_v = np.where(problem.reach, estimate, -np.inf)
+    else:
+        try:
+            log_v = ESTIMATES[estimate](problem)
+        except KeyError:
+            raise ValueError(f"unknown estimate {estimate!r}: choose {', '.join(ESTIMATES)}") from None
+    log_v = log_v.copy()
+    log_v[problem.goal] = 0.0
+    return ExtField.from_log(log_v)
+
+
+class _Stopper:
+    """Tracks the monitored residual; confirms convergence with a true residual pass."""
+
+    def __init__(self, problem, fld, kb, tol):
+        self.problem, self.fld, self.kb, self.tol = problem, fld, kb, tol
+        self.history = []
+
+    def true_residual(self) -> float:
+        we, wd = self.problem.weights
+        return _log_gap(self.kb.residual(self.fld.m, self.fld.lev, self.problem.links_p, we, wd))
+
+    def done(self, sweep: int, gap: float) -> bool:
+        r = _log_gap(gap)
+        self.history.append((sweep, r))
+        return r < self.tol and self.true_residual() < self.tol
+
+
+def _run(name, problem, fld, kb, tol, max_sweeps, step, first_check=False):
+    """Drive ``step(sweep) -> gap`` until converged or out of sweeps."""
+    stop = _Stopper(problem, fld, kb, tol)
+    t0 = time.perf_counter()
+    sweeps = 0
+    # nothing relaxes (the goal alone), or a direct solve already converged
+    converged = not problem.links_p.any() or (first_check and stop.true_residual() < tol)
+    while not converged and sweeps < max_sweeps:
+        gap = step(sweeps)
+        sweeps += 1
+        converged = stop.done(sweeps, gap)
+    seconds = time.perf_counter() - t0
+    res = stop.true_residual() if problem.links_p.any() else 0.0
+    return SolveResult(fld.to_log(), name, sweeps, seconds, res, converged, stop.history)
+
+
+def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
+    """The paper's iteration: every cell from its neighbours' previous values."""
+    kb = get_backend(backend)
+    fld = _initial(problem, estimate, kb)
+    spare = fld.copy()
+    we, wd = problem.weights
+
+    def step(k):
+        # _run watches ``fld``: swap so that it always holds the newest sweep
+        gap = kb.jacobi(fld.m, fld.lev, spare.m, spare.lev, problem.links_p, we, wd)
+        fld.m, spare.m = spare.m, fld.m
+        fld.lev, spare.lev = spare.lev, fld.lev
+        return gap
+
+    return _run("jacobi", problem, fld, kb, tol, max_sweeps, step)
+
+
+def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
+    """Four-colour Gauss-Seidel (red-black generalised so that diagonal neighbours
+    never share a colour, as the nine-point kernel needs)."""
+    kb = get_backend(backend)
+    fld = _initial(problem, estimate, kb)
+    we, wd = problem.weights
+
+    def step(k):
+        return kb.sweep(fld.m, fld.lev, problem.links_p, we, wd, 1.0, 0, 0)
+
+    return _run("rbgs", problem, fld, kb, tol, max_sweeps, step)
+
+
+def solve_sor(problem, tol=1e-6, max_sweeps=200_000, estimate="corridor", backend="numba",
+              omega=None):
+    """SOR over the cells in order of their estimated distance from the goal (see
+    ``kernels.ordered_pass``); ``omega=None`` adapts it to the observed convergence."""
+    kb = get_backend(backend)
+    fld = _initial(problem, estimate, kb)
+    we, wd = problem.weights
+    order = _outward_order(problem, fld)
+    adapt = _AdaptiveOmega(fixed=omega)
+
+    def step(k):
+        gap = kb.ordered_pass(fld.m, fld.lev, problem.links_p, order, we, wd, adapt.omega)
+        adapt.observe(gap)
+        return gap
+
+    res = _run("sor", problem, fld, kb, tol, max_sweeps, step)
+    res.omega = adapt.omega
+    return res
+
+
+def _outward_order(problem, fld) -> np.ndarray:
+    """Flat block indices of the relaxing cells, largest estimated potential first."""
+    ii, jj = np.nonzero(problem.links_p)
+    log_v = fld.to_log()[ii - 1, jj - 1]
+    return (ii * problem.links_p.shape[1] + jj)[np.argsort(-log_v, kind="stable")].astype(np.int64)
+
+
+class _AdaptiveOmega:
+    """Hageman-Young adaptive SOR: from the residual's decay rate q under the current
+    omega, estimate rho_J^2 = (q + omega - 1)^2 / (q omega^2) and move omega to
+    2 / (1 + sqrt(1 - rho_J^2)); halve the over-relaxation whenever the residual
+    grows over a window."""
+
+    WINDOW = 8
+    CAP = 1.95
+
+    def __init__(self, fixed=None):
+        self.fixed = fixed is not None
+        self.omega = float(fixed) if self.fixed else 1.0
+        self.gaps = []
+
+    def observe(self, gap):
+        self.gaps.append(gap)
+        n = len(self.gaps)
+        if self.fixed or n < 2 * self.WINDOW or n % self.WINDOW:
+            return
+        a, b = self.gaps[-self.WINDOW - 1], self.gaps[-1]
+        if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+            return
+        if b >= a:
+            self.omega = 1.0 + 0.5 * (self.omega - 1.0)
+            return
+        q, w = (b / a) ** (1.0 / self.WINDOW), self.omega
+        if q <= w - 1.0:                      # already at (or past) the optimum
+            return
+        rho2 = (q + w - 1.0) ** 2 / (q * w * w)
+        if rho2 < 1.0:
+            self.omega = max(w, min(2.0 / (1.0 + math.sqrt(1.0 - rho2)), self.CAP))
+
+
+def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backend="numba"):
+    """Sparse LU in the estimate-scaled frame (see ``direct``); Gauss-Seidel polishes
+    only if the residual is still above ``tol``.  ``sweeps`` counts the polish."""
+    kb = get_backend(backend)
+    t0 = time.perf_counter()
+    fld = _initial(problem, estimate, kb)
+    log_v, factorisations = direct.solve_scaled(problem, fld.to_log())
+    fld = ExtField.from_log(log_v)
+    we, wd = problem.weights
+
+    def step(k):
+        return kb.sweep(fld.m, fld.lev, problem.links_p, we, wd, 1.0, 0, 0)
+
+    res = _run("direct", problem, fld, kb, tol, max_sweeps, step, first_check=True)
+    res.seconds = time.perf_counter() - t0
+    res.factorisations = factorisations
+    return res
+
+
+SOLVERS = {"jacobi": solve_jacobi, "rbgs": solve_gauss_seidel, "sor": solve_sor,
+           "direct": solve_direct}
+DEFAULT_SOLVER = "direct"
+
+
+def solve(problem: Problem, solver: str = DEFAULT_SOLVER, **kw) -> SolveResult:
+    try:
+        fn = SOLVERS[solver]
+    except KeyError:
+        raise ValueError(f"unknown solver {solver!r}: choose {', '.join(SOLVERS)}") from None
+    return fn(problem, **kw)

@@ -1,0 +1,1 @@
+"""Simulated Nomad 200 over UDP (later issues)."""
