@@ -23,9 +23,11 @@ KERNELS = {
     5: (0.25, 0.0),
 }
 
+# numba freezes these into the cached kernels and checks only the kernels' own file:
+# after changing one, delete harmonic_mpi/**/__pycache__ to recompile.
 LEVEL_BITS = 128          # one level is a factor 2**128
 RENORM_BITS = 256         # renormalise a mantissa once it leaves 2**+-256
-MAX_LEVEL_STEP = 7        # neighbour level differences are clipped to +-7 (2**896 fits)
+MAX_LEVEL_STEP = 5        # clip neighbour level gaps: 2**(128*5) * 2**256 * 8 stays finite
 SCALE = np.array([2.0 ** (LEVEL_BITS * d) for d in range(-MAX_LEVEL_STEP, MAX_LEVEL_STEP + 1)])
 LN2 = float(np.log(2.0))
 

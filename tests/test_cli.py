@@ -1,0 +1,131 @@
+"""``harmonic-plan`` as a user runs it: exit codes, JSON shape, files, bad input."""
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from PIL import Image
+
+from conftest import OFFICE
+
+CMD = [shutil.which("harmonic-plan")] if shutil.which("harmonic-plan") else \
+    [sys.executable, "-m", "harmonic_mpi.cli.plan"]
+
+
+def run(*args):
+    return subprocess.run(CMD + [str(a) for a in args], capture_output=True, text=True, timeout=120)
+
+
+def one_line_error(proc, *fragments):
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for f in fragments:
+        assert f in lines[0], (f, lines[0])
+
+
+def test_json_shape_and_path(tmp_path):
+    png, field = tmp_path / "p.png", tmp_path / "f.npy"
+    proc = run(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--png", png, "--save-field", field)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    for key, typ in [("reachable", bool), ("path", list), ("length", float), ("smooth_path", list),
+                     ("solver", str), ("sweeps", int), ("solve_seconds", float), ("grid", list)]:
+        assert isinstance(out[key], typ), key
+    assert out["reachable"] and out["grid"] == [96, 64] and out["solver"] == "direct"
+    assert out["path"][0] == [3, 3] and out["path"][-1] == [90, 60]
+    steps = np.abs(np.diff(np.array(out["path"]), axis=0)).sum(axis=1)
+    assert out["length"] == pytest.approx(sum(math.sqrt(2) if s == 2 else 1 for s in steps))
+    assert out["smooth_path"][0] == [3, 3] and out["smooth_path"][-1] == [90, 60]
+    assert Image.open(png).size[0] > 300
+    f = np.load(field)
+    assert f.shape == (64, 96) and f[60, 90] == 0.0 and np.isneginf(f[0, 0])
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "rbgs", "sor", "direct"])
+def test_every_solver_gives_the_same_path(solver):
+    proc = run(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", solver, "--tol", 1e-9)
+    ref = run(OFFICE, "--start", 3, 3, "--goal", 90, 60)
+    assert proc.returncode == 0 and ref.returncode == 0, proc.stderr + ref.stderr
+    a, b = json.loads(proc.stdout), json.loads(ref.stdout)
+    assert a["solver"] == solver and a["path"] == b["path"]
+
+
+def test_unreachable_exit_2_json(tmp_path):
+    b = np.zeros((20, 20), dtype=bool)
+    b[:, 10] = True
+    np.save(tmp_path / "wall.npy", b)
+    proc = run(tmp_path / "wall.npy", "--start", 2, 2, "--goal", 15, 15)
+    assert proc.returncode == 2
+    out = json.loads(proc.stdout)
+    assert out["reachable"] is False and out["path"] == []
+    text = run(tmp_path / "wall.npy", "--start", 2, 2, "--goal", 15, 15, "--format", "text")
+    assert text.returncode == 2 and "no path" in text.stdout
+
+
+def test_text_format():
+    proc = run(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--format", "text")
+    assert proc.returncode == 0 and "descent:" in proc.stdout and "solver direct" in proc.stdout
+
+
+def test_world_coordinates(tmp_path):
+    """A ROS map at 0.05 m with an offset origin: --world takes metres."""
+    img = np.full((40, 60), 254, dtype=np.uint8)
+    img[:, 30] = 0
+    img[20:23, 30] = 254                                 # a door in the wall
+    Image.fromarray(img).save(tmp_path / "m.pgm")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(
+        {"image": "m.pgm", "resolution": 0.05, "origin": [-1.0, 2.0, 0.0], "negate": 0,
+         "occupied_thresh": 0.65, "free_thresh": 0.196}))
+    # cell (5, 35) has its centre at x = -1 + 5.5*0.05, y = 2 + (40-1-35+0.5)*0.05
+    sx, sy = -1 + 5.5 * 0.05, 2 + 4.5 * 0.05
+    gx, gy = -1 + 55.5 * 0.05, 2 + 35.5 * 0.05          # cell (55, 4)
+    proc = run(tmp_path / "m.yaml", "--world", "--start", sx, sy, "--goal", gx, gy)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["start"] == [5, 35] and out["goal"] == [55, 4]
+    wx, wy = out["world"]["path"][0]
+    assert wx == pytest.approx(sx) and wy == pytest.approx(sy)
+
+
+def test_radius_pads_obstacles():
+    near_wall = run(OFFICE, "--start", 1, 1, "--goal", 90, 60, "--radius", 1.5)
+    one_line_error(near_wall, "start (1, 1)", "blocked", "padding")
+    ok = run(OFFICE, "--start", 4, 4, "--goal", 88, 58, "--radius", 1.5)
+    assert ok.returncode == 0, ok.stderr
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["missing.map", "--start", 1, 1, "--goal", 2, 2], ["missing.map"]),
+    ([OFFICE, "--start", 500, 1, "--goal", 2, 2], ["start (500, 1)", "outside"]),
+    ([OFFICE, "--start", 3, 3, "--goal", -1, 2], ["goal (-1, 2)", "outside"]),
+    ([OFFICE, "--start", 0, 0, "--goal", 3, 3], ["start (0, 0)", "blocked"]),
+    ([OFFICE, "--start", 3.5, 3, "--goal", 3, 3], ["integers"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--kernel", 7], ["kernel"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--solver", "magic"], ["solver"]),
+    ([OFFICE, "--start", 3, 3], ["--goal"]),
+    ([OFFICE, "--start", "a", 3, "--goal", 4, 4], ["--start"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--radius", -1], ["--radius"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--save-field", "f.txt"], [".npy"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--png", "/nonexistent/dir/p.png"], ["cannot write"]),
+])
+def test_bad_input_one_line_exit_1(args, fragments):
+    one_line_error(run(*args), *fragments)
+
+
+def test_bad_map_files(tmp_path):
+    short = tmp_path / "short.map"
+    short.write_text("type octile\nheight 3\nwidth 4\nmap\n....\n..\n....\n")
+    one_line_error(run(short, "--start", 0, 0, "--goal", 1, 0), "short.map", "row 1")
+    noheader = tmp_path / "nohead.map"
+    noheader.write_text("type octile\nwidth 4\nmap\n....\n")
+    one_line_error(run(noheader, "--start", 0, 0, "--goal", 1, 0), "nohead.map", "height")
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("image: nothere.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    one_line_error(run(bad_yaml, "--start", 0, 0, "--goal", 1, 0), "nothere.pgm")
