@@ -18,7 +18,6 @@ from .kernels.layout import DI, DJ, STEP
 @njit(cache=True)
 def _best_step(log_v, moves_p, y, x):
     """Index k of the steepest strictly improving legal step from (x, y), or -1."""
-    h, w = log_v.shape
     b = moves_p[y + 1, x + 1]
     here = log_v[y, x]
     best, best_k = 0.0, -1
@@ -152,7 +151,7 @@ def smooth_path(problem, log_v, start, h=0.3, max_points=None) -> list:
     return pts
 
 
-def plan(problem, log_v, start, goal_cell=None) -> Plan:
+def plan(problem, log_v, start) -> Plan:
     x, y = start
     if not problem.reach[y, x]:
         return Plan(False, [], 0.0, [], 0.0)

@@ -5,6 +5,7 @@ representation, max |log V_i - log sum_j w_ij V_j| over relaxing cells, below ``
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -68,7 +69,6 @@ class _Stopper:
 def _run(name, problem, fld, kb, tol, max_sweeps, step, first_check=False):
     """Drive ``step(sweep) -> gap`` until converged or out of sweeps."""
     stop = _Stopper(problem, fld, kb, tol)
-    t0 = time.perf_counter()
     sweeps = 0
     # nothing relaxes (the goal alone), or a direct solve already converged
     converged = not problem.links_p.any() or (first_check and stop.true_residual() < tol)
@@ -76,11 +76,22 @@ def _run(name, problem, fld, kb, tol, max_sweeps, step, first_check=False):
         gap = step(sweeps)
         sweeps += 1
         converged = stop.done(sweeps, gap)
-    seconds = time.perf_counter() - t0
     res = stop.true_residual() if problem.links_p.any() else 0.0
-    return SolveResult(fld.to_log(), name, sweeps, seconds, res, converged, stop.history)
+    return SolveResult(fld.to_log(), name, sweeps, 0.0, res, converged, stop.history)
 
 
+def _timed(fn):
+    """``seconds`` is the whole solve: estimate, set-up, sweeps (or factorisation)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kw):
+        t0 = time.perf_counter()
+        res = fn(*args, **kw)
+        res.seconds = time.perf_counter() - t0
+        return res
+    return wrapper
+
+
+@_timed
 def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """The paper's iteration: every cell from its neighbours' previous values."""
     kb = get_backend(backend)
@@ -98,6 +109,7 @@ def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend
     return _run("jacobi", problem, fld, kb, tol, max_sweeps, step)
 
 
+@_timed
 def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """Four-colour Gauss-Seidel (red-black generalised so that diagonal neighbours
     never share a colour, as the nine-point kernel needs)."""
@@ -111,6 +123,7 @@ def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", b
     return _run("rbgs", problem, fld, kb, tol, max_sweeps, step)
 
 
+@_timed
 def solve_sor(problem, tol=1e-6, max_sweeps=200_000, estimate="corridor", backend="numba",
               omega=None):
     """SOR over the cells in order of their estimated distance from the goal (see
@@ -171,11 +184,11 @@ class _AdaptiveOmega:
             self.omega = max(w, min(2.0 / (1.0 + math.sqrt(1.0 - rho2)), self.CAP))
 
 
+@_timed
 def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backend="numba"):
     """Sparse LU in the estimate-scaled frame (see ``direct``); Gauss-Seidel polishes
     only if the residual is still above ``tol``.  ``sweeps`` counts the polish."""
     kb = get_backend(backend)
-    t0 = time.perf_counter()
     fld = _initial(problem, estimate, kb)
     log_v, factorisations = direct.solve_scaled(problem, fld.to_log())
     fld = ExtField.from_log(log_v)
@@ -185,7 +198,6 @@ def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backe
         return kb.sweep(fld.m, fld.lev, problem.links_p, we, wd, 1.0, 0, 0)
 
     res = _run("direct", problem, fld, kb, tol, max_sweeps, step, first_check=True)
-    res.seconds = time.perf_counter() - t0
     res.factorisations = factorisations
     return res
 

@@ -85,14 +85,21 @@ def check_writable(path: str, what: str) -> None:
     """Fail before the (long) run, not after it: one line on stderr, exit 1."""
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
+    problem = None
     if p.is_dir():
         problem = "is a directory"
-    elif p.exists():
-        problem = None if os.access(p, os.W_OK) else "not writable"
-    elif not parent.is_dir():
+    elif not p.exists() and not parent.is_dir():
         problem = f"folder {parent} does not exist"
     else:
-        problem = None if os.access(parent, os.W_OK | os.X_OK) else f"folder {parent} not writable"
+        # really try (access() says yes to root even where writing fails, e.g. /proc)
+        existed = p.exists()
+        try:
+            with open(p, "a" if existed else "x"):
+                pass
+            if not existed:
+                p.unlink()
+        except OSError as e:
+            problem = e.strerror or str(e)
     if problem:
         print(f"bench_solvers: cannot write {what} {path}: {problem}", file=sys.stderr)
         sys.exit(1)
@@ -127,8 +134,7 @@ def machine_info() -> dict:
             "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
 
 
-def copy_bandwidth(repeats: int = 7) -> dict:
-    n = 2048 * 2048 * 4
+def _copy_gbps(n: int, repeats: int) -> dict:
     src = np.ones(n)            # written, so no shared zero pages
     dst = np.empty(n)
     np.copyto(dst, src)         # fault dst in
@@ -138,9 +144,18 @@ def copy_bandwidth(repeats: int = 7) -> dict:
         np.copyto(dst, src)
         times.append(time.perf_counter() - t0)
     best = min(times)
-    gbps = n * 16 / best / 1e9
-    return {"GBps": gbps, "elements": n, "bytes_per_element": 16, "array_MB": n * 8 / 1e6,
-            "repeats": repeats, "best_seconds": best, "median_seconds": statistics.median(times),
+    return {"GBps": n * 16 / best / 1e9, "elements": n, "array_MB": n * 8 / 1e6,
+            "best_seconds": best, "median_seconds": statistics.median(times)}
+
+
+def copy_bandwidth(repeats: int = 7) -> dict:
+    """Copy bandwidth with arrays beyond the last-level cache (this VM reports a
+    480 MiB L3, so 2 x 512 MB) and, beside it, with 2 x 134 MB that may sit in it.
+    The roofline uses the larger arrays: memory, not cache."""
+    dram = _copy_gbps(64 * 1024 * 1024, repeats)
+    l3 = _copy_gbps(2048 * 2048 * 4, repeats)
+    return {"GBps": dram["GBps"], "beyond_cache": dram, "cache_sized": l3,
+            "bytes_per_element": 16, "repeats": repeats,
             "method": "np.copyto(dst, src), single thread, best of repeats, "
                       "16 B per element (read + write, STREAM convention)"}
 
@@ -457,10 +472,10 @@ def bench_ost(maps_dir: Path, quick: bool, time_cap: float) -> dict:
     warm_up()
     rows = run_pairs(blocked, pairs, "direct", None, time_cap)
     summ = summarise_pairs(rows)
-    ref_rows = run_pairs(blocked, pairs[:5], "rbgs", "flat", time_cap)
+    ref_rows = run_pairs(blocked, pairs[:5] if quick else pairs, "rbgs", "flat", time_cap)
     ref = summarise_pairs(ref_rows)
     log(f"  ost003d: direct {summ['mean_seconds_per_plan']:.3f} s/plan, ratio {summ['mean_ratio']}; "
-        f"reference {ref['mean_seconds_per_plan']:.2f} s/plan, reached {ref['reached']}/5")
+        f"reference {ref['mean_seconds_per_plan']:.2f} s/plan, reached {ref['reached']}/{len(ref_rows)}")
     t_ok = summ["mean_seconds_per_plan"] is not None and summ["mean_seconds_per_plan"] <= PLAN_TARGET_SECONDS
     r_ok = summ["mean_ratio"] is not None and summ["mean_ratio"] <= PLAN_TARGET_RATIO
     return {"available": True, "map": "ost003d", "component_cells": int(comp.sum()),
