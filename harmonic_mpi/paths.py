@@ -72,7 +72,7 @@ def path_length(path) -> float:
 
 @dataclass
 class Plan:
-    reachable: bool
+    arrived: bool       # descent ended on a goal cell
     path: list          # discrete cells [[x, y], ...], start first, goal last
     length: float       # 1 per straight step, sqrt(2) per diagonal
     smooth_path: list   # continuous points [[x, y], ...] in cell units

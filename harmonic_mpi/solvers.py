@@ -152,31 +152,35 @@ def _outward_order(problem, fld) -> np.ndarray:
 
 
 class _AdaptiveOmega:
-    """Hageman-Young adaptive SOR: from the residual's decay rate q under the current
-    omega, estimate rho_J^2 = (q + omega - 1)^2 / (q omega^2) and move omega to
-    2 / (1 + sqrt(1 - rho_J^2)); halve the over-relaxation whenever the residual
-    grows over a window."""
+    """Hageman-Young adaptive SOR: from the residual's decay rate q per sweep under the
+    current omega, estimate rho_J^2 = (q + omega - 1)^2 / (q omega^2) and move omega to
+    2 / (1 + sqrt(1 - rho_J^2)); halve the over-relaxation whenever the residual grows
+    over a window.  ``observe`` takes the residual every ``sweeps`` sweeps (1 in one
+    process; the reduction interval in the MPI job)."""
 
-    WINDOW = 8
+    WINDOW = 8          # sweeps per decision
     CAP = 1.95
 
     def __init__(self, fixed=None):
         self.fixed = fixed is not None
         self.omega = float(fixed) if self.fixed else 1.0
-        self.gaps = []
+        self.seen = []          # (sweep, gap)
 
-    def observe(self, gap):
-        self.gaps.append(gap)
-        n = len(self.gaps)
-        if self.fixed or n < 2 * self.WINDOW or n % self.WINDOW:
+    def observe(self, gap, sweeps=1):
+        last = self.seen[-1][0] if self.seen else 0
+        now = last + sweeps
+        self.seen.append((now, gap))
+        # decide once per WINDOW sweeps, after a first window of plain Gauss-Seidel
+        if self.fixed or now < 2 * self.WINDOW or now // self.WINDOW == last // self.WINDOW:
             return
-        a, b = self.gaps[-self.WINDOW - 1], self.gaps[-1]
-        if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+        n0, a = next(((n, g) for n, g in reversed(self.seen) if now - n >= self.WINDOW), (0, None))
+        b = gap
+        if a is None or not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
             return
         if b >= a:
             self.omega = 1.0 + 0.5 * (self.omega - 1.0)
             return
-        q, w = (b / a) ** (1.0 / self.WINDOW), self.omega
+        q, w = (b / a) ** (1.0 / (now - n0)), self.omega
         if q <= w - 1.0:                      # already at (or past) the optimum
             return
         rho2 = (q + w - 1.0) ** 2 / (q * w * w)

@@ -433,7 +433,7 @@ def run_pairs(blocked, pairs, solver, estimate, time_cap):
             pl = plan(p, res.log_v, start)
             secs = res.seconds + (time.perf_counter() - t1)  # without the discarded probe
         opt = float(_weighted_geodesic(np.ones(blocked.shape), p.moves_p, p.goal)[start[1], start[0]])
-        ok = bool(pl.reachable)
+        ok = bool(pl.arrived)
         rows.append({"start": list(start), "goal": list(goal), "optimal": opt,
                      "seconds": secs, "build_seconds": t_build, "converged": bool(res.converged),
                      "sweeps": res.sweeps, "reachable": ok,

@@ -49,7 +49,7 @@ def test_descent_reaches_goal_from_every_cell(path):
     ys, xs = np.nonzero(p.reach)
     for k in rng.choice(len(xs), size=min(8, len(xs)), replace=False):
         pl = plan(p, r.log_v, (xs[k], ys[k]))
-        assert pl.reachable
+        assert pl.arrived
         assert pl.path[0] == [xs[k], ys[k]]
         assert_valid_path(p, pl.path)
         assert_smooth_path_free(p, pl.smooth_path)
@@ -69,7 +69,7 @@ def test_padding_keeps_smooth_path_clear():
     p = Problem.build(g.blocked, [(88, 58)])
     r = solve(p)
     pl = plan(p, r.log_v, (4, 5))
-    assert pl.reachable
+    assert pl.arrived
     assert_valid_path(p, pl.path)
     assert_smooth_path_free(p, pl.smooth_path)
 
@@ -81,7 +81,7 @@ def test_unreachable_is_reported_promptly():
     t = time.perf_counter()
     assert not p.reachable(10, 10)
     pl = plan(p, np.full(b.shape, -np.inf), (10, 10))
-    assert not pl.reachable and pl.path == []
+    assert not pl.arrived and pl.path == []
     assert time.perf_counter() - t < 1.0
 
 

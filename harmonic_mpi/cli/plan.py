@@ -1,7 +1,8 @@
 """``harmonic-plan``: plan one path on a map with a harmonic field.
 
 Exit status: 0 with a path, 2 when start and goal are not connected, 1 with a
-one-line message on stderr for invalid input.
+one-line message on stderr for invalid input, 3 when the field was left unconverged
+(--max-sweeps) and descent stalled short of the goal.
 """
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start and goal in metres (map resolution and origin), not cells")
     p.add_argument("--format", choices=("json", "text"), default="json")
     p.add_argument("--png", metavar="FILE", help="draw map, field, paths, start and goal")
-    p.add_argument("--solver", choices=sorted(SOLVERS), default=DEFAULT_SOLVER)
+    p.add_argument("--solver", choices=sorted(SOLVERS), default=None,
+                   help=f"default {DEFAULT_SOLVER}; under mpiexec sor")
     p.add_argument("--estimate", choices=sorted(ESTIMATES), default=None,
                    help="initial estimate (default: the solver's own)")
     p.add_argument("--kernel", type=int, choices=(9, 5), default=9,
@@ -46,6 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unknown-free", action="store_true",
                    help="treat unknown cells of ROS and image maps as free (default blocked)")
     p.add_argument("--save-field", metavar="FILE.npy", help="write log V (float64, -inf blocked)")
+    mpi = p.add_argument_group("under mpiexec")
+    mpi.add_argument("--decomposition", choices=("strips", "blocks"), default="strips",
+                     help="strips of rows (default) or a 2-D grid of blocks")
+    mpi.add_argument("--blocks", nargs=2, type=int, metavar=("ROWS", "COLS"),
+                     help="the block grid for --decomposition blocks (default: MPI.Compute_dims)")
+    mpi.add_argument("--check-every", type=int, default=8, metavar="K",
+                     help="reduce the residual across ranks every K sweeps")
+    mpi.add_argument("--mpi-timeout", type=float, default=30.0, metavar="S",
+                     help="a rank silent for S seconds is lost: the job ends, naming it")
     return p
 
 
@@ -64,13 +75,20 @@ def _cell(grid, xy, world, what, padding):
     return x, y
 
 
-def run(args) -> int:
+def _setup(args):
+    """Validate the options, load and pad the map, place start and goal."""
     if args.radius < 0 or not np.isfinite(args.radius):
         raise UserError(f"--radius {args.radius:g}: must be a non-negative number of metres")
-    if not args.tol > 0:
-        raise UserError(f"--tol {args.tol:g}: must be positive")
+    if not args.tol >= 0:
+        raise UserError(f"--tol {args.tol:g}: must be non-negative (0 runs --max-sweeps sweeps)")
     if args.max_sweeps < 0:
         raise UserError(f"--max-sweeps {args.max_sweeps}: must be non-negative")
+    if args.blocks and (args.decomposition != "blocks" or min(args.blocks) < 1):
+        raise UserError("--blocks ROWS COLS needs --decomposition blocks and positive sizes")
+    if args.check_every < 1:
+        raise UserError(f"--check-every {args.check_every}: must be at least 1")
+    if not args.mpi_timeout > 0:
+        raise UserError(f"--mpi-timeout {args.mpi_timeout:g}: must be positive")
     if args.save_field and not args.save_field.endswith(".npy"):
         raise UserError(f"--save-field {args.save_field}: the file name must end in .npy")
     grid = load_map(args.map, unknown_blocked=not args.unknown_free)
@@ -80,25 +98,42 @@ def run(args) -> int:
     start = _cell(grid, args.start, args.world, "start", padding)
     goal = _cell(grid, args.goal, args.world, "goal", padding)
     problem = Problem.build(grid.blocked, [goal], kernel=args.kernel)
-    reachable = problem.reachable(*start)
-    out = {"reachable": reachable, "path": [], "length": 0.0, "smooth_path": [],
+    return grid, problem, start, goal
+
+
+def _solver_options(args) -> dict:
+    kw = {"tol": args.tol, "max_sweeps": args.max_sweeps}
+    if args.estimate:
+        kw["estimate"] = args.estimate
+    return kw
+
+
+def run(args) -> int:
+    args.solver = args.solver or DEFAULT_SOLVER
+    grid, problem, start, goal = _setup(args)
+    res = None
+    if problem.reachable(*start):       # an unconnected start is answered before any solve
+        res = solve(problem, args.solver, **_solver_options(args))
+    return _report(args, grid, problem, res, start, goal, {})
+
+
+def _report(args, grid, problem, res, start, goal, extra) -> int:
+    """Plan on the solved field, write the files, print the answer; the exit status."""
+    connected = bool(problem.reachable(*start))
+    out = {"reachable": connected, "arrived": False, "path": [], "length": 0.0, "smooth_path": [],
            "solver": args.solver, "sweeps": 0, "solve_seconds": 0.0,
            "grid": [grid.width, grid.height], "start": list(start), "goal": list(goal),
-           "kernel": args.kernel}
-    if reachable:                    # an unconnected start is answered before any solve
-        kw = {"tol": args.tol, "max_sweeps": args.max_sweeps}
-        if args.estimate:
-            kw["estimate"] = args.estimate
-        res = solve(problem, args.solver, **kw)
-        plan = make_plan(problem, res.log_v, start)
-        out.update(reachable=plan.reachable, path=plan.path, length=plan.length,
+           "kernel": args.kernel, **extra}
+    if res is not None:
+        log_v = res.log_v
+        plan = make_plan(problem, log_v, start)
+        out.update(arrived=plan.arrived, path=plan.path, length=plan.length,
                    smooth_path=[[round(x, 3), round(y, 3)] for x, y in plan.smooth_path],
                    smooth_length=plan.smooth_length, sweeps=res.sweeps,
                    solve_seconds=res.seconds, residual=res.residual, converged=res.converged)
         if args.world:
             out["world"] = {"path": [grid.cell_to_world(x, y) for x, y in plan.path],
                             "smooth_path": [grid.cell_to_world(x, y) for x, y in plan.smooth_path]}
-        log_v = res.log_v
     else:
         log_v = np.where(problem.goal, 0.0, -np.inf)
         plan = make_plan(problem, log_v, start)
@@ -109,7 +144,55 @@ def run(args) -> int:
         title = f"{grid.name or args.map}: {args.solver}, {out['sweeps']} sweeps"
         _write(lambda: plan_png(args.png, grid, log_v, plan, start, goal, title), args.png)
     _print(out, args.format)
-    return 0 if out["reachable"] else 2
+    if not connected:
+        return 2
+    if not plan.arrived:
+        x, y = plan.path[-1]
+        print(f"harmonic-plan: error: descent stalled at ({x}, {y}): the field is not converged "
+              f"(residual {res.residual:.1e} after {res.sweeps} sweeps); raise --max-sweeps",
+              file=sys.stderr)
+        return 3
+    return 0
+
+
+def run_mpi(args) -> int:
+    """Under mpiexec: rank 0 is the master and answers; the other ranks relax."""
+    from ..mpi import job
+    from ..solvers import SolveResult, _initial
+    from ..kernels import backend
+    comm = job.world()
+    if comm.Get_rank() != 0:
+        return job.slave_main(args.mpi_timeout)
+    master = job.Master(comm, args.mpi_timeout)
+    try:
+        args.solver = args.solver or job.DEFAULT_MPI_SOLVER
+        if args.solver not in job.DISTRIBUTED_SOLVERS:
+            raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
+                            f"choose {', '.join(job.DISTRIBUTED_SOLVERS)}")
+        grid, problem, start, goal = _setup(args)
+    except UserError as e:
+        master.fail(str(e), exit_code=1)
+        raise
+    if not problem.reachable(*start):
+        master.fail(None, exit_code=2)
+        return _report(args, grid, problem, None, start, goal, {"ranks": comm.Get_size()})
+    estimate = args.estimate or ("corridor" if args.solver == "sor" else "flat")
+    initial = _initial(problem, estimate, backend("numba"))
+    try:
+        result, error = master.solve(problem, initial, args.solver, args.tol, args.max_sweeps,
+                                     args.decomposition, args.check_every, blocks=args.blocks)
+        if error:
+            raise UserError(error)
+        vector = master.gradient(result["decomposition"], *start)
+        master.stop()
+    except job.LostRank as e:
+        job.abort(comm, f"rank 0: {e}")
+        return 3
+    res = SolveResult(result["field"].to_log(), args.solver, result["sweeps"], result["seconds"],
+                      result["residual"], result["converged"], omega=result["omega"])
+    extra = {"ranks": comm.Get_size(), "decomposition": result["decomposition"].describe(),
+             "start_vector": vector}
+    return _report(args, grid, problem, res, start, goal, extra)
 
 
 def _write(fn, path):
@@ -135,11 +218,26 @@ def _print(out, fmt):
 
 
 def main(argv=None) -> int:
+    from ..mpi.job import under_mpiexec
+    if under_mpiexec():
+        from ..mpi.sentinel import supervised
+        return supervised(lambda: _main(argv, distributed=True))
+    return _main(argv, distributed=False)
+
+
+def _main(argv, distributed: bool) -> int:
     try:
-        return run(build_parser().parse_args(argv))
+        args = build_parser().parse_args(argv)
+        return run_mpi(args) if distributed else run(args)
     except UserError as e:
-        print(f"harmonic-plan: error: {e}", file=sys.stderr)
+        if not distributed or _rank() == 0:       # every rank sees it; one says it
+            print(f"harmonic-plan: error: {e}", file=sys.stderr)
         return 1
+
+
+def _rank() -> int:
+    from ..mpi.job import world
+    return world().Get_rank()
 
 
 if __name__ == "__main__":

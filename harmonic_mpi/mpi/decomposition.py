@@ -1,0 +1,84 @@
+"""Ownership of the grid: strips of rows or a 2-D grid of blocks.
+
+Ranges come from this one place.  Rows (and, for blocks, columns) are split so that
+each part holds about the same number of relaxing cells, not the same number of rows.
+Global padded arrays (H+2 x W+2) hold interior cell (y, x) at [y+1, x+1]; the block of
+part s with interior rows [r0, r1) and columns [c0, c1) is ``arr_p[r0:r1+2, c0:c1+2]``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def balanced_split(weights, parts: int) -> list:
+    """Split indices 0..n-1 into ``parts`` contiguous non-empty ranges of near-equal weight."""
+    w = np.asarray(weights, dtype=float) + 1e-9          # every row costs a little
+    n = len(w)
+    if not 1 <= parts <= n:
+        raise ValueError(f"cannot split {n} rows or columns into {parts} parts")
+    cum = np.cumsum(w)
+    cuts = [0]
+    for k in range(1, parts):
+        c = int(np.searchsorted(cum, cum[-1] * k / parts)) + 1
+        c = min(max(c, cuts[-1] + 1), n - (parts - k))   # keep every part non-empty
+        cuts.append(c)
+    cuts.append(n)
+    return [(a, b) for a, b in zip(cuts, cuts[1:])]
+
+
+@dataclass
+class Decomposition:
+    shape: tuple          # (H, W) of the interior grid
+    dims: tuple           # (block rows, block columns); (parts, 1) for strips
+    row_ranges: list
+    col_ranges: list
+
+    @classmethod
+    def strips(cls, active: np.ndarray, parts: int) -> "Decomposition":
+        h, w = active.shape
+        return cls((h, w), (parts, 1), balanced_split(active.sum(axis=1), parts), [(0, w)])
+
+    @classmethod
+    def blocks(cls, active: np.ndarray, parts: int, dims=None) -> "Decomposition":
+        from mpi4py import MPI
+        h, w = active.shape
+        py, px = dims or MPI.Compute_dims(parts, 2)
+        if py * px != parts:
+            raise ValueError(f"block grid {py}x{px} does not hold {parts} parts")
+        return cls((h, w), (py, px), balanced_split(active.sum(axis=1), py),
+                   balanced_split(active.sum(axis=0), px))
+
+    @property
+    def parts(self) -> int:
+        return self.dims[0] * self.dims[1]
+
+    def coords(self, s: int) -> tuple:
+        return divmod(s, self.dims[1])
+
+    def extent(self, s: int) -> tuple:
+        """Interior rows [r0, r1) and columns [c0, c1) owned by part s."""
+        r, c = self.coords(s)
+        return self.row_ranges[r] + self.col_ranges[c]
+
+    def neighbour(self, s: int, di: int, dj: int):
+        r, c = self.coords(s)
+        r, c = r + di, c + dj
+        if 0 <= r < self.dims[0] and 0 <= c < self.dims[1]:
+            return r * self.dims[1] + c
+        return None
+
+    def owner(self, x: int, y: int) -> int:
+        r = next(i for i, (a, b) in enumerate(self.row_ranges) if a <= y < b)
+        c = next(i for i, (a, b) in enumerate(self.col_ranges) if a <= x < b)
+        return r * self.dims[1] + c
+
+    def block(self, arr_p: np.ndarray, s: int) -> np.ndarray:
+        """Part s's block of a global padded array, ghosts included (a copy)."""
+        r0, r1, c0, c1 = self.extent(s)
+        return np.ascontiguousarray(arr_p[r0:r1 + 2, c0:c1 + 2])
+
+    def describe(self) -> dict:
+        return {"dims": list(self.dims), "rows": [list(r) for r in self.row_ranges],
+                "cols": [list(c) for c in self.col_ranges]}

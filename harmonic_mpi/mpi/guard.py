@@ -1,0 +1,33 @@
+"""Every blocking wait of the job has a deadline, so a lost rank ends the job
+with a message naming it instead of hanging it."""
+from __future__ import annotations
+
+import sys
+import time
+
+
+class LostRank(Exception):
+    def __init__(self, message: str):
+        super().__init__(message)
+
+
+def wait(requests, timeout: float, what, sleep: float = 0.0):
+    """Test the requests until all complete; raise LostRank after ``timeout`` s.
+    ``what`` is a string, or a function of the indices of the requests still
+    pending that names what is missing.  ``sleep`` > 0 polls gently (the master:
+    MPICH's blocking waits spin a core)."""
+    from mpi4py import MPI
+    deadline = time.monotonic() + timeout
+    while not MPI.Request.Testall(requests):
+        if time.monotonic() > deadline:
+            pending = [i for i, r in enumerate(requests) if not r.Test()]
+            name = what(pending) if callable(what) else what
+            raise LostRank(f"{name}: nothing within {timeout:g} s")
+        if sleep:
+            time.sleep(sleep)
+
+
+def abort(comm, message: str, code: int = 3):
+    """Say why on stderr, then take every rank down (mpiexec exits non-zero)."""
+    print(f"harmonic-plan: error: {message}", file=sys.stderr, flush=True)
+    comm.Abort(code)

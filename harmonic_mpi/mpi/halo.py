@@ -1,0 +1,75 @@
+"""The halo exchange, in one place.
+
+Each part swaps its edge cells with up to eight neighbours (edges and, for
+blocks, corners: the nine-point kernel reads diagonal ghosts).  Buffers and
+persistent requests are made once; ``start`` packs and starts, ``finish`` waits
+under a deadline and unpacks.  Packing costs a copy of the edges only.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .guard import wait
+
+DIRECTIONS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
+
+
+def _span(d: int, n: int, ghost: bool) -> slice:
+    """Rows (or columns) of a block with n interior lines: the edge line on side d,
+    or the ghost line beyond it; d = 0 means all interior lines."""
+    if d == 0:
+        return slice(1, n + 1)
+    if d < 0:
+        return slice(0, 1) if ghost else slice(1, 2)
+    return slice(n + 1, n + 2) if ghost else slice(n, n + 1)
+
+
+class Halo:
+    def __init__(self, comm, decomp, part: int, arrays, timeout: float):
+        self.arrays = arrays
+        self.timeout = timeout
+        h, w = arrays[0].shape[0] - 2, arrays[0].shape[1] - 2
+        self.moves = []          # (array, send region, send buf, recv region, recv buf)
+        self.requests = []
+        self.peer_of_request = []
+        for t, (di, dj) in enumerate(DIRECTIONS):
+            peer = decomp.neighbour(part, di, dj)
+            if peer is None:
+                continue
+            back = DIRECTIONS.index((-di, -dj))
+            send = (_span(di, h, False), _span(dj, w, False))
+            recv = (_span(di, h, True), _span(dj, w, True))
+            for a, arr in enumerate(arrays):
+                sbuf = np.empty_like(arr[send])
+                rbuf = np.empty_like(arr[recv])
+                self.moves.append((arr, send, sbuf, recv, rbuf))
+                # tag: the direction as the sender sees it, and which array
+                self.requests.append(comm.Send_init(sbuf, peer, tag=16 * t + a))
+                self.requests.append(comm.Recv_init(rbuf, peer, tag=16 * back + a))
+                self.peer_of_request += [peer, peer]
+
+    def start(self):
+        for arr, send, sbuf, _, _ in self.moves:
+            sbuf[...] = arr[send]
+        if self.requests:
+            from mpi4py import MPI
+            MPI.Prequest.Startall(self.requests)
+
+    def finish(self, rank_of_peer=lambda p: p):
+        if not self.requests:
+            return
+        def missing(pending):
+            lost = sorted({rank_of_peer(self.peer_of_request[i]) for i in pending})
+            return f"lost rank {', '.join(map(str, lost))} (halo exchange)"
+
+        wait(self.requests, self.timeout, missing)
+        for arr, _, _, recv, rbuf in self.moves:
+            arr[recv] = rbuf
+
+    def exchange(self, rank_of_peer=lambda p: p):
+        self.start()
+        self.finish(rank_of_peer)
+
+    def free(self):
+        for r in self.requests:
+            r.Free()

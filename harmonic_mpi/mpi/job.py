@@ -1,0 +1,432 @@
+"""The distributed job: rank 0 is the master, ranks 1..P-1 are slaves.
+
+The master builds the problem, scatters each slave its block (couplings and the
+initial field), then idles: it polls with sleeps, so that it costs almost no CPU
+while the slaves relax (MPICH's blocking calls spin).  Slaves relax their blocks
+with the core kernels, swap ghost cells with their neighbours every sweep (every
+colour pass for Gauss-Seidel and SOR), reduce the residual among themselves every
+``check_every`` sweeps and report a heartbeat to the master.  At the end the master
+gathers the field (Igatherv) and may ask the owner of a cell for its trajectory
+vector.  Every wait has a deadline: a lost rank ends the job, named.
+"""
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import signal
+import time
+
+import numpy as np
+
+from ..field import ExtField
+from ..kernels import backend as get_backend
+from ..kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
+from .decomposition import Decomposition
+from .guard import LostRank, abort, wait
+from .halo import Halo
+
+DISTRIBUTED_SOLVERS = ("jacobi", "rbgs", "sor")
+DEFAULT_MPI_SOLVER = "sor"
+TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY = 11, 12, 13, 14, 15
+CMD_GRADIENT, CMD_STOP = 1, 2
+STATUS_BYTES = 256              # a slave's set-up error message, zero-padded
+POLL = 0.002                    # the master's polling sleep (s)
+SETUP_TIMEOUT = 300.0           # slaves wait this long for the master's first word
+
+
+def world():
+    from mpi4py import MPI
+    return MPI.COMM_WORLD
+
+
+def under_mpiexec() -> bool:
+    """True when started by mpiexec with more than one rank (without touching MPI)."""
+    for var in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "MPI_LOCALNRANKS", "PMIX_SIZE"):
+        if var in os.environ:
+            try:
+                return int(os.environ[var]) > 1
+            except ValueError:
+                return False
+    return False
+
+
+# ------------------------------------------------------------------ setup messages
+
+def _send_config(comm, cfg: dict, timeout: float):
+    """Pickled broadcast of the job's configuration (set-up only, never in the loop),
+    non-blocking so that a rank waiting for it can give up."""
+    data = np.frombuffer(pickle.dumps(cfg), dtype=np.uint8)
+    size = np.array([data.size], dtype=np.int64)
+    wait([comm.Ibcast(size, root=0)], timeout, "configuration size", sleep=POLL)
+    wait([comm.Ibcast(data.copy(), root=0)], timeout, "configuration", sleep=POLL)
+
+
+def _recv_config(comm, timeout: float) -> dict:
+    size = np.zeros(1, dtype=np.int64)
+    wait([comm.Ibcast(size, root=0)], timeout, "lost rank 0 (no configuration)", sleep=POLL)
+    data = np.empty(int(size[0]), dtype=np.uint8)
+    wait([comm.Ibcast(data, root=0)], timeout, "lost rank 0 (no configuration)", sleep=POLL)
+    return pickle.loads(data.tobytes())
+
+
+def _fault(rank: int, when: str, sweep: int = -1):
+    """Fault injection for the fault tests: HARMONIC_MPI_FAULT=kind:rank[:sweep], kind
+    one of setup (a bad input seen on that rank), die (SIGKILL), hang (stops answering)."""
+    spec = os.environ.get("HARMONIC_MPI_FAULT", "")
+    if not spec:
+        return
+    kind, r, *at = spec.split(":")
+    if int(r) != rank:
+        return
+    if kind == "setup" and when == "setup":
+        raise ValueError(f"cannot use the map on this host (injected fault on rank {rank})")
+    if when == "sweep" and at and int(at[0]) == sweep:
+        if kind == "die":
+            os.kill(os.getpid(), signal.SIGKILL)
+        if kind == "hang":
+            time.sleep(3600)
+
+
+# ------------------------------------------------------------------ master
+
+class Master:
+    def __init__(self, comm, timeout: float):
+        self.comm = comm
+        self.timeout = timeout
+        self.slaves = comm.Get_size() - 1
+
+    def fail(self, message, exit_code: int):
+        """Nothing to relax (bad input, or no path): every rank is told and exits."""
+        _send_config(self.comm, {"exit": exit_code, "error": message}, self.timeout)
+
+    def solve(self, problem, initial: ExtField, solver: str, tol: float, max_sweeps: int,
+              decomposition: str = "strips", check_every: int = 8, omega=None, blocks=None):
+        comm = self.comm
+        active = problem.links_p[1:-1, 1:-1] != 0
+        try:
+            if decomposition == "blocks":
+                dec = Decomposition.blocks(active, self.slaves, blocks)
+            else:
+                dec = Decomposition.strips(active, self.slaves)
+        except ValueError as e:
+            self.fail(str(e), exit_code=1)
+            return None, str(e)
+        cfg = {"solver": solver, "tol": tol, "max_sweeps": max_sweeps, "check_every": check_every,
+               "weights": problem.weights, "omega": omega, "timeout": self.timeout,
+               "decomposition": dec, "exit": None}
+        t0 = time.perf_counter()
+        _send_config(comm, cfg, self.timeout)
+        from mpi4py import MPI
+        comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
+        sends = []
+        for s in range(self.slaves):
+            for arr in (problem.links_p, initial.m, initial.lev):
+                sends.append(comm.Isend(dec.block(arr, s), dest=s + 1, tag=TAG_BLOCK))
+        wait(sends, self.timeout, "sending the blocks", sleep=POLL)
+        status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
+        wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
+             "set-up status of the slaves", sleep=POLL)
+        bad = [(r, bytes(status[r]).rstrip(b"\0").decode(errors="replace"))
+               for r in range(1, self.slaves + 1) if status[r].any()]
+        go = np.array([0 if bad else 1], dtype=np.int64)
+        wait([comm.Ibcast(go, root=0)], self.timeout, "go signal", sleep=POLL)
+        if bad:
+            rank, msg = bad[0]
+            return None, f"rank {rank}: {msg}"
+        result = self._iterate(dec, t0)
+        return result, None
+
+    def _iterate(self, dec, t0):
+        """Idle until the slaves finish: heartbeats, then the field, then the stats."""
+        from mpi4py import MPI
+        comm = self.comm
+        h, w = dec.shape
+        counts = [0] + [(dec.extent(s)[1] - dec.extent(s)[0]) * (dec.extent(s)[3] - dec.extent(s)[2])
+                        for s in range(self.slaves)]
+        displs = np.concatenate([[0], np.cumsum(counts)[:-1]]).tolist()
+        m_flat = np.empty(sum(counts))
+        lev_flat = np.empty(sum(counts), dtype=np.int16)
+        gather = [comm.Igatherv([np.empty(0), MPI.DOUBLE], [m_flat, counts, displs, MPI.DOUBLE], root=0),
+                  comm.Igatherv([np.empty(0, np.int16), MPI.SHORT],
+                                [lev_flat, counts, displs, MPI.SHORT], root=0)]
+        final = np.zeros(4)
+        final_req = comm.Irecv(final, source=1, tag=TAG_FINAL)
+        heart = np.zeros(2)
+        heart_req = comm.Irecv(heart, source=MPI.ANY_SOURCE, tag=TAG_HEART)
+        status = MPI.Status()
+        seen = {r: time.monotonic() for r in range(1, self.slaves + 1)}
+        done_gather = False
+        while True:
+            now = time.monotonic()
+            while heart_req.Test(status):
+                seen[status.Get_source()] = now
+                heart_req = comm.Irecv(heart, source=MPI.ANY_SOURCE, tag=TAG_HEART)
+            if not done_gather and MPI.Request.Testall(gather):
+                done_gather = True
+                for r in seen:
+                    seen[r] = now
+            if done_gather and final_req.Test():
+                break
+            silent = [r for r, t in seen.items() if now - t > 1.5 * self.timeout]
+            if silent:
+                raise LostRank(f"lost rank {', '.join(map(str, silent))} (no heartbeat)")
+            time.sleep(POLL)
+        heart_req.Cancel()
+        heart_req.Wait()
+        m = np.zeros((h + 2, w + 2))
+        lev = np.zeros((h + 2, w + 2), dtype=np.int16)
+        for s in range(self.slaves):
+            r0, r1, c0, c1 = dec.extent(s)
+            a, n = displs[s + 1], counts[s + 1]
+            m[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = m_flat[a:a + n].reshape(r1 - r0, c1 - c0)
+            lev[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = lev_flat[a:a + n].reshape(r1 - r0, c1 - c0)
+        sweeps, residual, converged, omega = final
+        return {"field": ExtField(m, lev), "sweeps": int(sweeps), "residual": float(residual),
+                "converged": bool(converged), "omega": float(omega),
+                "seconds": time.perf_counter() - t0, "decomposition": dec}
+
+    def gradient(self, dec, x: int, y: int):
+        """Ask the slave owning (x, y) for log V and the steepest-descent step there."""
+        owner = dec.owner(x, y) + 1
+        self.comm.Send(np.array([CMD_GRADIENT, x, y], dtype=np.int64), dest=owner, tag=TAG_CMD)
+        reply = np.zeros(3)
+        wait([self.comm.Irecv(reply, source=owner, tag=TAG_REPLY)], self.timeout,
+             f"lost rank {owner} (gradient request)", sleep=POLL)
+        return {"rank": owner, "log_v": float(reply[0]), "direction": [float(reply[1]), float(reply[2])]}
+
+    def stop(self):
+        reqs = [self.comm.Isend(np.array([CMD_STOP, 0, 0], dtype=np.int64), dest=r, tag=TAG_CMD)
+                for r in range(1, self.slaves + 1)]
+        wait(reqs, self.timeout, "stopping the slaves", sleep=POLL)
+
+
+# ------------------------------------------------------------------ slave
+
+class Slave:
+    """One strip or block: the local arrays, their halos, the relaxation loop."""
+
+    def __init__(self, comm, slaves, cfg):
+        self.world, self.comm, self.cfg = comm, slaves, cfg
+        self.part = comm.Get_rank() - 1
+        self.dec = cfg["decomposition"]
+        self.timeout = cfg["timeout"]
+        r0, r1, c0, c1 = self.dec.extent(self.part)
+        self.origin = (r0, c0)                  # padded coordinates of the block's [0, 0]
+        shape = (r1 - r0 + 2, c1 - c0 + 2)
+        self.links = np.empty(shape, dtype=np.uint8)
+        m = np.empty(shape)
+        lev = np.empty(shape, dtype=np.int16)
+        reqs = [comm.Irecv(a, source=0, tag=TAG_BLOCK) for a in (self.links, m, lev)]
+        wait(reqs, self.timeout, "lost rank 0 (no block)")
+        self.fld = ExtField(m, lev)
+        self.heart = np.zeros(2)
+        self.heart_req = None
+        self.cmd = np.zeros(3, dtype=np.int64)
+        self.cmd_req = None
+        self.regions = self._regions()
+
+    def prepare(self):
+        """The set-up that may fail on this host; reported to the master before any sweep."""
+        self.kb = get_backend("numba")
+        self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+
+    def _rank(self, part):
+        return part + 1
+
+    def _regions(self):
+        """Views of the block: the cells next to a neighbour (they need fresh ghosts)
+        and the inner rest (relaxed while the halo is in flight).  Each view is a
+        block with a one-cell rim, as the kernels expect."""
+        h, w = self.links.shape[0] - 2, self.links.shape[1] - 2
+        nb = lambda di, dj: self.dec.neighbour(self.part, di, dj) is not None
+        north = nb(-1, 0) or nb(-1, -1) or nb(-1, 1)
+        south = nb(1, 0) or nb(1, -1) or nb(1, 1)
+        west, east = nb(0, -1), nb(0, 1)
+        i_lo, i_hi = (2 if north else 1), (h - 1 if south else h)
+        j_lo, j_hi = (2 if west else 1), (w - 1 if east else w)
+        edge = []
+        if north:
+            edge.append((slice(0, 3), slice(0, w + 2)))
+        if south and (h >= 2 or not north):
+            edge.append((slice(h - 1, h + 2), slice(0, w + 2)))
+        if west and i_lo <= i_hi:
+            edge.append((slice(i_lo - 1, i_hi + 2), slice(0, 3)))
+        if east and i_lo <= i_hi and (w >= 2 or not west):
+            edge.append((slice(i_lo - 1, i_hi + 2), slice(w - 1, w + 2)))
+        inner = [(slice(i_lo - 1, i_hi + 2), slice(j_lo - 1, j_hi + 2))]
+        return edge, inner
+
+    def _offset(self, view):
+        return self.origin[0] + view[0].start, self.origin[1] + view[1].start
+
+    # -- one sweep of each solver --------------------------------------------------
+
+    def _colour_sweep(self, halo, omega):
+        edge, inner = self.regions
+        m, lev, links = self.fld.m, self.fld.lev, self.links
+        we, wd = self.cfg["weights"]
+        gap = 0.0
+        for colour in range(4):
+            for v in edge:
+                gap = max(gap, self.kb.colour_pass(m[v], lev[v], links[v], colour, we, wd, omega,
+                                                   *self._offset(v)))
+            halo.start()
+            for v in inner:
+                gap = max(gap, self.kb.colour_pass(m[v], lev[v], links[v], colour, we, wd, omega,
+                                                   *self._offset(v)))
+            halo.finish(self._rank)
+        return gap
+
+    def _jacobi_sweep(self, src, dst, halo):
+        edge, inner = self.regions
+        we, wd = self.cfg["weights"]
+        halo.start()
+        gap = 0.0
+        for v in inner:
+            gap = max(gap, self.kb.jacobi(src.m[v], src.lev[v], dst.m[v], dst.lev[v],
+                                          self.links[v], we, wd))
+        halo.finish(self._rank)
+        for v in edge:
+            gap = max(gap, self.kb.jacobi(src.m[v], src.lev[v], dst.m[v], dst.lev[v],
+                                          self.links[v], we, wd))
+        return gap
+
+    # -- the loop ------------------------------------------------------------------
+
+    def _allmax(self, value: float) -> float:
+        from mpi4py import MPI
+        out = np.zeros(1)
+        req = self.comm.Iallreduce(np.array([value]), out, op=MPI.MAX)
+        wait([req], self.timeout, "lost rank (residual reduction)")
+        return float(out[0])
+
+    def _beat(self, sweeps, gap):
+        if self.heart_req is not None:
+            wait([self.heart_req], self.timeout, "lost rank 0 (heartbeat)")
+        self.heart[:] = (sweeps, gap)
+        self.heart_req = self.world.Isend(self.heart, dest=0, tag=TAG_HEART)
+
+    def _serve(self, block: bool):
+        """Answer the master's commands; returns False on STOP."""
+        deadline = time.monotonic() + self.timeout
+        while True:
+            if self.cmd_req.Test():
+                cmd, x, y = (int(v) for v in self.cmd)
+                if cmd == CMD_STOP:
+                    return False
+                self.world.Send(self._gradient(x, y), dest=0, tag=TAG_REPLY)
+                self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+                continue
+            if not block:
+                return True
+            if time.monotonic() > deadline:
+                raise LostRank("lost rank 0 (no command)")
+            time.sleep(POLL)
+
+    def _gradient(self, x, y):
+        i, j = y + 1 - self.origin[0], x + 1 - self.origin[1]
+        m, lev = self.fld.m, self.fld.lev
+
+        def logv(a, b):
+            return math.log(m[a, b]) + lev[a, b] * LEVEL_BITS * LN2 if m[a, b] > 0 else -math.inf
+
+        here = logv(i, j)
+        best, step = 0.0, (0.0, 0.0)
+        for k in range(8):
+            if (self.links[i, j] >> k) & 1:
+                slope = (logv(i + DI[k], j + DJ[k]) - here) / STEP[k]
+                if slope > best:
+                    best, step = slope, (DJ[k] / STEP[k], DI[k] / STEP[k])
+        return np.array([here, step[0], step[1]])
+
+    def run(self):
+        cfg = self.cfg
+        solver, tol, k = cfg["solver"], cfg["tol"], max(1, cfg["check_every"])
+        we, wd = cfg["weights"]
+        if solver == "jacobi":
+            spare = self.fld.copy()
+            halos = {id(self.fld): Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout),
+                     id(spare): Halo(self.comm, self.dec, self.part, [spare.m, spare.lev], self.timeout)}
+        else:
+            halo = Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout)
+        from ..solvers import _AdaptiveOmega, _log_gap
+        adapt = _AdaptiveOmega(fixed=1.0 if solver == "rbgs" else cfg["omega"])
+        sweeps, converged, residual = 0, False, math.inf
+        rank = self.world.Get_rank()
+        while sweeps < cfg["max_sweeps"] and not converged:
+            _fault(rank, "sweep", sweeps)
+            if solver == "jacobi":
+                src, spare = self.fld, spare
+                gap = self._jacobi_sweep(src, spare, halos[id(src)])
+                self.fld, spare = spare, src
+            else:
+                gap = self._colour_sweep(halo, adapt.omega)
+            sweeps += 1
+            self._serve(block=False)
+            if sweeps % k and sweeps < cfg["max_sweeps"]:
+                continue
+            g = _log_gap(self._allmax(gap))
+            adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=k)
+            self._beat(sweeps, g)
+            if g < tol:
+                residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
+                converged = residual < tol
+        if not converged:
+            residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
+        for h in (halos.values() if solver == "jacobi" else [halo]):
+            h.free()
+        self._finish(sweeps, residual, converged, adapt.omega)
+
+    def _residual(self, halo) -> float:
+        from ..solvers import _log_gap
+        halo.exchange(self._rank)
+        we, wd = self.cfg["weights"]
+        local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
+        return _log_gap(self._allmax(local))
+
+    def _finish(self, sweeps, residual, converged, omega):
+        from mpi4py import MPI
+        own = (slice(1, -1), slice(1, -1))
+        reqs = [self.world.Igatherv([np.ascontiguousarray(self.fld.m[own]), MPI.DOUBLE], None, root=0),
+                self.world.Igatherv([np.ascontiguousarray(self.fld.lev[own]), MPI.SHORT], None, root=0)]
+        wait(reqs, self.timeout, "lost rank 0 (field gather)")
+        if self.part == 0:
+            self.world.Send(np.array([sweeps, residual, float(converged), omega]), dest=0, tag=TAG_FINAL)
+        if self.heart_req is not None:
+            wait([self.heart_req], self.timeout, "lost rank 0 (heartbeat)")
+        self._serve(block=True)
+        self.comm.Free()
+
+
+def slave_main(timeout: float) -> int:
+    """Everything a slave rank does; returns its exit status."""
+    comm = world()
+    try:
+        cfg = _recv_config(comm, max(timeout, SETUP_TIMEOUT))
+        if cfg["exit"] is not None:
+            return cfg["exit"]                         # rank 0 says why
+        slaves = comm.Split(1, comm.Get_rank())
+        status = np.zeros(STATUS_BYTES, dtype=np.uint8)
+        slave = Slave(comm, slaves, cfg)               # receives its block first, so
+        try:                                           # the master's sends complete
+            _fault(comm.Get_rank(), "setup")
+            slave.prepare()
+        except (ValueError, OSError, MemoryError) as e:
+            slave = None
+            msg = str(e).encode()[:STATUS_BYTES]
+            status[:len(msg)] = np.frombuffer(msg, dtype=np.uint8)
+        wait([comm.Igather(status, None, root=0)], cfg["timeout"], "lost rank 0 (set-up)")
+        go = np.zeros(1, dtype=np.int64)
+        wait([comm.Ibcast(go, root=0)], cfg["timeout"], "lost rank 0 (go signal)", sleep=POLL)
+        if not go[0]:                                  # some slave could not start
+            if slave is not None:
+                slave.cmd_req.Cancel()
+                slave.cmd_req.Wait()
+            slaves.Free()
+            return 1
+        slave.run()
+        return 0
+    except LostRank as e:
+        abort(comm, f"rank {comm.Get_rank()}: {e}")
+        return 3

@@ -1,0 +1,159 @@
+"""The distributed job as users run it: ``mpiexec -n P harmonic-plan``.  The same
+field at any P (bit for bit), strips and blocks, faults that end the job naming the
+lost rank, bad input that every rank leaves cleanly."""
+import json
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from conftest import OFFICE, movingai
+
+MPIEXEC = shutil.which("mpiexec")
+PLAN = shutil.which("harmonic-plan")
+pytestmark = pytest.mark.skipif(not (MPIEXEC and PLAN),
+                                reason="mpiexec or the installed harmonic-plan is missing")
+
+
+def mpirun(p, *args, env=None, timeout=120):
+    cmd = [MPIEXEC, "-n", str(p), PLAN] + [str(a) for a in args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def single(*args):
+    return subprocess.run([PLAN] + [str(a) for a in args], capture_output=True, text=True, timeout=120)
+
+
+def _maps():
+    return [("office", OFFICE, (3, 3), (90, 60)),
+            ("maze-32-32-2", None, None, None),
+            ("random-64-64-20", None, None, None)]
+
+
+def _endpoints(name, path, start, goal):
+    if path is not None:
+        return path, start, goal
+    from harmonic_mpi.maps import load_map
+    from conftest import largest_component_cell
+    path = movingai(name)
+    b = load_map(path).blocked
+    return path, largest_component_cell(b, 1), largest_component_cell(b, 2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["jacobi", "rbgs"])
+@pytest.mark.parametrize("mapspec", _maps(), ids=lambda m: m[0])
+def test_same_field_at_any_p_strips(tmp_path, solver, mapspec):
+    path, start, goal = _endpoints(*mapspec)
+    common = [path, "--start", *start, "--goal", *goal, "--solver", solver, "--tol", 0,
+              "--max-sweeps", 150]
+    ref = single(*common, "--save-field", tmp_path / "ref.npy")
+    assert ref.returncode in (0, 3), ref.stderr
+    want = np.load(tmp_path / "ref.npy")
+    for p in (1, 2, 3, 4):
+        f = tmp_path / f"p{p}.npy"
+        got = mpirun(p, *common, "--save-field", f)
+        assert got.returncode == ref.returncode, got.stderr
+        assert np.array_equal(np.load(f), want), f"P={p}: field differs"
+        if p > 1:
+            out = json.loads(got.stdout)
+            assert out["ranks"] == p and out["sweeps"] == 150
+            assert len(out["decomposition"]["rows"]) == p - 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("p, blocks", [(3, (1, 2)), (4, (1, 3)), (5, (2, 2))])
+def test_same_field_with_blocks_and_corner_halos(tmp_path, p, blocks):
+    """2 x 2 blocks exchange the diagonal (corner) ghosts the nine-point kernel reads;
+    P=5 is one more rank than the others use, on a small map."""
+    common = [OFFICE, "--start", 3, 3, "--goal", 90, 60, "--tol", 0, "--max-sweeps", 120]
+    for solver in ("rbgs", "jacobi"):
+        ref = single(*common, "--solver", solver, "--save-field", tmp_path / "ref.npy")
+        got = mpirun(p, *common, "--solver", solver, "--decomposition", "blocks",
+                     "--blocks", *blocks, "--save-field", tmp_path / "b.npy")
+        assert got.returncode == ref.returncode, got.stderr
+        assert json.loads(got.stdout)["decomposition"]["dims"] == list(blocks)
+        assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "ref.npy")), solver
+
+
+@pytest.mark.slow
+def test_converged_run_gives_the_same_path_and_a_start_vector():
+    common = [OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "rbgs", "--tol", 1e-8]
+    ref = json.loads(single(*common).stdout)
+    got = mpirun(3, *common, "--check-every", 1)
+    assert got.returncode == 0, got.stderr
+    out = json.loads(got.stdout)
+    assert out["path"] == ref["path"] and out["sweeps"] == ref["sweeps"] and out["converged"]
+    (x0, y0), (x1, y1) = out["path"][:2]
+    step = np.array([x1 - x0, y1 - y0], dtype=float)
+    assert np.allclose(out["start_vector"]["direction"], step / np.linalg.norm(step))
+    assert out["start_vector"]["rank"] == 1                    # row 3 lies in the first strip
+
+
+@pytest.mark.slow
+def test_default_distributed_solver_converges():
+    got = mpirun(3, OFFICE, "--start", 3, 3, "--goal", 90, 60)
+    assert got.returncode == 0, got.stderr
+    out = json.loads(got.stdout)
+    assert out["solver"] == "sor" and out["converged"] and out["path"][-1] == [90, 60]
+
+
+def test_one_rank_is_the_single_process_run():
+    got = mpirun(1, OFFICE, "--start", 3, 3, "--goal", 90, 60)
+    ref = single(OFFICE, "--start", 3, 3, "--goal", 90, 60)
+    assert got.returncode == 0
+    a, b = json.loads(got.stdout), json.loads(ref.stdout)
+    assert a["path"] == b["path"] and a["solver"] == b["solver"] == "direct"
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["missing.map", "--start", 1, 1, "--goal", 2, 2], "missing.map"),
+    ([OFFICE, "--start", 0, 0, "--goal", 3, 3], "blocked"),
+    ([OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "direct"], "one process"),
+    ([OFFICE, "--start", 3, 3, "--goal", 90, 60, "--decomposition", "blocks", "--blocks", 2, 2],
+     "does not hold"),
+])
+def test_bad_input_every_rank_exits_one_message(args, fragment):
+    t = time.monotonic()
+    got = mpirun(3, *args)
+    assert got.returncode == 1, got.stdout + got.stderr
+    lines = [ln for ln in got.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in got.stderr, got.stderr
+    assert time.monotonic() - t < 60
+
+
+def test_unreachable_under_mpiexec(tmp_path):
+    b = np.zeros((20, 20), dtype=bool)
+    b[:, 10] = True
+    np.save(tmp_path / "wall.npy", b)
+    got = mpirun(3, tmp_path / "wall.npy", "--start", 2, 2, "--goal", 15, 15)
+    assert got.returncode == 2, got.stderr
+    assert json.loads(got.stdout)["reachable"] is False
+
+
+def _fault_env(spec):
+    import os
+    env = dict(os.environ)
+    env["HARMONIC_MPI_FAULT"] = spec
+    return env
+
+
+def test_slave_that_cannot_start_stops_the_job():
+    got = mpirun(3, OFFICE, "--start", 3, 3, "--goal", 90, 60, env=_fault_env("setup:2"))
+    assert got.returncode == 1
+    lines = [ln for ln in got.stderr.splitlines() if ln.startswith("harmonic-plan")]
+    assert lines == ["harmonic-plan: error: rank 2: cannot use the map on this host "
+                     "(injected fault on rank 2)"], got.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["die", "hang"])
+def test_lost_slave_ends_the_job_naming_it(kind):
+    t = time.monotonic()
+    got = mpirun(4, OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "jacobi", "--tol", 0,
+                 "--max-sweeps", 100000, "--mpi-timeout", 3, env=_fault_env(f"{kind}:2:20"))
+    assert got.returncode != 0
+    assert "lost rank 2" in got.stderr, got.stderr
+    assert time.monotonic() - t < 40
