@@ -49,6 +49,20 @@ def test_sweep_is_four_colour_passes(problem):
     assert np.array_equal(a.m, c.m) and np.array_equal(a.lev, c.lev)
 
 
+@pytest.mark.parametrize("row0, col0", [(0, 0), (1, 0), (0, 1), (3, 7)])
+def test_half_sweeps_are_colour_pairs(problem, row0, col0):
+    we, wd = problem.weights
+    a, b, c = (_random_field(problem, 8) for _ in range(3))
+    for parity in (0, 1, 0):
+        ga = nk.half_sweep(a.m, a.lev, problem.links_p, parity, we, wd, 1.2, row0, col0)
+        gc = npk.half_sweep(c.m, c.lev, problem.links_p, parity, we, wd, 1.2, row0, col0)
+        gb = max(nk.colour_pass(b.m, b.lev, problem.links_p, 2 * parity + k, we, wd, 1.2, row0, col0)
+                 for k in range(2))
+        assert ga == gb == gc
+    assert np.array_equal(a.m, b.m) and np.array_equal(a.lev, b.lev)
+    assert np.array_equal(a.m, c.m) and np.array_equal(a.lev, c.lev)
+
+
 def test_jacobi_residual_ordered_numba_equal_numpy(problem):
     we, wd = problem.weights
     f = _random_field(problem, 2)

@@ -123,6 +123,20 @@ def colour_pass(m, lev, links, colour, w_edge, w_diag, omega, row0, col0):
 
 
 @njit(cache=True)
+def half_sweep(m, lev, links, parity, w_edge, w_diag, omega, row0, col0):
+    """Colours 2*parity and 2*parity+1: the rows of one parity, even columns then odd
+    ones in each row.  Same bits as those two ``colour_pass`` calls: the second colour
+    reads the first only within its own row, so a strip needs no halo in between."""
+    j_even = 1 if ((1 + col0) & 1) == 0 else 2
+    gap = 0.0
+    for i in range(1, m.shape[0] - 1):
+        if ((i + row0) & 1) == parity:
+            gap = max(gap, _relax_row(m, lev, links, i, j_even, w_edge, w_diag, omega))
+            gap = max(gap, _relax_row(m, lev, links, i, 3 - j_even, w_edge, w_diag, omega))
+    return gap
+
+
+@njit(cache=True)
 def sweep(m, lev, links, w_edge, w_diag, omega, row0, col0):
     """All four colours in one cache-friendly pass: colours 0, 1 of an even row, then
     colours 2, 3 of the odd row above it.  Same bits as four ``colour_pass`` calls."""

@@ -56,6 +56,11 @@ def colour_pass(m, lev, links, colour, w_edge, w_diag, omega, row0, col0):
     return gap
 
 
+def half_sweep(m, lev, links, parity, w_edge, w_diag, omega, row0, col0):
+    return max(colour_pass(m, lev, links, 2 * parity + c, w_edge, w_diag, omega, row0, col0)
+               for c in range(2))
+
+
 def sweep(m, lev, links, w_edge, w_diag, omega, row0, col0):
     return max(colour_pass(m, lev, links, c, w_edge, w_diag, omega, row0, col0) for c in range(4))
 

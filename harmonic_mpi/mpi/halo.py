@@ -7,6 +7,8 @@ under a deadline and unpacks.  Packing costs a copy of the edges only.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from .guard import wait
@@ -29,6 +31,7 @@ class Halo:
         self.arrays = arrays
         self.timeout = timeout
         h, w = arrays[0].shape[0] - 2, arrays[0].shape[1] - 2
+        self.seconds = 0.0       # time spent packing, starting, waiting, unpacking
         self.moves = []          # (array, send region, send buf, recv region, recv buf)
         self.requests = []
         self.peer_of_request = []
@@ -49,15 +52,19 @@ class Halo:
                 self.peer_of_request += [peer, peer]
 
     def start(self):
+        t0 = time.perf_counter()
         for arr, send, sbuf, _, _ in self.moves:
             sbuf[...] = arr[send]
         if self.requests:
             from mpi4py import MPI
             MPI.Prequest.Startall(self.requests)
+        self.seconds += time.perf_counter() - t0
 
     def finish(self, rank_of_peer=lambda p: p):
         if not self.requests:
             return
+        t0 = time.perf_counter()
+
         def missing(pending):
             lost = sorted({rank_of_peer(self.peer_of_request[i]) for i in pending})
             return f"lost rank {', '.join(map(str, lost))} (halo exchange)"
@@ -65,6 +72,7 @@ class Halo:
         wait(self.requests, self.timeout, missing)
         for arr, _, _, recv, rbuf in self.moves:
             arr[recv] = rbuf
+        self.seconds += time.perf_counter() - t0
 
     def exchange(self, rank_of_peer=lambda p: p):
         self.start()

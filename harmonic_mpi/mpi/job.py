@@ -16,6 +16,7 @@ import os
 import pickle
 import signal
 import time
+import traceback
 
 import numpy as np
 
@@ -31,6 +32,9 @@ DEFAULT_MPI_SOLVER = "sor"
 TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY = 11, 12, 13, 14, 15
 CMD_GRADIENT, CMD_STOP = 1, 2
 STATUS_BYTES = 256              # a slave's set-up error message, zero-padded
+# a slave's last word: sweeps, residual, converged, omega, heartbeats sent,
+# seconds in the sweep loop, seconds of it in the halo exchange
+FINAL_FIELDS = 7
 POLL = 0.002                    # the master's polling sleep (s)
 SETUP_TIMEOUT = 300.0           # slaves wait this long for the master's first word
 
@@ -150,28 +154,33 @@ class Master:
         gather = [comm.Igatherv([np.empty(0), MPI.DOUBLE], [m_flat, counts, displs, MPI.DOUBLE], root=0),
                   comm.Igatherv([np.empty(0, np.int16), MPI.SHORT],
                                 [lev_flat, counts, displs, MPI.SHORT], root=0)]
-        final = np.zeros(4)
-        final_req = comm.Irecv(final, source=1, tag=TAG_FINAL)
+        finals = np.zeros((self.slaves, FINAL_FIELDS))
+        final_reqs = [comm.Irecv(finals[s], source=s + 1, tag=TAG_FINAL) for s in range(self.slaves)]
+        beats = dict.fromkeys(range(1, self.slaves + 1), 0)
         heart = np.zeros(2)
         heart_req = comm.Irecv(heart, source=MPI.ANY_SOURCE, tag=TAG_HEART)
         status = MPI.Status()
         seen = {r: time.monotonic() for r in range(1, self.slaves + 1)}
         done_gather = False
+        cpu0, wall0 = time.process_time(), time.perf_counter()
         while True:
             now = time.monotonic()
             while heart_req.Test(status):
                 seen[status.Get_source()] = now
+                beats[status.Get_source()] += 1
                 heart_req = comm.Irecv(heart, source=MPI.ANY_SOURCE, tag=TAG_HEART)
             if not done_gather and MPI.Request.Testall(gather):
                 done_gather = True
                 for r in seen:
                     seen[r] = now
-            if done_gather and final_req.Test():
-                break
+            if done_gather and MPI.Request.Testall(final_reqs):
+                if all(beats[r] == int(finals[r - 1, 4]) for r in beats):
+                    break                     # every heartbeat taken: none left queued
             silent = [r for r, t in seen.items() if now - t > 1.5 * self.timeout]
             if silent:
                 raise LostRank(f"lost rank {', '.join(map(str, silent))} (no heartbeat)")
             time.sleep(POLL)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         heart_req.Cancel()
         heart_req.Wait()
         m = np.zeros((h + 2, w + 2))
@@ -181,10 +190,14 @@ class Master:
             a, n = displs[s + 1], counts[s + 1]
             m[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = m_flat[a:a + n].reshape(r1 - r0, c1 - c0)
             lev[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = lev_flat[a:a + n].reshape(r1 - r0, c1 - c0)
-        sweeps, residual, converged, omega = final
+        sweeps, residual, converged, omega = finals[0, :4]
+        loop, halo = finals[:, 5], finals[:, 6]
+        timing = {"sweep_seconds": float(loop.max() / max(sweeps, 1)),
+                  "halo_fraction": float((halo / np.maximum(loop, 1e-12)).max()),
+                  "master_cpu_fraction": cpu / max(wall, 1e-12), "master_wall_seconds": wall}
         return {"field": ExtField(m, lev), "sweeps": int(sweeps), "residual": float(residual),
                 "converged": bool(converged), "omega": float(omega),
-                "seconds": time.perf_counter() - t0, "decomposition": dec}
+                "seconds": time.perf_counter() - t0, "decomposition": dec, "timing": timing}
 
     def gradient(self, dec, x: int, y: int):
         """Ask the slave owning (x, y) for log V and the steepest-descent step there."""
@@ -222,6 +235,7 @@ class Slave:
         self.fld = ExtField(m, lev)
         self.heart = np.zeros(2)
         self.heart_req = None
+        self.beats = 0
         self.cmd = np.zeros(3, dtype=np.int64)
         self.cmd_req = None
         self.regions = self._regions()
@@ -229,7 +243,20 @@ class Slave:
     def prepare(self):
         """The set-up that may fail on this host; reported to the master before any sweep."""
         self.kb = get_backend("numba")
+        self._warm_up()
         self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+
+    def _warm_up(self):
+        """Load (or compile) every kernel specialisation the loop uses, contiguous and
+        strided views alike, so that no rank starts late and stalls its neighbours."""
+        we, wd = self.cfg["weights"]
+        m, lev = np.ones((5, 5)), np.zeros((5, 5), dtype=np.int16)
+        links = np.zeros((5, 5), dtype=np.uint8)
+        for v in ((slice(0, 5), slice(0, 5)), (slice(0, 5), slice(0, 3))):
+            self.kb.colour_pass(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+            self.kb.half_sweep(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+            self.kb.jacobi(m[v], lev[v], m.copy()[v], lev.copy()[v], links[v], we, wd)
+        self.kb.residual(m, lev, links, we, wd)
 
     def _rank(self, part):
         return part + 1
@@ -263,18 +290,23 @@ class Slave:
     # -- one sweep of each solver --------------------------------------------------
 
     def _colour_sweep(self, halo, omega):
+        """Gauss-Seidel/SOR in colour order.  Strips swap ghost rows after each
+        half-sweep (a row parity: two colours, see ``half_sweep``); blocks after each
+        of the four colours, since a block's side neighbours hold same-row cells."""
         edge, inner = self.regions
         m, lev, links = self.fld.m, self.fld.lev, self.links
         we, wd = self.cfg["weights"]
+        if self.dec.dims[1] == 1:
+            steps = [(self.kb.half_sweep, parity) for parity in (0, 1)]
+        else:
+            steps = [(self.kb.colour_pass, colour) for colour in range(4)]
         gap = 0.0
-        for colour in range(4):
+        for kernel, which in steps:
             for v in edge:
-                gap = max(gap, self.kb.colour_pass(m[v], lev[v], links[v], colour, we, wd, omega,
-                                                   *self._offset(v)))
+                gap = max(gap, kernel(m[v], lev[v], links[v], which, we, wd, omega, *self._offset(v)))
             halo.start()
             for v in inner:
-                gap = max(gap, self.kb.colour_pass(m[v], lev[v], links[v], colour, we, wd, omega,
-                                                   *self._offset(v)))
+                gap = max(gap, kernel(m[v], lev[v], links[v], which, we, wd, omega, *self._offset(v)))
             halo.finish(self._rank)
         return gap
 
@@ -306,6 +338,7 @@ class Slave:
             wait([self.heart_req], self.timeout, "lost rank 0 (heartbeat)")
         self.heart[:] = (sweeps, gap)
         self.heart_req = self.world.Isend(self.heart, dest=0, tag=TAG_HEART)
+        self.beats += 1
 
     def _serve(self, block: bool):
         """Answer the master's commands; returns False on STOP."""
@@ -354,6 +387,8 @@ class Slave:
         adapt = _AdaptiveOmega(fixed=1.0 if solver == "rbgs" else cfg["omega"])
         sweeps, converged, residual = 0, False, math.inf
         rank = self.world.Get_rank()
+        all_halos = list(halos.values()) if solver == "jacobi" else [halo]
+        t0 = time.perf_counter()
         while sweeps < cfg["max_sweeps"] and not converged:
             _fault(rank, "sweep", sweeps)
             if solver == "jacobi":
@@ -372,11 +407,13 @@ class Slave:
             if g < tol:
                 residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
                 converged = residual < tol
+        loop_seconds = time.perf_counter() - t0
+        halo_seconds = sum(h.seconds for h in all_halos)
         if not converged:
             residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
-        for h in (halos.values() if solver == "jacobi" else [halo]):
+        for h in all_halos:
             h.free()
-        self._finish(sweeps, residual, converged, adapt.omega)
+        self._finish(sweeps, residual, converged, adapt.omega, loop_seconds, halo_seconds)
 
     def _residual(self, halo) -> float:
         from ..solvers import _log_gap
@@ -385,16 +422,16 @@ class Slave:
         local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
         return _log_gap(self._allmax(local))
 
-    def _finish(self, sweeps, residual, converged, omega):
+    def _finish(self, sweeps, residual, converged, omega, loop_seconds, halo_seconds):
         from mpi4py import MPI
         own = (slice(1, -1), slice(1, -1))
         reqs = [self.world.Igatherv([np.ascontiguousarray(self.fld.m[own]), MPI.DOUBLE], None, root=0),
                 self.world.Igatherv([np.ascontiguousarray(self.fld.lev[own]), MPI.SHORT], None, root=0)]
         wait(reqs, self.timeout, "lost rank 0 (field gather)")
-        if self.part == 0:
-            self.world.Send(np.array([sweeps, residual, float(converged), omega]), dest=0, tag=TAG_FINAL)
         if self.heart_req is not None:
             wait([self.heart_req], self.timeout, "lost rank 0 (heartbeat)")
+        self.world.Send(np.array([sweeps, residual, float(converged), omega, self.beats,
+                                  loop_seconds, halo_seconds]), dest=0, tag=TAG_FINAL)
         self._serve(block=True)
         self.comm.Free()
 
@@ -430,3 +467,7 @@ def slave_main(timeout: float) -> int:
     except LostRank as e:
         abort(comm, f"rank {comm.Get_rank()}: {e}")
         return 3
+    except Exception:                                  # a bug: say where, end the job now
+        traceback.print_exc()
+        abort(comm, f"rank {comm.Get_rank()}: internal error (traceback above)", code=4)
+        return 4

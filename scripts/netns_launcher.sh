@@ -1,0 +1,19 @@
+#!/bin/sh
+# ssh stand-in for MPICH's mpiexec: run a command on a "host" that is a Linux
+# network namespace of the same name, with its own hostname.
+#   mpiexec -launcher ssh -launcher-exec scripts/netns_launcher.sh -hosts h1,h2 -iface IF ...
+# Hydra calls it as ssh would: [ssh options] HOST COMMAND...; the options are dropped.
+while [ $# -gt 0 ]; do
+    case "$1" in
+        -o|-i|-l|-p|-F) shift 2 ;;       # options that take a value
+        -*) shift ;;
+        *) break ;;
+    esac
+done
+host="$1"
+shift
+if [ -z "$host" ] || [ $# -eq 0 ]; then
+    echo "netns_launcher: usage: netns_launcher.sh [ssh options] HOST COMMAND..." >&2
+    exit 2
+fi
+exec ip netns exec "$host" unshare --uts sh -c "hostname '$host'; $*"
