@@ -3,6 +3,7 @@ field at any P (bit for bit), strips and blocks, faults that end the job naming 
 lost rank, bad input that every rank leaves cleanly."""
 import json
 import shutil
+import socket
 import subprocess
 import time
 
@@ -144,8 +145,8 @@ def test_slave_that_cannot_start_stops_the_job():
     got = mpirun(3, OFFICE, "--start", 3, 3, "--goal", 90, 60, env=_fault_env("setup:2"))
     assert got.returncode == 1
     lines = [ln for ln in got.stderr.splitlines() if ln.startswith("harmonic-plan")]
-    assert lines == ["harmonic-plan: error: rank 2: cannot use the map on this host "
-                     "(injected fault on rank 2)"], got.stderr
+    assert lines == [f"harmonic-plan: error: rank 2 on {socket.gethostname()}: cannot use the map "
+                     "on this host (injected fault on rank 2)"], got.stderr
 
 
 @pytest.mark.slow

@@ -191,7 +191,7 @@ def run_mpi(args) -> int:
     res = SolveResult(result["field"].to_log(), args.solver, result["sweeps"], result["seconds"],
                       result["residual"], result["converged"], omega=result["omega"])
     extra = {"ranks": comm.Get_size(), "decomposition": result["decomposition"].describe(),
-             "start_vector": vector, "timing": result["timing"]}
+             "start_vector": vector, "timing": result["timing"], "hosts": result["hosts"]}
     return _report(args, grid, problem, res, start, goal, extra)
 
 

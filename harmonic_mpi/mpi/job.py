@@ -15,6 +15,7 @@ import math
 import os
 import pickle
 import signal
+import socket
 import time
 import traceback
 
@@ -31,7 +32,8 @@ DISTRIBUTED_SOLVERS = ("jacobi", "rbgs", "sor")
 DEFAULT_MPI_SOLVER = "sor"
 TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY = 11, 12, 13, 14, 15
 CMD_GRADIENT, CMD_STOP = 1, 2
-STATUS_BYTES = 256              # a slave's set-up error message, zero-padded
+STATUS_BYTES = 256              # a slave's set-up report: host name, then error text
+HOST_BYTES = 64
 # a slave's last word: sweeps, residual, converged, omega, heartbeats sent,
 # seconds in the sweep loop, seconds of it in the halo exchange
 FINAL_FIELDS = 7
@@ -131,13 +133,15 @@ class Master:
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
         wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
              "set-up status of the slaves", sleep=POLL)
-        bad = [(r, bytes(status[r]).rstrip(b"\0").decode(errors="replace"))
-               for r in range(1, self.slaves + 1) if status[r].any()]
+        self.hosts = [socket.gethostname()] + [bytes(row[:HOST_BYTES]).rstrip(b"\0").decode(errors="replace")
+                                               for row in status[1:]]
+        bad = [(r, bytes(status[r, HOST_BYTES:]).rstrip(b"\0").decode(errors="replace"))
+               for r in range(1, self.slaves + 1) if status[r, HOST_BYTES:].any()]
         go = np.array([0 if bad else 1], dtype=np.int64)
         wait([comm.Ibcast(go, root=0)], self.timeout, "go signal", sleep=POLL)
         if bad:
             rank, msg = bad[0]
-            return None, f"rank {rank}: {msg}"
+            return None, f"rank {rank} on {self.hosts[rank]}: {msg}"
         result = self._iterate(dec, t0)
         return result, None
 
@@ -157,18 +161,19 @@ class Master:
         finals = np.zeros((self.slaves, FINAL_FIELDS))
         final_reqs = [comm.Irecv(finals[s], source=s + 1, tag=TAG_FINAL) for s in range(self.slaves)]
         beats = dict.fromkeys(range(1, self.slaves + 1), 0)
-        heart = np.zeros(2)
-        heart_req = comm.Irecv(heart, source=MPI.ANY_SOURCE, tag=TAG_HEART)
-        status = MPI.Status()
+        # one receive per slave: MPICH's ANY_SOURCE receives stalled across hosts
+        heart = np.zeros((self.slaves + 1, 2))
+        heart_reqs = {r: comm.Irecv(heart[r], source=r, tag=TAG_HEART) for r in beats}
         seen = {r: time.monotonic() for r in range(1, self.slaves + 1)}
         done_gather = False
         cpu0, wall0 = time.process_time(), time.perf_counter()
         while True:
             now = time.monotonic()
-            while heart_req.Test(status):
-                seen[status.Get_source()] = now
-                beats[status.Get_source()] += 1
-                heart_req = comm.Irecv(heart, source=MPI.ANY_SOURCE, tag=TAG_HEART)
+            for r, req in heart_reqs.items():
+                while req.Test():
+                    seen[r] = now
+                    beats[r] += 1
+                    req = heart_reqs[r] = comm.Irecv(heart[r], source=r, tag=TAG_HEART)
             if not done_gather and MPI.Request.Testall(gather):
                 done_gather = True
                 for r in seen:
@@ -181,8 +186,9 @@ class Master:
                 raise LostRank(f"lost rank {', '.join(map(str, silent))} (no heartbeat)")
             time.sleep(POLL)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-        heart_req.Cancel()
-        heart_req.Wait()
+        for req in heart_reqs.values():
+            req.Cancel()
+            req.Wait()
         m = np.zeros((h + 2, w + 2))
         lev = np.zeros((h + 2, w + 2), dtype=np.int16)
         for s in range(self.slaves):
@@ -197,7 +203,8 @@ class Master:
                   "master_cpu_fraction": cpu / max(wall, 1e-12), "master_wall_seconds": wall}
         return {"field": ExtField(m, lev), "sweeps": int(sweeps), "residual": float(residual),
                 "converged": bool(converged), "omega": float(omega),
-                "seconds": time.perf_counter() - t0, "decomposition": dec, "timing": timing}
+                "seconds": time.perf_counter() - t0, "decomposition": dec, "timing": timing,
+                "hosts": self.hosts}
 
     def gradient(self, dec, x: int, y: int):
         """Ask the slave owning (x, y) for log V and the steepest-descent step there."""
@@ -220,9 +227,13 @@ class Slave:
     """One strip or block: the local arrays, their halos, the relaxation loop."""
 
     def __init__(self, comm, slaves, cfg):
-        self.world, self.comm, self.cfg = comm, slaves, cfg
+        self.world, self.cfg = comm, cfg
         self.part = comm.Get_rank() - 1
         self.dec = cfg["decomposition"]
+        # the slaves as a Cartesian grid (strips: P-1 x 1); no reordering, so a
+        # slave's grid rank is its part number and Decomposition.neighbour holds
+        self.comm = slaves.Create_cart(list(self.dec.dims), periods=[False, False], reorder=False)
+        slaves.Free()
         self.timeout = cfg["timeout"]
         r0, r1, c0, c1 = self.dec.extent(self.part)
         self.origin = (r0, c0)                  # padded coordinates of the block's [0, 0]
@@ -445,22 +456,23 @@ def slave_main(timeout: float) -> int:
             return cfg["exit"]                         # rank 0 says why
         slaves = comm.Split(1, comm.Get_rank())
         status = np.zeros(STATUS_BYTES, dtype=np.uint8)
+        host = socket.gethostname().encode()[:HOST_BYTES]
+        status[:len(host)] = np.frombuffer(host, dtype=np.uint8)
         slave = Slave(comm, slaves, cfg)               # receives its block first, so
         try:                                           # the master's sends complete
             _fault(comm.Get_rank(), "setup")
             slave.prepare()
         except (ValueError, OSError, MemoryError) as e:
-            slave = None
-            msg = str(e).encode()[:STATUS_BYTES]
-            status[:len(msg)] = np.frombuffer(msg, dtype=np.uint8)
+            msg = (str(e) or type(e).__name__).encode()[:STATUS_BYTES - HOST_BYTES]
+            status[HOST_BYTES:HOST_BYTES + len(msg)] = np.frombuffer(msg, dtype=np.uint8)
         wait([comm.Igather(status, None, root=0)], cfg["timeout"], "lost rank 0 (set-up)")
         go = np.zeros(1, dtype=np.int64)
         wait([comm.Ibcast(go, root=0)], cfg["timeout"], "lost rank 0 (go signal)", sleep=POLL)
         if not go[0]:                                  # some slave could not start
-            if slave is not None:
+            if slave.cmd_req is not None:
                 slave.cmd_req.Cancel()
                 slave.cmd_req.Wait()
-            slaves.Free()
+            slave.comm.Free()
             return 1
         slave.run()
         return 0
