@@ -35,6 +35,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
+PROG = "bench_solvers"
+
+from benchlib import check_writable, clean, cpu_model, log  # noqa: E402
+
 DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 
 KERNEL_SIZES = [35, 64, 128, 256, 512, 1024, 2048, 4096]
@@ -59,50 +63,10 @@ PAPER_FIG5 = [
 ]
 
 
-def log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
 
 
-def clean(x):
-    """JSON-ready: numpy scalars and arrays to Python, non-finite floats to None."""
-    if isinstance(x, dict):
-        return {str(k): clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return clean(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
 
 
-def check_writable(path: str, what: str) -> None:
-    """Fail before the (long) run, not after it: one line on stderr, exit 1."""
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    problem = None
-    if p.is_dir():
-        problem = "is a directory"
-    elif not p.exists() and not parent.is_dir():
-        problem = f"folder {parent} does not exist"
-    else:
-        # really try (access() says yes to root even where writing fails, e.g. /proc)
-        existed = p.exists()
-        try:
-            with open(p, "a" if existed else "x"):
-                pass
-            if not existed:
-                p.unlink()
-        except OSError as e:
-            problem = e.strerror or str(e)
-    if problem:
-        print(f"bench_solvers: cannot write {what} {path}: {problem}", file=sys.stderr)
-        sys.exit(1)
 
 
 # ---------------------------------------------------------------------------- machine
@@ -110,14 +74,7 @@ def check_writable(path: str, what: str) -> None:
 def machine_info() -> dict:
     import numba
     import scipy
-    model = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    model = cpu_model()
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
@@ -661,9 +618,9 @@ def main(argv=None) -> int:
     ap.add_argument("--maps", metavar="DIR", default=str(DEFAULT_MAPS),
                     help=f"folder of Moving AI .map files (default {DEFAULT_MAPS})")
     args = ap.parse_args(argv)
-    check_writable(args.json, "--json")
+    created = [Path(args.json)] if check_writable(PROG, args.json, "--json") else []
     if args.png:
-        check_writable(args.png, "--png")
+        check_writable(PROG, args.png, "--png", created)
 
     t_start = time.perf_counter()
     quick = args.quick

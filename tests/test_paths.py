@@ -6,7 +6,6 @@ import time
 import numpy as np
 import pytest
 
-from harmonic_mpi.kernels.layout import DI, DJ
 from harmonic_mpi.maps import inflate, load_map
 from harmonic_mpi.paths import _segment_free, plan, stuck_cells
 from harmonic_mpi.problem import Problem

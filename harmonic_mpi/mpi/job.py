@@ -3,8 +3,8 @@
 The master builds the problem, scatters each slave its block (couplings and the
 initial field), then idles: it polls with sleeps, so that it costs almost no CPU
 while the slaves relax (MPICH's blocking calls spin).  Slaves relax their blocks
-with the core kernels, swap ghost cells with their neighbours every sweep (every
-colour pass for Gauss-Seidel and SOR), reduce the residual among themselves every
+with the core kernels, swap ghost cells with their neighbours every sweep (after
+each half-sweep or colour for Gauss-Seidel and SOR), reduce the residual among themselves every
 ``check_every`` sweeps and report a heartbeat to the master.  At the end the master
 gathers the field (Igatherv) and may ask the owner of a cell for its trajectory
 vector.  Every wait has a deadline: a lost rank ends the job, named.
@@ -38,6 +38,8 @@ HOST_BYTES = 64
 # seconds in the sweep loop, seconds of it in the halo exchange
 FINAL_FIELDS = 7
 POLL = 0.002                    # the master's polling sleep (s)
+HEART_SLOTS = 4                 # heartbeats a slave may have in flight
+HEART_INTERVAL = 0.25           # s between a slave's heartbeats (and a tenth of the timeout)
 SETUP_TIMEOUT = 300.0           # slaves wait this long for the master's first word
 
 
@@ -79,10 +81,10 @@ def _recv_config(comm, timeout: float) -> dict:
 def _fault(rank: int, when: str, sweep: int = -1):
     """Fault injection for the fault tests: HARMONIC_MPI_FAULT=kind:rank[:sweep], kind
     one of setup (a bad input seen on that rank), die (SIGKILL), hang (stops answering)."""
-    spec = os.environ.get("HARMONIC_MPI_FAULT", "")
-    if not spec:
-        return
-    kind, r, *at = spec.split(":")
+    parts = os.environ.get("HARMONIC_MPI_FAULT", "").split(":")
+    if len(parts) < 2 or not all(p.isdigit() for p in parts[1:]):
+        return                                         # unset or malformed: no fault
+    kind, r, *at = parts
     if int(r) != rank:
         return
     if kind == "setup" and when == "setup":
@@ -162,17 +164,20 @@ class Master:
         final_reqs = [comm.Irecv(finals[s], source=s + 1, tag=TAG_FINAL) for s in range(self.slaves)]
         beats = dict.fromkeys(range(1, self.slaves + 1), 0)
         # one receive per slave: MPICH's ANY_SOURCE receives stalled across hosts
-        heart = np.zeros((self.slaves + 1, 2))
+        heart = np.zeros((self.slaves + 1, 3))
         heart_reqs = {r: comm.Irecv(heart[r], source=r, tag=TAG_HEART) for r in beats}
         seen = {r: time.monotonic() for r in range(1, self.slaves + 1)}
         done_gather = False
         cpu0, wall0 = time.process_time(), time.perf_counter()
+        cpu = wall = None          # rank 0's CPU while the slaves iterate
         while True:
             now = time.monotonic()
             for r, req in heart_reqs.items():
                 while req.Test():
                     seen[r] = now
                     beats[r] += 1
+                    if heart[r, 2] and cpu is None:      # the slaves stop iterating
+                        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
                     req = heart_reqs[r] = comm.Irecv(heart[r], source=r, tag=TAG_HEART)
             if not done_gather and MPI.Request.Testall(gather):
                 done_gather = True
@@ -185,7 +190,8 @@ class Master:
             if silent:
                 raise LostRank(f"lost rank {', '.join(map(str, silent))} (no heartbeat)")
             time.sleep(POLL)
-        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        if cpu is None:
+            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         for req in heart_reqs.values():
             req.Cancel()
             req.Wait()
@@ -244,9 +250,10 @@ class Slave:
         reqs = [comm.Irecv(a, source=0, tag=TAG_BLOCK) for a in (self.links, m, lev)]
         wait(reqs, self.timeout, "lost rank 0 (no block)")
         self.fld = ExtField(m, lev)
-        self.heart = np.zeros(2)
-        self.heart_req = None
+        self.heart = np.zeros((HEART_SLOTS, 3))        # sweeps, residual, done
+        self.heart_reqs = [None] * HEART_SLOTS
         self.beats = 0
+        self.last_beat = -math.inf
         self.cmd = np.zeros(3, dtype=np.int64)
         self.cmd_req = None
         self.regions = self._regions()
@@ -344,11 +351,24 @@ class Slave:
         wait([req], self.timeout, "lost rank (residual reduction)")
         return float(out[0])
 
-    def _beat(self, sweeps, gap):
-        if self.heart_req is not None:
-            wait([self.heart_req], self.timeout, "lost rank 0 (heartbeat)")
-        self.heart[:] = (sweeps, gap)
-        self.heart_req = self.world.Isend(self.heart, dest=0, tag=TAG_HEART)
+    def _beat(self, sweeps, gap, done):
+        """Tell rank 0 we are alive, at most every HEART_INTERVAL s, without waiting
+        for it.  Rank 0 takes messages only when it wakes from its polling sleep, and
+        while a message to it is pending MPICH holds back this rank's halo messages
+        too (measured: ~1 ms per heartbeat), so heartbeats must be rare.  With every
+        slot in flight a beat is skipped; the last one (done) always goes."""
+        now = time.monotonic()
+        if not done and now - self.last_beat < min(HEART_INTERVAL, self.timeout / 10):
+            return
+        self.last_beat = now
+        free = next((k for k, r in enumerate(self.heart_reqs) if r is None or r.Test()), None)
+        if free is None:
+            if not done:
+                return
+            wait(self.heart_reqs[:1], self.timeout, "lost rank 0 (heartbeat)")
+            free = 0
+        self.heart[free] = (sweeps, gap, float(done))
+        self.heart_reqs[free] = self.world.Isend(self.heart[free], dest=0, tag=TAG_HEART)
         self.beats += 1
 
     def _serve(self, block: bool):
@@ -414,10 +434,11 @@ class Slave:
                 continue
             g = _log_gap(self._allmax(gap))
             adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=k)
-            self._beat(sweeps, g)
+            last = sweeps >= cfg["max_sweeps"]
             if g < tol:
                 residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
                 converged = residual < tol
+            self._beat(sweeps, g, converged or last)
         loop_seconds = time.perf_counter() - t0
         halo_seconds = sum(h.seconds for h in all_halos)
         if not converged:
@@ -439,8 +460,7 @@ class Slave:
         reqs = [self.world.Igatherv([np.ascontiguousarray(self.fld.m[own]), MPI.DOUBLE], None, root=0),
                 self.world.Igatherv([np.ascontiguousarray(self.fld.lev[own]), MPI.SHORT], None, root=0)]
         wait(reqs, self.timeout, "lost rank 0 (field gather)")
-        if self.heart_req is not None:
-            wait([self.heart_req], self.timeout, "lost rank 0 (heartbeat)")
+        wait([r for r in self.heart_reqs if r is not None], self.timeout, "lost rank 0 (heartbeat)")
         self.world.Send(np.array([sweeps, residual, float(converged), omega, self.beats,
                                   loop_seconds, halo_seconds]), dest=0, tag=TAG_FINAL)
         self._serve(block=True)

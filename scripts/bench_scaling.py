@@ -1,0 +1,926 @@
+"""Scaling benchmark of the distributed relaxation (``mpiexec -n P harmonic-plan``).
+
+    python scripts/bench_scaling.py [--quick] --json FILE [--png FILE]
+
+It launches ``mpiexec`` itself (every call under a timeout) and writes one JSON object:
+
+``machine``   CPU model, cores, python / numpy / mpi4py versions, the MPI library, date.
+``pingpong``  MPI ping-pong between two ranks (this same file, run as
+              ``mpiexec -n 2 python3 scripts/bench_scaling.py --pingpong OUT``): half
+              round-trip time per message size, and the least-squares fit
+              t = alpha + bytes / bandwidth.
+``figure6``   the paper's Figure 6: time of one sweep against the number of slaves S
+              (P = S + 1 ranks: rank 0 is the idle master), one curve per grid size n,
+              four-colour Gauss-Seidel (rbgs), plus Jacobi at n = 2048.  Each point is
+              run twice; the faster run is kept.
+``figure5``   the paper's Figure 5: time per sweep, sweeps to converge (single-process
+              Jacobi from a flat start) and total time against n.
+``model``     an alpha-beta model of the sweep time on H hosts for a few networks,
+              with the best H, beside the measured S = 1, 2.
+``targets``   speed-up of two slaves, halo cost, master CPU: measured, limit, PASS/MISS.
+
+A benchmark, not a test: the numbers depend on the machine and on its load.
+Non-finite floats are written as null.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from benchlib import check_writable, clean, cpu_model, log  # noqa: E402
+
+PROG = "bench_scaling"
+CALL_TIMEOUT = 300.0                       # seconds, every mpiexec call
+TOL = 1e-6
+
+# ping-pong: 8 B, then powers of 4 from 16 B to 4 MiB
+PP_SIZES = [8] + [4 ** k for k in range(2, 12)]
+PP_SECONDS = 0.2                           # timed round trips per size (at least PP_MIN_TRIPS)
+PP_MIN_TRIPS = 10
+PP_MAX_TRIPS = 1_000_000
+PP_WARMUP_SECONDS = 0.02
+TAG_PING, TAG_PONG, TAG_STOP = 1, 2, 3
+
+FIG6_SIZES = [60, 75, 100, 120, 150, 300, 1024, 2048, 4096]
+FIG6_SIZES_QUICK = [60, 150, 300, 1024, 2048]
+FIG6_SLAVES = [1, 2, 3]
+FIG6_SOLVER = "rbgs"
+TARGET_N = 2048                            # also run with jacobi
+K_MIN, K_MAX = 20, 3000
+REPEATS = 2
+C_GUESS = 40e-9                            # s per cell per sweep, before any measurement
+SWEEP_OVERHEAD_GUESS = 20e-6               # s per sweep (exchanges, reductions)
+
+FIG5_SIZES = [35, 60, 75, 100, 120, 150, 200]
+FIG5_MAX_N_QUICK = 120
+FIG5_PER_SWEEP_MAX_N = 300
+FIG5_JACOBI_CAP_SECONDS = 60.0
+FIG5_JACOBI_CAP_SECONDS_QUICK = 20.0
+FIG5_MAX_SWEEPS = 200_000
+PAPER_FIG5 = [
+    {"n": 35, "total_seconds": 2.0, "bound": "upper", "note": "35x35 converged in under 2 s"},
+    {"n": 200, "total_seconds": 300.0, "bound": "about", "note": "200x200 about 300 s total"},
+]
+PAPER_SETUP = "a network of SPARC workstations with PVM, 1996"
+
+MODEL_SIZES = [100, 300, 1024, 2048, 4096]
+MODEL_HOSTS = [1, 2, 4, 8, 16, 32, 64]
+EXCHANGES_PER_SWEEP = {"rbgs": 2, "jacobi": 1}
+BYTES_PER_CELL = 10                        # one float64 (8 B) and one int16 (2 B) per ghost cell
+CHECK_EVERY = 8                            # an Allreduce every 8 sweeps (the CLI default)
+
+NOISY_OTHER_CPU = 0.1                      # a run is "disturbed" above this share of its wall time
+SPEEDUP_MIN = 1.8
+HALO_MAX = 0.05
+MASTER_CPU_MAX = 0.10
+
+
+
+
+
+
+
+
+# ---------------------------------------------------------------------------- machine
+
+def machine_info() -> dict:
+    import mpi4py
+    model = cpu_model()
+    mpi_lib = None
+    try:
+        r = subprocess.run([sys.executable, "-m", "mpi4py", "--mpi-lib-version"],
+                           capture_output=True, text=True, timeout=60)
+        lines = [ln.strip() for ln in r.stdout.splitlines() if ln.strip()]
+        mpi_lib = lines[0] if lines else (r.stderr.strip().splitlines() or [None])[0]
+    except (OSError, subprocess.TimeoutExpired) as e:
+        mpi_lib = f"unknown ({e})"
+    return {"cpu_model": model or platform.processor() or None, "cores": os.cpu_count(),
+            "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "mpi4py": mpi4py.__version__, "mpi_library": mpi_lib,
+            "mpiexec": shutil.which("mpiexec"),
+            "loadavg_at_start": list(os.getloadavg()),
+            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
+
+
+# ---------------------------------------------------------------------------- subprocesses
+
+def _cpu_jiffies():
+    """(busy, steal) clock ticks of the whole machine from /proc/stat, or None."""
+    try:
+        f = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    # user nice system idle iowait irq softirq steal ...
+    return f[0] + f[1] + f[2] + f[5] + f[6], (f[7] if len(f) > 7 else 0)
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_cmd(cmd, timeout: float = CALL_TIMEOUT) -> dict:
+    """Run one command in its own process group; on timeout kill that group.  Also meters
+    the CPU time the rest of the machine used meanwhile (busy time from /proc/stat less the
+    command's own, from its rusage): a noise indicator."""
+    j0, c0 = _cpu_jiffies(), _children_cpu()
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, start_new_session=True)
+    except OSError as e:
+        return {"returncode": None, "stdout": "", "stderr": str(e), "wall_seconds": 0.0,
+                "error": f"cannot start: {e}"}
+    try:
+        out, err = proc.communicate(timeout=timeout)
+        error = None
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)      # the group this call started
+        except ProcessLookupError:
+            pass
+        out, err = proc.communicate()
+        error = f"timed out after {timeout:g} s (process group killed)"
+    wall = time.perf_counter() - t0
+    j1, c1 = _cpu_jiffies(), _children_cpu()
+    own = c1 - c0
+    other = steal = None
+    if j0 and j1:
+        tick = os.sysconf("SC_CLK_TCK")
+        other = max(0.0, (j1[0] - j0[0]) / tick - own)
+        steal = (j1[1] - j0[1]) / tick
+    return {"returncode": proc.returncode, "stdout": out, "stderr": err,
+            "wall_seconds": wall, "error": error, "cpu_seconds": own,
+            "other_cpu_seconds": other, "steal_seconds": steal}
+
+
+def last_json(text: str):
+    for line in reversed(text.strip().splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except ValueError:
+                continue
+    return None
+
+
+def tail(text: str, n: int = 600) -> str:
+    text = (text or "").strip()
+    return text if len(text) <= n else "..." + text[-n:]
+
+
+# ---------------------------------------------------------------------------- ping-pong
+
+def pingpong_worker(outfile: str) -> int:
+    """The hidden mode: run under ``mpiexec -n 2``; rank 0 writes the table to OUTFILE."""
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    rank, size = comm.Get_rank(), comm.Get_size()
+    if size != 2:
+        if rank == 0:
+            print(f"{PROG}: --pingpong needs exactly 2 ranks, got {size}", file=sys.stderr)
+        return 1
+    peer = 1 - rank
+    rows = []
+    for nbytes in PP_SIZES:
+        sbuf = np.ones(nbytes, dtype=np.uint8)
+        rbuf = np.zeros(nbytes, dtype=np.uint8)
+
+        def timed(seconds, min_trips, max_trips):
+            """Rank 0 pings until ``seconds`` have passed (and at least ``min_trips``), then
+            sends an empty stop message; rank 1 answers every ping."""
+            if rank == 1:
+                st = MPI.Status()
+                while True:
+                    comm.Recv(rbuf, source=peer, tag=MPI.ANY_TAG, status=st)
+                    if st.Get_tag() == TAG_STOP:
+                        return None
+                    comm.Send(sbuf, dest=peer, tag=TAG_PONG)
+            stamps = np.zeros(max_trips)
+            k = 0
+            t_end = time.perf_counter() + seconds
+            while k < max_trips:
+                t0 = time.perf_counter()
+                comm.Send(sbuf, dest=peer, tag=TAG_PING)
+                comm.Recv(rbuf, source=peer, tag=TAG_PONG)
+                t1 = time.perf_counter()
+                stamps[k] = t1 - t0
+                k += 1
+                if k >= min_trips and t1 >= t_end:
+                    break
+            comm.Send(np.zeros(0, dtype=np.uint8), dest=peer, tag=TAG_STOP)
+            return stamps[:k]
+
+        timed(PP_WARMUP_SECONDS, 3, PP_MAX_TRIPS)      # warm up (connections, page faults)
+        comm.Barrier()
+        t0 = time.perf_counter()
+        stamps = timed(PP_SECONDS, PP_MIN_TRIPS, PP_MAX_TRIPS)
+        total = time.perf_counter() - t0
+        count = len(stamps) if stamps is not None else 0
+        if rank == 0:
+            half = stamps / 2
+            rows.append({"bytes": nbytes, "round_trips": count,
+                         "half_rtt_median_us": float(np.median(half) * 1e6),
+                         "half_rtt_min_us": float(half.min() * 1e6),
+                         "half_rtt_mean_us": float(half.mean() * 1e6),
+                         "seconds": total})
+    if rank == 0:
+        info = {"rows": rows, "mpi_vendor": list(MPI.get_vendor())}
+        with open(outfile, "w", encoding="utf-8") as fh:
+            json.dump(info, fh)
+    return 0
+
+
+def fit_alpha_beta(rows, key="half_rtt_median_us") -> dict:
+    b = np.array([r["bytes"] for r in rows], dtype=float)
+    t = np.array([r[key] for r in rows], dtype=float) * 1e-6
+    a = np.column_stack([np.ones_like(b), b])
+    (alpha, inv_bw), *_ = np.linalg.lstsq(a, t, rcond=None)
+    # the same model fitted to relative error (each size counts alike): alpha is better
+    # determined, since the plain fit is dominated by the large messages
+    w = 1.0 / t
+    (alpha_r, inv_bw_r), *_ = np.linalg.lstsq(a * w[:, None], t * w, rcond=None)
+    pred = alpha + b * inv_bw
+    return {"alpha_us": alpha * 1e6, "bandwidth_GBps": (1.0 / inv_bw) / 1e9 if inv_bw > 0 else None,
+            "method": f"ordinary least squares of {key} over all {len(rows)} sizes",
+            "max_relative_error": float(np.max(np.abs(pred - t) / t)),
+            "relative_fit": {"alpha_us": alpha_r * 1e6,
+                             "bandwidth_GBps": (1.0 / inv_bw_r) / 1e9 if inv_bw_r > 0 else None,
+                             "method": "least squares of relative error (weights 1/t), for comparison"}}
+
+
+def bench_pingpong(tmp: Path) -> dict:
+    out = tmp / "pingpong.json"
+    cmd = [shutil.which("mpiexec") or "mpiexec", "-n", 2, sys.executable, Path(__file__).resolve(),
+           "--pingpong", out]
+    r = run_cmd(cmd)
+    res = {"command": "mpiexec -n 2 python3 scripts/bench_scaling.py --pingpong OUT",
+           "sizes_bytes": PP_SIZES, "seconds_per_size": PP_SECONDS, "min_round_trips": PP_MIN_TRIPS,
+           "timing": "half of each round trip (Send then Recv of a numpy uint8 buffer); "
+                     "median over the round trips of each size",
+           "wall_seconds": r["wall_seconds"]}
+    if r["error"] or r["returncode"] != 0 or not out.exists():
+        res["error"] = r["error"] or f"exit status {r['returncode']}: {tail(r['stderr'])}"
+        res["fit"] = None
+        return res
+    data = json.loads(out.read_text())
+    res["rows"] = data["rows"]
+    res["mpi_vendor"] = data.get("mpi_vendor")
+    fit = fit_alpha_beta(data["rows"])
+    if not (fit["alpha_us"] > 0 and fit["bandwidth_GBps"]):
+        fit["note"] = ("the ordinary fit gave a non-positive alpha or bandwidth; the model uses "
+                       "the relative fit instead")
+        fit["used"] = fit["relative_fit"]
+    res["fit"] = fit
+    return res
+
+
+def used_fit(pp) -> tuple:
+    """(alpha seconds, bandwidth B/s) of this machine, or (None, None)."""
+    fit = pp.get("fit")
+    if not fit:
+        return None, None
+    f = fit.get("used", fit)
+    if not (f["alpha_us"] and f["alpha_us"] > 0 and f["bandwidth_GBps"]):
+        return None, None
+    return f["alpha_us"] * 1e-6, f["bandwidth_GBps"] * 1e9
+
+
+# ---------------------------------------------------------------------------- distributed runs
+
+class Runner:
+    """Launches ``mpiexec -n S+1 harmonic-plan`` on open n x n rooms."""
+
+    def __init__(self, tmp: Path, cores: int):
+        self.tmp = tmp
+        self.cores = cores
+        self.mpiexec = shutil.which("mpiexec")
+        self.plan = shutil.which("harmonic-plan")
+        self.maps = {}
+        self.all_runs = []                         # every run, for the master-CPU target
+
+    def room(self, n: int) -> Path:
+        if n not in self.maps:
+            p = self.tmp / f"room{n}.npy"
+            np.save(p, np.zeros((n, n), dtype=bool))
+            self.maps[n] = p
+        return self.maps[n]
+
+    def run(self, n: int, slaves: int, solver: str, sweeps: int, tag: str) -> dict:
+        cmd = [self.mpiexec, "-n", slaves + 1, self.plan, self.room(n), "--start", 1, 1,
+               "--goal", n // 2, n // 2, "--solver", solver, "--tol", 0, "--max-sweeps", sweeps,
+               "--estimate", "flat"]
+        load = os.getloadavg()[0]
+        r = run_cmd(cmd)
+        rec = {"n": n, "slaves": slaves, "ranks": slaves + 1, "solver": solver, "max_sweeps": sweeps,
+               "oversubscribed": slaves + 1 > self.cores, "slaves_exceed_cores": slaves > self.cores,
+               "exit_status": r["returncode"], "wall_seconds": r["wall_seconds"], "section": tag,
+               "loadavg_1min_before": load, "cpu_seconds": r.get("cpu_seconds"),
+               "other_cpu_seconds": r.get("other_cpu_seconds"), "steal_seconds": r.get("steal_seconds")}
+        out = last_json(r["stdout"]) if not r["error"] else None
+        timing = (out or {}).get("timing")
+        if r["error"] or not timing or r["returncode"] not in (0, 3):
+            why = r["error"] or (f"exit status {r['returncode']}" if r["returncode"] not in (0, 3)
+                                 else "no timing in the JSON on stdout")
+            rec["error"] = why
+            rec["stderr_tail"] = tail(r["stderr"])
+            rec["stdout_tail"] = tail(r["stdout"], 300)
+            log(f"    n={n} S={slaves} {solver}: FAILED ({why})")
+        else:
+            rec.update(sweeps=out.get("sweeps"), sweep_seconds=timing["sweep_seconds"],
+                       halo_fraction=timing["halo_fraction"],
+                       master_cpu_fraction=timing["master_cpu_fraction"],
+                       master_wall_seconds=timing["master_wall_seconds"],
+                       loop_seconds=timing["sweep_seconds"] * (out.get("sweeps") or 0),
+                       solve_seconds=out.get("solve_seconds"),
+                       reported_ranks=out.get("ranks"),
+                       decomposition_rows=(out.get("decomposition") or {}).get("rows"))
+            odd = []
+            if out.get("ranks") != slaves + 1:
+                odd.append(f"JSON says {out.get('ranks')} ranks")
+            if out.get("sweeps") != sweeps:
+                odd.append(f"ran {out.get('sweeps')} sweeps, asked {sweeps}")
+            if odd:
+                rec["warning"] = "; ".join(odd)
+                log(f"    n={n} S={slaves} {solver}: warning: {rec['warning']}")
+        self.all_runs.append(rec)
+        return rec
+
+
+def clamp_k(seconds_target: float, per_sweep: float) -> int:
+    if not per_sweep or per_sweep <= 0 or not math.isfinite(per_sweep):
+        return K_MIN
+    return int(min(K_MAX, max(K_MIN, round(seconds_target / per_sweep))))
+
+
+def measure_curve(runner: Runner, n: int, solver: str, slaves_list, target: float, reps: int,
+                  c_est: float, tag: str, before=None) -> list:
+    """Every S of one (n, solver), ``reps`` times (interleaved), K chosen so that each loop
+    lasts about ``target`` seconds; keeps the faster run of each S.  ``before``: the points
+    of the previous n (same solver), whose per-sweep time at the same S also bounds the
+    estimate (an oversubscribed S can be far slower than S - 1)."""
+    runs = {s: [] for s in slaves_list}
+    for rep in range(reps):
+        prev = None                                 # the per-sweep time of the previous S, this rep
+        for s in slaves_list:
+            done = [r for r in runs[s] if "sweep_seconds" in r]
+            if done:
+                est = min(r["sweep_seconds"] for r in done)
+            elif prev is not None:
+                est = prev
+                old = next((p for p in before or [] if p["slaves"] == s and "sweep_seconds" in p), None)
+                if old:
+                    est = max(est, old["sweep_seconds"])
+            else:
+                est = c_est * n * n + SWEEP_OVERHEAD_GUESS
+            k = clamp_k(target, est)
+            r = runner.run(n, s, solver, k, tag)
+            r["repeat"] = rep + 1
+            runs[s].append(r)
+            if "sweep_seconds" in r:
+                prev = r["sweep_seconds"]
+                log(f"    n={n:5d} S={s} {solver:6s} rep {rep + 1}: K={k:5d}  "
+                    f"{r['sweep_seconds'] * 1e3:9.4f} ms/sweep  halo {r['halo_fraction']:.3f}  "
+                    f"master cpu {r['master_cpu_fraction']:.3f}  loop {r['loop_seconds']:.2f}s  "
+                    f"wall {r['wall_seconds']:.1f}s  other cpu {fmt(r['other_cpu_seconds'], '.2f')}s")
+    points = []
+    for s in slaves_list:
+        good = [r for r in runs[s] if "sweep_seconds" in r]
+        best = min(good, key=lambda r: r["sweep_seconds"]) if good else None
+        pt = {"n": n, "solver": solver, "slaves": s, "ranks": s + 1,
+              "oversubscribed": s + 1 > runner.cores, "slaves_exceed_cores": s > runner.cores,
+              "runs": runs[s]}
+        if best is None:
+            pt["error"] = "; ".join(r.get("error", "?") for r in runs[s])
+        else:
+            pt.update(sweep_seconds=best["sweep_seconds"], halo_fraction=best["halo_fraction"],
+                      master_cpu_fraction=best["master_cpu_fraction"], sweeps=best["sweeps"],
+                      kept_repeat=best["repeat"],
+                      spread=(max(r["sweep_seconds"] for r in good) / best["sweep_seconds"] - 1
+                              if len(good) > 1 else None))
+        points.append(pt)
+    base = next((p for p in points if p["slaves"] == 1 and "sweep_seconds" in p), None)
+    for p in points:
+        p["speedup_vs_1"] = (base["sweep_seconds"] / p["sweep_seconds"]
+                             if base and "sweep_seconds" in p else None)
+    return points
+
+
+def bench_figure6(runner: Runner, sizes, target: float) -> dict:
+    c_est = C_GUESS
+    points, last = [], None
+    for n in sizes:
+        pts = measure_curve(runner, n, FIG6_SOLVER, FIG6_SLAVES, target, REPEATS, c_est, "figure6", last)
+        points += pts
+        last = pts
+        one = next((p for p in pts if p["slaves"] == 1 and "sweep_seconds" in p), None)
+        if one:
+            c_est = one["sweep_seconds"] / (n * n)   # includes the per-sweep overhead: an upper bound
+        if n == TARGET_N:
+            points += measure_curve(runner, n, "jacobi", FIG6_SLAVES, target, REPEATS,
+                                    0.7 * c_est, "figure6")
+    return {"solver": FIG6_SOLVER, "extra": f"jacobi at n = {TARGET_N} (for the targets)",
+            "sizes": sizes, "slaves": FIG6_SLAVES, "cores": runner.cores,
+            "room": "open n x n room (numpy .npy, nothing blocked), start (1, 1), goal (n//2, n//2)",
+            "command": "mpiexec -n S+1 harmonic-plan ROOM.npy --start 1 1 --goal n//2 n//2 "
+                       "--solver SOLVER --tol 0 --max-sweeps K --estimate flat (strips, check every 8)",
+            "sweep_seconds": "the slowest slave's loop time / sweeps (the CLI's timing.sweep_seconds)",
+            "target_loop_seconds": target, "k_range": [K_MIN, K_MAX],
+            "k_choice": "first run of S=1 from an estimate (40 ns/cell, then the last n's S=1 per-cell "
+                        "time); a first run of S>1 from the larger of the previous S's per-sweep time "
+                        "and this S's at the previous n; a second run from its first run",
+            "repeats": REPEATS,
+            "kept": f"each (n, S) point run {REPEATS} times (interleaved over S); the faster run "
+                    "(lower sweep_seconds) is kept, both are listed under runs",
+            "oversubscribed": "S + 1 > cores (the master is a rank too, though it mostly sleeps)",
+            "slaves_exceed_cores": "S > cores",
+            "timeout_seconds_per_call": CALL_TIMEOUT, "points": points}
+
+
+def fig6_point(fig6, n, s, solver=FIG6_SOLVER):
+    for p in fig6["points"]:
+        if p["n"] == n and p["slaves"] == s and p["solver"] == solver and "sweep_seconds" in p:
+            return p
+    return None
+
+
+# ---------------------------------------------------------------------------- figure 5
+
+def open_room(n: int):
+    from harmonic_mpi.problem import Problem
+    return Problem.build(np.zeros((n, n), dtype=bool), [(n // 2, n // 2)])
+
+
+def jacobi_to_convergence(n: int, time_cap: float) -> dict:
+    """Single-process Jacobi from a flat start to TOL, capped at about ``time_cap`` s."""
+    from harmonic_mpi.solvers import solve
+    p = open_room(n)
+    probe = solve(p, "jacobi", estimate="flat", tol=TOL, max_sweeps=200)
+    if probe.converged:
+        res, cap = probe, 200
+    else:
+        per = probe.seconds / max(probe.sweeps, 1)
+        cap = int(min(FIG5_MAX_SWEEPS, max(200, time_cap / per)))
+        res = solve(p, "jacobi", estimate="flat", tol=TOL, max_sweeps=cap)
+    return {"sweeps": res.sweeps, "seconds": res.seconds, "converged": bool(res.converged),
+            "residual": res.residual, "sweep_cap": cap,
+            "capped_by": None if res.converged else
+            ("time" if cap < FIG5_MAX_SWEEPS else "sweeps"),
+            "seconds_per_sweep": res.seconds / max(res.sweeps, 1)}
+
+
+def bench_figure5(runner: Runner, fig6, sizes, time_cap, target: float, jacobi_target: float) -> dict:
+    from harmonic_mpi.solvers import solve
+    solve(open_room(12), "jacobi", estimate="flat", tol=TOL, max_sweeps=50)   # numba warm-up
+    fig6_small = [n for n in fig6["sizes"] if n <= FIG5_PER_SWEEP_MAX_N]
+    all_n = sorted(set(sizes) | set(fig6_small))
+    c_est = C_GUESS
+    one = fig6_point(fig6, max(fig6_small) if fig6_small else 0, 1)
+    if one:
+        c_est = one["sweep_seconds"] / one["n"] ** 2
+    extra_rbgs, extra_jacobi, rows = [], [], []
+    for n in all_n:
+        row = {"n": n}
+        log(f"  figure 5 n={n}")
+        # time per sweep, rbgs, S = 1 and 2: from figure 6, or measured here
+        per = {}
+        src = "figure6"
+        if all(fig6_point(fig6, n, s) for s in (1, 2)):
+            for s in (1, 2):
+                per[s] = fig6_point(fig6, n, s)["sweep_seconds"]
+        else:
+            src = "measured here (n not in figure 6)"
+            pts = measure_curve(runner, n, FIG6_SOLVER, [1, 2], target, REPEATS, c_est, "figure5")
+            extra_rbgs += pts
+            for p in pts:
+                per[p["slaves"]] = p.get("sweep_seconds")
+        row["rbgs_seconds_per_sweep"] = {"S1": per.get(1), "S2": per.get(2), "source": src}
+        if n in sizes:
+            j = jacobi_to_convergence(n, time_cap)
+            row["jacobi_single_process"] = j
+            log(f"    jacobi single process: {j['sweeps']} sweeps, {j['seconds']:.2f} s"
+                f"{'' if j['converged'] else ' (capped: not converged)'}")
+            # distributed Jacobi per-sweep time (one run per S): the same iteration as the count
+            pts = measure_curve(runner, n, "jacobi", [1, 2], jacobi_target, 1, 0.7 * c_est, "figure5")
+            extra_jacobi += pts
+            jper = {p["slaves"]: p.get("sweep_seconds") for p in pts}
+            row["jacobi_seconds_per_sweep"] = {"S1": jper.get(1), "S2": jper.get(2),
+                                               "source": "measured here, one run per S"}
+            sw = j["sweeps"]
+            row["total_seconds"] = {
+                "S1": sw * per[1] if per.get(1) else None,
+                "S2": sw * per[2] if per.get(2) else None,
+                "jacobi_timed_S1": sw * jper[1] if jper.get(1) else None,
+                "jacobi_timed_S2": sw * jper[2] if jper.get(2) else None,
+                "single_process_jacobi": j["seconds"],
+                "lower_bound": not j["converged"]}
+        rows.append(row)
+    return {"room": "open n x n room, start (1, 1), goal (n//2, n//2)",
+            "sweeps": f"single-process Jacobi from a flat start to a log-residual of {TOL:g}, "
+                      f"capped at about {time_cap:g} s per n (converged false when capped)",
+            "time_per_sweep": f"rbgs sweep time at S=1 and S=2 from figure 6 where n matches "
+                              f"(n <= {FIG5_PER_SWEEP_MAX_N}), else measured here the same way",
+            "total": "total_seconds.S1/S2 = Jacobi sweeps x rbgs time per sweep (as figure 6 times "
+                     "rbgs); jacobi_timed_S1/S2 = Jacobi sweeps x the distributed Jacobi time per "
+                     "sweep (the same iteration as the count); single_process_jacobi = the "
+                     "measured single-process solve",
+            "paper": PAPER_FIG5, "paper_setup": PAPER_SETUP, "sizes_converged": sizes,
+            "points": rows, "extra_runs": {"rbgs": extra_rbgs, "jacobi": extra_jacobi}}
+
+
+# ---------------------------------------------------------------------------- model
+
+def networks(pp) -> list:
+    alpha, bw = used_fit(pp)
+    nets = [{"name": "1 Gbit/s switched", "alpha_s": 50e-6, "bandwidth_Bps": 1e9 / 8, "shared": False},
+            {"name": "100 Gbit/s switched", "alpha_s": 2e-6, "bandwidth_Bps": 100e9 / 8, "shared": False},
+            {"name": "10 Mbit/s shared Ethernet (the paper)", "alpha_s": 1e-3,
+             "bandwidth_Bps": 10e6 / 8, "shared": True}]
+    if alpha is not None:
+        nets.append({"name": "this machine (ping-pong)", "alpha_s": alpha, "bandwidth_Bps": bw,
+                     "shared": False})
+    return nets
+
+
+def exchange_bytes(n: int, hosts: int) -> int:
+    """Bytes one slave sends per exchange: a ghost row of n+2 cells to each neighbour
+    (none for one slave, one for two, two from three on)."""
+    return min(2, hosts - 1) * (n + 2) * BYTES_PER_CELL
+
+
+def transfer_seconds(n, hosts, net, exchanges) -> float:
+    if hosts < 2:
+        return 0.0
+    b = exchange_bytes(n, hosts) * (hosts if net["shared"] else 1)
+    return exchanges * (net["alpha_s"] + b / net["bandwidth_Bps"])
+
+
+def predict(c, n, hosts, net, exchanges=EXCHANGES_PER_SWEEP["rbgs"]) -> float:
+    reduce = math.ceil(math.log2(hosts)) * net["alpha_s"] / CHECK_EVERY if hosts > 1 else 0.0
+    return c * n * n / hosts + transfer_seconds(n, hosts, net, exchanges) + reduce
+
+
+def bench_model(fig6, pp) -> dict:
+    c_per_n = {}
+    for p in fig6["points"]:
+        if p["solver"] == FIG6_SOLVER and p["slaves"] == 1 and "sweep_seconds" in p:
+            c_per_n[p["n"]] = p["sweep_seconds"] / p["n"] ** 2
+    if not c_per_n:
+        return {"error": "no S=1 figure 6 run"}
+    c_n = TARGET_N if TARGET_N in c_per_n else max(c_per_n)
+    c = c_per_n[c_n]
+    nets = networks(pp)
+    tables = []
+    for net in nets:
+        for n in MODEL_SIZES:
+            t = [predict(c, n, h, net) for h in MODEL_HOSTS]
+            best = int(np.argmin(t))
+            meas = {f"H{h}": (fig6_point(fig6, n, h) or {}).get("sweep_seconds") for h in (1, 2)}
+            ratio = {k: (t[MODEL_HOSTS.index(int(k[1:]))] / v if v else None) for k, v in meas.items()}
+            tables.append({"network": net["name"], "n": n, "hosts": MODEL_HOSTS, "predicted_seconds": t,
+                           "best_hosts": MODEL_HOSTS[best], "best_seconds": t[best],
+                           "best_at_range_edge": best == len(MODEL_HOSTS) - 1,
+                           "speedup_at_best": t[0] / t[best],
+                           "measured_seconds_figure6": meas, "predicted_over_measured": ratio})
+    return {"formula": "t(H) = c n^2 / H + E (alpha + bytes / bandwidth) + ceil(log2 H) alpha / 8",
+            "solver": FIG6_SOLVER, "exchanges_per_sweep_E": EXCHANGES_PER_SWEEP[FIG6_SOLVER],
+            "bytes_per_exchange": "sent by one slave: neighbours x (n + 2) x 10 B (8 B float64 + 2 B "
+                                  "int16 per ghost cell), neighbours = min(2, H - 1), so no exchange "
+                                  "term at H = 1; on the shared medium multiplied by H",
+            "duplex": "switched networks are full duplex: sends and receives overlap, both "
+                      "neighbours in parallel",
+            "allreduce": "one float64 Allreduce every 8 sweeps: ceil(log2 H) latencies",
+            "c_seconds_per_cell": c, "c_from_n": c_n,
+            "c_per_n": {str(k): v for k, v in sorted(c_per_n.items())},
+            "c_note": "c = S=1 sweep time / n^2; at small n it includes the fixed per-sweep "
+                      "overhead, so it is larger there",
+            "networks": nets, "hosts": MODEL_HOSTS, "sizes": MODEL_SIZES, "tables": tables,
+            "measured_beside": "measured_seconds_figure6 H1/H2 = figure 6's S=1/S=2 on this one "
+                               "machine (both slaves share its memory bandwidth)"}
+
+
+# ---------------------------------------------------------------------------- targets
+
+def bench_targets(fig6, pp, runner: Runner) -> list:
+    out = []
+    for solver in ("rbgs", "jacobi"):
+        a, b = fig6_point(fig6, TARGET_N, 1, solver), fig6_point(fig6, TARGET_N, 2, solver)
+        sp = a["sweep_seconds"] / b["sweep_seconds"] if a and b else None
+        out.append({"name": f"(a) {solver} n={TARGET_N}: speed-up 1 -> 2 slaves", "measured": sp,
+                    "limit": f">= {SPEEDUP_MIN}", "pass": sp is not None and sp >= SPEEDUP_MIN,
+                    "detail": (f"S=1 {a['sweep_seconds'] * 1e3:.2f} ms, S=2 {b['sweep_seconds'] * 1e3:.2f} "
+                               f"ms per sweep" if a and b else "run missing")})
+    b = fig6_point(fig6, TARGET_N, 2)
+    hf = b["halo_fraction"] if b else None
+    out.append({"name": f"(b1) rbgs n={TARGET_N} S=2: measured halo fraction", "measured": hf,
+                "limit": f"<= {HALO_MAX}", "pass": hf is not None and hf <= HALO_MAX,
+                "detail": "time inside the exchange calls / loop, incl. waiting for the slower neighbour"})
+    alpha, bw = used_fit(pp)
+    mod = None
+    if b and alpha is not None:
+        net = {"alpha_s": alpha, "bandwidth_Bps": bw, "shared": False}
+        mod = transfer_seconds(TARGET_N, 2, net, EXCHANGES_PER_SWEEP["rbgs"]) / b["sweep_seconds"]
+    out.append({"name": f"(b2) rbgs n={TARGET_N} S=2: modelled transfer cost", "measured": mod,
+                "limit": f"<= {HALO_MAX}", "pass": mod is not None and mod <= HALO_MAX,
+                "detail": (f"E=2 x (alpha {alpha * 1e6:.2f} us + {exchange_bytes(TARGET_N, 2)} B / "
+                           f"{bw / 1e9:.2f} GB/s) / sweep time" if alpha is not None else "no ping-pong fit")})
+    runs = [r for r in runner.all_runs if r["slaves"] >= 1 and "master_cpu_fraction" in r]
+    worst = max(runs, key=lambda r: r["master_cpu_fraction"]) if runs else None
+    mc = worst["master_cpu_fraction"] if worst else None
+    out.append({"name": "(c) rank 0 CPU, max over all runs", "measured": mc,
+                "limit": f"<= {MASTER_CPU_MAX}", "pass": mc is not None and mc <= MASTER_CPU_MAX,
+                "median_over_runs": (float(np.median([r["master_cpu_fraction"] for r in runs]))
+                                     if runs else None),
+                "detail": (f"worst: n={worst['n']} S={worst['slaves']} {worst['solver']} "
+                           f"K={worst['max_sweeps']}; median "
+                           f"{np.median([r['master_cpu_fraction'] for r in runs]):.3f} over {len(runs)} runs"
+                           if worst else "no runs")})
+    return out
+
+
+# ---------------------------------------------------------------------------- plot
+
+def draw(result, path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig6, fig5, model = result["figure6"], result["figure5"], result["model"]
+    fig, ax = plt.subplots(2, 2, figsize=(14, 10.5))
+    cmap = plt.get_cmap("viridis")
+    # figure 6
+    a = ax[0, 0]
+    curves = [(n, FIG6_SOLVER) for n in fig6["sizes"]] + [(TARGET_N, "jacobi")]
+    for i, (n, solver) in enumerate(curves):
+        pts = [p for p in fig6["points"] if p["n"] == n and p["solver"] == solver and "sweep_seconds" in p]
+        if not pts:
+            continue
+        col = cmap(i / max(len(curves) - 1, 1)) if solver == FIG6_SOLVER else "red"
+        ls = "-" if solver == FIG6_SOLVER else "--"
+        s = [p["slaves"] for p in pts]
+        t = [p["sweep_seconds"] for p in pts]
+        a.plot(s, t, ls, color=col, label=f"n={n}" + ("" if solver == FIG6_SOLVER else " jacobi"))
+        for p in pts:
+            a.plot([p["slaves"]], [p["sweep_seconds"]], "s" if p["slaves_exceed_cores"] else "o",
+                   color=col, markerfacecolor="none" if p["oversubscribed"] else col, markersize=7)
+    a.plot([], [], "o", color="gray", markerfacecolor="none", label="hollow: S+1 ranks > cores")
+    a.plot([], [], "s", color="gray", markerfacecolor="none", label="hollow square: S > cores")
+    a.set(title=f"Figure 6: time of one {FIG6_SOLVER} sweep vs slaves ({fig6['cores']} cores)",
+          xlabel="slaves S (P = S + 1 ranks)", ylabel="seconds per sweep", yscale="log",
+          xticks=fig6["slaves"])
+    a.legend(fontsize=7, ncol=2)
+    # figure 5: time per sweep and sweeps
+    a = ax[0, 1]
+    pts = fig5["points"]
+    n = [q["n"] for q in pts]
+    for s, mk in (("S1", "o-"), ("S2", "s-")):
+        a.plot(n, [q["rbgs_seconds_per_sweep"][s] or np.nan for q in pts], mk, label=f"rbgs per sweep, {s}")
+    jn = [q["n"] for q in pts if "jacobi_seconds_per_sweep" in q]
+    for s, mk in (("S1", "o:"), ("S2", "s:")):
+        a.plot(jn, [q["jacobi_seconds_per_sweep"][s] or np.nan for q in pts if "jacobi_seconds_per_sweep" in q],
+               mk, label=f"jacobi per sweep, {s}")
+    a.set(title="Figure 5: time per sweep and sweeps to converge", xlabel="n (n x n room)",
+          ylabel="seconds per sweep", yscale="log", xscale="log")
+    b = a.twinx()
+    cn = [q["n"] for q in pts if "jacobi_single_process" in q]
+    cs = [q["jacobi_single_process"]["sweeps"] for q in pts if "jacobi_single_process" in q]
+    b.plot(cn, cs, "k^-", label=f"jacobi sweeps to {TOL:g} (right)")
+    for q in pts:
+        if "jacobi_single_process" in q and not q["jacobi_single_process"]["converged"]:
+            b.annotate("capped", (q["n"], q["jacobi_single_process"]["sweeps"]), fontsize=7,
+                       textcoords="offset points", xytext=(3, 4))
+    b.set(ylabel="sweeps", yscale="log")
+    h1, l1 = a.get_legend_handles_labels()
+    h2, l2 = b.get_legend_handles_labels()
+    a.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
+    # figure 5: total
+    a = ax[1, 0]
+    tot = [q for q in pts if "total_seconds" in q]
+    tn = [q["n"] for q in tot]
+    for key, mk, lab in (("S1", "o-", "S=1 (sweeps x rbgs sweep)"), ("S2", "s-", "S=2 (sweeps x rbgs sweep)"),
+                         ("jacobi_timed_S1", "o:", "S=1 (sweeps x jacobi sweep)"),
+                         ("jacobi_timed_S2", "s:", "S=2 (sweeps x jacobi sweep)"),
+                         ("single_process_jacobi", "k^--", "single process jacobi")):
+        a.plot(tn, [q["total_seconds"][key] or np.nan for q in tot], mk, label=lab)
+    for pp in fig5["paper"]:
+        mk = "v" if pp["bound"] == "upper" else "*"
+        a.plot([pp["n"]], [pp["total_seconds"]], mk, color="red", markersize=12,
+               label=f"paper: {pp['note']}")
+    a.set(title="Figure 5: total time to converge", xlabel="n", ylabel="seconds", yscale="log")
+    a.legend(fontsize=7)
+    # model
+    a = ax[1, 1]
+    if "tables" in model:
+        styles = iter(["o-", "s--", "^-", "D:", "v-."])
+        for tab in model["tables"]:
+            if tab["n"] != TARGET_N:
+                continue
+            line, = a.plot(tab["hosts"], tab["predicted_seconds"], next(styles, "o-"), label=tab["network"],
+                           markerfacecolor="none")
+            a.plot([tab["best_hosts"]], [tab["best_seconds"]], "*", color=line.get_color(), markersize=16,
+                   markeredgecolor="k")
+        meas = [(s, (fig6_point(fig6, TARGET_N, s) or {}).get("sweep_seconds")) for s in (1, 2)]
+        meas = [(s, t) for s, t in meas if t]
+        if meas:
+            a.plot(*zip(*meas), "kx", markersize=10, mew=2, label="measured here (S=1, 2)")
+        a.set(title=f"alpha-beta model, n={TARGET_N} {FIG6_SOLVER} (star: best H)",
+              xlabel="hosts H (one slave each)", ylabel="predicted seconds per sweep",
+              xscale="log", yscale="log")
+        a.set_xticks(MODEL_HOSTS)
+        a.set_xticklabels([str(h) for h in MODEL_HOSTS])
+        a.legend(fontsize=7)
+    for a in ax.flat:
+        a.grid(True, which="both", alpha=0.3)
+    m = result["machine"]
+    fig.suptitle(f"bench_scaling{' (quick)' if result['config']['quick'] else ''}: {m['cpu_model']}, "
+                 f"{m['cores']} cores, {m['mpi_library']}, {m['date']}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------- report
+
+def fmt(x, spec=".3f"):
+    return "n/a" if x is None else format(x, spec)
+
+
+def print_summary(result) -> None:
+    m = result["machine"]
+    print(f"machine: {m['cpu_model']}, {m['cores']} cores, python {m['python']}, numpy {m['numpy']}, "
+          f"mpi4py {m['mpi4py']}, {m['mpi_library']}, {m['date']}"
+          f"{'  [quick]' if result['config']['quick'] else ''}")
+    pp = result["pingpong"]
+    if pp.get("fit"):
+        f = pp["fit"]
+        print(f"ping-pong fit: alpha {fmt(f['alpha_us'], '.2f')} us, bandwidth {fmt(f['bandwidth_GBps'], '.2f')} GB/s"
+              f"  (relative fit: {fmt(f['relative_fit']['alpha_us'], '.2f')} us, "
+              f"{fmt(f['relative_fit']['bandwidth_GBps'], '.2f')} GB/s)")
+    else:
+        print(f"ping-pong: failed ({pp.get('error')})")
+    fig6 = result["figure6"]
+    print()
+    print(f"figure 6: ms per sweep (speed-up vs S=1), best of {REPEATS}; * = oversubscribed (S+1 > cores), "
+          f"~ = the {REPEATS} runs differ by > 25%")
+    print(f"{'n':>6} {'solver':>6} " + " ".join(f"{'S=' + str(s):>17}" for s in fig6["slaves"]))
+    for n, solver in [(n, FIG6_SOLVER) for n in fig6["sizes"]] + [(TARGET_N, "jacobi")]:
+        cells = []
+        for s in fig6["slaves"]:
+            p = next((q for q in fig6["points"] if q["n"] == n and q["slaves"] == s and q["solver"] == solver),
+                     None)
+            if p is None:
+                cells.append(f"{'':>17}")
+            elif "sweep_seconds" not in p:
+                cells.append(f"{'FAILED':>17}")
+            else:
+                c = (f"{p['sweep_seconds'] * 1e3:.3f} ({p['speedup_vs_1']:.2f})"
+                     f"{'~' if (p.get('spread') or 0) > 0.25 else ''}{'*' if p['oversubscribed'] else ' '}")
+                cells.append(f"{c:>17}")
+        if any(c.strip() for c in cells):
+            print(f"{n:6d} {solver:>6} " + " ".join(cells))
+    f5 = result["figure5"]
+    print()
+    print(f"figure 5: {'n':>4} {'sweeps':>8} {'rbgs S1 s':>10} {'S2 s':>9} {'jac S1 s':>9} {'S2 s':>9} "
+          f"{'1-proc s':>9}   (total time)")
+    for q in f5["points"]:
+        if "total_seconds" not in q:
+            continue
+        t, j = q["total_seconds"], q["jacobi_single_process"]
+        print(f"          {q['n']:4d} {j['sweeps']:8d}{'' if j['converged'] else '*'} {fmt(t['S1'], '10.2f')} "
+              f"{fmt(t['S2'], '9.2f')} {fmt(t['jacobi_timed_S1'], '9.2f')} {fmt(t['jacobi_timed_S2'], '9.2f')} "
+              f"{fmt(t['single_process_jacobi'], '9.2f')}")
+    print(f"  paper ({PAPER_SETUP}): " + "; ".join(p["note"] for p in f5["paper"]))
+    mod = result["model"]
+    if "tables" in mod:
+        print()
+        print(f"model: best hosts H (predicted ms per sweep), c = {mod['c_seconds_per_cell'] * 1e9:.2f} ns/cell "
+              f"(n={mod['c_from_n']})")
+        print(f"{'network':38s} " + " ".join(f"{'n=' + str(n):>14}" for n in MODEL_SIZES))
+        for net in mod["networks"]:
+            cells = []
+            for n in MODEL_SIZES:
+                tab = next(t for t in mod["tables"] if t["network"] == net["name"] and t["n"] == n)
+                c = f"{tab['best_hosts']} ({tab['best_seconds'] * 1e3:.3g})"
+                cells.append(f"{c:>14}")
+            print(f"{net['name']:38s} " + " ".join(cells))
+    print()
+    print(f"{'target':48s} {'measured':>10} {'limit':>8}  result")
+    for row in result["targets"]:
+        extra = f"  ({row['detail']})" if row.get("detail") else ""
+        print(f"{row['name']:48s} {fmt(row['measured'], '10.4f')} {row['limit']:>8}  "
+              f"{'PASS' if row['pass'] else 'MISS'}{extra}")
+    nz = result["noise"]
+    if nz["runs"]:
+        print(f"\nnoise: other processes used {nz['other_cpu_seconds_total']:.1f} CPU-s during the "
+              f"{nz['runs']} mpiexec runs (max {nz['other_cpu_seconds_max']:.2f} s in one); "
+              f"{len(nz['disturbed_runs'])} runs disturbed (> {NOISY_OTHER_CPU:g} x their wall time)")
+    fails = [r for r in result["runs_failed"]]
+    if fails:
+        print(f"\n{len(fails)} mpiexec runs failed (see runs_failed in the JSON)")
+    print(f"\ntotal benchmark time {result['total_seconds']:.0f} s")
+
+
+def write_json(result, path: str) -> bool:
+    try:
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(clean(result), fh, indent=1)
+            fh.write("\n")
+    except OSError as e:
+        print(f"{PROG}: cannot write --json {path}: {e.strerror or e}", file=sys.stderr)
+        return False
+    return True
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="Scaling benchmark of the distributed relaxation.")
+    ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter loops (under ~4 minutes)")
+    ap.add_argument("--json", metavar="FILE", help="write the results here (required)")
+    ap.add_argument("--png", metavar="FILE", help="draw Figures 6 and 5 and the model here")
+    ap.add_argument("--pingpong", metavar="OUTFILE", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.pingpong:
+        return pingpong_worker(args.pingpong)
+    if not args.json:
+        print(f"{PROG}: --json FILE is required", file=sys.stderr)
+        return 1
+    created = [Path(args.json)] if check_writable(PROG, args.json, "--json") else []
+    if args.png:
+        check_writable(PROG, args.png, "--png", created)
+    for tool in ("mpiexec", "harmonic-plan"):
+        if not shutil.which(tool):
+            print(f"{PROG}: {tool} is not on PATH", file=sys.stderr)
+            return 1
+
+    t_start = time.perf_counter()
+    quick = args.quick
+    target = 0.7 if quick else 1.5
+    fig6_sizes = FIG6_SIZES_QUICK if quick else FIG6_SIZES
+    fig5_sizes = [n for n in FIG5_SIZES if n <= FIG5_MAX_N_QUICK] if quick else FIG5_SIZES
+    jacobi_cap = FIG5_JACOBI_CAP_SECONDS_QUICK if quick else FIG5_JACOBI_CAP_SECONDS
+    result = {"config": {"quick": quick, "target_loop_seconds": target, "repeats": REPEATS,
+                         "timeout_seconds_per_call": CALL_TIMEOUT, "complete": False}}
+    log("machine ...")
+    result["machine"] = machine_info()
+    cores = result["machine"]["cores"] or 1
+    with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
+        tmp = Path(tmpdir)
+        runner = Runner(tmp, cores)
+        log("ping-pong ...")
+        result["pingpong"] = bench_pingpong(tmp)
+        f = result["pingpong"].get("fit")
+        log(f"  alpha {f['alpha_us']:.2f} us, {f['bandwidth_GBps']:.2f} GB/s" if f
+            else f"  failed: {result['pingpong'].get('error')}")
+        write_json(result, args.json)
+        log(f"figure 6 (sizes {fig6_sizes}) ...")
+        result["figure6"] = bench_figure6(runner, fig6_sizes, target)
+        write_json(result, args.json)
+        log(f"figure 5 (sizes {fig5_sizes}) ...")
+        result["figure5"] = bench_figure5(runner, result["figure6"], fig5_sizes, jacobi_cap,
+                                          0.7 if quick else 1.0, 0.3 if quick else 0.5)
+    result["model"] = bench_model(result["figure6"], result["pingpong"])
+    result["targets"] = bench_targets(result["figure6"], result["pingpong"], runner)
+    result["runs_failed"] = [r for r in runner.all_runs if "error" in r]
+    others = [r["other_cpu_seconds"] for r in runner.all_runs if r.get("other_cpu_seconds") is not None]
+    busy = [r for r in runner.all_runs if (r.get("other_cpu_seconds") or 0) > NOISY_OTHER_CPU * r["wall_seconds"]]
+    result["noise"] = {
+        "other_cpu_seconds": "per run: the machine's busy CPU time during the run (/proc/stat) less "
+                             "the run's own (rusage of its processes): other processes, kernel threads",
+        "runs": len(others), "other_cpu_seconds_total": float(sum(others)) if others else None,
+        "other_cpu_seconds_max": float(max(others)) if others else None,
+        "disturbed_runs": [{"n": r["n"], "slaves": r["slaves"], "solver": r["solver"],
+                            "section": r["section"], "other_cpu_seconds": r["other_cpu_seconds"],
+                            "wall_seconds": r["wall_seconds"]} for r in busy],
+        "disturbed_rule": f"other_cpu_seconds > {NOISY_OTHER_CPU} x the run's wall time"}
+    result["runs_total"] = len(runner.all_runs)
+    result["total_seconds"] = time.perf_counter() - t_start
+    result["config"]["complete"] = True
+    if not write_json(result, args.json):
+        return 1
+    if args.png:
+        try:
+            draw(result, args.png)
+        except OSError as e:
+            print(f"{PROG}: cannot write --png {args.png}: {e.strerror or e}", file=sys.stderr)
+            return 1
+    print_summary(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""What the benchmark scripts share: logging, JSON cleaning, output checks, the CPU."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def clean(x):
+    """JSON-ready: numpy scalars and arrays to Python, non-finite floats to None."""
+    if isinstance(x, dict):
+        return {str(k): clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return clean(x.tolist())
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
+
+
+def check_writable(prog: str, path: str, what: str, created=None) -> bool:
+    """Fail before the long run, not after it: create the file (access() says yes to
+    root even where writing fails, e.g. /proc); on failure remove the files this check
+    created before, say why in one line and exit 1.  True if it created the file."""
+    p = Path(path)
+    problem, existed = None, p.exists()
+    if p.is_dir():
+        problem = "is a directory"
+    else:
+        try:
+            with open(p, "a"):
+                pass
+        except OSError as e:
+            problem = e.strerror or str(e)
+    if problem:
+        for q in created or []:
+            try:
+                q.unlink()
+            except OSError:
+                pass
+        print(f"{prog}: cannot write {what} {path}: {problem}", file=sys.stderr)
+        sys.exit(1)
+    return not existed
+
+
+def cpu_model():
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
