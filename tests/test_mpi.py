@@ -80,6 +80,26 @@ def test_same_field_with_blocks_and_corner_halos(tmp_path, p, blocks):
 
 
 @pytest.mark.slow
+def test_thin_strips_fall_back_to_one_ghost_row(tmp_path):
+    """Strips under four rows cannot use the two-ghost-row, one-exchange sweep; the
+    fallback (an exchange per half-sweep) must give the same bits too."""
+    from harmonic_mpi.mpi.decomposition import Decomposition
+    from harmonic_mpi.mpi.job import ghost_depth
+    b = np.zeros((6, 40), dtype=bool)
+    b[1:5, 20] = True
+    np.save(tmp_path / "thin.npy", b)
+    assert ghost_depth("rbgs", Decomposition.strips(~b, 3)) == 1
+    assert ghost_depth("rbgs", Decomposition.strips(np.ones((12, 4), bool), 3)) == 2
+    common = [tmp_path / "thin.npy", "--start", 1, 1, "--goal", 38, 4, "--solver", "rbgs",
+              "--tol", 0, "--max-sweeps", 60]
+    ref = single(*common, "--save-field", tmp_path / "r.npy")
+    got = mpirun(4, *common, "--save-field", tmp_path / "m.npy")
+    assert got.returncode == ref.returncode, got.stderr
+    assert json.loads(got.stdout)["decomposition"]["rows"] == [[0, 2], [2, 4], [4, 6]]
+    assert np.array_equal(np.load(tmp_path / "m.npy"), np.load(tmp_path / "r.npy"))
+
+
+@pytest.mark.slow
 def test_converged_run_gives_the_same_path_and_a_start_vector():
     common = [OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "rbgs", "--tol", 1e-8]
     ref = json.loads(single(*common).stdout)

@@ -18,10 +18,13 @@ def balanced_split(weights, parts: int) -> list:
     n = len(w)
     if not 1 <= parts <= n:
         raise ValueError(f"cannot split {n} rows or columns into {parts} parts")
-    cum = np.cumsum(w)
+    cum = np.concatenate([[0.0], np.cumsum(w)])          # cum[c]: weight of rows < c
     cuts = [0]
     for k in range(1, parts):
-        c = int(np.searchsorted(cum, cum[-1] * k / parts)) + 1
+        target = cum[-1] * k / parts
+        c = int(np.searchsorted(cum, target))             # first c with cum[c] >= target
+        if c > 0 and target - cum[c - 1] < cum[c] - target:
+            c -= 1                                        # the nearer of the two cuts
         c = min(max(c, cuts[-1] + 1), n - (parts - k))   # keep every part non-empty
         cuts.append(c)
     cuts.append(n)
@@ -74,10 +77,18 @@ class Decomposition:
         c = next(i for i, (a, b) in enumerate(self.col_ranges) if a <= x < b)
         return r * self.dims[1] + c
 
-    def block(self, arr_p: np.ndarray, s: int) -> np.ndarray:
-        """Part s's block of a global padded array, ghosts included (a copy)."""
+    def block(self, arr_p: np.ndarray, s: int, depth: int = 1) -> np.ndarray:
+        """Part s's block of a global padded array with ``depth`` ghost rows above and
+        below (one ghost column each side), a copy; rows beyond the grid are 0."""
         r0, r1, c0, c1 = self.extent(s)
-        return np.ascontiguousarray(arr_p[r0:r1 + 2, c0:c1 + 2])
+        out = np.zeros((r1 - r0 + 2 * depth, c1 - c0 + 2), dtype=arr_p.dtype)
+        lo, hi = r0 + 1 - depth, r1 + 1 + depth          # padded rows wanted
+        a, b = max(lo, 0), min(hi, arr_p.shape[0])
+        out[a - lo:b - lo] = arr_p[a:b, c0:c1 + 2]
+        return out
+
+    def min_rows(self) -> int:
+        return min(b - a for a, b in self.row_ranges)
 
     def describe(self) -> dict:
         return {"dims": list(self.dims), "rows": [list(r) for r in self.row_ranges],

@@ -16,21 +16,26 @@ from .guard import wait
 DIRECTIONS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 
 
-def _span(d: int, n: int, ghost: bool) -> slice:
-    """Rows (or columns) of a block with n interior lines: the edge line on side d,
-    or the ghost line beyond it; d = 0 means all interior lines."""
+def _span(d: int, n: int, ghost: bool, depth: int = 1) -> slice:
+    """Rows (or columns) of a block with n interior lines and ``depth`` ghost lines
+    on each side: the ``depth`` edge lines on side d, or the ghost lines beyond
+    them; d = 0 means all interior lines."""
     if d == 0:
-        return slice(1, n + 1)
+        return slice(depth, n + depth)
     if d < 0:
-        return slice(0, 1) if ghost else slice(1, 2)
-    return slice(n + 1, n + 2) if ghost else slice(n, n + 1)
+        return slice(0, depth) if ghost else slice(depth, 2 * depth)
+    return slice(n + depth, n + 2 * depth) if ghost else slice(n, n + depth)
 
 
 class Halo:
-    def __init__(self, comm, decomp, part: int, arrays, timeout: float):
+    """``depth`` ghost rows above and below (columns always have one): two let
+    strip Gauss-Seidel exchange once a sweep instead of once a half-sweep."""
+
+    def __init__(self, comm, decomp, part: int, arrays, timeout: float, depth: int = 1):
         self.arrays = arrays
         self.timeout = timeout
-        h, w = arrays[0].shape[0] - 2, arrays[0].shape[1] - 2
+        self.pending = False
+        h, w = arrays[0].shape[0] - 2 * depth, arrays[0].shape[1] - 2
         self.seconds = 0.0       # time spent packing, starting, waiting, unpacking
         self.moves = []          # (array, send region, send buf, recv region, recv buf)
         self.requests = []
@@ -40,8 +45,8 @@ class Halo:
             if peer is None:
                 continue
             back = DIRECTIONS.index((-di, -dj))
-            send = (_span(di, h, False), _span(dj, w, False))
-            recv = (_span(di, h, True), _span(dj, w, True))
+            send = (_span(di, h, False, depth), _span(dj, w, False))
+            recv = (_span(di, h, True, depth), _span(dj, w, True))
             for a, arr in enumerate(arrays):
                 sbuf = np.empty_like(arr[send])
                 rbuf = np.empty_like(arr[recv])
@@ -58,6 +63,7 @@ class Halo:
         if self.requests:
             from mpi4py import MPI
             MPI.Prequest.Startall(self.requests)
+            self.pending = True
         self.seconds += time.perf_counter() - t0
 
     def finish(self, rank_of_peer=lambda p: p):
@@ -70,6 +76,7 @@ class Halo:
             return f"lost rank {', '.join(map(str, lost))} (halo exchange)"
 
         wait(self.requests, self.timeout, missing)
+        self.pending = False
         for arr, _, _, recv, rbuf in self.moves:
             arr[recv] = rbuf
         self.seconds += time.perf_counter() - t0

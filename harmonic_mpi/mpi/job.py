@@ -96,6 +96,14 @@ def _fault(rank: int, when: str, sweep: int = -1):
             time.sleep(3600)
 
 
+def ghost_depth(solver: str, dec) -> int:
+    """Two ghost rows let strip Gauss-Seidel/SOR swap halos once a sweep (see
+    ``Slave._strip_sweep``); that needs strips of at least four rows."""
+    if solver != "jacobi" and dec.dims[1] == 1 and dec.parts > 1 and dec.min_rows() >= 4:
+        return 2
+    return 1
+
+
 # ------------------------------------------------------------------ master
 
 class Master:
@@ -120,9 +128,10 @@ class Master:
         except ValueError as e:
             self.fail(str(e), exit_code=1)
             return None, str(e)
+        depth = ghost_depth(solver, dec)
         cfg = {"solver": solver, "tol": tol, "max_sweeps": max_sweeps, "check_every": check_every,
                "weights": problem.weights, "omega": omega, "timeout": self.timeout,
-               "decomposition": dec, "exit": None}
+               "decomposition": dec, "depth": depth, "exit": None}
         t0 = time.perf_counter()
         _send_config(comm, cfg, self.timeout)
         from mpi4py import MPI
@@ -130,7 +139,7 @@ class Master:
         sends = []
         for s in range(self.slaves):
             for arr in (problem.links_p, initial.m, initial.lev):
-                sends.append(comm.Isend(dec.block(arr, s), dest=s + 1, tag=TAG_BLOCK))
+                sends.append(comm.Isend(dec.block(arr, s, depth), dest=s + 1, tag=TAG_BLOCK))
         wait(sends, self.timeout, "sending the blocks", sleep=POLL)
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
         wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
@@ -241,9 +250,10 @@ class Slave:
         self.comm = slaves.Create_cart(list(self.dec.dims), periods=[False, False], reorder=False)
         slaves.Free()
         self.timeout = cfg["timeout"]
+        self.depth = cfg["depth"]
         r0, r1, c0, c1 = self.dec.extent(self.part)
-        self.origin = (r0, c0)                  # padded coordinates of the block's [0, 0]
-        shape = (r1 - r0 + 2, c1 - c0 + 2)
+        self.origin = (r0 + 1 - self.depth, c0)   # padded coordinates of the block's [0, 0]
+        shape = (r1 - r0 + 2 * self.depth, c1 - c0 + 2)
         self.links = np.empty(shape, dtype=np.uint8)
         m = np.empty(shape)
         lev = np.empty(shape, dtype=np.int16)
@@ -256,7 +266,7 @@ class Slave:
         self.last_beat = -math.inf
         self.cmd = np.zeros(3, dtype=np.int64)
         self.cmd_req = None
-        self.regions = self._regions()
+        self.regions = self._strip_regions() if self.depth == 2 else self._regions()
 
     def prepare(self):
         """The set-up that may fail on this host; reported to the master before any sweep."""
@@ -278,6 +288,20 @@ class Slave:
 
     def _rank(self, part):
         return part + 1
+
+    def _strip_regions(self):
+        """Views for ``_strip_sweep`` (two ghost rows; own rows 2..h+1): the edge
+        views for the first half-sweep reach one ghost row in, those for the second
+        cover the two own rows on each side that the exchange sends."""
+        h, w = self.links.shape[0] - 4, self.links.shape[1] - 2
+        north = self.dec.neighbour(self.part, -1, 0) is not None
+        south = self.dec.neighbour(self.part, 1, 0) is not None
+        cols = slice(0, w + 2)
+        lo, hi = (4 if north else 2), (h - 1 if south else h + 1)
+        first = ([(slice(0, 5), cols)] if north else []) + ([(slice(h - 1, h + 4), cols)] if south else [])
+        second = ([(slice(1, 5), cols)] if north else []) + ([(slice(h - 1, h + 3), cols)] if south else [])
+        inner = [(slice(lo - 1, hi + 2), cols)]
+        return first, second, inner
 
     def _regions(self):
         """Views of the block: the cells next to a neighbour (they need fresh ghosts)
@@ -327,6 +351,30 @@ class Slave:
                 gap = max(gap, kernel(m[v], lev[v], links[v], which, we, wd, omega, *self._offset(v)))
             halo.finish(self._rank)
         return gap
+
+    def _strip_sweep(self, halo, omega):
+        """Strip Gauss-Seidel/SOR with one exchange a sweep.  The first half-sweep also
+        relaxes the first ghost row on each side: it has the same inputs there as on
+        the neighbour that owns it, so it gets the same bits, and the second
+        half-sweep then needs no fresh ghosts.  The exchange of the two edge rows runs
+        while the inner rows finish this sweep and start the next one."""
+        first, second, inner = self.regions
+        m, lev, links = self.fld.m, self.fld.lev, self.links
+        we, wd = self.cfg["weights"]
+        hs = self.kb.half_sweep
+
+        def run(views, parity):
+            g = 0.0
+            for v in views:
+                g = max(g, hs(m[v], lev[v], links[v], parity, we, wd, omega, *self._offset(v)))
+            return g
+
+        gap = run(inner, 0)
+        if halo.pending:
+            halo.finish(self._rank)
+        gap = max(gap, run(first, 0), run(second, 1))
+        halo.start()
+        return max(gap, run(inner, 1))
 
     def _jacobi_sweep(self, src, dst, halo):
         edge, inner = self.regions
@@ -413,7 +461,9 @@ class Slave:
             halos = {id(self.fld): Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout),
                      id(spare): Halo(self.comm, self.dec, self.part, [spare.m, spare.lev], self.timeout)}
         else:
-            halo = Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout)
+            halo = Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout,
+                        self.depth)
+        colour_sweep = self._strip_sweep if self.depth == 2 else self._colour_sweep
         from ..solvers import _AdaptiveOmega, _log_gap
         adapt = _AdaptiveOmega(fixed=1.0 if solver == "rbgs" else cfg["omega"])
         sweeps, converged, residual = 0, False, math.inf
@@ -427,7 +477,7 @@ class Slave:
                 gap = self._jacobi_sweep(src, spare, halos[id(src)])
                 self.fld, spare = spare, src
             else:
-                gap = self._colour_sweep(halo, adapt.omega)
+                gap = colour_sweep(halo, adapt.omega)
             sweeps += 1
             self._serve(block=False)
             if sweeps % k and sweeps < cfg["max_sweeps"]:
@@ -444,11 +494,15 @@ class Slave:
         if not converged:
             residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
         for h in all_halos:
+            if h.pending:
+                h.finish(self._rank)
             h.free()
         self._finish(sweeps, residual, converged, adapt.omega, loop_seconds, halo_seconds)
 
     def _residual(self, halo) -> float:
         from ..solvers import _log_gap
+        if halo.pending:
+            halo.finish(self._rank)
         halo.exchange(self._rank)
         we, wd = self.cfg["weights"]
         local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
@@ -456,7 +510,7 @@ class Slave:
 
     def _finish(self, sweeps, residual, converged, omega, loop_seconds, halo_seconds):
         from mpi4py import MPI
-        own = (slice(1, -1), slice(1, -1))
+        own = (slice(self.depth, -self.depth), slice(1, -1))
         reqs = [self.world.Igatherv([np.ascontiguousarray(self.fld.m[own]), MPI.DOUBLE], None, root=0),
                 self.world.Igatherv([np.ascontiguousarray(self.fld.lev[own]), MPI.SHORT], None, root=0)]
         wait(reqs, self.timeout, "lost rank 0 (field gather)")
