@@ -81,7 +81,9 @@ PAPER_SETUP = "a network of SPARC workstations with PVM, 1996"
 
 MODEL_SIZES = [100, 300, 1024, 2048, 4096]
 MODEL_HOSTS = [1, 2, 4, 8, 16, 32, 64]
-EXCHANGES_PER_SWEEP = {"rbgs": 2, "jacobi": 1}
+# strip Gauss-Seidel: one exchange a sweep of two ghost rows; Jacobi: one of one row
+EXCHANGES_PER_SWEEP = {"rbgs": 1, "jacobi": 1}
+ROWS_PER_EXCHANGE = {"rbgs": 2, "jacobi": 1}
 BYTES_PER_CELL = 10                        # one float64 (8 B) and one int16 (2 B) per ghost cell
 CHECK_EVERY = 8                            # an Allreduce every 8 sweeps (the CLI default)
 
@@ -559,22 +561,22 @@ def networks(pp) -> list:
     return nets
 
 
-def exchange_bytes(n: int, hosts: int) -> int:
-    """Bytes one slave sends per exchange: a ghost row of n+2 cells to each neighbour
-    (none for one slave, one for two, two from three on)."""
-    return min(2, hosts - 1) * (n + 2) * BYTES_PER_CELL
+def exchange_bytes(n: int, hosts: int, solver: str = "rbgs") -> int:
+    """Bytes one slave sends per exchange: its ghost rows of n+2 cells to each
+    neighbour (none for one slave, one neighbour for two, two from three on)."""
+    return min(2, hosts - 1) * ROWS_PER_EXCHANGE[solver] * (n + 2) * BYTES_PER_CELL
 
 
-def transfer_seconds(n, hosts, net, exchanges) -> float:
+def transfer_seconds(n, hosts, net, solver="rbgs") -> float:
     if hosts < 2:
         return 0.0
-    b = exchange_bytes(n, hosts) * (hosts if net["shared"] else 1)
-    return exchanges * (net["alpha_s"] + b / net["bandwidth_Bps"])
+    b = exchange_bytes(n, hosts, solver) * (hosts if net["shared"] else 1)
+    return EXCHANGES_PER_SWEEP[solver] * (net["alpha_s"] + b / net["bandwidth_Bps"])
 
 
-def predict(c, n, hosts, net, exchanges=EXCHANGES_PER_SWEEP["rbgs"]) -> float:
+def predict(c, n, hosts, net, solver="rbgs") -> float:
     reduce = math.ceil(math.log2(hosts)) * net["alpha_s"] / CHECK_EVERY if hosts > 1 else 0.0
-    return c * n * n / hosts + transfer_seconds(n, hosts, net, exchanges) + reduce
+    return c * n * n / hosts + transfer_seconds(n, hosts, net, solver) + reduce
 
 
 def bench_model(fig6, pp) -> dict:
@@ -601,7 +603,7 @@ def bench_model(fig6, pp) -> dict:
                            "measured_seconds_figure6": meas, "predicted_over_measured": ratio})
     return {"formula": "t(H) = c n^2 / H + E (alpha + bytes / bandwidth) + ceil(log2 H) alpha / 8",
             "solver": FIG6_SOLVER, "exchanges_per_sweep_E": EXCHANGES_PER_SWEEP[FIG6_SOLVER],
-            "bytes_per_exchange": "sent by one slave: neighbours x (n + 2) x 10 B (8 B float64 + 2 B "
+            "bytes_per_exchange": "sent by one slave: neighbours x ghost rows (2 for rbgs) x (n + 2) x 10 B (8 B float64 + 2 B "
                                   "int16 per ghost cell), neighbours = min(2, H - 1), so no exchange "
                                   "term at H = 1; on the shared medium multiplied by H",
             "duplex": "switched networks are full duplex: sends and receives overlap, both "
@@ -636,10 +638,11 @@ def bench_targets(fig6, pp, runner: Runner) -> list:
     mod = None
     if b and alpha is not None:
         net = {"alpha_s": alpha, "bandwidth_Bps": bw, "shared": False}
-        mod = transfer_seconds(TARGET_N, 2, net, EXCHANGES_PER_SWEEP["rbgs"]) / b["sweep_seconds"]
+        mod = transfer_seconds(TARGET_N, 2, net, "rbgs") / b["sweep_seconds"]
     out.append({"name": f"(b2) rbgs n={TARGET_N} S=2: modelled transfer cost", "measured": mod,
                 "limit": f"<= {HALO_MAX}", "pass": mod is not None and mod <= HALO_MAX,
-                "detail": (f"E=2 x (alpha {alpha * 1e6:.2f} us + {exchange_bytes(TARGET_N, 2)} B / "
+                "detail": (f"E={EXCHANGES_PER_SWEEP['rbgs']} x (alpha {alpha * 1e6:.2f} us + "
+                           f"{exchange_bytes(TARGET_N, 2)} B / "
                            f"{bw / 1e9:.2f} GB/s) / sweep time" if alpha is not None else "no ping-pong fit")})
     runs = [r for r in runner.all_runs if r["slaves"] >= 1 and "master_cpu_fraction" in r]
     worst = max(runs, key=lambda r: r["master_cpu_fraction"]) if runs else None
