@@ -78,6 +78,8 @@ class Problem:
         h, w = blocked.shape
         goal = np.zeros((h, w), dtype=bool)
         for x, y in goal_cells:
+            if not (0 <= x < w and 0 <= y < h):
+                raise ValueError(f"goal cell ({x}, {y}) is outside the {w}x{h} grid")
             goal[y, x] = True
         if not goal.any():
             raise ValueError("a problem needs at least one goal cell")

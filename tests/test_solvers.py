@@ -104,5 +104,7 @@ def test_bad_goals():
         Problem.build(b, [])
     with pytest.raises(ValueError, match="blocked"):
         Problem.build(b, [(0, 0)])
+    with pytest.raises(ValueError, match="outside the 96x64 grid"):
+        Problem.build(b, [(96, 3)])
     with pytest.raises(ValueError, match="unknown kernel"):
         Problem.build(b, [(3, 3)], kernel=7)
