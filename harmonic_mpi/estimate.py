@@ -89,4 +89,40 @@ def flat(problem) -> np.ndarray:
     return est
 
 
-ESTIMATES = {"corridor": corridor, "flat": flat}
+# The paper's summation of potentials: U = attraction to the goal + repulsion from
+# obstacles, each obstacle cell within REPULSION_RADIUS adding k f(r).
+REPULSION_RADIUS = 8
+REPULSION = {
+    "gaussian": lambda r: np.exp(-0.5 * (r / 2.0) ** 2),
+    "inverse": lambda r: 1.0 / r,
+    "inverse_square": lambda r: 1.0 / r ** 2,
+}
+
+
+def summed_potentials(problem, kind: str = "gaussian", attraction: float = 0.9,
+                      repulsion: float = 0.05) -> np.ndarray:
+    """log(1 - U) for U = attraction * d_goal / d_max + repulsion * sum f(r) over
+    obstacle cells (the border counts as obstacle), U clipped below 1."""
+    from scipy.signal import fftconvolve
+    h, w = problem.shape
+    gy, gx = np.nonzero(problem.goal)
+    yy, xx = np.mgrid[0:h, 0:w]
+    d_goal = np.full((h, w), np.inf)
+    for y, x in zip(gy, gx):                       # goals are few: a cell, a border segment
+        d_goal = np.minimum(d_goal, np.hypot(yy - y, xx - x))
+    u = attraction * d_goal / max(float(d_goal.max()), 1.0)
+    r = REPULSION_RADIUS
+    ky, kx = np.mgrid[-r:r + 1, -r:r + 1]
+    dist = np.hypot(ky, kx)
+    kernel = np.where((dist > 0) & (dist <= r), REPULSION[kind](np.maximum(dist, 1e-9)), 0.0)
+    obstacles = np.pad(problem.blocked, r, constant_values=True).astype(float)
+    u = u + repulsion * fftconvolve(obstacles, kernel, mode="valid")
+    est = np.log1p(-np.clip(u, 0.0, 1.0 - 1e-12))
+    est[~problem.reach] = -np.inf
+    est[problem.goal] = 0.0
+    return est
+
+
+ESTIMATES = {"corridor": corridor, "flat": flat,
+             **{f"sum-{k}": (lambda kind: lambda problem: summed_potentials(problem, kind))(k)
+                for k in REPULSION}}

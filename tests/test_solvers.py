@@ -6,6 +6,7 @@ import pytest
 from harmonic_mpi.maps import load_map
 from harmonic_mpi.paths import stuck_cells
 from harmonic_mpi.problem import Problem
+from harmonic_mpi.estimate import ESTIMATES
 from harmonic_mpi.solvers import SOLVERS, solve
 from conftest import OFFICE, largest_component_cell, movingai, pinch_map
 
@@ -108,3 +109,16 @@ def test_bad_goals():
         Problem.build(b, [(96, 3)])
     with pytest.raises(ValueError, match="unknown kernel"):
         Problem.build(b, [(3, 3)], kernel=7)
+
+
+@pytest.mark.parametrize("estimate", sorted(ESTIMATES))
+def test_every_estimate_is_a_valid_start_and_converges_to_the_same_field(estimate):
+    p = _problem("office")
+    est = ESTIMATES[estimate](p)
+    assert np.array_equal(np.isfinite(est), p.reach)
+    assert (est[p.goal] == 0).all() and (est[np.isfinite(est)] <= 0).all()
+    ref = solve(p).log_v
+    r = solve(p, "rbgs", estimate=estimate, tol=1e-9)
+    assert r.converged
+    fin = np.isfinite(ref)
+    assert np.abs(r.log_v[fin] - ref[fin]).max() < 1e-4
