@@ -76,9 +76,12 @@ class Level:
     residual: float = math.inf
     converged: bool = False
     seeded: bool = False
+    _log: tuple = (-1, None)        # (sweeps, log V) cached between sweeps
 
     def log_v(self) -> np.ndarray:
-        return self.field.to_log()
+        if self._log[0] != self.sweeps:           # reset to -1 when the field is replaced
+            self._log = (self.sweeps, self.field.to_log())
+        return self._log[1]
 
     def vector(self, x: int, y: int):
         """Unit steepest-descent direction (of U) at fine cell (x, y), or None."""
@@ -171,6 +174,7 @@ class AnytimePlanner:
             est[fine.problem.goal] = 0.0
             fine.field = ExtField.from_log(est)
             fine.seeded = True
+            fine._log = (-1, None)
 
     # -- the trajectory vector -----------------------------------------------------
 

@@ -36,7 +36,9 @@ def _log_gap(gap: float) -> float:
     return math.log1p(gap) if math.isfinite(gap) else math.inf
 
 
-def _initial(problem: Problem, estimate, kb) -> ExtField:
+def initial_field(problem: Problem, estimate) -> ExtField:
+    """The starting field: a named estimate, or a log V array (restricted to the
+    cells connected to the goal, the goal set to 0)."""
     if isinstance(estimate, np.ndarray):
         log_v = np.where(problem.reach, estimate, -np.inf)
     else:
@@ -95,7 +97,7 @@ def _timed(fn):
 def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """The paper's iteration: every cell from its neighbours' previous values."""
     kb = get_backend(backend)
-    fld = _initial(problem, estimate, kb)
+    fld = initial_field(problem, estimate)
     spare = fld.copy()
     we, wd = problem.weights
 
@@ -114,7 +116,7 @@ def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", b
     """Four-colour Gauss-Seidel (red-black generalised so that diagonal neighbours
     never share a colour, as the nine-point kernel needs)."""
     kb = get_backend(backend)
-    fld = _initial(problem, estimate, kb)
+    fld = initial_field(problem, estimate)
     we, wd = problem.weights
 
     def step(k):
@@ -129,7 +131,7 @@ def solve_sor(problem, tol=1e-6, max_sweeps=200_000, estimate="corridor", backen
     """SOR over the cells in order of their estimated distance from the goal (see
     ``kernels.ordered_pass``); ``omega=None`` adapts it to the observed convergence."""
     kb = get_backend(backend)
-    fld = _initial(problem, estimate, kb)
+    fld = initial_field(problem, estimate)
     we, wd = problem.weights
     order = _outward_order(problem, fld)
     adapt = _AdaptiveOmega(fixed=omega)
@@ -193,7 +195,7 @@ def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backe
     """Sparse LU in the estimate-scaled frame (see ``direct``); Gauss-Seidel polishes
     only if the residual is still above ``tol``.  ``sweeps`` counts the polish."""
     kb = get_backend(backend)
-    fld = _initial(problem, estimate, kb)
+    fld = initial_field(problem, estimate)
     log_v, factorisations = direct.solve_scaled(problem, fld.to_log())
     fld = ExtField.from_log(log_v)
     we, wd = problem.weights

@@ -158,8 +158,7 @@ def _report(args, grid, problem, res, start, goal, extra) -> int:
 def run_mpi(args) -> int:
     """Under mpiexec: rank 0 is the master and answers; the other ranks relax."""
     from ..mpi import job
-    from ..solvers import SolveResult, _initial
-    from ..kernels import backend
+    from ..solvers import SolveResult, initial_field
     comm = job.world()
     if comm.Get_rank() != 0:
         return job.slave_main(args.mpi_timeout)
@@ -177,7 +176,7 @@ def run_mpi(args) -> int:
         master.fail(None, exit_code=2)
         return _report(args, grid, problem, None, start, goal, {"ranks": comm.Get_size()})
     estimate = args.estimate or ("corridor" if args.solver == "sor" else "flat")
-    initial = _initial(problem, estimate, backend("numba"))
+    initial = initial_field(problem, estimate)
     try:
         result, error = master.solve(problem, initial, args.solver, args.tol, args.max_sweeps,
                                      args.decomposition, args.check_every, blocks=args.blocks)
