@@ -18,7 +18,7 @@ import numpy as np
 
 from harmonic_mpi.errors import MapError, UserError
 from harmonic_mpi.estimate import _chamfer
-from harmonic_mpi.problem import _flood
+from harmonic_mpi.problem import components
 
 
 @dataclass
@@ -153,15 +153,8 @@ def extract_graph(blocked: np.ndarray, door_width: float = 3.0, min_room: int = 
     clearance = _chamfer(~free)
     cores = free & (clearance > (door_width + 1.0) / 2.0)   # a doorway centre sits at (w+1)/2
     labels = np.full(free.shape, -1, dtype=np.int64)
-    seen = np.zeros_like(free)
     rid = 0
-    for y, x in zip(*np.nonzero(cores)):
-        if seen[y, x]:
-            continue
-        seed = np.zeros_like(free)
-        seed[y, x] = True
-        comp = _flood(cores, seed)
-        seen |= comp
+    for comp in components(cores):
         if comp.sum() >= min_room:
             labels[comp] = rid
             rid += 1

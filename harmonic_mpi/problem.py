@@ -58,6 +58,19 @@ def _flood(free, seeds):
     return seen
 
 
+def components(mask: np.ndarray):
+    """The 4-connected components of ``mask``, one boolean array each, in scan order."""
+    seen = np.zeros_like(mask, dtype=bool)
+    for y, x in zip(*np.nonzero(mask)):
+        if seen[y, x]:
+            continue
+        seed = np.zeros_like(seen)
+        seed[y, x] = True
+        comp = _flood(mask, seed)
+        seen |= comp
+        yield comp
+
+
 @dataclass
 class Problem:
     """Blocked cells and the outside high, goal cells low, on an H x W grid.

@@ -43,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from benchlib import check_writable, clean, cpu_model, log  # noqa: E402
+from benchlib import check_writable, cpu_model, log, write_json, write_outputs  # noqa: E402
 
 PROG = "bench_scaling"
 CALL_TIMEOUT = 300.0                       # seconds, every mpiexec call
@@ -839,17 +839,6 @@ def print_summary(result) -> None:
     print(f"\ntotal benchmark time {result['total_seconds']:.0f} s")
 
 
-def write_json(result, path: str) -> bool:
-    try:
-        with open(path, "w", encoding="utf-8") as fh:
-            json.dump(clean(result), fh, indent=1)
-            fh.write("\n")
-    except OSError as e:
-        print(f"{PROG}: cannot write --json {path}: {e.strerror or e}", file=sys.stderr)
-        return False
-    return True
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Scaling benchmark of the distributed relaxation.")
     ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter loops (under ~4 minutes)")
@@ -889,10 +878,10 @@ def main(argv=None) -> int:
         f = result["pingpong"].get("fit")
         log(f"  alpha {f['alpha_us']:.2f} us, {f['bandwidth_GBps']:.2f} GB/s" if f
             else f"  failed: {result['pingpong'].get('error')}")
-        write_json(result, args.json)
+        write_json(PROG, result, args.json)
         log(f"figure 6 (sizes {fig6_sizes}) ...")
         result["figure6"] = bench_figure6(runner, fig6_sizes, target)
-        write_json(result, args.json)
+        write_json(PROG, result, args.json)
         log(f"figure 5 (sizes {fig5_sizes}) ...")
         result["figure5"] = bench_figure5(runner, result["figure6"], fig5_sizes, jacobi_cap,
                                           0.7 if quick else 1.0, 0.3 if quick else 0.5)
@@ -913,14 +902,8 @@ def main(argv=None) -> int:
     result["runs_total"] = len(runner.all_runs)
     result["total_seconds"] = time.perf_counter() - t_start
     result["config"]["complete"] = True
-    if not write_json(result, args.json):
+    if write_outputs(PROG, result, args.json, args.png, lambda path: draw(result, path)):
         return 1
-    if args.png:
-        try:
-            draw(result, args.png)
-        except OSError as e:
-            print(f"{PROG}: cannot write --png {args.png}: {e.strerror or e}", file=sys.stderr)
-            return 1
     print_summary(result)
     return 0
 

@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 
 PROG = "bench_solvers"
 
-from benchlib import check_writable, clean, cpu_model, log  # noqa: E402
+from benchlib import check_writable, clean, cpu_model, log, write_outputs  # noqa: E402
 
 DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 
@@ -660,20 +660,9 @@ def main(argv=None) -> int:
     result["targets"] = rows
     result["total_seconds"] = time.perf_counter() - t_start
 
-    try:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            import json
-            json.dump(clean(result), fh, indent=1)
-            fh.write("\n")
-    except OSError as e:
-        print(f"bench_solvers: cannot write --json {args.json}: {e.strerror or e}", file=sys.stderr)
+    if write_outputs(PROG, result, args.json, args.png,
+                     lambda path: draw_figure5(result["figure5"], path)):
         return 1
-    if args.png:
-        try:
-            draw_figure5(result["figure5"], args.png)
-        except OSError as e:
-            print(f"bench_solvers: cannot write --png {args.png}: {e.strerror or e}", file=sys.stderr)
-            return 1
     print_summary(result)
     return 0
 

@@ -1,6 +1,7 @@
 """What the benchmark scripts share: logging, JSON cleaning, output checks, the CPU."""
 from __future__ import annotations
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -63,3 +64,28 @@ def cpu_model():
     except OSError:
         pass
     return None
+
+
+def write_json(prog: str, result: dict, path: str) -> bool:
+    """The results as JSON; on failure one line on stderr and False."""
+    try:
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(clean(result), fh, indent=1)
+            fh.write("\n")
+    except OSError as e:
+        print(f"{prog}: cannot write --json {path}: {e.strerror or e}", file=sys.stderr)
+        return False
+    return True
+
+
+def write_outputs(prog: str, result: dict, json_path: str, png_path, draw) -> int:
+    """JSON, then the PNG if asked (``draw(path)``); the exit status."""
+    if not write_json(prog, result, json_path):
+        return 1
+    if png_path:
+        try:
+            draw(png_path)
+        except OSError as e:
+            print(f"{prog}: cannot write --png {png_path}: {e.strerror or e}", file=sys.stderr)
+            return 1
+    return 0

@@ -35,19 +35,8 @@ def pinch_map(n=40, density=0.35, seed=0) -> np.ndarray:
 
 def largest_component_cell(blocked: np.ndarray, seed: int = 0):
     """A free cell of the largest 4-connected component."""
-    from harmonic_mpi.problem import _flood
-    free = ~blocked
-    seen = np.zeros_like(free)
-    best, best_size = None, -1
-    for y, x in zip(*np.nonzero(free)):
-        if seen[y, x]:
-            continue
-        seed_mask = np.zeros_like(free)
-        seed_mask[y, x] = True
-        comp = _flood(free, seed_mask)
-        seen |= comp
-        if comp.sum() > best_size:
-            best, best_size = comp, comp.sum()
+    from harmonic_mpi.problem import components
+    best = max(components(~blocked), key=lambda comp: comp.sum())   # first of the largest
     ys, xs = np.nonzero(best)
     k = np.random.default_rng(seed).integers(len(xs))
     return int(xs[k]), int(ys[k])
