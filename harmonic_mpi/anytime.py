@@ -12,10 +12,17 @@ them (a 2x2 goal block holds far more potential than the one goal cell, so the
 coarse field is no close estimate of the fine one); it is off by default.
 Control climbs from coarse to fine by one of the paper's rules, and an update of
 the map or the goal drops it back to the coarsest level.
+
+``solver="direct"`` solves one level exactly per ``step`` instead, coarsest first,
+each starting from the next coarser solution (the scaled LU needs only a fair
+estimate of log V, and interpolating a solved coarse level is cheaper than the
+corridor estimate on large windows).  With ``warm`` (default), a map update starts
+every level from its previous field where the cell is still reachable.
 """
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,12 +30,14 @@ import numpy as np
 from .estimate import ESTIMATES
 from .field import ExtField
 from .kernels import backend
-from .paths import _best_step, _bilinear_gradient
-from .kernels.layout import DI, DJ
+from .kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
+from .paths import _bilinear_gradient
+from .direct import solve_scaled
 from .problem import Problem
 from .solvers import _log_gap
 
 RULES = ("residual", "agreement")
+LEVEL_SOLVERS = ("rbgs", "direct")
 
 
 def coarsen(blocked: np.ndarray, factor: int, keep_free=()) -> np.ndarray:
@@ -76,22 +85,38 @@ class Level:
     residual: float = math.inf
     converged: bool = False
     seeded: bool = False
-    _log: tuple = (-1, None)        # (sweeps, log V) cached between sweeps
+    seconds: float = 0.0            # time spent solving this level since the last reset
+    version: int = 0                # bumped whenever the field changes
+    _log: tuple = (-1, None)        # (version, log V) cached between changes
+
+    def changed(self):
+        self.version += 1
 
     def log_v(self) -> np.ndarray:
-        if self._log[0] != self.sweeps:           # reset to -1 when the field is replaced
-            self._log = (self.sweeps, self.field.to_log())
+        if self._log[0] != self.version:
+            self._log = (self.version, self.field.to_log())
         return self._log[1]
 
     def vector(self, x: int, y: int):
-        """Unit steepest-descent direction (of U) at fine cell (x, y), or None."""
+        """Unit steepest-descent direction (of U) at fine cell (x, y), or None.  Reads
+        only the cells around (x, y), so asking costs nothing next to a sweep."""
         cx, cy = x // self.factor, y // self.factor
-        lv = self.log_v()
-        if not self.problem.reach[cy, cx] or self.problem.goal[cy, cx]:
+        p = self.problem
+        if self.field is None:                   # a direct level not yet solved
             return None
-        g = _bilinear_gradient(lv, cx, cy)
+        if not (0 <= cy < p.shape[0] and 0 <= cx < p.shape[1]) or not p.reach[cy, cx] \
+                or p.goal[cy, cx]:
+            return None
+        # a 5x5 patch of log V around the cell (padded arrays: the ghost ring is V=0)
+        lo_i, lo_j = max(cy - 1, 0), max(cx - 1, 0)
+        m = self.field.m[lo_i:cy + 4, lo_j:cx + 4]
+        lev = self.field.lev[lo_i:cy + 4, lo_j:cx + 4]
+        with np.errstate(divide="ignore"):
+            patch = np.log(m) + lev * (LEVEL_BITS * LN2)
+        oy, ox = cy + 1 - lo_i, cx + 1 - lo_j    # the cell in the patch
+        g = _bilinear_gradient(patch, ox, oy)
         if g is None or not (g[0] or g[1]):
-            k = _best_step(lv, self.problem.moves_p, cy, cx)
+            k = _best_step_local(patch, p.moves_p[cy + 1, cx + 1], oy, ox)
             if k < 0:
                 return None
             g = (float(DJ[k]), float(DI[k]))
@@ -99,57 +124,116 @@ class Level:
         return g[0] / n, g[1] / n
 
 
+def _best_step_local(log_v, bits, y, x):
+    """``paths._best_step`` on a patch, with the cell's move bits given."""
+    here, best, best_k = log_v[y, x], 0.0, -1
+    for k in range(8):
+        if (bits >> k) & 1:
+            slope = (log_v[y + DI[k], x + DJ[k]] - here) / STEP[k]
+            if slope > best:
+                best, best_k = slope, k
+    return best_k
+
+
 def angle(a, b) -> float:
     """Degrees between two unit vectors."""
     return math.degrees(math.acos(max(-1.0, min(1.0, a[0] * b[0] + a[1] * b[1]))))
 
 
+def _goal_list(goal):
+    """One (x, y) cell or a list of them."""
+    goal = list(goal)
+    if len(goal) == 2 and all(np.isscalar(v) for v in goal):
+        return [(int(goal[0]), int(goal[1]))]
+    return [(int(x), int(y)) for x, y in goal]
+
+
 class AnytimePlanner:
     def __init__(self, blocked, goal, robot, levels: int = 3, tol: float = 1e-6,
                  rule: str = "residual", agree_degrees: float = 10.0, estimate: str = "corridor",
-                 seed: bool = False):
+                 seed: bool = False, solver: str = "rbgs", warm: bool = True, kernel: int = 9):
         if rule not in RULES:
             raise ValueError(f"unknown switching rule {rule!r}: choose {', '.join(RULES)}")
+        if solver not in LEVEL_SOLVERS:
+            raise ValueError(f"solver {solver!r} cannot drive the levels: choose "
+                             f"{', '.join(LEVEL_SOLVERS)}")
+        if estimate not in ESTIMATES:
+            raise ValueError(f"unknown estimate {estimate!r}: choose {', '.join(ESTIMATES)}")
         if levels < 1:
             raise ValueError(f"levels {levels}: at least 1")
         self.tol, self.rule, self.agree = tol, rule, agree_degrees
-        self.estimate, self.seed = estimate, seed
+        self.estimate, self.seed, self.solver, self.warm = estimate, seed, solver, warm
+        self.kernel = kernel
         self.kb = backend("numba")
         self.robot = tuple(robot)
-        self.reset(np.asarray(blocked, dtype=bool), tuple(goal), levels)
+        self.levels = []
+        self.reset(np.asarray(blocked, dtype=bool), goal, levels)
 
     # -- the map -------------------------------------------------------------------
 
-    def reset(self, blocked, goal, levels=None):
-        """Rebuild every level for a new map or goal; control drops to the coarsest."""
-        self.blocked, self.goal = blocked, goal
+    def reset(self, blocked, goal, levels=None, warm_from=None):
+        """Rebuild every level for a new map or goal; control drops to the coarsest.
+        ``warm_from``: the old levels, whose fields start the new ones."""
+        self.blocked, self.goals = blocked, _goal_list(goal)
         n = levels or len(self.levels)
+        old = warm_from or []
         self.levels = []
         for k in range(n):
             f = 2 ** k
-            b = blocked if f == 1 else coarsen(blocked, f, keep_free=[goal, self.robot])
-            p = Problem.build(b, [(goal[0] // f, goal[1] // f)])
-            est = ESTIMATES[self.estimate](p)
-            self.levels.append(Level(f, p, ExtField.from_log(est)))
+            b = blocked if f == 1 else coarsen(blocked, f, keep_free=self.goals + [self.robot])
+            p = Problem.build(b, sorted({(x // f, y // f) for x, y in self.goals}), kernel=self.kernel)
+            prev = old[k].log_v() if k < len(old) and old[k].problem.shape == p.shape else None
+            self.levels.append(Level(f, p, self._start_field(p, prev, direct_fine=k < n - 1)))
         self.control = n - 1
 
+    def _start_field(self, p, prev, direct_fine):
+        """The previous field where still reachable (the estimate on newly reachable
+        cells), else the estimate.  Direct solves of the finer levels start from the
+        coarser solution instead (set in ``step``): no estimate is computed for them."""
+        if prev is None and self.solver == "direct" and direct_fine:
+            return None
+        if prev is None:
+            log_v = ESTIMATES[self.estimate](p)
+        else:
+            hole = p.reach & ~np.isfinite(prev)
+            log_v = np.where(hole, ESTIMATES[self.estimate](p), prev) if hole.any() else prev
+        log_v = np.where(p.reach, log_v, -np.inf)
+        log_v[p.goal] = 0.0
+        return ExtField.from_log(log_v)
+
     def update_map(self, blocked=None, goal=None):
+        """New obstacles or a new goal: every level restarts (from its old field when
+        ``warm``), and control drops to the coarsest level."""
         self.reset(self.blocked if blocked is None else np.asarray(blocked, dtype=bool),
-                   self.goal if goal is None else tuple(goal))
+                   self.goals if goal is None else goal, warm_from=self.levels if self.warm else None)
+
+    @property
+    def goal(self):
+        return self.goals[0]
+
+    @property
+    def converged(self) -> bool:
+        return self.levels[0].converged
 
     # -- iterating -----------------------------------------------------------------
 
     def step(self, sweeps: int = 1):
-        """``sweeps`` sweeps of every unconverged level, coarse ones first."""
+        """rbgs: ``sweeps`` sweeps of every unconverged level, coarse ones first.
+        direct: solve the coarsest unsolved level (``sweeps`` of them)."""
         for _ in range(sweeps):
+            if self.solver == "direct":
+                self._direct_step()
+                continue
             for k in range(len(self.levels) - 1, -1, -1):
                 lev = self.levels[k]
                 if lev.converged:
                     continue
+                t0 = time.perf_counter()
                 p = lev.problem
                 we, wd = p.weights
                 gap = self.kb.sweep(lev.field.m, lev.field.lev, p.links_p, we, wd, 1.0, 0, 0)
                 lev.sweeps += 1
+                lev.changed()
                 r = _log_gap(gap)
                 if r < self.tol:
                     r = _log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
@@ -158,6 +242,33 @@ class AnytimePlanner:
                     lev.converged = True
                     if self.seed:
                         self._seed_finer(k)
+                lev.seconds += time.perf_counter() - t0
+
+    def _direct_step(self):
+        todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
+        if not todo:
+            return
+        k = todo[-1]
+        lev = self.levels[k]
+        t0 = time.perf_counter()
+        p = lev.problem
+        if lev.field is None:                   # start from the coarser solution
+            coarse = self.levels[k + 1]
+            phi = refine(coarse.log_v(), coarse.factor // lev.factor, p.shape)
+            bad = p.reach & ~np.isfinite(phi)
+            if bad.any():
+                phi = np.where(bad, ESTIMATES[self.estimate](p), phi)
+        else:
+            phi = lev.field.to_log()
+        log_v, rounds = solve_scaled(p, phi)
+        lev.field = ExtField.from_log(log_v)
+        lev.changed()
+        lev._log = (lev.version, log_v)
+        we, wd = p.weights
+        lev.residual = _log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
+        lev.converged = True
+        lev.sweeps = rounds                       # direct: LU solves, not sweeps
+        lev.seconds += time.perf_counter() - t0
 
     def _seed_finer(self, k: int):
         """Start the next finer level, if unconverged and unseeded, from this level's
@@ -174,7 +285,7 @@ class AnytimePlanner:
             est[fine.problem.goal] = 0.0
             fine.field = ExtField.from_log(est)
             fine.seeded = True
-            fine._log = (-1, None)
+            fine.changed()
 
     # -- the trajectory vector -----------------------------------------------------
 
