@@ -16,8 +16,9 @@ the map or the goal drops it back to the coarsest level.
 ``solver="direct"`` solves one level exactly per ``step`` instead, coarsest first,
 each starting from the next coarser solution (the scaled LU needs only a fair
 estimate of log V, and interpolating a solved coarse level is cheaper than the
-corridor estimate on large windows).  With ``warm`` (default), a map update starts
-every level from its previous field where the cell is still reachable.
+corridor estimate on large windows).  With ``warm`` (default), a map update with the
+same goal starts every level from its previous field where the cell is still
+reachable; a new goal starts cold.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ from .solvers import _log_gap
 
 RULES = ("residual", "agreement")
 LEVEL_SOLVERS = ("rbgs", "direct")
+DIRECT_POLISH = 1000         # Gauss-Seidel sweeps at most after a direct solve above tol
 
 
 def coarsen(blocked: np.ndarray, factor: int, keep_free=()) -> np.ndarray:
@@ -74,6 +76,17 @@ def refine(log_v_coarse: np.ndarray, factor: int, shape) -> np.ndarray:
                    np.minimum(np.arange(shape[1]) // factor, wc - 1))]
     ok = np.isfinite(a) & np.isfinite(b) & np.isfinite(c) & np.isfinite(d)
     return np.where(ok, bil, own)
+
+
+def pyramid(blocked, goals, robot, levels: int, kernel: int = 9) -> list:
+    """(factor, Problem) for each level: level k merges 2^k x 2^k cells; the goal
+    cells and the robot's cell stay free on every level."""
+    out = []
+    for k in range(levels):
+        f = 2 ** k
+        b = blocked if f == 1 else coarsen(blocked, f, keep_free=list(goals) + [tuple(robot)])
+        out.append((f, Problem.build(b, sorted({(x // f, y // f) for x, y in goals}), kernel=kernel)))
+    return out
 
 
 @dataclass
@@ -182,7 +195,9 @@ class AnytimePlanner:
             f = 2 ** k
             b = blocked if f == 1 else coarsen(blocked, f, keep_free=self.goals + [self.robot])
             p = Problem.build(b, sorted({(x // f, y // f) for x, y in self.goals}), kernel=self.kernel)
-            prev = old[k].log_v() if k < len(old) and old[k].problem.shape == p.shape else None
+            # a direct level not yet solved has no field to start from
+            prev = old[k].log_v() if k < len(old) and old[k].problem.shape == p.shape \
+                and old[k].field is not None else None
             self.levels.append(Level(f, p, self._start_field(p, prev, direct_fine=k < n - 1)))
         self.control = n - 1
 
@@ -202,10 +217,16 @@ class AnytimePlanner:
         return ExtField.from_log(log_v)
 
     def update_map(self, blocked=None, goal=None):
-        """New obstacles or a new goal: every level restarts (from its old field when
-        ``warm``), and control drops to the coarsest level."""
+        """New obstacles or a new goal: every level restarts, and control drops to the
+        coarsest level.  With ``warm`` and the same goal cells, from the old fields; a
+        new goal starts from the estimate, as a new planner would (the field of the old
+        goal is a far worse start: measured on 512 x 512 windows, Gauss-Seidel took 2 to
+        over 10 times the sweeps of a cold start, and the direct solve of a maze failed
+        from it)."""
+        goals = self.goals if goal is None else _goal_list(goal)
+        same = sorted(set(goals)) == sorted(set(self.goals))
         self.reset(self.blocked if blocked is None else np.asarray(blocked, dtype=bool),
-                   self.goals if goal is None else goal, warm_from=self.levels if self.warm else None)
+                   goals, warm_from=self.levels if self.warm and same else None)
 
     @property
     def goal(self):
@@ -252,23 +273,65 @@ class AnytimePlanner:
         lev = self.levels[k]
         t0 = time.perf_counter()
         p = lev.problem
+        estimate = None
         if lev.field is None:                   # start from the coarser solution
             coarse = self.levels[k + 1]
             phi = refine(coarse.log_v(), coarse.factor // lev.factor, p.shape)
             bad = p.reach & ~np.isfinite(phi)
             if bad.any():
-                phi = np.where(bad, ESTIMATES[self.estimate](p), phi)
+                estimate = ESTIMATES[self.estimate](p)
+                phi = np.where(bad, estimate, phi)
         else:
             phi = lev.field.to_log()
-        log_v, rounds = solve_scaled(p, phi)
-        lev.field = ExtField.from_log(log_v)
+        fld, log_v, rounds, r = self._lu(p, phi)
+        if not r < self.tol:
+            # The start was no fair estimate: a coarse level whose topology differs
+            # from this one's (a maze's one-cell corridors merge or close when 2x2
+            # cells merge), or the field of the previous goal, can be off by
+            # thousands in log V; the scaled system then overflows or is singular.
+            # Solve again from the estimate, as the single-level direct solver does.
+            if estimate is None:
+                estimate = ESTIMATES[self.estimate](p)
+            fld2, log_v2, rounds2, r2 = self._lu(p, np.where(p.reach, estimate, -np.inf))
+            rounds += rounds2
+            if log_v is None or r2 <= r:
+                fld, log_v, r = fld2, log_v2, r2
+        if log_v is None:                       # no usable solve: relax from the estimate
+            log_v = np.where(p.reach, estimate, -np.inf)
+            log_v[p.goal] = 0.0
+            fld = ExtField.from_log(log_v)
+        lev.field = fld
         lev.changed()
         lev._log = (lev.version, log_v)
         we, wd = p.weights
-        lev.residual = _log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
-        lev.converged = True
-        lev.sweeps = rounds                       # direct: LU solves, not sweeps
+        polish = 0
+        while not r < self.tol and polish < DIRECT_POLISH:   # Gauss-Seidel polish, as solve_direct
+            gap = self.kb.sweep(lev.field.m, lev.field.lev, p.links_p, we, wd, 1.0, 0, 0)
+            polish += 1
+            r = _log_gap(gap)
+            if r < self.tol:
+                r = _log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
+        if polish:
+            lev.changed()
+        lev.residual = r
+        # unconverged after the polish (never seen): the next step solves again from here
+        lev.converged = r < self.tol or not p.links_p.any()
+        lev.sweeps += rounds + polish             # direct: LU solves (+ polish sweeps)
         lev.seconds += time.perf_counter() - t0
+
+    def _lu(self, p, phi):
+        """(field, log V, LU solves, residual) of the scaled direct solve from ``phi``;
+        field and log V are None where the factorisation failed."""
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                log_v, rounds = solve_scaled(p, phi)
+        except RuntimeError:                    # SuperLU: "Factor is exactly singular"
+            return None, None, 1, math.inf
+        f = ExtField.from_log(log_v)
+        if not p.links_p.any():
+            return f, log_v, rounds, 0.0
+        we, wd = p.weights
+        return f, log_v, rounds, _log_gap(self.kb.residual(f.m, f.lev, p.links_p, we, wd))
 
     def _seed_finer(self, k: int):
         """Start the next finer level, if unconverged and unseeded, from this level's

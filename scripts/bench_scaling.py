@@ -1,6 +1,6 @@
 """Scaling benchmark of the distributed relaxation (``mpiexec -n P harmonic-plan``).
 
-    python scripts/bench_scaling.py [--quick] --json FILE [--png FILE]
+    python scripts/bench_scaling.py [--quick] [--only levels] --json FILE [--png FILE]
 
 It launches ``mpiexec`` itself (every call under a timeout) and writes one JSON object:
 
@@ -17,6 +17,10 @@ It launches ``mpiexec`` itself (every call under a timeout) and writes one JSON 
               Jacobi from a flat start) and total time against n.
 ``model``     an alpha-beta model of the sweep time on H hosts for a few networks,
               with the best H, beside the measured S = 1, 2.
+``levels``    how the anytime levels share the slaves: ``--levels 3`` with ``shared``
+              (every slave holds a part of every level) against ``split`` (each level its
+              own slaves) on shared maps, rbgs to 1e-6: seconds until each level converges.
+              ``--only levels`` runs this section alone.
 ``targets``   speed-up of two slaves, halo cost, master CPU: measured, limit, PASS/MISS.
 
 A benchmark, not a test: the numbers depend on the machine and on its load.
@@ -658,6 +662,86 @@ def bench_targets(fig6, pp, runner: Runner) -> list:
     return out
 
 
+# ---------------------------------------------------------------------------- levels
+
+LEVEL_MAPS = ["den520d", "AR0603SR"]
+LEVEL_MAPS_QUICK = ["den520d"]
+LEVEL_SLAVES = [2, 3]
+LEVEL_COUNT = 3
+DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
+
+
+def level_endpoints(path: Path, seed: int = 7, min_dist: float = 150.0):
+    """Start and goal in the largest free component, at least ``min_dist`` apart."""
+    from harmonic_mpi.maps import load_map
+    from harmonic_mpi.problem import components
+    b = load_map(path).blocked
+    comp = max(components(~b), key=lambda c: c.sum())
+    cells = np.argwhere(comp)
+    rng = np.random.default_rng(seed)
+    for _ in range(1000):
+        (y0, x0), (y1, x1) = cells[rng.choice(len(cells), 2, replace=False)]
+        if math.hypot(x1 - x0, y1 - y0) >= min_dist:
+            return (int(x0), int(y0)), (int(x1), int(y1))
+    raise ValueError(f"{path.name}: no two cells {min_dist} apart")
+
+
+def bench_levels(runner: Runner, maps_dir: Path, names, reps: int) -> dict:
+    """--levels 3 under mpiexec with each way of sharing the slaves."""
+    out = {"levels": LEVEL_COUNT, "solver": "rbgs", "tol": TOL, "estimate": "corridor",
+           "note": "seconds: from the slaves' first sweep until the level converged (the "
+                   "slowest slave holding it); best of the repeats by the finest level's time",
+           "runs": [], "skipped": []}
+    for name in names:
+        path = maps_dir / f"{name}.map"
+        if not path.exists():
+            out["skipped"].append(f"{name}: not in {maps_dir}")
+            continue
+        start, goal = level_endpoints(path)
+        for slaves in LEVEL_SLAVES:
+            for sharing in ("shared", "split"):
+                best = None
+                for _ in range(reps):
+                    cmd = [runner.mpiexec, "-n", slaves + 1, runner.plan, path, "--start", *start,
+                           "--goal", *goal, "--solver", "rbgs", "--levels", LEVEL_COUNT,
+                           "--level-ranks", sharing, "--tol", TOL, "--mpi-timeout", 120]
+                    r = run_cmd(cmd)
+                    res = last_json(r["stdout"]) if not r["error"] else None
+                    if not res or "levels" not in res:
+                        rec = {"error": r["error"] or f"exit status {r['returncode']}",
+                               "stderr_tail": tail(r["stderr"])}
+                    else:
+                        rec = {"levels": [{k: lv[k] for k in ("factor", "shape", "sweeps", "converged",
+                                                               "seconds", "ranks")}
+                                          for lv in res["levels"]],
+                               "solve_seconds": res["solve_seconds"], "arrived": res["arrived"]}
+                    if best is None or ("error" not in rec and ("error" in best or
+                                        rec["levels"][0]["seconds"] < best["levels"][0]["seconds"])):
+                        best = rec
+                best.update(map=name, start=list(start), goal=list(goal), slaves=slaves,
+                            sharing=sharing, oversubscribed=slaves + 1 > runner.cores,
+                            slaves_exceed_cores=slaves > runner.cores)
+                out["runs"].append(best)
+                if "error" in best:
+                    log(f"    {name} S={slaves} {sharing}: FAILED ({best['error']})")
+                else:
+                    secs = " ".join(f"L{k} {lv['seconds']:.3f}s/{lv['sweeps']}"
+                                    for k, lv in enumerate(best["levels"]))
+                    log(f"    {name} S={slaves} {sharing:6s}: {secs}")
+    out["comparison"] = []
+    for name in names:
+        for slaves in LEVEL_SLAVES:
+            pair = {m: next((r for r in out["runs"] if r["map"] == name and r["slaves"] == slaves
+                             and r["sharing"] == m and "error" not in r), None) for m in ("shared", "split")}
+            if pair["shared"] and pair["split"]:
+                sh, sp = pair["shared"]["levels"], pair["split"]["levels"]
+                out["comparison"].append({
+                    "map": name, "slaves": slaves,
+                    "finest_split_over_shared": sp[0]["seconds"] / max(sh[0]["seconds"], 1e-12),
+                    "coarsest_split_over_shared": sp[-1]["seconds"] / max(sh[-1]["seconds"], 1e-12)})
+    return out
+
+
 # ---------------------------------------------------------------------------- plot
 
 def draw(result, path: str) -> None:
@@ -844,6 +928,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter loops (under ~4 minutes)")
     ap.add_argument("--json", metavar="FILE", help="write the results here (required)")
     ap.add_argument("--png", metavar="FILE", help="draw Figures 6 and 5 and the model here")
+    ap.add_argument("--only", choices=("levels",), help="run one section alone")
+    ap.add_argument("--maps", metavar="DIR", default=str(DEFAULT_MAPS),
+                    help="Moving AI maps for the levels section")
     ap.add_argument("--pingpong", metavar="OUTFILE", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.pingpong:
@@ -870,6 +957,15 @@ def main(argv=None) -> int:
     log("machine ...")
     result["machine"] = machine_info()
     cores = result["machine"]["cores"] or 1
+    level_maps = LEVEL_MAPS_QUICK if quick else LEVEL_MAPS
+    if args.only == "levels":
+        with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
+            log(f"levels (maps {level_maps}) ...")
+            result["levels"] = bench_levels(Runner(Path(tmpdir), cores), Path(args.maps),
+                                            level_maps, 1 if quick else REPEATS)
+        result["total_seconds"] = time.perf_counter() - t_start
+        result["config"]["complete"] = True
+        return 0 if write_json(PROG, result, args.json) else 1
     with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
         tmp = Path(tmpdir)
         runner = Runner(tmp, cores)
@@ -885,6 +981,9 @@ def main(argv=None) -> int:
         log(f"figure 5 (sizes {fig5_sizes}) ...")
         result["figure5"] = bench_figure5(runner, result["figure6"], fig5_sizes, jacobi_cap,
                                           0.7 if quick else 1.0, 0.3 if quick else 0.5)
+        write_json(PROG, result, args.json)
+        log(f"levels (maps {level_maps}) ...")
+        result["levels"] = bench_levels(runner, Path(args.maps), level_maps, 1 if quick else REPEATS)
     result["model"] = bench_model(result["figure6"], result["pingpong"])
     result["targets"] = bench_targets(result["figure6"], result["pingpong"], runner)
     result["runs_failed"] = [r for r in runner.all_runs if "error" in r]

@@ -1,6 +1,8 @@
 """Anytime planning: levels iterate together, a vector is there from the first
 sweep, control climbs coarse to fine and drops back on a map change, coarse fields
 seed the fine ones."""
+import warnings
+
 import numpy as np
 import pytest
 
@@ -106,3 +108,301 @@ def test_bad_rule_and_levels(office):
         AnytimePlanner(office, GOAL, START, rule="vote")
     with pytest.raises(ValueError, match="levels"):
         AnytimePlanner(office, GOAL, START, levels=0)
+
+
+# -- the direct level solver ------------------------------------------------------
+
+def test_direct_mode_solves_the_coarsest_level_first_then_one_level_per_step(office):
+    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct")
+    ap.step()
+    assert [lev.converged for lev in ap.levels] == [False, False, True]
+    assert ap.levels[0].field is None and ap.levels[1].field is None   # not solved yet
+    coarsest = ap.levels[2]
+    exact = solve(coarsest.problem, "direct").log_v                   # exact on its own grid
+    reach = coarsest.problem.reach
+    assert coarsest.residual < 1e-6
+    assert np.abs(coarsest.log_v()[reach] - exact[reach]).max() < 1e-6
+    k, v = ap.vector()
+    assert k == 2 and v is not None                        # the solved coarse level steers
+    ap.step()
+    assert [lev.converged for lev in ap.levels] == [False, True, True]
+    ap.step()
+    assert ap.converged and all(lev.converged for lev in ap.levels)
+    p = Problem.build(office, [GOAL])
+    ref = solve(p, "direct").log_v
+    assert np.abs(ap.levels[0].log_v()[p.reach] - ref[p.reach]).max() < 1e-6
+    assert ap.vector()[0] == 0                             # residual rule: control reaches level 0
+
+
+def test_direct_mode_map_update_before_every_level_is_solved(office):
+    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct")
+    ap.step()                                              # levels 0 and 1 have no field yet
+    ap.update_map(goal=(60, 45))
+    ap.update_map(blocked=office)
+    ap.step(3)
+    p = Problem.build(office, [(60, 45)])
+    assert ap.converged
+    assert np.abs(ap.levels[0].log_v()[p.reach] - solve(p, "direct").log_v[p.reach]).max() < 1e-6
+
+
+def test_direct_mode_survives_a_coarse_level_of_another_topology():
+    """A maze of one-cell corridors: merging 2x2 cells closes and joins corridors, so the
+    refined coarse solution is off by hundreds in log V and the scaled system
+    overflows; the level must still be solved exactly (from the estimate)."""
+    n = 48
+    b = np.ones((n, n), dtype=bool)
+    b[1:-1:2, 1:-1] = False                                # rows of corridors...
+    for i, y in enumerate(range(2, n - 2, 2)):             # ...joined at alternating ends
+        b[y, 1 if i % 2 else n - 2] = False
+    goal, start = (1, 1), (n - 2, n - 3)
+    p = Problem.build(b, [goal])
+    assert p.reach[start[1], start[0]]
+    ref = solve(p, "direct").log_v
+    assert ref[p.reach].min() < -500                       # a long way down
+    ap = AnytimePlanner(b, goal, start, levels=3, solver="direct")
+    with warnings.catch_warnings():                       # no overflow warnings escape either
+        warnings.simplefilter("error", RuntimeWarning)
+        ap.step(3)
+    assert ap.converged and ap.levels[0].residual < 1e-6
+    assert np.abs(ap.levels[0].log_v()[p.reach] - ref[p.reach]).max() < 1e-6
+
+
+# -- warm restarts ----------------------------------------------------------------
+
+def converge_after_update(office, warm, blocked=None, goal=None, solver="rbgs"):
+    ap = AnytimePlanner(office, GOAL, START, levels=3, warm=warm, solver=solver)
+    run_until_converged(ap)
+    ap.update_map(blocked=blocked, goal=goal)
+    run_until_converged(ap)
+    return ap
+
+
+def test_warm_restart_needs_fewer_sweeps_after_a_small_obstacle(office):
+    b = office.copy()
+    b[40:43, 50:53] = True                                 # a small new obstacle
+    assert b.sum() > office.sum()
+    warm = converge_after_update(office, True, blocked=b)
+    cold = converge_after_update(office, False, blocked=b)
+    assert warm.levels[0].sweeps < cold.levels[0].sweeps
+    p = Problem.build(b, [GOAL])
+    ref = solve(p, "direct").log_v
+    for ap in (warm, cold):
+        assert np.abs(ap.levels[0].log_v()[p.reach] - ref[p.reach]).max() < 1e-3
+    assert np.isneginf(warm.levels[0].log_v()[b & ~office]).all()    # the new obstacle: V = 0
+
+
+def test_a_new_goal_restarts_cold_even_when_warm(office):
+    """The old goal's field is a worse start than the estimate: a goal move starts over."""
+    warm = converge_after_update(office, True, goal=(60, 45))
+    cold = converge_after_update(office, False, goal=(60, 45))
+    assert [lev.sweeps for lev in warm.levels] == [lev.sweeps for lev in cold.levels]
+    assert np.array_equal(warm.levels[0].log_v(), cold.levels[0].log_v())
+
+
+# -- several goal cells -------------------------------------------------------------
+
+def test_several_goal_cells(office):
+    goals = [GOAL, (60, 45), (61, 45)]
+    ap = AnytimePlanner(office, goals, START, levels=3, solver="direct")
+    assert ap.goals == goals and ap.goal == GOAL
+    g0 = ap.levels[0].problem.goal
+    assert g0.sum() == 3 and all(g0[y, x] for x, y in goals)
+    for lev in ap.levels[1:]:
+        f = lev.factor
+        want = {(x // f, y // f) for x, y in goals}
+        ys, xs = np.nonzero(lev.problem.goal)
+        assert set(zip(xs.tolist(), ys.tolist())) == want
+    ap.step(3)
+    p = Problem.build(office, goals)
+    assert np.abs(ap.levels[0].log_v()[p.reach] - solve(p, "direct").log_v[p.reach]).max() < 1e-6
+    ap.update_map(goal=[(20, 20), (21, 20)])
+    assert ap.levels[0].problem.goal.sum() == 2 and ap.levels[1].problem.goal.sum() == 1
+
+
+# -- the 5x5-patch vector ---------------------------------------------------------
+
+def whole_field_vector(lev, x, y):
+    """The vector from the whole log V field with the paths helpers."""
+    from harmonic_mpi.kernels.layout import DI, DJ
+    from harmonic_mpi.paths import _best_step, _bilinear_gradient
+    p, f = lev.problem, lev.factor
+    cx, cy = x // f, y // f
+    if not p.reach[cy, cx] or p.goal[cy, cx]:
+        return None
+    log_v = lev.log_v()
+    g = _bilinear_gradient(log_v, cx, cy)
+    if g is None or not (g[0] or g[1]):
+        k = _best_step(log_v, p.moves_p, cy, cx)
+        if k < 0:
+            return None
+        g = (float(DJ[k]), float(DI[k]))
+    n = np.hypot(*g)
+    return g[0] / n, g[1] / n
+
+
+def cells_to_check(blocked, rng, count=40):
+    """Free cells on or next to the border, next to obstacles, and anywhere."""
+    h, w = blocked.shape
+    free = ~blocked
+    border = np.zeros_like(free)
+    border[:2, :] = border[-2:, :] = border[:, :2] = border[:, -2:] = True
+    pad = np.pad(blocked, 1, constant_values=True)
+    near = np.zeros_like(free)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            near |= pad[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
+    out = []
+    for mask in (free & border, free & near & ~border, free):
+        ys, xs = np.nonzero(mask)
+        pick = rng.choice(len(xs), size=min(count, len(xs)), replace=False)
+        out += [(int(xs[i]), int(ys[i])) for i in pick]
+    return out
+
+
+@pytest.mark.parametrize("case", ["office", "open-border"])
+def test_patch_vector_equals_the_whole_field_vector(office, case):
+    if case == "office":
+        b, goal, start = office, GOAL, START
+    else:                                                  # free cells on the map border
+        rng = np.random.default_rng(3)
+        b = rng.random((30, 41)) < 0.25
+        b[14:17, 18:23] = False
+        goal, start = (20, 15), (0, 0)
+        b[0, 0] = False
+    rng = np.random.default_rng(0)
+    cells = cells_to_check(b, rng)
+    for solver, steps in (("direct", 3), ("rbgs", 5)):     # converged, and a few sweeps in
+        ap = AnytimePlanner(b, goal, start, levels=2, solver=solver)
+        ap.step(steps)
+        seen = 0
+        for lev in ap.levels:
+            for x, y in cells:
+                want, got = whole_field_vector(lev, x, y), lev.vector(x, y)
+                if want is None:
+                    assert got is None, (solver, lev.factor, x, y)
+                    continue
+                seen += 1
+                assert got is not None and np.allclose(got, want, rtol=0, atol=1e-12), \
+                    (solver, lev.factor, x, y, got, want)
+        assert seen > 50
+    gx, gy = goal
+    assert ap.levels[0].vector(gx, gy) is None                    # at the goal: no direction
+    by, bx = np.argwhere(b)[0]
+    assert ap.levels[0].vector(int(bx), int(by)) is None          # on an obstacle
+
+
+def test_bad_solver_and_estimate(office):
+    with pytest.raises(ValueError, match=r"solver 'lu'.*rbgs, direct"):
+        AnytimePlanner(office, GOAL, START, solver="lu")
+    with pytest.raises(ValueError, match=r"unknown estimate 'guess'.*corridor"):
+        AnytimePlanner(office, GOAL, START, estimate="guess")
+
+
+# -- the benchmark's pieces, on the office map ----------------------------------------
+
+@pytest.fixture(scope="module")
+def bench():
+    import importlib.util
+    import sys
+    scripts = OFFICE.parents[1] / "scripts"
+    if str(scripts) not in sys.path:
+        sys.path.insert(0, str(scripts))                   # its siblings: benchlib, bench_solvers
+    path = scripts / "bench_anytime.py"
+    spec = importlib.util.spec_from_file_location("bench_anytime", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_event_replay_on_office(office, bench):
+    import json
+    from benchlib import clean
+    robot, goal, comp = bench.pick_pair(office, 40, seed=3)
+    assert comp[robot[1], robot[0]] and comp[goal[1], goal[0]]
+    states, notes = bench.make_scenario(office, robot, goal, 2, 1, goal_distance=30, robot_distance=10)
+    assert [s["kind"] for s in states] == ["initial", "obstacle", "obstacle", "goal"], notes
+    ob = states[1]
+    cx, cy = ob["detail"]["centre"]
+    assert ob["blocked"][cy, cx] and not states[0]["blocked"][cy - 3:cy + 4, cx - 3:cx + 4].all()
+    assert ob["problem"].reach[ob["robot"][1], ob["robot"][0]]      # the robot still gets there
+    for solver in ("direct", "rbgs"):
+        recs = bench.replay(states, solver, 20.0, window="office")
+        assert len(recs) == len(states)
+        for r in recs:
+            for key in ("kind", "solver", "window", "first_correct_s", "stays_correct_s",
+                        "finest_converged_s", "first_correct_level", "levels", "reset_s"):
+                assert key in r, key
+            assert r["converged"] and not r["capped"]
+            assert r["finest_converged_s"] > 0
+            assert 0 <= r["reset_s"] <= r["first_correct_s"] <= r["stays_correct_s"] \
+                <= r["finest_converged_s"]
+            assert r["first_correct_level"] in range(3) and r["levels_in_range"]
+            assert r["finest_vs_direct_solve_degrees"] < 1.0
+            assert [lev["factor"] for lev in r["levels"]] == [1, 2, 4]
+            assert all(lev["converged"] for lev in r["levels"])
+        s = bench.summarise_events(recs)
+        assert s["changes"] == 3 and s["first_correct_max_s"] >= s["first_correct_median_s"]
+        json.dumps(clean({"r": recs, "s": s}))             # JSON-ready
+
+
+def test_bench_path_vectors_are_the_level_vectors(office, bench):
+    from harmonic_mpi.paths import plan
+    ap = AnytimePlanner(office, GOAL, START, levels=1, solver="rbgs")
+    ap.step(30)                                            # unconverged: fallbacks happen too
+    lev = ap.levels[0]
+    p = Problem.build(office, [GOAL])
+    cells = plan(p, solve(p).log_v, START).path + cells_to_check(office, np.random.default_rng(1))
+    xs, ys = np.array(cells).T
+    got = bench.path_vectors(lev.field, lev.problem, xs, ys)
+    for (x, y), g in zip(cells, got):
+        want = lev.vector(x, y)
+        if want is None:
+            assert np.isnan(g).all()
+        else:
+            assert np.allclose(g, want, rtol=0, atol=1e-12)
+
+
+def test_bench_estimate_agreement_on_office(office, bench):
+    from harmonic_mpi.estimate import corridor
+    from harmonic_mpi.field import ExtField
+    from harmonic_mpi.paths import plan
+    p = Problem.build(office, [GOAL])
+    ref = solve(p).log_v
+    path = np.array(plan(p, ref, START).path[:-1])
+    refv = bench.path_vectors(ExtField.from_log(ref), p, path[:, 0], path[:, 1])
+    row = bench.gauss_seidel_agreement(office, GOAL, START, corridor(p), refv, path[:, 0], path[:, 1],
+                                       20_000, 30.0)
+    assert row["converged"] and row["sweeps_to_converge"] > 0
+    assert row["sweeps_to_agree"] is not None and row["sweeps_to_agree"] <= row["sweeps_to_converge"]
+    assert row["sweeps_to_agree"] <= row["sweeps_agreed_for_good"] <= row["sweeps_to_converge"] + 4
+    d = bench.direct_from(p, corridor(p))
+    assert d["ok"] and d["residual"] < 1e-6
+
+
+def test_bench_bad_arguments_one_line_exit_1(bench, capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--quick"])
+    assert e.value.code == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bench_anytime: ") and "--json" in err and len(err.splitlines()) == 1
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--json", str(tmp_path)])             # a directory
+    assert e.value.code == 1
+    err = capsys.readouterr().err.strip()
+    assert "cannot write --json" in err and len(err.splitlines()) == 1
+
+
+def test_levels_png(office, tmp_path):
+    from harmonic_mpi.render import levels_png
+    ap = AnytimePlanner(office, GOAL, START, levels=3)
+    while not ap.levels[2].converged:
+        ap.step()
+    ap.vector()
+    out = tmp_path / "levels.png"
+    levels_png(out, ap, START, title="office")
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    ap = AnytimePlanner(office, GOAL, START, levels=2, solver="direct")
+    ap.step()                                              # the finest not solved yet
+    levels_png(tmp_path / "direct.png", ap, START)
+    assert (tmp_path / "direct.png").stat().st_size > 5_000

@@ -114,6 +114,13 @@ def test_radius_pads_obstacles():
     ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--radius", -1], ["--radius"]),
     ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--save-field", "f.txt"], [".npy"]),
     ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--png", "/nonexistent/dir/p.png"], ["cannot write"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--levels", 0], ["--levels 0"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--levels", 2, "--solver", "sor"], ["--levels 2", "rbgs"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--window", 2], ["--window 2"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--rooms", "r.json"], ["--rooms needs --window"]),
+    ([OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40, "--rooms", "/nonexistent.json"],
+     ["nonexistent.json"]),
+    ([OFFICE, "--start", 3, 3, "--goal", 4, 4, "--rule", "vote"], ["--rule"]),
 ])
 def test_bad_input_one_line_exit_1(args, fragments):
     one_line_error(run(*args), *fragments)
@@ -129,3 +136,61 @@ def test_bad_map_files(tmp_path):
     bad_yaml = tmp_path / "bad.yaml"
     bad_yaml.write_text("image: nothere.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
     one_line_error(run(bad_yaml, "--start", 0, 0, "--goal", 1, 0), "nothere.pgm")
+
+
+@pytest.mark.parametrize("solver", ["direct", "rbgs"])
+def test_levels_report_each_level(solver):
+    proc = run(OFFICE, "--start", 5, 31, "--goal", 88, 58, "--levels", 3, "--solver", solver)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    levels = out["levels"]
+    assert [lv["factor"] for lv in levels] == [1, 2, 4]
+    assert [lv["shape"] for lv in levels] == [[96, 64], [48, 32], [24, 16]]
+    assert all(lv["converged"] and lv["residual"] < 1e-6 for lv in levels)
+    if solver == "rbgs":                      # coarse levels are smaller: fewer sweeps
+        assert levels[2]["sweeps"] < levels[0]["sweeps"]
+    assert out["sweeps"] == levels[0]["sweeps"] and out["arrived"]
+    assert out["steering"]["level"] == 0
+    (x0, y0), (x1, y1) = out["path"][:2]
+    d = out["steering"]["direction"]
+    assert np.dot(d, np.array([x1 - x0, y1 - y0]) / math.hypot(x1 - x0, y1 - y0)) > 0.7
+    # the finest level is the single-level field: the same path
+    ref = json.loads(run(OFFICE, "--start", 5, 31, "--goal", 88, 58).stdout)
+    assert out["path"] == ref["path"]
+
+
+def test_window_projects_a_far_goal_onto_its_border(tmp_path):
+    proc = run(OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40, "--png", tmp_path / "w.png")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    win = out["window"]
+    (x0, y0), (w, h) = win["origin"], win["size"]
+    assert (w, h) == (40, 40) and x0 == 0 and y0 == 31 - 20
+    assert not win["goal_inside"] and win["local_goal"]
+    for x, y in win["local_goal"]:                       # on the window's border, free
+        assert x in (x0, x0 + w - 1) or y in (y0, y0 + h - 1)
+    for x, y in out["path"]:                             # global cells, inside the window
+        assert x0 <= x < x0 + w and y0 <= y < y0 + h
+    assert out["arrived"] and out["path"][-1] in win["local_goal"]
+    assert out["path"][0] == [5, 31]
+    assert (tmp_path / "w.png").stat().st_size > 1000
+
+
+def test_window_with_the_goal_inside_is_the_plain_plan():
+    out = json.loads(run(OFFICE, "--start", 5, 31, "--goal", 30, 33, "--window", 40).stdout)
+    assert out["window"]["goal_inside"] and out["path"][-1] == [30, 33]
+    assert out["path"][0] == [5, 31] and out["arrived"]
+
+
+def test_window_room_graph_from_a_file(tmp_path):
+    """A hand-written graph that routes through the top-left room's door: the local goal
+    follows the file, not the extracted graph."""
+    from controller.global_planner import extract_graph
+    from harmonic_mpi.maps import load_map
+    g = extract_graph(load_map(OFFICE).blocked)
+    path = tmp_path / "rooms.json"
+    g.save(path)
+    a = json.loads(run(OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40).stdout)
+    b = json.loads(run(OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40,
+                       "--rooms", path).stdout)
+    assert a["window"]["local_goal"] == b["window"]["local_goal"]

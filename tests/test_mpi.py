@@ -178,3 +178,59 @@ def test_lost_slave_ends_the_job_naming_it(kind):
     assert got.returncode != 0
     assert "lost rank 2" in got.stderr, got.stderr
     assert time.monotonic() - t < 40
+
+
+def _levels_json(p, *extra):
+    common = [OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "rbgs", "--levels", 3,
+              "--tol", 0, "--max-sweeps", 90, "--check-every", 1, *extra]
+    got = mpirun(p, *common)
+    assert got.returncode in (0, 3), got.stderr
+    return json.loads(got.stdout)
+
+
+@pytest.mark.slow
+def test_levels_relax_together_and_the_same_at_any_p_and_sharing(tmp_path):
+    """Every level gives the same bits whether one slave holds it, all slaves share
+    it, or it has a slave of its own; the finest level is the single-level field."""
+    runs = {"p2": _levels_json(2, "--save-field", tmp_path / "l.npy"),
+            "p3-shared": _levels_json(3),
+            "p4-shared": _levels_json(4),
+            "p3-split": _levels_json(3, "--level-ranks", "split"),
+            "p4-split": _levels_json(4, "--level-ranks", "split")}
+    ref = runs["p2"]["levels"]
+    assert [lv["shape"] for lv in ref] == [[96, 64], [48, 32], [24, 16]]
+    for name, out in runs.items():
+        assert out["level_ranks"] == ("split" if "split" in name else "shared")
+        for k, lv in enumerate(out["levels"]):
+            assert lv["sweeps"] == 90, (name, k)
+            assert lv["residual"] == ref[k]["residual"], (name, k)
+            assert lv["start_vector"]["log_v"] == ref[k]["start_vector"]["log_v"], (name, k)
+    # who holds what: shared = every slave every level; split (3 slaves) = one each
+    assert [lv["ranks"] for lv in runs["p4-shared"]["levels"]] == [[1, 2, 3]] * 3
+    assert [lv["ranks"] for lv in runs["p4-split"]["levels"]] == [[1], [2], [3]]
+    assert [lv["ranks"] for lv in runs["p3-split"]["levels"]] == [[1], [2], [2]]
+    ref_run = single(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "rbgs", "--estimate",
+                     "corridor", "--tol", 0, "--max-sweeps", 90, "--save-field", tmp_path / "s.npy")
+    assert ref_run.returncode in (0, 3), ref_run.stderr
+    assert np.array_equal(np.load(tmp_path / "l.npy"), np.load(tmp_path / "s.npy"))
+
+
+@pytest.mark.slow
+def test_levels_converge_coarse_first_and_steer():
+    got = mpirun(3, OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "rbgs", "--levels", 3)
+    assert got.returncode == 0, got.stderr
+    out = json.loads(got.stdout)
+    lv = out["levels"]
+    assert all(x["converged"] for x in lv) and out["arrived"]
+    assert lv[2]["sweeps"] < lv[1]["sweeps"] < lv[0]["sweeps"]
+    assert lv[0]["seconds"] >= lv[2]["seconds"]
+    assert out["steering"]["level"] == 0 and out["steering"]["direction"]
+
+
+@pytest.mark.slow
+def test_levels_too_coarse_for_the_ranks_is_one_line():
+    got = mpirun(4, OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "rbgs",
+                 "--levels", 6, "--decomposition", "blocks")
+    assert got.returncode == 1
+    assert "level" in got.stderr and "Traceback" not in got.stderr
+    assert len(got.stderr.strip().splitlines()) == 1, got.stderr

@@ -12,12 +12,16 @@ import sys
 
 import numpy as np
 
+from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..errors import UserError
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
 from ..paths import plan as make_plan
 from ..problem import Problem
-from ..solvers import DEFAULT_SOLVER, SOLVERS, solve
+from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
+from ..window import SlidingWindow
+
+LEVEL_RANKS = ("shared", "split")          # as harmonic_mpi.mpi.job (not imported: MPI-free)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,6 +52,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unknown-free", action="store_true",
                    help="treat unknown cells of ROS and image maps as free (default blocked)")
     p.add_argument("--save-field", metavar="FILE.npy", help="write log V (float64, -inf blocked)")
+    any_ = p.add_argument_group("anytime planning")
+    any_.add_argument("--levels", type=int, default=1, metavar="L",
+                      help="relax L fields at once, a factor-2 pyramid (level k merges 2^k x 2^k "
+                           "cells); the path comes from the finest (default 1)")
+    any_.add_argument("--rule", choices=RULES, default="residual",
+                      help="which level steers: the finest converged (residual) or the finest whose "
+                           "vector agrees with the next coarser one within 10 degrees (agreement)")
+    any_.add_argument("--window", type=int, metavar="W",
+                      help="the field covers a W x W window centred on the start; a goal outside "
+                           "it is projected onto the window border along the room graph's route")
+    any_.add_argument("--rooms", metavar="FILE",
+                      help="room graph (JSON or YAML) for --window; default: extracted from the map")
     mpi = p.add_argument_group("under mpiexec")
     mpi.add_argument("--decomposition", choices=("strips", "blocks"), default="strips",
                      help="strips of rows (default) or a 2-D grid of blocks")
@@ -55,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the block grid for --decomposition blocks (default: MPI.Compute_dims)")
     mpi.add_argument("--check-every", type=int, default=8, metavar="K",
                      help="reduce the residual across ranks every K sweeps")
+    mpi.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
+                     help="with --levels: every slave holds a part of every level (shared, "
+                          "default) or each level has its own slaves (split)")
     mpi.add_argument("--mpi-timeout", type=float, default=30.0, metavar="S",
                      help="a rank silent for S seconds is lost: the job ends, naming it")
     return p
@@ -89,6 +108,12 @@ def _setup(args):
         raise UserError(f"--check-every {args.check_every}: must be at least 1")
     if not args.mpi_timeout > 0:
         raise UserError(f"--mpi-timeout {args.mpi_timeout:g}: must be positive")
+    if args.levels < 1:
+        raise UserError(f"--levels {args.levels}: must be at least 1")
+    if args.window is not None and args.window < 3:
+        raise UserError(f"--window {args.window}: must be at least 3 cells")
+    if args.rooms and not args.window:
+        raise UserError("--rooms needs --window (the room graph projects far goals onto it)")
     if args.save_field and not args.save_field.endswith(".npy"):
         raise UserError(f"--save-field {args.save_field}: the file name must end in .npy")
     grid = load_map(args.map, unknown_blocked=not args.unknown_free)
@@ -97,8 +122,52 @@ def _setup(args):
         grid = inflate(grid, padding)
     start = _cell(grid, args.start, args.world, "start", padding)
     goal = _cell(grid, args.goal, args.world, "goal", padding)
-    problem = Problem.build(grid.blocked, [goal], kernel=args.kernel)
-    return grid, problem, start, goal
+    scene = _Scene(grid, start, goal)
+    if args.window:
+        _place_window(args, scene)
+    scene.problem = Problem.build(scene.local.blocked, scene.goals, kernel=args.kernel)
+    return scene
+
+
+class _Scene:
+    """What is planned: the global map, start and goal, and the local grid the field
+    covers (the whole map, or the window) with start and goal cells in it."""
+
+    def __init__(self, grid, start, goal):
+        self.grid, self.start, self.goal = grid, start, goal
+        self.local, self.origin = grid, (0, 0)
+        self.local_start, self.goals = start, [goal]
+        self.goal_in_window = True
+        self.problem = None
+
+    def to_global(self, x, y):
+        return x + self.origin[0], y + self.origin[1]
+
+
+def _place_window(args, scene):
+    """Crop to the window around the start; project a far goal onto its border."""
+    from ..maps import OccupancyGrid
+    grid = scene.grid
+    try:
+        win = SlidingWindow(grid.blocked.shape, args.window)
+    except ValueError as e:
+        raise UserError(f"--window {args.window}: {e}") from None
+    win.origin = win.centred_on(*scene.start)
+    (x0, y0), (w, h) = win.origin, win.extent
+    scene.origin = (x0, y0)
+    scene.local = OccupancyGrid(win.view(grid.blocked), resolution=grid.resolution, name=grid.name)
+    scene.local_start = win.to_local(*scene.start)
+    if win.contains(*scene.goal):
+        scene.goals = [win.to_local(*scene.goal)]
+        return
+    from controller.global_planner import extract_graph, load_graph, project_goal
+    graph = load_graph(args.rooms, grid.blocked.shape) if args.rooms else extract_graph(grid.blocked)
+    cells = project_goal(graph, grid.blocked, (x0, y0, w, h), scene.start, scene.goal)
+    if not cells:
+        raise UserError(f"goal {scene.goal} is outside the {w}x{h} window and the room graph "
+                        f"has no route to it from {scene.start}")
+    scene.goals = [win.to_local(x, y) for x, y in cells]
+    scene.goal_in_window = False
 
 
 def _solver_options(args) -> dict:
@@ -109,45 +178,86 @@ def _solver_options(args) -> dict:
 
 
 def run(args) -> int:
+    if args.levels > 1:
+        args.solver = args.solver or "direct"
+        if args.solver not in LEVEL_SOLVERS:
+            raise UserError(f"--levels {args.levels} in one process needs --solver "
+                            f"{' or '.join(LEVEL_SOLVERS)} (under mpiexec: jacobi, rbgs or sor)")
     args.solver = args.solver or DEFAULT_SOLVER
-    grid, problem, start, goal = _setup(args)
-    res = None
-    if problem.reachable(*start):       # an unconnected start is answered before any solve
-        res = solve(problem, args.solver, **_solver_options(args))
-    return _report(args, grid, problem, res, start, goal, {})
+    scene = _setup(args)
+    res, extra = None, {}
+    if scene.problem.reachable(*scene.local_start):   # answered before any solve if not
+        if args.levels > 1:
+            res, extra = _solve_levels(args, scene)
+        else:
+            res = solve(scene.problem, args.solver, **_solver_options(args))
+    return _report(args, scene, res, extra)
 
 
-def _report(args, grid, problem, res, start, goal, extra) -> int:
+def _solve_levels(args, scene):
+    """The anytime planner in one process, run until its finest level converges."""
+    import time
+    ap = AnytimePlanner(scene.local.blocked, scene.goals, scene.local_start, levels=args.levels,
+                        tol=args.tol, rule=args.rule, estimate=args.estimate or "corridor",
+                        solver=args.solver, kernel=args.kernel)
+    t0 = time.perf_counter()
+    while not ap.converged and (args.solver == "direct" or ap.levels[0].sweeps < args.max_sweeps):
+        ap.step()
+    seconds = time.perf_counter() - t0
+    level, vector = ap.vector()
+    fine = ap.levels[0]
+    res = SolveResult(fine.log_v(), args.solver, fine.sweeps, seconds, fine.residual, fine.converged)
+    levels = [{"level": k, "factor": lev.factor, "shape": [lev.problem.shape[1], lev.problem.shape[0]],
+               "sweeps": lev.sweeps, "converged": lev.converged, "residual": lev.residual,
+               "seconds": lev.seconds} for k, lev in enumerate(ap.levels)]
+    steer = {"level": level, "rule": args.rule,
+             "direction": None if vector is None else [round(vector[0], 6), round(vector[1], 6)]}
+    return res, {"levels": levels, "steering": steer, "_planner": ap}
+
+
+def _report(args, scene, res, extra) -> int:
     """Plan on the solved field, write the files, print the answer; the exit status."""
+    grid, problem, start = scene.grid, scene.problem, scene.local_start
+    planner = extra.pop("_planner", None)
     connected = bool(problem.reachable(*start))
     out = {"reachable": connected, "arrived": False, "path": [], "length": 0.0, "smooth_path": [],
            "solver": args.solver, "sweeps": 0, "solve_seconds": 0.0,
-           "grid": [grid.width, grid.height], "start": list(start), "goal": list(goal),
+           "grid": [grid.width, grid.height], "start": list(scene.start), "goal": list(scene.goal),
            "kernel": args.kernel, **extra}
+    if args.window:
+        out["window"] = {"origin": list(scene.origin), "size": [scene.local.width, scene.local.height],
+                         "goal_inside": scene.goal_in_window,
+                         "local_goal": [list(scene.to_global(x, y)) for x, y in scene.goals]}
     if res is not None:
         log_v = res.log_v
         plan = make_plan(problem, log_v, start)
-        out.update(arrived=plan.arrived, path=plan.path, length=plan.length,
-                   smooth_path=[[round(x, 3), round(y, 3)] for x, y in plan.smooth_path],
+        ox, oy = scene.origin
+        out.update(arrived=plan.arrived, path=[[x + ox, y + oy] for x, y in plan.path],
+                   length=plan.length,
+                   smooth_path=[[round(x + ox, 3), round(y + oy, 3)] for x, y in plan.smooth_path],
                    smooth_length=plan.smooth_length, sweeps=res.sweeps,
                    solve_seconds=res.seconds, residual=res.residual, converged=res.converged)
         if args.world:
-            out["world"] = {"path": [grid.cell_to_world(x, y) for x, y in plan.path],
-                            "smooth_path": [grid.cell_to_world(x, y) for x, y in plan.smooth_path]}
+            out["world"] = {"path": [grid.cell_to_world(x, y) for x, y in out["path"]],
+                            "smooth_path": [grid.cell_to_world(x, y) for x, y in out["smooth_path"]]}
     else:
         log_v = np.where(problem.goal, 0.0, -np.inf)
         plan = make_plan(problem, log_v, start)
     if args.save_field:
         _write(lambda: np.save(args.save_field, log_v), args.save_field)
     if args.png:
-        from ..render import plan_png
+        from ..render import levels_png, plan_png
         title = f"{grid.name or args.map}: {args.solver}, {out['sweeps']} sweeps"
-        _write(lambda: plan_png(args.png, grid, log_v, plan, start, goal, title), args.png)
+        if planner is not None:                       # --levels: the levels side by side
+            _write(lambda: levels_png(args.png, planner, start, title), args.png)
+        else:
+            goal = scene.goals[0]
+            _write(lambda: plan_png(args.png, scene.local, log_v, plan, start, goal, title), args.png)
     _print(out, args.format)
     if not connected:
         return 2
     if not plan.arrived:
-        x, y = plan.path[-1]
+        x, y = scene.to_global(*plan.path[-1])
         print(f"harmonic-plan: error: descent stalled at ({x}, {y}): the field is not converged "
               f"(residual {res.residual:.1e} after {res.sweeps} sweeps); raise --max-sweeps",
               file=sys.stderr)
@@ -158,7 +268,7 @@ def _report(args, grid, problem, res, start, goal, extra) -> int:
 def run_mpi(args) -> int:
     """Under mpiexec: rank 0 is the master and answers; the other ranks relax."""
     from ..mpi import job
-    from ..solvers import SolveResult, initial_field
+    from ..solvers import initial_field
     comm = job.world()
     if comm.Get_rank() != 0:
         return job.slave_main(args.mpi_timeout)
@@ -168,30 +278,61 @@ def run_mpi(args) -> int:
         if args.solver not in job.DISTRIBUTED_SOLVERS:
             raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
                             f"choose {', '.join(job.DISTRIBUTED_SOLVERS)}")
-        grid, problem, start, goal = _setup(args)
+        scene = _setup(args)
     except UserError as e:
         master.fail(str(e), exit_code=1)
         raise
-    if not problem.reachable(*start):
+    start = scene.local_start
+    if not scene.problem.reachable(*start):
         master.fail(None, exit_code=2)
-        return _report(args, grid, problem, None, start, goal, {"ranks": comm.Get_size()})
-    estimate = args.estimate or ("corridor" if args.solver == "sor" else "flat")
-    initial = initial_field(problem, estimate)
+        return _report(args, scene, None, {"ranks": comm.Get_size()})
+    estimate = args.estimate or ("corridor" if args.solver == "sor" or args.levels > 1 else "flat")
+    levels = [(1, scene.problem)] if args.levels == 1 else \
+        pyramid(scene.local.blocked, scene.goals, start, args.levels, args.kernel)
+    initials = [initial_field(p, estimate) for _, p in levels]
     try:
-        result, error = master.solve(problem, initial, args.solver, args.tol, args.max_sweeps,
-                                     args.decomposition, args.check_every, blocks=args.blocks)
+        result, error = master.solve_levels([p for _, p in levels], initials, args.solver, args.tol,
+                                            args.max_sweeps, args.decomposition, args.check_every,
+                                            blocks=args.blocks, sharing=args.level_ranks)
         if error:
             raise UserError(error)
-        vector = master.gradient(result["decomposition"], *start)
+        vectors = [master.gradient(k, start[0] // f, start[1] // f)
+                   if p.reachable(start[0] // f, start[1] // f) else None
+                   for k, (f, p) in enumerate(levels)]
         master.stop()
     except job.LostRank as e:
         job.abort(comm, f"rank 0: {e}")
         return 3
-    res = SolveResult(result["field"].to_log(), args.solver, result["sweeps"], result["seconds"],
-                      result["residual"], result["converged"], omega=result["omega"])
-    extra = {"ranks": comm.Get_size(), "decomposition": result["decomposition"].describe(),
-             "start_vector": vector, "timing": result["timing"], "hosts": result["hosts"]}
-    return _report(args, grid, problem, res, start, goal, extra)
+    fine = result["levels"][0]
+    res = SolveResult(fine["field"].to_log(), args.solver, fine["sweeps"], result["seconds"],
+                      fine["residual"], fine["converged"], omega=fine["omega"])
+    extra = {"ranks": comm.Get_size(), "decomposition": fine["decomposition"].describe(),
+             "start_vector": vectors[0], "timing": result["timing"], "hosts": result["hosts"]}
+    if args.levels > 1:
+        extra["level_ranks"] = args.level_ranks
+        extra["levels"] = [{"level": k, "factor": f, "shape": [p.shape[1], p.shape[0]],
+                            "sweeps": lv["sweeps"], "converged": lv["converged"],
+                            "residual": lv["residual"], "seconds": lv["done_seconds"],
+                            "ranks": lv["ranks"], "start_vector": vec}
+                           for k, ((f, p), lv, vec) in enumerate(zip(levels, result["levels"], vectors))]
+        extra["steering"] = _steering(args.rule, extra["levels"])
+    return _report(args, scene, res, extra)
+
+
+def _steering(rule, levels):
+    """The level that steers at the end of the run, by the chosen rule."""
+    from ..anytime import angle
+    vec = [lv["start_vector"]["direction"] if lv["start_vector"] else None for lv in levels]
+    vec = [v if v and any(v) else None for v in vec]
+    unit = [None if v is None else (v[0] / np.hypot(*v), v[1] / np.hypot(*v)) for v in vec]
+    k = len(levels) - 1
+    if rule == "residual":
+        k = next((i for i, lv in enumerate(levels) if lv["converged"] and unit[i]), k)
+    else:
+        while k > 0 and unit[k] and unit[k - 1] and angle(unit[k], unit[k - 1]) <= 10.0:
+            k -= 1
+    return {"level": k, "rule": rule,
+            "direction": None if unit[k] is None else [round(unit[k][0], 6), round(unit[k][1], 6)]}
 
 
 def _write(fn, path):

@@ -8,6 +8,11 @@ each half-sweep or colour for Gauss-Seidel and SOR), reduce the residual among t
 ``check_every`` sweeps and report a heartbeat to the master.  At the end the master
 gathers the field (Igatherv) and may ask the owner of a cell for its trajectory
 vector.  Every wait has a deadline: a lost rank ends the job, named.
+
+Several fields (the anytime levels) can be relaxed at once.  Each level has its own
+communicator among the slaves that hold it, so levels never mix messages: with
+``shared`` every slave holds a part of every level and sweeps them in turn, coarsest
+first; with ``split`` each level has its own group of slaves (``assign_groups``).
 """
 from __future__ import annotations
 
@@ -34,9 +39,11 @@ TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY = 11, 12, 13, 14, 15
 CMD_GRADIENT, CMD_STOP = 1, 2
 STATUS_BYTES = 256              # a slave's set-up report: host name, then error text
 HOST_BYTES = 64
-# a slave's last word: sweeps, residual, converged, omega, heartbeats sent,
-# seconds in the sweep loop, seconds of it in the halo exchange
-FINAL_FIELDS = 7
+# a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
+# level: sweeps, residual, converged, omega, seconds until done, seconds in the halo
+# exchange (zeros for the levels it does not hold)
+FINAL_HEAD, FINAL_LEVEL = 2, 6
+LEVEL_RANKS = ("shared", "split")
 POLL = 0.002                    # the master's polling sleep (s)
 HEART_SLOTS = 4                 # heartbeats a slave may have in flight
 HEART_INTERVAL = 0.25           # s between a slave's heartbeats (and a tenth of the timeout)
@@ -104,6 +111,31 @@ def ghost_depth(solver: str, dec) -> int:
     return 1
 
 
+# ------------------------------------------------------------------ levels and ranks
+
+def assign_groups(work, slaves: int, sharing: str) -> list:
+    """The slaves (0-based) that hold each level.  ``shared``: every slave holds a
+    part of every level.  ``split``: disjoint groups, one level each, sized by the
+    level's relaxing cells; with fewer slaves than levels the coarsest levels share
+    the last slave."""
+    n = len(work)
+    if sharing not in LEVEL_RANKS:
+        raise ValueError(f"unknown level sharing {sharing!r}: choose {', '.join(LEVEL_RANKS)}")
+    if sharing == "shared" or n == 1:
+        return [list(range(slaves)) for _ in range(n)]
+    if slaves <= n:
+        return [[min(k, slaves - 1)] for k in range(n)]
+    counts = [1] * n
+    for _ in range(slaves - n):
+        k = max(range(n), key=lambda k: work[k] / counts[k])
+        counts[k] += 1
+    groups, s = [], 0
+    for c in counts:
+        groups.append(list(range(s, s + c)))
+        s += c
+    return groups
+
+
 # ------------------------------------------------------------------ master
 
 class Master:
@@ -111,6 +143,7 @@ class Master:
         self.comm = comm
         self.timeout = timeout
         self.slaves = comm.Get_size() - 1
+        self.levels = []
 
     def fail(self, message, exit_code: int):
         """Nothing to relax (bad input, or no path): every rank is told and exits."""
@@ -118,28 +151,50 @@ class Master:
 
     def solve(self, problem, initial: ExtField, solver: str, tol: float, max_sweeps: int,
               decomposition: str = "strips", check_every: int = 8, omega=None, blocks=None):
+        """One field over every slave: ``solve_levels`` with one level, its result flat."""
+        result, error = self.solve_levels([problem], [initial], solver, tol, max_sweeps,
+                                          decomposition, check_every, omega, blocks)
+        if error:
+            return None, error
+        result.update({k: v for k, v in result["levels"][0].items() if k != "ranks"})
+        return result, None
+
+    def solve_levels(self, problems, initials, solver: str, tol: float, max_sweeps: int,
+                     decomposition: str = "strips", check_every: int = 8, omega=None,
+                     blocks=None, sharing: str = "shared"):
+        """Several fields (the anytime levels) relaxed at once; the slaves share them
+        as ``sharing`` says (see ``assign_groups``).  Returns (result, None) or
+        (None, error message)."""
         comm = self.comm
-        active = problem.links_p[1:-1, 1:-1] != 0
-        try:
-            if decomposition == "blocks":
-                dec = Decomposition.blocks(active, self.slaves, blocks)
-            else:
-                dec = Decomposition.strips(active, self.slaves)
-        except ValueError as e:
-            self.fail(str(e), exit_code=1)
-            return None, str(e)
-        depth = ghost_depth(solver, dec)
+        actives = [p.links_p[1:-1, 1:-1] != 0 for p in problems]
+        groups = assign_groups([a.sum() for a in actives], self.slaves, sharing)
+        self.levels = []
+        for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
+            try:
+                if decomposition == "blocks":
+                    dims = blocks if len(group) == self.slaves else None
+                    dec = Decomposition.blocks(active, len(group), dims)
+                else:
+                    dec = Decomposition.strips(active, len(group))
+            except ValueError as e:
+                msg = str(e) if len(problems) == 1 else \
+                    f"level {k} ({p.shape[1]}x{p.shape[0]} cells): {e}; use fewer levels or ranks"
+                self.fail(msg, exit_code=1)
+                return None, msg
+            self.levels.append({"decomposition": dec, "depth": ghost_depth(solver, dec),
+                                "group": group, "weights": p.weights})
         cfg = {"solver": solver, "tol": tol, "max_sweeps": max_sweeps, "check_every": check_every,
-               "weights": problem.weights, "omega": omega, "timeout": self.timeout,
-               "decomposition": dec, "depth": depth, "exit": None}
+               "omega": omega, "timeout": self.timeout, "levels": self.levels, "exit": None}
         t0 = time.perf_counter()
         _send_config(comm, cfg, self.timeout)
         from mpi4py import MPI
         comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
         sends = []
-        for s in range(self.slaves):
-            for arr in (problem.links_p, initial.m, initial.lev):
-                sends.append(comm.Isend(dec.block(arr, s, depth), dest=s + 1, tag=TAG_BLOCK))
+        for lv, p, init in zip(self.levels, problems, initials):
+            dec, depth = lv["decomposition"], lv["depth"]
+            for s, slave in enumerate(lv["group"]):
+                for arr in (p.links_p, init.m, init.lev):
+                    sends.append(comm.Isend(dec.block(arr, s, depth), dest=slave + 1, tag=TAG_BLOCK))
         wait(sends, self.timeout, "sending the blocks", sleep=POLL)
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
         wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
@@ -153,23 +208,34 @@ class Master:
         if bad:
             rank, msg = bad[0]
             return None, f"rank {rank} on {self.hosts[rank]}: {msg}"
-        result = self._iterate(dec, t0)
-        return result, None
+        return self._iterate(t0), None
 
-    def _iterate(self, dec, t0):
-        """Idle until the slaves finish: heartbeats, then the field, then the stats."""
+    def _gathers(self):
+        """One Igatherv pair per level (every rank takes part; non-holders send nothing)."""
+        from mpi4py import MPI
+        comm, reqs, bufs = self.comm, [], []
+        for lv in self.levels:
+            dec = lv["decomposition"]
+            counts = [0] * (self.slaves + 1)
+            for s, slave in enumerate(lv["group"]):
+                r0, r1, c0, c1 = dec.extent(s)
+                counts[slave + 1] = (r1 - r0) * (c1 - c0)
+            displs = np.concatenate([[0], np.cumsum(counts)[:-1]]).tolist()
+            m_flat = np.empty(sum(counts))
+            lev_flat = np.empty(sum(counts), dtype=np.int16)
+            reqs += [comm.Igatherv([np.empty(0), MPI.DOUBLE], [m_flat, counts, displs, MPI.DOUBLE], root=0),
+                     comm.Igatherv([np.empty(0, np.int16), MPI.SHORT],
+                                   [lev_flat, counts, displs, MPI.SHORT], root=0)]
+            bufs.append((m_flat, lev_flat, counts, displs))
+        return reqs, bufs
+
+    def _iterate(self, t0):
+        """Idle until the slaves finish: heartbeats, then the fields, then the stats."""
         from mpi4py import MPI
         comm = self.comm
-        h, w = dec.shape
-        counts = [0] + [(dec.extent(s)[1] - dec.extent(s)[0]) * (dec.extent(s)[3] - dec.extent(s)[2])
-                        for s in range(self.slaves)]
-        displs = np.concatenate([[0], np.cumsum(counts)[:-1]]).tolist()
-        m_flat = np.empty(sum(counts))
-        lev_flat = np.empty(sum(counts), dtype=np.int16)
-        gather = [comm.Igatherv([np.empty(0), MPI.DOUBLE], [m_flat, counts, displs, MPI.DOUBLE], root=0),
-                  comm.Igatherv([np.empty(0, np.int16), MPI.SHORT],
-                                [lev_flat, counts, displs, MPI.SHORT], root=0)]
-        finals = np.zeros((self.slaves, FINAL_FIELDS))
+        gather, bufs = self._gathers()
+        n_levels = len(self.levels)
+        finals = np.zeros((self.slaves, FINAL_HEAD + FINAL_LEVEL * n_levels))
         final_reqs = [comm.Irecv(finals[s], source=s + 1, tag=TAG_FINAL) for s in range(self.slaves)]
         beats = dict.fromkeys(range(1, self.slaves + 1), 0)
         # one receive per slave: MPICH's ANY_SOURCE receives stalled across hosts
@@ -179,21 +245,24 @@ class Master:
         done_gather = False
         cpu0, wall0 = time.process_time(), time.perf_counter()
         cpu = wall = None          # rank 0's CPU while the slaves iterate
+        stopped = set()
         while True:
             now = time.monotonic()
             for r, req in heart_reqs.items():
                 while req.Test():
                     seen[r] = now
                     beats[r] += 1
-                    if heart[r, 2] and cpu is None:      # the slaves stop iterating
-                        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+                    if heart[r, 2]:
+                        stopped.add(r)
+                        if cpu is None and len(stopped) == self.slaves:   # all stop iterating
+                            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
                     req = heart_reqs[r] = comm.Irecv(heart[r], source=r, tag=TAG_HEART)
             if not done_gather and MPI.Request.Testall(gather):
                 done_gather = True
                 for r in seen:
                     seen[r] = now
             if done_gather and MPI.Request.Testall(final_reqs):
-                if all(beats[r] == int(finals[r - 1, 4]) for r in beats):
+                if all(beats[r] == int(finals[r - 1, 0]) for r in beats):
                     break                     # every heartbeat taken: none left queued
             silent = [r for r, t in seen.items() if now - t > 1.5 * self.timeout]
             if silent:
@@ -204,90 +273,77 @@ class Master:
         for req in heart_reqs.values():
             req.Cancel()
             req.Wait()
-        m = np.zeros((h + 2, w + 2))
-        lev = np.zeros((h + 2, w + 2), dtype=np.int16)
-        for s in range(self.slaves):
-            r0, r1, c0, c1 = dec.extent(s)
-            a, n = displs[s + 1], counts[s + 1]
-            m[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = m_flat[a:a + n].reshape(r1 - r0, c1 - c0)
-            lev[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = lev_flat[a:a + n].reshape(r1 - r0, c1 - c0)
-        sweeps, residual, converged, omega = finals[0, :4]
-        loop, halo = finals[:, 5], finals[:, 6]
-        timing = {"sweep_seconds": float(loop.max() / max(sweeps, 1)),
+        loop = finals[:, 1]
+        halo = np.zeros(self.slaves)
+        levels = []
+        for k, (lv, (m_flat, lev_flat, counts, displs)) in enumerate(zip(self.levels, bufs)):
+            dec = lv["decomposition"]
+            h, w = dec.shape
+            m = np.zeros((h + 2, w + 2))
+            lev = np.zeros((h + 2, w + 2), dtype=np.int16)
+            for s, slave in enumerate(lv["group"]):
+                r0, r1, c0, c1 = dec.extent(s)
+                a, n = displs[slave + 1], counts[slave + 1]
+                m[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = m_flat[a:a + n].reshape(r1 - r0, c1 - c0)
+                lev[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = lev_flat[a:a + n].reshape(r1 - r0, c1 - c0)
+            rows = finals[lv["group"], FINAL_HEAD + FINAL_LEVEL * k:FINAL_HEAD + FINAL_LEVEL * (k + 1)]
+            sweeps, residual, converged, omega = rows[0, :4]
+            halo[lv["group"]] += rows[:, 5]
+            levels.append({"field": ExtField(m, lev), "sweeps": int(sweeps), "residual": float(residual),
+                           "converged": bool(converged), "omega": float(omega),
+                           "done_seconds": float(rows[:, 4].max()), "decomposition": dec,
+                           "ranks": [s + 1 for s in lv["group"]]})
+        steps = max(lv["sweeps"] for lv in levels)
+        timing = {"sweep_seconds": float(loop.max() / max(steps, 1)),
                   "halo_fraction": float((halo / np.maximum(loop, 1e-12)).max()),
                   "master_cpu_fraction": cpu / max(wall, 1e-12), "master_wall_seconds": wall}
-        return {"field": ExtField(m, lev), "sweeps": int(sweeps), "residual": float(residual),
-                "converged": bool(converged), "omega": float(omega),
-                "seconds": time.perf_counter() - t0, "decomposition": dec, "timing": timing,
+        return {"levels": levels, "seconds": time.perf_counter() - t0, "timing": timing,
                 "hosts": self.hosts}
 
-    def gradient(self, dec, x: int, y: int):
-        """Ask the slave owning (x, y) for log V and the steepest-descent step there."""
-        owner = dec.owner(x, y) + 1
-        self.comm.Send(np.array([CMD_GRADIENT, x, y], dtype=np.int64), dest=owner, tag=TAG_CMD)
+    def gradient(self, level: int, x: int, y: int):
+        """Ask the slave owning cell (x, y) of ``level`` for log V and the
+        steepest-descent step there."""
+        lv = self.levels[level]
+        owner = lv["group"][lv["decomposition"].owner(x, y)] + 1
+        self.comm.Send(np.array([CMD_GRADIENT, x, y, level], dtype=np.int64), dest=owner, tag=TAG_CMD)
         reply = np.zeros(3)
         wait([self.comm.Irecv(reply, source=owner, tag=TAG_REPLY)], self.timeout,
              f"lost rank {owner} (gradient request)", sleep=POLL)
         return {"rank": owner, "log_v": float(reply[0]), "direction": [float(reply[1]), float(reply[2])]}
 
     def stop(self):
-        reqs = [self.comm.Isend(np.array([CMD_STOP, 0, 0], dtype=np.int64), dest=r, tag=TAG_CMD)
+        reqs = [self.comm.Isend(np.array([CMD_STOP, 0, 0, 0], dtype=np.int64), dest=r, tag=TAG_CMD)
                 for r in range(1, self.slaves + 1)]
         wait(reqs, self.timeout, "stopping the slaves", sleep=POLL)
 
 
 # ------------------------------------------------------------------ slave
 
-class Slave:
-    """One strip or block: the local arrays, their halos, the relaxation loop."""
+class LevelBlock:
+    """A slave's strip or block of one level: the local arrays, their halos, one sweep."""
 
-    def __init__(self, comm, slaves, cfg):
-        self.world, self.cfg = comm, cfg
-        self.part = comm.Get_rank() - 1
-        self.dec = cfg["decomposition"]
-        # the slaves as a Cartesian grid (strips: P-1 x 1); no reordering, so a
-        # slave's grid rank is its part number and Decomposition.neighbour holds
-        self.comm = slaves.Create_cart(list(self.dec.dims), periods=[False, False], reorder=False)
-        slaves.Free()
-        self.timeout = cfg["timeout"]
-        self.depth = cfg["depth"]
-        r0, r1, c0, c1 = self.dec.extent(self.part)
+    def __init__(self, world, comm, lv: dict, part: int, timeout: float):
+        self.world, self.comm, self.part, self.timeout = world, comm, part, timeout
+        self.dec = lv["decomposition"]
+        self.depth = lv["depth"]
+        self.weights = lv["weights"]
+        self.group = lv["group"]
+        r0, r1, c0, c1 = self.dec.extent(part)
         self.origin = (r0 + 1 - self.depth, c0)   # padded coordinates of the block's [0, 0]
         shape = (r1 - r0 + 2 * self.depth, c1 - c0 + 2)
         self.links = np.empty(shape, dtype=np.uint8)
         m = np.empty(shape)
         lev = np.empty(shape, dtype=np.int16)
-        reqs = [comm.Irecv(a, source=0, tag=TAG_BLOCK) for a in (self.links, m, lev)]
-        wait(reqs, self.timeout, "lost rank 0 (no block)")
+        reqs = [world.Irecv(a, source=0, tag=TAG_BLOCK) for a in (self.links, m, lev)]
+        wait(reqs, timeout, "lost rank 0 (no block)")
         self.fld = ExtField(m, lev)
-        self.heart = np.zeros((HEART_SLOTS, 3))        # sweeps, residual, done
-        self.heart_reqs = [None] * HEART_SLOTS
-        self.beats = 0
-        self.last_beat = -math.inf
-        self.cmd = np.zeros(3, dtype=np.int64)
-        self.cmd_req = None
         self.regions = self._strip_regions() if self.depth == 2 else self._regions()
-
-    def prepare(self):
-        """The set-up that may fail on this host; reported to the master before any sweep."""
-        self.kb = get_backend("numba")
-        self._warm_up()
-        self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
-
-    def _warm_up(self):
-        """Load (or compile) every kernel specialisation the loop uses, contiguous and
-        strided views alike, so that no rank starts late and stalls its neighbours."""
-        we, wd = self.cfg["weights"]
-        m, lev = np.ones((5, 5)), np.zeros((5, 5), dtype=np.int16)
-        links = np.zeros((5, 5), dtype=np.uint8)
-        for v in ((slice(0, 5), slice(0, 5)), (slice(0, 5), slice(0, 3))):
-            self.kb.colour_pass(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
-            self.kb.half_sweep(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
-            self.kb.jacobi(m[v], lev[v], m.copy()[v], lev.copy()[v], links[v], we, wd)
-        self.kb.residual(m, lev, links, we, wd)
+        self.sweeps, self.converged, self.residual = 0, False, math.inf
+        self.done, self.done_seconds, self.gap = False, 0.0, 0.0
 
     def _rank(self, part):
-        return part + 1
+        """The world rank of a part of this level (for messages naming a lost rank)."""
+        return self.group[part] + 1
 
     def _strip_regions(self):
         """Views for ``_strip_sweep`` (two ghost rows; own rows 2..h+1): the edge
@@ -308,7 +364,7 @@ class Slave:
         and the inner rest (relaxed while the halo is in flight).  Each view is a
         block with a one-cell rim, as the kernels expect."""
         h, w = self.links.shape[0] - 2, self.links.shape[1] - 2
-        nb = lambda di, dj: self.dec.neighbour(self.part, di, dj) is not None
+        nb = lambda di, dj: self.dec.neighbour(self.part, di, dj) is not None  # noqa: E731
         north = nb(-1, 0) or nb(-1, -1) or nb(-1, 1)
         south = nb(1, 0) or nb(1, -1) or nb(1, 1)
         west, east = nb(0, -1), nb(0, 1)
@@ -331,13 +387,42 @@ class Slave:
 
     # -- one sweep of each solver --------------------------------------------------
 
+    def begin(self, kb, solver: str, omega):
+        from ..solvers import _AdaptiveOmega
+        self.kb, self.solver = kb, solver
+        if solver == "jacobi":
+            self.spare = self.fld.copy()
+            self.halos = {id(self.fld): Halo(self.comm, self.dec, self.part,
+                                             [self.fld.m, self.fld.lev], self.timeout),
+                          id(self.spare): Halo(self.comm, self.dec, self.part,
+                                               [self.spare.m, self.spare.lev], self.timeout)}
+        else:
+            self.halos = {0: Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev],
+                                  self.timeout, self.depth)}
+        self.adapt = _AdaptiveOmega(fixed=1.0 if solver == "rbgs" else omega)
+
+    def halo(self) -> Halo:
+        return self.halos[id(self.fld)] if self.solver == "jacobi" else self.halos[0]
+
+    def sweep(self) -> float:
+        if self.solver == "jacobi":
+            src, dst = self.fld, self.spare
+            gap = self._jacobi_sweep(src, dst, self.halos[id(src)])
+            self.fld, self.spare = dst, src
+        elif self.depth == 2:
+            gap = self._strip_sweep(self.halos[0], self.adapt.omega)
+        else:
+            gap = self._colour_sweep(self.halos[0], self.adapt.omega)
+        self.sweeps += 1
+        return gap
+
     def _colour_sweep(self, halo, omega):
         """Gauss-Seidel/SOR in colour order.  Strips swap ghost rows after each
         half-sweep (a row parity: two colours, see ``half_sweep``); blocks after each
         of the four colours, since a block's side neighbours hold same-row cells."""
         edge, inner = self.regions
         m, lev, links = self.fld.m, self.fld.lev, self.links
-        we, wd = self.cfg["weights"]
+        we, wd = self.weights
         if self.dec.dims[1] == 1:
             steps = [(self.kb.half_sweep, parity) for parity in (0, 1)]
         else:
@@ -360,7 +445,7 @@ class Slave:
         while the inner rows finish this sweep and start the next one."""
         first, second, inner = self.regions
         m, lev, links = self.fld.m, self.fld.lev, self.links
-        we, wd = self.cfg["weights"]
+        we, wd = self.weights
         hs = self.kb.half_sweep
 
         def run(views, parity):
@@ -378,7 +463,7 @@ class Slave:
 
     def _jacobi_sweep(self, src, dst, halo):
         edge, inner = self.regions
-        we, wd = self.cfg["weights"]
+        we, wd = self.weights
         halo.start()
         gap = 0.0
         for v in inner:
@@ -390,7 +475,7 @@ class Slave:
                                           self.links[v], we, wd))
         return gap
 
-    # -- the loop ------------------------------------------------------------------
+    # -- convergence ---------------------------------------------------------------
 
     def _allmax(self, value: float) -> float:
         from mpi4py import MPI
@@ -399,44 +484,45 @@ class Slave:
         wait([req], self.timeout, "lost rank (residual reduction)")
         return float(out[0])
 
-    def _beat(self, sweeps, gap, done):
-        """Tell rank 0 we are alive, at most every HEART_INTERVAL s, without waiting
-        for it.  Rank 0 takes messages only when it wakes from its polling sleep, and
-        while a message to it is pending MPICH holds back this rank's halo messages
-        too (measured: ~1 ms per heartbeat), so heartbeats must be rare.  With every
-        slot in flight a beat is skipped; the last one (done) always goes."""
-        now = time.monotonic()
-        if not done and now - self.last_beat < min(HEART_INTERVAL, self.timeout / 10):
-            return
-        self.last_beat = now
-        free = next((k for k, r in enumerate(self.heart_reqs) if r is None or r.Test()), None)
-        if free is None:
-            if not done:
-                return
-            wait(self.heart_reqs[:1], self.timeout, "lost rank 0 (heartbeat)")
-            free = 0
-        self.heart[free] = (sweeps, gap, float(done))
-        self.heart_reqs[free] = self.world.Isend(self.heart[free], dest=0, tag=TAG_HEART)
-        self.beats += 1
+    def check(self, gap: float, cfg: dict, since: float, every: int):
+        """The reduced gap of the last sweep; the true residual once it is under tol.
+        Every part of the level takes the same decision (the values are reduced)."""
+        from ..solvers import _log_gap
+        g = _log_gap(self._allmax(gap))
+        self.adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=every)
+        self.residual = g
+        if g < cfg["tol"]:
+            self.residual = self.true_residual()
+            self.converged = self.residual < cfg["tol"]
+        if self.converged or self.sweeps >= cfg["max_sweeps"]:
+            self.done, self.done_seconds = True, time.perf_counter() - since
+        return g
 
-    def _serve(self, block: bool):
-        """Answer the master's commands; returns False on STOP."""
-        deadline = time.monotonic() + self.timeout
-        while True:
-            if self.cmd_req.Test():
-                cmd, x, y = (int(v) for v in self.cmd)
-                if cmd == CMD_STOP:
-                    return False
-                self.world.Send(self._gradient(x, y), dest=0, tag=TAG_REPLY)
-                self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
-                continue
-            if not block:
-                return True
-            if time.monotonic() > deadline:
-                raise LostRank("lost rank 0 (no command)")
-            time.sleep(POLL)
+    def true_residual(self) -> float:
+        from ..solvers import _log_gap
+        halo = self.halo()
+        if halo.pending:
+            halo.finish(self._rank)
+        halo.exchange(self._rank)
+        we, wd = self.weights
+        local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
+        return _log_gap(self._allmax(local))
 
-    def _gradient(self, x, y):
+    def end(self):
+        for h in self.halos.values():
+            if h.pending:
+                h.finish(self._rank)
+            h.free()
+
+    def halo_seconds(self) -> float:
+        return sum(h.seconds for h in self.halos.values())
+
+    def own(self):
+        """The owned cells (no ghosts), contiguous, for the gather."""
+        own = (slice(self.depth, -self.depth), slice(1, -1))
+        return np.ascontiguousarray(self.fld.m[own]), np.ascontiguousarray(self.fld.lev[own])
+
+    def gradient(self, x, y):
         i, j = y + 1 - self.origin[0], x + 1 - self.origin[1]
         m, lev = self.fld.m, self.fld.lev
 
@@ -452,73 +538,153 @@ class Slave:
                     best, step = slope, (DJ[k] / STEP[k], DI[k] / STEP[k])
         return np.array([here, step[0], step[1]])
 
-    def run(self):
-        cfg = self.cfg
-        solver, tol, k = cfg["solver"], cfg["tol"], max(1, cfg["check_every"])
-        we, wd = cfg["weights"]
-        if solver == "jacobi":
-            spare = self.fld.copy()
-            halos = {id(self.fld): Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout),
-                     id(spare): Halo(self.comm, self.dec, self.part, [spare.m, spare.lev], self.timeout)}
-        else:
-            halo = Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev], self.timeout,
-                        self.depth)
-        colour_sweep = self._strip_sweep if self.depth == 2 else self._colour_sweep
-        from ..solvers import _AdaptiveOmega, _log_gap
-        adapt = _AdaptiveOmega(fixed=1.0 if solver == "rbgs" else cfg["omega"])
-        sweeps, converged, residual = 0, False, math.inf
-        rank = self.world.Get_rank()
-        all_halos = list(halos.values()) if solver == "jacobi" else [halo]
-        t0 = time.perf_counter()
-        while sweeps < cfg["max_sweeps"] and not converged:
-            _fault(rank, "sweep", sweeps)
-            if solver == "jacobi":
-                src, spare = self.fld, spare
-                gap = self._jacobi_sweep(src, spare, halos[id(src)])
-                self.fld, spare = spare, src
-            else:
-                gap = colour_sweep(halo, adapt.omega)
-            sweeps += 1
-            self._serve(block=False)
-            if sweeps % k and sweeps < cfg["max_sweeps"]:
-                continue
-            g = _log_gap(self._allmax(gap))
-            adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=k)
-            last = sweeps >= cfg["max_sweeps"]
-            if g < tol:
-                residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
-                converged = residual < tol
-            self._beat(sweeps, g, converged or last)
-        loop_seconds = time.perf_counter() - t0
-        halo_seconds = sum(h.seconds for h in all_halos)
-        if not converged:
-            residual = self._residual(halos[id(self.fld)] if solver == "jacobi" else halo)
-        for h in all_halos:
-            if h.pending:
-                h.finish(self._rank)
-            h.free()
-        self._finish(sweeps, residual, converged, adapt.omega, loop_seconds, halo_seconds)
 
-    def _residual(self, halo) -> float:
-        from ..solvers import _log_gap
-        if halo.pending:
-            halo.finish(self._rank)
-        halo.exchange(self._rank)
-        we, wd = self.cfg["weights"]
-        local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
-        return _log_gap(self._allmax(local))
+class Slave:
+    """A slave rank: its blocks of the levels it holds, heartbeats, the master's commands."""
 
-    def _finish(self, sweeps, residual, converged, omega, loop_seconds, halo_seconds):
+    def __init__(self, comm, slaves, cfg):
         from mpi4py import MPI
-        own = (slice(self.depth, -self.depth), slice(1, -1))
-        reqs = [self.world.Igatherv([np.ascontiguousarray(self.fld.m[own]), MPI.DOUBLE], None, root=0),
-                self.world.Igatherv([np.ascontiguousarray(self.fld.lev[own]), MPI.SHORT], None, root=0)]
+        self.world, self.cfg = comm, cfg
+        self.timeout = cfg["timeout"]
+        me = comm.Get_rank() - 1
+        self.blocks = {}                                # level index -> LevelBlock
+        for k, lv in enumerate(cfg["levels"]):
+            inside = me in lv["group"]
+            sub = slaves.Split(0 if inside else MPI.UNDEFINED, me)
+            if not inside:
+                continue
+            # the level's slaves as a Cartesian grid (strips: n x 1); no reordering, so
+            # a slave's grid rank is its part number and Decomposition.neighbour holds
+            cart = sub.Create_cart(list(lv["decomposition"].dims), periods=[False, False],
+                                   reorder=False)
+            sub.Free()
+            self.blocks[k] = LevelBlock(comm, cart, lv, lv["group"].index(me), self.timeout)
+        slaves.Free()
+        self.heart = np.zeros((HEART_SLOTS, 3))        # steps, gap, done
+        self.heart_reqs = [None] * HEART_SLOTS
+        self.beats = 0
+        self.last_beat = -math.inf
+        self.cmd = np.zeros(4, dtype=np.int64)
+        self.cmd_req = None
+
+    def prepare(self):
+        """The set-up that may fail on this host; reported to the master before any sweep."""
+        self.kb = get_backend("numba")
+        self._warm_up()
+        self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+
+    def _warm_up(self):
+        """Load (or compile) every kernel specialisation the loop uses, contiguous and
+        strided views alike, so that no rank starts late and stalls its neighbours."""
+        we, wd = self.cfg["levels"][0]["weights"]
+        m, lev = np.ones((5, 5)), np.zeros((5, 5), dtype=np.int16)
+        links = np.zeros((5, 5), dtype=np.uint8)
+        for v in ((slice(0, 5), slice(0, 5)), (slice(0, 5), slice(0, 3))):
+            self.kb.colour_pass(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+            self.kb.half_sweep(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+            self.kb.jacobi(m[v], lev[v], m.copy()[v], lev.copy()[v], links[v], we, wd)
+        self.kb.residual(m, lev, links, we, wd)
+
+    def free(self):
+        for b in self.blocks.values():
+            b.comm.Free()
+
+    # -- the loop ------------------------------------------------------------------
+
+    def _beat(self, steps, gap, done):
+        """Tell rank 0 we are alive, at most every HEART_INTERVAL s, without waiting
+        for it.  Rank 0 takes messages only when it wakes from its polling sleep, and
+        while a message to it is pending MPICH holds back this rank's halo messages
+        too (measured: ~1 ms per heartbeat), so heartbeats must be rare.  With every
+        slot in flight a beat is skipped; the last one (done) always goes."""
+        now = time.monotonic()
+        if not done and now - self.last_beat < min(HEART_INTERVAL, self.timeout / 10):
+            return
+        self.last_beat = now
+        free = next((k for k, r in enumerate(self.heart_reqs) if r is None or r.Test()), None)
+        if free is None:
+            if not done:
+                return
+            wait(self.heart_reqs[:1], self.timeout, "lost rank 0 (heartbeat)")
+            free = 0
+        self.heart[free] = (steps, gap, float(done))
+        self.heart_reqs[free] = self.world.Isend(self.heart[free], dest=0, tag=TAG_HEART)
+        self.beats += 1
+
+    def _serve(self, block: bool):
+        """Answer the master's commands; returns False on STOP."""
+        deadline = time.monotonic() + self.timeout
+        while True:
+            if self.cmd_req.Test():
+                cmd, x, y, level = (int(v) for v in self.cmd)
+                if cmd == CMD_STOP:
+                    return False
+                self.world.Send(self.blocks[level].gradient(x, y), dest=0, tag=TAG_REPLY)
+                self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+                continue
+            if not block:
+                return True
+            if time.monotonic() > deadline:
+                raise LostRank("lost rank 0 (no command)")
+            time.sleep(POLL)
+
+    def run(self):
+        """Every step, one sweep of each unfinished level held, coarsest first; each
+        level checks its residual every ``check_every`` of its sweeps and stops when
+        converged or out of sweeps."""
+        cfg = self.cfg
+        every = max(1, cfg["check_every"])
+        order = [self.blocks[k] for k in sorted(self.blocks, reverse=True)]
+        for b in order:
+            b.begin(self.kb, cfg["solver"], cfg["omega"])
+            b.done = cfg["max_sweeps"] <= 0
+        rank = self.world.Get_rank()
+        steps = 0
+        t0 = time.perf_counter()
+        while not all(b.done for b in order):
+            _fault(rank, "sweep", steps)
+            for b in order:
+                if not b.done:
+                    b.gap = b.sweep()
+            steps += 1
+            self._serve(block=False)
+            checked, gaps = False, [0.0]
+            for b in order:
+                if b.done or (b.sweeps % every and b.sweeps < cfg["max_sweeps"]):
+                    continue
+                gaps.append(b.check(b.gap, cfg, t0, every))
+                checked = True
+            if checked:
+                self._beat(steps, max(gaps), all(b.done for b in order))
+        loop_seconds = time.perf_counter() - t0
+        for k in sorted(self.blocks):               # the same level order on every rank
+            b = self.blocks[k]
+            if not b.converged:
+                b.residual = b.true_residual()
+            b.end()
+        self._finish(loop_seconds)
+
+    def _finish(self, loop_seconds):
+        from mpi4py import MPI
+        reqs = []
+        for k in range(len(self.cfg["levels"])):   # every rank joins every level's gather
+            if k in self.blocks:
+                m, lev = self.blocks[k].own()
+            else:
+                m, lev = np.empty(0), np.empty(0, dtype=np.int16)
+            reqs += [self.world.Igatherv([m, MPI.DOUBLE], None, root=0),
+                     self.world.Igatherv([lev, MPI.SHORT], None, root=0)]
         wait(reqs, self.timeout, "lost rank 0 (field gather)")
         wait([r for r in self.heart_reqs if r is not None], self.timeout, "lost rank 0 (heartbeat)")
-        self.world.Send(np.array([sweeps, residual, float(converged), omega, self.beats,
-                                  loop_seconds, halo_seconds]), dest=0, tag=TAG_FINAL)
+        final = np.zeros(FINAL_HEAD + FINAL_LEVEL * len(self.cfg["levels"]))
+        final[:FINAL_HEAD] = (self.beats, loop_seconds)
+        for k, b in self.blocks.items():
+            at = FINAL_HEAD + FINAL_LEVEL * k
+            final[at:at + FINAL_LEVEL] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
+                                          b.done_seconds, b.halo_seconds())
+        self.world.Send(final, dest=0, tag=TAG_FINAL)
         self._serve(block=True)
-        self.comm.Free()
+        self.free()
 
 
 def slave_main(timeout: float) -> int:
@@ -546,7 +712,7 @@ def slave_main(timeout: float) -> int:
             if slave.cmd_req is not None:
                 slave.cmd_req.Cancel()
                 slave.cmd_req.Wait()
-            slave.comm.Free()
+            slave.free()
             return 1
         slave.run()
         return 0

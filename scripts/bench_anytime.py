@@ -1,0 +1,876 @@
+"""Benchmark of the anytime planner (``harmonic_mpi.anytime``): how soon after a map
+change the trajectory vector is right, and how soon the finest level has converged.
+
+    python scripts/bench_anytime.py [--quick] --json FILE [--png FILE] [--maps DIR]
+
+Writes one JSON object with these sections:
+
+``machine``    CPU model, cores, caches, library versions, date (as bench_solvers).
+``events``     map changes replayed on 256 x 256 and 512 x 512 planning windows with
+               ``AnytimePlanner(levels=3)`` and each level solver (``direct``, ``rbgs``)
+               side by side: the planner built from scratch, obstacles appearing on the
+               path ahead of the moving robot, the goal moving.  Per event: the time
+               from the change (``update_map`` included) to the first trajectory vector
+               within 10 degrees of the converged finest field's, to the time after
+               which every vector agreed, and to the finest level's convergence; per
+               window and solver their max and median over the changes, against the
+               targets (0.020 s and 0.250 s).
+``targets``    the 512 x 512 windows with the direct level solver: pass/fail of both
+               targets, the rbgs figures beside them.
+``estimates``  for each initial estimate of log V (``estimate.ESTIMATES``, the factor-2
+               coarse level solved and refined, the previous map's converged field)
+               on the shared maps: single-level Gauss-Seidel sweeps to convergence,
+               sweeps until the trajectory vector agrees with the converged field's
+               (10 degrees) at every cell of the final path, seconds, and the direct
+               solve from the same estimate.
+``seeding``    coarse-to-fine seeding (``seed=True``) against none: sweeps of the
+               finest level to convergence and wall time.
+``figure4``    which planner state the PNG (``--png``) shows: the levels side by side,
+               each level's field, descent path and vector at the robot (the paper's
+               Figure 4), drawn by ``harmonic_mpi.render.levels_png``.
+
+A benchmark, not a test: the numbers depend on the machine and on its load.  Times
+are wall-clock in one process, numba compiled before timing.  Non-finite floats are
+written as null.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from benchlib import check_writable, log, write_outputs  # noqa: E402
+from bench_solvers import DEFAULT_MAPS, machine_info, warm_up as warm_up_solvers  # noqa: E402
+
+PROG = "bench_anytime"
+OFFICE = Path(__file__).resolve().parents[1] / "maps" / "office.map"
+
+TOL = 1e-6
+LEVELS = 3
+AGREE_DEGREES = 10.0
+CORRECT_TARGET_S = 0.020           # a correct vector this soon after a change (512 windows)
+CONVERGED_TARGET_S = 0.250         # the finest level converged this soon
+SOLVERS = ("direct", "rbgs")
+
+# planning windows: (name, map, size, rows, cols); cropped to rows x cols, then padded
+# with blocked cells to size x size
+WINDOWS = [
+    {"name": "den520d-256", "map": "den520d", "size": 256, "rows": 256, "cols": 256},
+    {"name": "Berlin_1_256", "map": "Berlin_1_256", "size": 256, "rows": 256, "cols": 256},
+    {"name": "AR0603SR", "map": "AR0603SR", "size": 512, "rows": 512, "cols": 512},
+    {"name": "brc202d-512", "map": "brc202d", "size": 512, "rows": 481, "cols": 512},
+]
+QUICK_WINDOWS = ("den520d-256", "AR0603SR")
+FIGURE_WINDOW = "den520d-256"
+PAIR_DISTANCE = 150.0              # robot to goal at the start, cells (Euclidean)
+GOAL_MOVE_DISTANCE = 100.0         # new goal from the old one
+GOAL_ROBOT_DISTANCE = 40.0         # new goal from the robot
+OBSTACLE_SIDE = 7
+ROBOT_ADVANCE = 10                 # cells along the path before an obstacle appears
+OBSTACLE_FRACTIONS = (1 / 3, 0.30, 0.37, 0.27, 0.40, 0.23, 0.45, 0.20, 0.50)
+EVENTS_FULL = {"obstacle": 3, "goal": 2}
+EVENTS_QUICK = {"obstacle": 2, "goal": 1}
+RBGS_CAP_S = {False: 60.0, True: 20.0}       # wall cap per event, by --quick
+DIRECT_CAP_S = 20.0
+
+ESTIMATE_MAPS = ["office", "maze-128-128-1", "room-64-64-8", "random-64-64-20", "den520d",
+                 "ost003d", "Berlin_1_256"]
+ESTIMATE_MAPS_QUICK = ["office", "room-64-64-8", "random-64-64-20"]
+ESTIMATE_PAIR_DISTANCE = 40.0
+ESTIMATE_SWEEP_CAP = {False: 60_000, True: 20_000}
+ESTIMATE_TIME_CAP_S = {False: 12.0, True: 5.0}   # per Gauss-Seidel run (sweeps only)
+CHECK_EVERY = 4                    # sweeps between path-vector checks
+PREVIOUS_SIDE = 5
+
+SEED_MAPS = ["office", "den520d", "ost003d"]
+SEED_MAPS_QUICK = ["office", "room-64-64-8", "random-64-64-20"]
+SEED_CAP_S = {False: 60.0, True: 20.0}
+
+
+class Parser(argparse.ArgumentParser):
+    """Bad arguments: one line on stderr and exit status 1 (argparse's own: usage, 2)."""
+
+    def error(self, message):
+        print(f"{PROG}: {message}", file=sys.stderr)
+        sys.exit(1)
+
+
+# ---------------------------------------------------------------------------- maps
+
+def load_blocked(maps_dir: Path, name: str):
+    """A shared map's blocked array (``office``: the repository's), or None if missing."""
+    from harmonic_mpi.maps import load_map
+    path = OFFICE if name == "office" else Path(maps_dir) / f"{name}.map"
+    return (load_map(path).blocked, str(path)) if path.exists() else (None, str(path))
+
+
+def load_window(maps_dir: Path, spec: dict):
+    """The window's blocked array (crop, then pad with blocked cells), or None."""
+    b, path = load_blocked(maps_dir, spec["map"])
+    if b is None:
+        return None, path
+    b = b[:spec["rows"], :spec["cols"]]
+    n = spec["size"]
+    out = np.ones((n, n), dtype=bool)
+    out[:b.shape[0], :b.shape[1]] = b[:n, :n]
+    return out, path
+
+
+def largest_component(blocked: np.ndarray) -> np.ndarray:
+    from harmonic_mpi.problem import components
+    return max(components(~blocked), key=lambda c: int(c.sum()))     # the first of the largest
+
+
+def pick_pair(blocked: np.ndarray, min_distance: float, seed: int, tries: int = 10_000):
+    """(start, goal, component): two cells (x, y) of the largest free component at
+    least ``min_distance`` apart (Euclidean), drawn with default_rng(seed)."""
+    comp = largest_component(blocked)
+    ys, xs = np.nonzero(comp)
+    rng = np.random.default_rng(seed)
+    for _ in range(tries):
+        i, j = rng.integers(len(xs), size=2)
+        if math.hypot(xs[i] - xs[j], ys[i] - ys[j]) >= min_distance:
+            return (int(xs[i]), int(ys[i])), (int(xs[j]), int(ys[j])), comp
+    raise ValueError(f"no two cells {min_distance:g} apart in the largest component")
+
+
+# ---------------------------------------------------------------------------- vectors
+
+def path_vectors(field, problem, xs, ys) -> np.ndarray:
+    """``anytime.Level.vector`` (factor 1) at many cells at once: an (n, 2) array of
+    unit vectors, NaN where there is none (goal, unreachable, no better neighbour)."""
+    from harmonic_mpi.kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
+    xs, ys = np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64)
+    i, j = ys + 1, xs + 1                                  # padded indices
+
+    def lg(a, b):
+        with np.errstate(divide="ignore"):
+            return np.log(field.m[a, b]) + field.lev[a, b] * (LEVEL_BITS * LN2)
+
+    q00, q01, q10, q11 = lg(i, j), lg(i, j + 1), lg(i + 1, j), lg(i + 1, j + 1)
+    with np.errstate(invalid="ignore"):
+        gx, gy = q01 - q00, q10 - q00                      # the bilinear gradient at the corner
+    ok = np.isfinite(q00) & np.isfinite(q01) & np.isfinite(q10) & np.isfinite(q11) \
+        & ((gx != 0) | (gy != 0))
+    out = np.full((len(xs), 2), np.nan)
+    out[ok, 0], out[ok, 1] = gx[ok], gy[ok]
+    rest = np.nonzero(~ok)[0]
+    if len(rest):                                          # the steepest legal step instead
+        bits = problem.moves_p[i[rest], j[rest]]
+        best = np.zeros(len(rest))
+        best_k = np.full(len(rest), -1)
+        for k in range(8):
+            on = ((bits >> k) & 1).astype(bool)
+            with np.errstate(invalid="ignore"):
+                slope = (lg(i[rest] + DI[k], j[rest] + DJ[k]) - q00[rest]) / STEP[k]
+            better = on & (slope > best)
+            best[better], best_k[better] = slope[better], k
+        has = best_k >= 0
+        out[rest[has], 0] = DJ[best_k[has]]
+        out[rest[has], 1] = DI[best_k[has]]
+    out /= np.hypot(out[:, 0], out[:, 1])[:, None]
+    none = ~problem.reach[ys, xs] | problem.goal[ys, xs]
+    out[none] = np.nan
+    return out
+
+
+def angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Degrees between rows of two arrays of unit vectors (NaN where either is none)."""
+    with np.errstate(invalid="ignore"):
+        return np.degrees(np.arccos(np.clip((a * b).sum(axis=1), -1.0, 1.0)))
+
+
+def field_vector(problem, log_v, cell):
+    """The trajectory vector of a whole log V field at ``cell``, as a level gives it."""
+    from harmonic_mpi.anytime import Level
+    from harmonic_mpi.field import ExtField
+    return Level(1, problem, ExtField.from_log(log_v)).vector(*cell)
+
+
+def agrees(v, ref) -> bool:
+    from harmonic_mpi.anytime import angle
+    return v is not None and ref is not None and angle(v, ref) <= AGREE_DEGREES
+
+
+# ---------------------------------------------------------------------------- events
+
+def reference(blocked, goal):
+    """The converged field of a state: the single-level direct solver."""
+    from harmonic_mpi.problem import Problem
+    from harmonic_mpi.solvers import solve
+    p = Problem.build(blocked, [goal])
+    return p, solve(p, "direct", tol=TOL).log_v
+
+
+def place_obstacle(blocked, goal, robot, centres, side):
+    """A side x side block centred on the first of ``centres`` (x, y) that covers
+    neither robot nor goal (nor touches them) and leaves the robot connected to the
+    goal; (new blocked, centre, index in centres) or None."""
+    from harmonic_mpi.problem import Problem
+    r, h, w = side // 2, blocked.shape[0], blocked.shape[1]
+    for n, (cx, cy) in enumerate(centres):
+        if max(abs(cx - robot[0]), abs(cy - robot[1])) <= r + 1 \
+                or max(abs(cx - goal[0]), abs(cy - goal[1])) <= r + 1:
+            continue
+        b = blocked.copy()
+        b[max(cy - r, 0):min(cy + r + 1, h), max(cx - r, 0):min(cx + r + 1, w)] = True
+        if Problem.build(b, [goal]).reach[robot[1], robot[0]]:
+            return b, (int(cx), int(cy)), n
+    return None
+
+
+def make_scenario(blocked, robot, goal, n_obstacles, n_goals, seed=5, side=OBSTACLE_SIDE,
+                  goal_distance=GOAL_MOVE_DISTANCE, robot_distance=GOAL_ROBOT_DISTANCE):
+    """The states to replay, each with the converged field it ends at: the initial map,
+    then ``n_obstacles`` obstacles (the robot moves ROBOT_ADVANCE cells along the path
+    of the previous converged field, then a side x side block appears on that path a
+    third of the way on), then ``n_goals`` goal moves (another cell of the robot's
+    component, far from the old goal and from the robot)."""
+    from harmonic_mpi.paths import plan
+    rng = np.random.default_rng(seed)
+    p, lv = reference(blocked, goal)
+    states = [{"kind": "initial", "blocked": blocked, "goal": goal, "robot": robot,
+               "problem": p, "log_v": lv, "detail": {}}]
+    notes = []
+    for n in range(n_obstacles):
+        cur = states[-1]
+        path = plan(cur["problem"], cur["log_v"], cur["robot"]).path
+        adv = min(ROBOT_ADVANCE, max(len(path) - 2, 0))
+        rob, ahead = tuple(path[adv]), path[adv:]
+        centres = [ahead[int(round(f * (len(ahead) - 1)))] for f in OBSTACLE_FRACTIONS]
+        placed = place_obstacle(cur["blocked"], cur["goal"], rob, centres, side) \
+            if len(ahead) > 2 * side else None
+        if placed is None:
+            notes.append(f"obstacle {n + 1}: no place on the path (length {len(path)}) "
+                         "that keeps the robot connected; skipped")
+            continue
+        b, centre, which = placed
+        frac = OBSTACLE_FRACTIONS[which]
+        p, lv = reference(b, cur["goal"])
+        states.append({"kind": "obstacle", "blocked": b, "goal": cur["goal"], "robot": rob,
+                       "problem": p, "log_v": lv,
+                       "detail": {"centre": list(centre), "side": side, "fraction_of_path": frac,
+                                  "path_cells_before": len(path), "robot_moved_cells": adv}})
+    for n in range(n_goals):
+        cur = states[-1]
+        ys, xs = np.nonzero(cur["problem"].reach)
+        gx, gy = cur["goal"]
+        rx, ry = cur["robot"]
+        ok = (np.hypot(xs - gx, ys - gy) >= goal_distance) & (np.hypot(xs - rx, ys - ry) >= robot_distance)
+        if not ok.any():
+            notes.append(f"goal move {n + 1}: no cell {goal_distance:g} from the goal and "
+                         f"{robot_distance:g} from the robot; skipped")
+            continue
+        k = int(rng.choice(np.nonzero(ok)[0]))
+        g = (int(xs[k]), int(ys[k]))
+        p, lv = reference(cur["blocked"], g)
+        states.append({"kind": "goal", "blocked": cur["blocked"], "goal": g, "robot": cur["robot"],
+                       "problem": p, "log_v": lv, "detail": {"old_goal": [gx, gy]}})
+    return states, notes
+
+
+def snapshot(planner):
+    """A copy of the planner's levels (fields copied) for drawing later."""
+    snap = copy.copy(planner)
+    snap.levels = [dataclasses.replace(lev, field=None if lev.field is None else lev.field.copy())
+                   for lev in planner.levels]
+    return snap
+
+
+def run_event(planner, robot, t0, cap_s, hook=None) -> dict:
+    """From ``t0`` (just before the change): one vector query, then step and query
+    until the finest level converges or ``cap_s`` passes.  ``finest_converged_s``: when
+    the query after the step that converged the finest level returned (its vector is
+    the reference, so the first correct vector comes no later); ``..._step_s``: when
+    that step returned.  ``hook(planner, t)`` may look at the planner after a query;
+    the time it takes is not counted."""
+    reset_s = time.perf_counter() - t0
+    queries = []
+    k, v = planner.vector()
+    queries.append((time.perf_counter() - t0, k, v))
+    steps, conv_s, conv_step_s = 0, None, None
+    while not planner.converged and time.perf_counter() - t0 < cap_s:
+        planner.step()
+        steps += 1
+        if planner.converged:
+            conv_step_s = time.perf_counter() - t0
+        k, v = planner.vector()
+        queries.append((time.perf_counter() - t0, k, v))
+        if planner.converged:
+            conv_s = queries[-1][0]
+        if hook is not None:
+            h0 = time.perf_counter()
+            hook(planner, queries[-1][0])
+            t0 += time.perf_counter() - h0
+    return {"reset_s": reset_s, "queries": queries, "steps": steps, "finest_converged_s": conv_s,
+            "finest_converged_step_s": conv_step_s}
+
+
+def score_event(run: dict, ref, planner) -> dict:
+    """First / lasting agreement of the queried vectors with ``ref``."""
+    q = run["queries"]
+    ok = [agrees(v, ref) for _, _, v in q]
+    first = next((i for i, a in enumerate(ok) if a), None)
+    last_bad = max((i for i, a in enumerate(ok) if not a), default=-1)
+    stays = last_bad + 1 if last_bad + 1 < len(q) else None
+    timeline, prev = [], None
+    for (t, k, v), a in zip(q, ok):                       # only where level or agreement changes
+        if (k, a) != prev:
+            timeline.append([t, k, a])
+            prev = (k, a)
+    n = len(planner.levels)
+    return {"first_correct_s": q[first][0] if first is not None else None,
+            "first_correct_level": q[first][1] if first is not None else None,
+            "first_correct_query": first,
+            "stays_correct_s": q[stays][0] if stays is not None else None,
+            "stays_correct_level": q[stays][1] if stays is not None else None,
+            "queries": len(q), "last_query_s": q[-1][0],
+            "levels_in_range": all(0 <= k < n for _, k, _ in q),
+            "timeline": timeline}
+
+
+def replay(states, solver, cap_s, levels=LEVELS, hook=None, window="") -> list:
+    """Replay ``states`` (``make_scenario``) on one AnytimePlanner; one record each."""
+    from harmonic_mpi.anytime import AnytimePlanner, angle
+    records, planner = [], None
+    for n, st in enumerate(states):
+        robot = tuple(st["robot"])
+        if planner is None:
+            t0 = time.perf_counter()
+            planner = AnytimePlanner(st["blocked"], st["goal"], robot, levels=levels, tol=TOL,
+                                     solver=solver)
+        else:
+            planner.vector(robot=robot)                   # the robot has moved (not timed)
+            t0 = time.perf_counter()
+            planner.update_map(blocked=st["blocked"], goal=st["goal"])
+        ev = {"event": n, "kind": st["kind"], "solver": solver, "window": window,
+              "robot": list(robot), "goal": list(st["goal"]), "detail": st["detail"]}
+        run = run_event(planner, robot, t0, cap_s,
+                        None if hook is None else (lambda ap, t: hook(ap, t, ev)))
+        direct_ref = field_vector(st["problem"], st["log_v"], robot)
+        if planner.converged:
+            ref, source = planner.levels[0].vector(*robot), "planner finest level (converged)"
+        else:
+            ref, source = direct_ref, "single-level direct solve (the planner was capped)"
+        ev.update(score_event(run, ref, planner))
+        fin = planner.levels[0].vector(*robot)
+        ev.update({"reset_s": run["reset_s"], "steps": run["steps"],
+                   "finest_converged_s": run["finest_converged_s"],
+                   "finest_converged_step_s": run["finest_converged_step_s"],
+                   "converged": bool(planner.converged), "capped": not planner.converged,
+                   "cap_s": cap_s, "reference": source,
+                   "finest_vs_direct_solve_degrees":
+                       angle(fin, direct_ref) if fin is not None and direct_ref is not None else None,
+                   "levels": [{"factor": lev.factor, "shape": list(lev.problem.shape),
+                               "sweeps": lev.sweeps, "seconds": lev.seconds,
+                               "converged": bool(lev.converged), "residual": lev.residual}
+                              for lev in planner.levels]})
+        records.append(ev)
+    return records
+
+
+def _stat(values, fn):
+    vals = [v for v in values if v is not None]
+    return fn(vals) if vals and len(vals) == len(values) else None
+
+
+def summarise_events(records) -> dict:
+    """Max and median over the changes (not the initial build) and the targets."""
+    ch = [r for r in records if r["kind"] != "initial"]
+    fc = [r["first_correct_s"] for r in ch]
+    conv = [r["finest_converged_s"] for r in ch]
+    init = next((r for r in records if r["kind"] == "initial"), None)
+    out = {"changes": len(ch), "capped": sum(r["capped"] for r in ch),
+           "first_correct_max_s": _stat(fc, max), "first_correct_median_s": _stat(fc, statistics.median),
+           "finest_converged_max_s": _stat(conv, max),
+           "finest_converged_median_s": _stat(conv, statistics.median),
+           "stays_correct_max_s": _stat([r["stays_correct_s"] for r in ch], max),
+           "reset_max_s": max((r["reset_s"] for r in ch), default=None),
+           "initial": None if init is None else {k: init[k] for k in (
+               "first_correct_s", "stays_correct_s", "finest_converged_s", "reset_s", "capped")}}
+    out["first_correct_pass"] = bool(ch) and out["first_correct_max_s"] is not None \
+        and out["first_correct_max_s"] <= CORRECT_TARGET_S
+    out["finest_converged_pass"] = bool(ch) and out["finest_converged_max_s"] is not None \
+        and out["finest_converged_max_s"] <= CONVERGED_TARGET_S
+    return out
+
+
+def warm_up_planner():
+    """Compile / load every numba function the planner and this script use."""
+    from harmonic_mpi.paths import plan
+    from harmonic_mpi.estimate import ESTIMATES
+    warm_up_solvers()
+    b = np.zeros((40, 40), dtype=bool)
+    b[10:30, 20] = True
+    states, _ = make_scenario(b, (3, 20), (36, 20), 1, 1, side=3)
+    for s in SOLVERS:
+        replay(states, s, 10.0)
+    plan(states[0]["problem"], states[0]["log_v"], (3, 20))
+    for est in ESTIMATES.values():
+        est(states[0]["problem"])
+
+
+def bench_events(maps_dir: Path, quick: bool, figure: dict) -> dict:
+    counts = EVENTS_QUICK if quick else EVENTS_FULL
+    cap = RBGS_CAP_S[quick]
+    windows = [w for w in WINDOWS if w["name"] in QUICK_WINDOWS] if quick else WINDOWS
+    out = {"levels": LEVELS, "tol": TOL, "agree_degrees": AGREE_DEGREES,
+           "events": {"initial": 1, **counts}, "rbgs_cap_s": cap, "direct_cap_s": DIRECT_CAP_S,
+           "targets_s": {"first_correct": CORRECT_TARGET_S, "finest_converged": CONVERGED_TARGET_S},
+           "rules": {
+               "pair": f"robot and goal: default_rng(3), two cells of the largest 4-connected free "
+                       f"component at least {PAIR_DISTANCE:g} cells apart (Euclidean)",
+               "obstacle": f"the robot moves {ROBOT_ADVANCE} cells along the descent path of the "
+                           f"previous converged field (paths.plan on the single-level direct solve), "
+                           f"then a {OBSTACLE_SIDE}x{OBSTACLE_SIDE} block appears centred on that path "
+                           "1/3 of the way from the robot (else the nearest fraction that keeps the "
+                           "robot connected)",
+               "goal": f"the goal moves to a reachable cell >= {GOAL_MOVE_DISTANCE:g} from the old "
+                       f"goal and >= {GOAL_ROBOT_DISTANCE:g} from the robot (default_rng(5))",
+               "timing": "t = 0 just before AnytimePlanner(...) (initial) or update_map(...); one "
+                         "vector() query after it, then step() and vector() alternately until the "
+                         "finest level converges or the cap passes; the queries are timed too",
+               "reference": "the finest level's vector at the robot once converged (capped: the "
+                            "single-level direct solve's); correct = within agree_degrees",
+               "summary": "max and median over the changes (obstacle and goal events); the initial "
+                          "build is reported beside"},
+           "windows": []}
+    warm_up_planner()
+    for spec in windows:
+        blocked, path = load_window(maps_dir, spec)
+        entry = {"window": spec["name"], "map": spec["map"], "path": path, "size": spec["size"],
+                 "crop": [spec["rows"], spec["cols"]], "targets_apply": spec["size"] == 512}
+        if blocked is None:
+            entry.update(available=False, reason=f"{path} missing: window skipped")
+            log(f"  {spec['name']}: skipped ({path} missing)")
+            out["windows"].append(entry)
+            continue
+        robot, goal, comp = pick_pair(blocked, PAIR_DISTANCE, seed=3)
+        states, notes = make_scenario(blocked, robot, goal, counts["obstacle"], counts["goal"])
+        entry.update(available=True, component_cells=int(comp.sum()), robot=list(robot),
+                     goal=list(goal), notes=notes, results={}, summary={})
+        for solver in SOLVERS:
+            hook = figure_hook(figure) if solver == "rbgs" and spec["name"] == FIGURE_WINDOW \
+                and "planner" not in figure else None
+            recs = replay(states, solver, cap if solver == "rbgs" else DIRECT_CAP_S, hook=hook,
+                          window=spec["name"])
+            entry["results"][solver] = recs
+            s = summarise_events(recs)
+            entry["summary"][solver] = s
+            log(f"  {spec['name']:13s} {solver:6s}: first correct max {fmt(s['first_correct_max_s'])} "
+                f"median {fmt(s['first_correct_median_s'])} s, finest converged max "
+                f"{fmt(s['finest_converged_max_s'])} median {fmt(s['finest_converged_median_s'])} s"
+                + (f" ({s['capped']} capped)" if s["capped"] else ""))
+        out["windows"].append(entry)
+    return out
+
+
+def figure_hook(figure: dict):
+    """Keep the rbgs planner of the figure window at the first moment its coarse levels
+    have converged and its finest has not (else: just after all converged)."""
+    def hook(ap, t, ev):
+        if "planner" in figure:
+            return
+        coarse_done = all(lev.converged for lev in ap.levels[1:])
+        if (coarse_done and not ap.converged) or ap.converged:
+            figure.update(planner=snapshot(ap), robot=tuple(ev["robot"]), t_s=t,
+                          event=ev["event"], kind=ev["kind"], window=ev["window"],
+                          solver=ev["solver"],
+                          moment="coarse levels converged, finest not" if not ap.converged
+                          else "just after all levels converged")
+    return hook
+
+
+def figure_from_office(figure: dict) -> None:
+    """The figure's planner state from the office map, when its window is missing."""
+    blocked, _ = load_blocked(DEFAULT_MAPS, "office")
+    robot, goal, _ = pick_pair(blocked, ESTIMATE_PAIR_DISTANCE, seed=3)
+    states, _ = make_scenario(blocked, robot, goal, 0, 0)
+    replay(states, "rbgs", RBGS_CAP_S[True], hook=figure_hook(figure), window="office")
+
+
+def event_targets(events: dict) -> dict:
+    """The 512 windows, direct level solver: overall pass/fail; rbgs beside."""
+    big = [w for w in events["windows"] if w.get("available") and w["size"] == 512]
+    out = {"windows": [w["window"] for w in big],
+           "missing": [w["window"] for w in events["windows"] if w["size"] == 512 and not w.get("available")],
+           "first_correct_limit_s": CORRECT_TARGET_S, "finest_converged_limit_s": CONVERGED_TARGET_S}
+    for solver in SOLVERS:
+        recs = [r for w in big for r in w["results"][solver]]
+        s = summarise_events(recs) if recs else None
+        out[solver] = None if s is None else {
+            "changes": s["changes"], "capped": s["capped"],
+            "first_correct_max_s": s["first_correct_max_s"],
+            "first_correct_median_s": s["first_correct_median_s"],
+            "finest_converged_max_s": s["finest_converged_max_s"],
+            "finest_converged_median_s": s["finest_converged_median_s"],
+            "first_correct_pass": s["first_correct_pass"],
+            "finest_converged_pass": s["finest_converged_pass"]}
+    d = out["direct"]
+    out["measured"] = bool(big)
+    out["pass"] = bool(d and d["first_correct_pass"] and d["finest_converged_pass"] and not out["missing"])
+    return out
+
+
+# ---------------------------------------------------------------------------- estimates
+
+def gauss_seidel_agreement(blocked, goal, start, initial, ref_vecs, xs, ys, sweep_cap, time_cap):
+    """Single-level four-colour Gauss-Seidel from ``initial`` (log V) with the planner's
+    own step (``AnytimePlanner(levels=1).step``: tol on the log residual, a true
+    residual pass to confirm), checking the vectors on the path every CHECK_EVERY
+    sweeps.  The checks are not timed."""
+    from harmonic_mpi.anytime import AnytimePlanner
+    from harmonic_mpi.solvers import initial_field
+    ap = AnytimePlanner(blocked, goal, start, levels=1, tol=TOL, estimate="flat", solver="rbgs")
+    lev = ap.levels[0]
+    lev.field = initial_field(lev.problem, initial)
+    lev.changed()
+    checks = []                                           # (sweeps, every path vector agrees)
+
+    def check():
+        ang = angles(path_vectors(lev.field, lev.problem, xs, ys), ref_vecs)
+        checks.append((lev.sweeps, bool(np.all(ang <= AGREE_DEGREES))))   # NaN never agrees
+
+    check()
+    while not lev.converged and lev.sweeps < sweep_cap and lev.seconds < time_cap:
+        ap.step(min(CHECK_EVERY, sweep_cap - lev.sweeps))
+        check()
+    capped_by = None if lev.converged else ("sweeps" if lev.sweeps >= sweep_cap else f"time ({time_cap:g} s)")
+    first = next((n for n, ok in checks if ok), None)
+    bad = [i for i, (_, ok) in enumerate(checks) if not ok]
+    for_good = None if not checks[-1][1] else (checks[bad[-1] + 1][0] if bad else 0)
+    return {"sweeps_to_converge": lev.sweeps if lev.converged else None,
+            "sweeps_run": lev.sweeps, "converged": bool(lev.converged), "capped_by": capped_by,
+            "residual": lev.residual, "sweep_seconds": lev.seconds,
+            "sweeps_to_agree": first, "sweeps_agreed_for_good": for_good, "checks": len(checks)}
+
+
+def direct_from(problem, initial) -> dict:
+    """The scaled direct solve from ``initial`` (``direct.solve_scaled``), timed."""
+    from harmonic_mpi.direct import solve_scaled
+    from harmonic_mpi.field import ExtField
+    from harmonic_mpi.kernels import backend
+    from harmonic_mpi.solvers import _log_gap
+    t0 = time.perf_counter()
+    try:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            log_v, rounds = solve_scaled(problem, np.where(problem.reach, initial, -np.inf))
+    except RuntimeError as e:
+        return {"seconds": time.perf_counter() - t0, "ok": False, "error": str(e)}
+    secs = time.perf_counter() - t0
+    f = ExtField.from_log(log_v)
+    we, wd = problem.weights
+    r = _log_gap(backend("numba").residual(f.m, f.lev, problem.links_p, we, wd))
+    return {"seconds": secs, "ok": bool(r < TOL), "lu_solves": rounds, "residual": r}
+
+
+def coarse_estimate(problem, goal, start):
+    """The factor-2 coarse level solved exactly and refined, as the direct planner's
+    finer level starts (holes filled with the corridor estimate)."""
+    from harmonic_mpi.anytime import coarsen, refine
+    from harmonic_mpi.estimate import corridor
+    from harmonic_mpi.problem import Problem
+    from harmonic_mpi.solvers import solve
+    cb = coarsen(problem.blocked, 2, keep_free=[goal, start])
+    cp = Problem.build(cb, [(goal[0] // 2, goal[1] // 2)])
+    phi = refine(solve(cp, "direct", tol=TOL).log_v, 2, problem.shape)
+    bad = problem.reach & ~np.isfinite(phi)
+    if bad.any():
+        phi = np.where(bad, corridor(problem), phi)
+    return np.where(problem.reach, phi, -np.inf)
+
+
+def estimate_row(name, problem, blocked, goal, start, make, ref_vecs, xs, ys, caps) -> dict:
+    t0 = time.perf_counter()
+    initial = make()
+    est_s = time.perf_counter() - t0
+    row = {"estimate": name, "estimate_seconds": est_s}
+    row.update(gauss_seidel_agreement(blocked, goal, start, initial, ref_vecs, xs, ys, *caps))
+    row["seconds"] = est_s + row["sweep_seconds"]
+    d = direct_from(problem, initial)
+    row["direct"] = {**d, "seconds_with_estimate": est_s + d["seconds"]}
+    return row
+
+
+def bench_estimates_map(blocked, name, quick) -> dict:
+    from harmonic_mpi.estimate import ESTIMATES, corridor
+    from harmonic_mpi.field import ExtField
+    from harmonic_mpi.paths import plan
+    from harmonic_mpi.problem import Problem
+    from harmonic_mpi.solvers import solve
+    caps = (ESTIMATE_SWEEP_CAP[quick], ESTIMATE_TIME_CAP_S[quick])
+    start, goal, comp = pick_pair(blocked, ESTIMATE_PAIR_DISTANCE, seed=4)
+    p = Problem.build(blocked, [goal])
+    ref = solve(p, "direct", tol=TOL).log_v
+    path = plan(p, ref, start).path
+    cells = np.array([c for c in path if not p.goal[c[1], c[0]]])
+    xs, ys = cells[:, 0], cells[:, 1]
+    ref_vecs = path_vectors(ExtField.from_log(ref), p, xs, ys)
+    rows = []
+    for est in ESTIMATES:
+        rows.append(estimate_row(est, p, blocked, goal, start,
+                                 lambda est=est: ESTIMATES[est](p), ref_vecs, xs, ys, caps))
+    rows.append(estimate_row("coarse", p, blocked, goal, start,
+                             lambda: coarse_estimate(p, goal, start), ref_vecs, xs, ys, caps))
+    # previous: the converged field of this map before a 5x5 obstacle appeared on the path
+    out = {"map": name, "shape": list(blocked.shape), "component_cells": int(comp.sum()),
+           "start": list(start), "goal": list(goal), "path_cells": len(path), "rows": rows}
+    mid = len(path) // 2                                  # the middle first, then outwards
+    order = sorted(range(len(path) // 4, 3 * len(path) // 4 + 1), key=lambda i: (abs(i - mid), i))
+    placed = place_obstacle(blocked, goal, start, [path[i] for i in order], PREVIOUS_SIDE) \
+        if len(path) > 4 * PREVIOUS_SIDE else None
+    if placed is None:
+        out["previous_note"] = (f"no {PREVIOUS_SIDE}x{PREVIOUS_SIDE} obstacle on the middle half of the "
+                                "path leaves the start connected to the goal: 'previous' skipped")
+        return out
+    b2, centre, _ = placed
+    p2 = Problem.build(b2, [goal])
+    ref2 = solve(p2, "direct", tol=TOL).log_v
+    path2 = plan(p2, ref2, start).path
+    cells2 = np.array([c for c in path2 if not p2.goal[c[1], c[0]]])
+    xs2, ys2 = cells2[:, 0], cells2[:, 1]
+    ref_vecs2 = path_vectors(ExtField.from_log(ref2), p2, xs2, ys2)
+
+    def previous():
+        hole = p2.reach & ~np.isfinite(ref)
+        return np.where(hole, corridor(p2), ref) if hole.any() else np.where(p2.reach, ref, -np.inf)
+
+    row = estimate_row("previous", p2, b2, goal, start, previous, ref_vecs2, xs2, ys2, caps)
+    base = estimate_row("corridor", p2, b2, goal, start, lambda: corridor(p2), ref_vecs2, xs2, ys2, caps)
+    row["problem"] = (f"this map with a {PREVIOUS_SIDE}x{PREVIOUS_SIDE} obstacle centred at {list(centre)} "
+                      f"on the path near its middle; the start is the field of the map without it "
+                      f"(cells cut off: -inf, newly reachable: corridor)")
+    row["path_cells"] = len(path2)
+    row["same_problem_corridor"] = {k: base[k] for k in ("sweeps_to_converge", "sweeps_to_agree",
+                                                          "seconds", "converged", "capped_by")}
+    row["same_problem_corridor"]["direct_seconds"] = base["direct"]["seconds"]
+    rows.append(row)
+    return out
+
+
+def bench_estimates(maps_dir: Path, quick: bool) -> dict:
+    from harmonic_mpi.estimate import ESTIMATES
+    names = ESTIMATE_MAPS_QUICK if quick else ESTIMATE_MAPS
+    out = {"tol": TOL, "agree_degrees": AGREE_DEGREES, "check_every_sweeps": CHECK_EVERY,
+           "sweep_cap": ESTIMATE_SWEEP_CAP[quick], "time_cap_s": ESTIMATE_TIME_CAP_S[quick],
+           "estimates": list(ESTIMATES) + ["coarse", "previous"],
+           "rules": {
+               "pair": f"start and goal: default_rng(4), two cells of the largest component "
+                       f">= {ESTIMATE_PAIR_DISTANCE:g} apart",
+               "reference": "solvers.solve(problem, 'direct'); final path: paths.plan(problem, "
+                            "reference log V, start).path (goal cell excluded)",
+               "sweeps": "AnytimePlanner(levels=1, solver='rbgs').step with its field set to the "
+                         "estimate: four-colour Gauss-Seidel, converged when the log residual < tol",
+               "sweeps_to_agree": f"first sweep count (checked every {CHECK_EVERY}) at which the "
+                                  f"vector at every path cell is within the agree angle of the "
+                                  "reference field's; sweeps_agreed_for_good: after the last check "
+                                  "that failed",
+               "seconds": "estimate + sweeps (the checks not timed); direct: solve_scaled from the "
+                          "estimate, its residual checked",
+               "coarse": "anytime.coarsen(blocked, 2) solved by the direct solver, anytime.refine "
+                         "to the fine grid, holes filled with the corridor estimate",
+               "previous": "see the row's 'problem'"},
+           "maps": []}
+    warm_up_planner()
+    for name in names:
+        blocked, path = load_blocked(maps_dir, name)
+        if blocked is None:
+            out["maps"].append({"map": name, "available": False, "reason": f"{path} missing: skipped"})
+            log(f"  {name}: skipped ({path} missing)")
+            continue
+        t0 = time.perf_counter()
+        entry = bench_estimates_map(blocked, name, quick)
+        entry.update(available=True, path=path)
+        out["maps"].append(entry)
+        log(f"  {name}: {time.perf_counter() - t0:.1f} s")
+    print_estimates(out, sys.stderr)
+    return out
+
+
+# ---------------------------------------------------------------------------- seeding
+
+def seeding_run(blocked, goal, start, seed, cap_s) -> dict:
+    from harmonic_mpi.anytime import AnytimePlanner
+    t0 = time.perf_counter()
+    ap = AnytimePlanner(blocked, goal, start, levels=LEVELS, tol=TOL, solver="rbgs", seed=seed)
+    seeded_at = None
+    while not ap.converged and time.perf_counter() - t0 < cap_s:
+        ap.step()
+        if seeded_at is None and ap.levels[0].seeded:
+            seeded_at = ap.levels[0].sweeps
+    wall = time.perf_counter() - t0
+    return {"seed": seed, "converged": bool(ap.converged), "wall_s": wall,
+            "finest_sweeps": ap.levels[0].sweeps, "finest_seconds": ap.levels[0].seconds,
+            "finest_sweeps_before_seed": seeded_at,
+            "levels": [{"factor": lev.factor, "sweeps": lev.sweeps, "seconds": lev.seconds,
+                        "converged": bool(lev.converged), "seeded": bool(lev.seeded)}
+                       for lev in ap.levels], "planner": ap}
+
+
+def bench_seeding(maps_dir: Path, quick: bool) -> dict:
+    from harmonic_mpi.problem import Problem
+    from harmonic_mpi.solvers import solve
+    names = SEED_MAPS_QUICK if quick else SEED_MAPS
+    cap = SEED_CAP_S[quick]
+    out = {"levels": LEVELS, "solver": "rbgs", "tol": TOL, "cap_s": cap,
+           "pair": f"default_rng(4), largest component, >= {ESTIMATE_PAIR_DISTANCE:g} apart",
+           "note": "finest_sweeps counts every sweep of the finest level, before and after its "
+                   "seed; wall_s: construction and every step of all levels",
+           "maps": []}
+    warm_up_planner()
+    for name in names:
+        blocked, path = load_blocked(maps_dir, name)
+        if blocked is None:
+            out["maps"].append({"map": name, "available": False, "reason": f"{path} missing: skipped"})
+            continue
+        start, goal, _ = pick_pair(blocked, ESTIMATE_PAIR_DISTANCE, seed=4)
+        p = Problem.build(blocked, [goal])
+        ref = solve(p, "direct", tol=TOL).log_v
+        runs = {}
+        for seed in (False, True):
+            r = seeding_run(blocked, goal, start, seed, cap)
+            ap = r.pop("planner")
+            r["max_log_v_error"] = float(np.abs(ap.levels[0].log_v()[p.reach] - ref[p.reach]).max())
+            runs["seeded" if seed else "unseeded"] = r
+        u, s = runs["unseeded"], runs["seeded"]
+        both = u["converged"] and s["converged"]
+        e = {"map": name, "available": True, "start": list(start), "goal": list(goal), **runs,
+             "finest_sweeps_saved": u["finest_sweeps"] - s["finest_sweeps"] if both else None,
+             "wall_s_saved": u["wall_s"] - s["wall_s"] if both else None}
+        out["maps"].append(e)
+        log(f"  {name}: finest sweeps unseeded {u['finest_sweeps']} seeded {s['finest_sweeps']}, "
+            f"wall {u['wall_s']:.2f} / {s['wall_s']:.2f} s")
+    return out
+
+
+# ---------------------------------------------------------------------------- report
+
+def fmt(x, spec=".3f"):
+    return "n/a" if x is None else format(x, spec)
+
+
+def print_estimates(est: dict, out=sys.stdout) -> None:
+    print(f"{'map':16s} {'estimate':18s} {'converge':>9} {'agree':>8} {'seconds':>8} "
+          f"{'direct s':>9}   (sweeps; * capped, ! direct solve failed)", file=out)
+    for m in est["maps"]:
+        if not m.get("available"):
+            print(f"{m['map']:16s} skipped: {m['reason']}", file=out)
+            continue
+        for r in m["rows"]:
+            conv = "*" + str(r["sweeps_run"]) if r["sweeps_to_converge"] is None else str(r["sweeps_to_converge"])
+            d = r["direct"]
+            print(f"{m['map']:16s} {r['estimate']:18s} {conv:>9} {fmt(r['sweeps_to_agree'], 'd'):>8} "
+                  f"{r['seconds']:8.3f} {d['seconds_with_estimate']:9.4f}{'' if d['ok'] else '!'}", file=out)
+            if r["estimate"] == "previous":
+                b = r["same_problem_corridor"]
+                c = "*" if b["sweeps_to_converge"] is None else str(b["sweeps_to_converge"])
+                print(f"{'':16s} {'(corridor, same)':18s} {c:>9} {fmt(b['sweeps_to_agree'], 'd'):>8} "
+                      f"{b['seconds']:8.3f}", file=out)
+        if m.get("previous_note"):
+            print(f"{m['map']:16s} {'previous':18s} {m['previous_note']}", file=out)
+
+
+def print_summary(result) -> None:
+    m = result["machine"]
+    print(f"machine: {m['cpu_model']}, {m['cores']} cores, python {m['python']}, numpy {m['numpy']}, "
+          f"numba {m['numba']}, {m['date']}")
+    ev = result["events"]
+    print()
+    print(f"{'window':14s} {'solver':6s} {'1st correct max/med s':>22} {'converged max/med s':>22}  "
+          f"targets ({CORRECT_TARGET_S} s, {CONVERGED_TARGET_S} s)")
+    for w in ev["windows"]:
+        if not w.get("available"):
+            print(f"{w['window']:14s} skipped: {w['reason']}")
+            continue
+        for solver in SOLVERS:
+            s = w["summary"][solver]
+            a = f"{fmt(s['first_correct_max_s'], '.4f')}/{fmt(s['first_correct_median_s'], '.4f')}"
+            b = f"{fmt(s['finest_converged_max_s'], '.3f')}/{fmt(s['finest_converged_median_s'], '.3f')}"
+            cap = f"  {s['capped']} capped" if s["capped"] else ""
+            print(f"{w['window']:14s} {solver:6s} {a:>22} {b:>22}  "
+                  f"{'PASS' if s['first_correct_pass'] else 'MISS'} "
+                  f"{'PASS' if s['finest_converged_pass'] else 'MISS'}{cap}")
+    t = result["targets"]
+    for solver in SOLVERS:
+        s = t.get(solver)
+        if s:
+            print(f"512 windows, {solver:6s}: first correct max {fmt(s['first_correct_max_s'], '.4f')} s "
+                  f"({'PASS' if s['first_correct_pass'] else 'MISS'}), finest converged max "
+                  f"{fmt(s['finest_converged_max_s'], '.3f')} s ({'PASS' if s['finest_converged_pass'] else 'MISS'})")
+    verdict = "PASS" if t["pass"] else "MISS" if t["measured"] else "not measured"
+    missing = f" ({', '.join(t['missing'])} missing)" if t["missing"] else ""
+    print(f"targets (512, direct): {verdict}{missing}")
+    print()
+    print_estimates(result["estimates"])
+    print()
+    print(f"{'map':16s} {'finest sweeps unseeded/seeded':>30} {'wall s unseeded/seeded':>24}")
+    for e in result["seeding"]["maps"]:
+        if not e.get("available"):
+            print(f"{e['map']:16s} skipped: {e['reason']}")
+            continue
+        u, s = e["unseeded"], e["seeded"]
+        print(f"{e['map']:16s} {str(u['finest_sweeps']) + '/' + str(s['finest_sweeps']):>30} "
+              f"{u['wall_s']:11.2f}/{s['wall_s']:<11.2f}")
+    print(f"\ntotal benchmark time {result['total_seconds']:.0f} s")
+
+
+def draw_figure(figure: dict, path: str) -> None:
+    from harmonic_mpi.render import levels_png
+    if "planner" not in figure:
+        raise OSError("no planner state was kept for the figure (its window was skipped)")
+    levels_png(path, figure["planner"], figure["robot"],
+               title=f"{figure['window']}, {figure['solver']}, event {figure['event']} ({figure['kind']}), "
+                     f"t = {figure['t_s']:.3f} s: {figure['moment']}")
+
+
+def main(argv=None) -> int:
+    ap = Parser(prog=PROG, description="Benchmark the anytime planner.")
+    ap.add_argument("--quick", action="store_true", help="fewer windows, events and maps (about 2 minutes)")
+    ap.add_argument("--json", required=True, metavar="FILE", help="write the results here")
+    ap.add_argument("--png", metavar="FILE", help="draw the levels (Figure 4) here")
+    ap.add_argument("--maps", metavar="DIR", default=str(DEFAULT_MAPS),
+                    help=f"folder of Moving AI .map files (default {DEFAULT_MAPS})")
+    args = ap.parse_args(argv)
+    created = [Path(args.json)] if check_writable(PROG, args.json, "--json") else []
+    if args.png:
+        check_writable(PROG, args.png, "--png", created)
+
+    t_start = time.perf_counter()
+    quick, maps_dir = args.quick, Path(args.maps)
+    result = {"config": {"quick": quick, "maps_dir": str(maps_dir), "maps_dir_exists": maps_dir.is_dir(),
+                         "tol": TOL, "levels": LEVELS}}
+    result["machine"] = machine_info()
+    figure = {}
+    log("events ...")
+    result["events"] = bench_events(maps_dir, quick, figure)
+    result["targets"] = event_targets(result["events"])
+    if args.png and "planner" not in figure:
+        log(f"  figure: window {FIGURE_WINDOW} missing, drawn from the office map")
+        figure_from_office(figure)
+    log("estimates ...")
+    result["estimates"] = bench_estimates(maps_dir, quick)
+    log("seeding ...")
+    result["seeding"] = bench_seeding(maps_dir, quick)
+    result["figure4"] = {k: v for k, v in figure.items() if k != "planner"} if figure else \
+        {"available": False, "reason": "no --png" if not args.png else f"window {FIGURE_WINDOW} skipped"}
+    if figure:
+        result["figure4"]["levels"] = [{"factor": lev.factor, "sweeps": lev.sweeps,
+                                        "converged": bool(lev.converged)} for lev in figure["planner"].levels]
+    result["total_seconds"] = time.perf_counter() - t_start
+    if write_outputs(PROG, result, args.json, args.png, lambda path: draw_figure(figure, path)):
+        return 1
+    print_summary(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
