@@ -12,16 +12,61 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numba import njit
 
 from .kernels.layout import DI, DJ
 
 _W_LIMIT = 500.0   # |log W| beyond this: rescale by the solution and solve again
 
 
+# neighbours in row-major order of their index, so each CSC column comes out sorted:
+# NW, N, NE, W, (the cell), E, SW, S, SE as layout indices
+_COLUMN_ORDER = np.array([5, 1, 4, 2, -1, 0, 6, 3, 7], dtype=np.int64)
+
+
+@njit(cache=True)
+def _assemble(links, phi_p, index, w_edge, w_diag, n):
+    """CSC arrays of the scaled matrix and the right-hand side, one pass over the
+    relaxing cells.  The couplings are symmetric, so column j holds the rows of j's
+    coupled neighbours: A[i, j] = -w_ij exp(phi_j - phi_i)."""
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    indices = np.empty(9 * n, dtype=np.int64)
+    data = np.empty(9 * n)
+    rhs = np.zeros(n)
+    hp, wp = links.shape
+    nz = 0
+    col = 0
+    for i in range(hp):
+        for j in range(wp):
+            if links[i, j] == 0:
+                continue
+            here = phi_p[i, j]
+            for t in range(9):
+                k = _COLUMN_ORDER[t]
+                if k < 0:
+                    indices[nz] = col
+                    data[nz] = 1.0
+                    nz += 1
+                    continue
+                if not (links[i, j] >> k) & 1:
+                    continue
+                a, b = i + DI[k], j + DJ[k]
+                wk = w_edge if k < 4 else w_diag
+                row = index[a, b]
+                if row >= 0:                   # A[row, col]: the neighbour's equation
+                    indices[nz] = row
+                    data[nz] = -wk * np.exp(here - phi_p[a, b])
+                    nz += 1
+                else:                          # a goal (Dirichlet) neighbour: to the rhs
+                    rhs[col] += wk * np.exp(phi_p[a, b] - here)
+            col += 1
+            indptr[col] = nz
+    return indptr, indices[:nz], data[:nz], rhs
+
+
 def scaled_system(problem, phi: np.ndarray):
     """Matrix, right-hand side and the (row, col) block indices of the relaxing cells."""
     links = problem.links_p
-    h, w = problem.shape
     ai, aj = np.nonzero(links)
     n = len(ai)
     index = np.full(links.shape, -1, dtype=np.int64)
@@ -29,22 +74,8 @@ def scaled_system(problem, phi: np.ndarray):
     phi_p = np.full(links.shape, -np.inf)
     phi_p[1:-1, 1:-1] = phi
     w_edge, w_diag = problem.weights
-    rows, cols, vals = [np.arange(n)], [np.arange(n)], [np.ones(n)]
-    rhs = np.zeros(n)
-    here = phi_p[ai, aj]
-    for k in range(8):
-        on = ((links[ai, aj] >> k) & 1).astype(bool)
-        ni, nj = ai + DI[k], aj + DJ[k]
-        coef = (w_edge if k < 4 else w_diag) * np.exp(phi_p[ni, nj] - here)
-        target = index[ni, nj]
-        inner = on & (target >= 0)
-        rows.append(np.nonzero(inner)[0])
-        cols.append(target[inner])
-        vals.append(-coef[inner])
-        to_goal = on & (target < 0)            # the other Dirichlet cells coupled are goals
-        np.add.at(rhs, np.nonzero(to_goal)[0], coef[to_goal])
-    a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(n, n))
+    indptr, indices, data, rhs = _assemble(links, phi_p, index, w_edge, w_diag, n)
+    a = sp.csc_matrix((data, indices, indptr), shape=(n, n))
     return a, rhs, (ai, aj)
 
 
@@ -54,10 +85,12 @@ def _lu_solve(a, rhs):
     return lu.solve(rhs)
 
 
-def solve_scaled(problem, phi: np.ndarray, rounds: int = 4):
-    """log V on the grid from direct solves, rescaling while W leaves float64's comfort."""
+def solve_scaled(problem, phi: np.ndarray, rounds: int = 4, fixed=None):
+    """log V on the grid from direct solves, rescaling while W leaves float64's comfort.
+    ``fixed``: log V on the goal (Dirichlet) cells where it is not 0, e.g. the border
+    of a patch that takes its values from a coarser field."""
     phi = np.where(problem.reach, phi, -np.inf)
-    phi[problem.goal] = 0.0
+    phi[problem.goal] = 0.0 if fixed is None else fixed[problem.goal]
     for done in range(1, rounds + 1):
         a, rhs, (ai, aj) = scaled_system(problem, phi)
         if not len(ai):

@@ -35,9 +35,9 @@ def move_bits(free_padded: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _flood(free, seeds):
-    """Cells 4-connected to a seed (8-connectivity without corner cutting is the same)."""
-    h, w = free.shape
+def _flood_moves(moves_p, seeds):
+    """Cells connected to a seed by legal steps (``moves_p``: padded move bits)."""
+    h, w = seeds.shape
     seen = seeds.copy()
     stack = np.empty(h * w, dtype=np.int64)
     n = 0
@@ -49,24 +49,34 @@ def _flood(free, seeds):
     while n > 0:
         n -= 1
         i, j = divmod(stack[n], w)
-        for di, dj in ((0, 1), (-1, 0), (0, -1), (1, 0)):
-            a, b = i + di, j + dj
-            if 0 <= a < h and 0 <= b < w and free[a, b] and not seen[a, b]:
-                seen[a, b] = True
-                stack[n] = a * w + b
-                n += 1
+        bits = moves_p[i + 1, j + 1]
+        for k in range(8):
+            if (bits >> k) & 1:
+                a, b = i + DI[k], j + DJ[k]
+                if not seen[a, b]:
+                    seen[a, b] = True
+                    stack[n] = a * w + b
+                    n += 1
     return seen
 
 
+def _padded(mask: np.ndarray) -> np.ndarray:
+    out = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), dtype=bool)
+    out[1:-1, 1:-1] = mask
+    return out
+
+
 def components(mask: np.ndarray):
-    """The 4-connected components of ``mask``, one boolean array each, in scan order."""
+    """The 4-connected components of ``mask``, one boolean array each, in scan order
+    (legal steps join the same cells: a diagonal step needs both orthogonal cells)."""
+    moves = move_bits(_padded(np.asarray(mask, dtype=bool)))
     seen = np.zeros_like(mask, dtype=bool)
     for y, x in zip(*np.nonzero(mask)):
         if seen[y, x]:
             continue
         seed = np.zeros_like(seen)
         seed[y, x] = True
-        comp = _flood(mask, seed)
+        comp = _flood_moves(moves, seed)
         seen |= comp
         yield comp
 
@@ -85,7 +95,10 @@ class Problem:
     reach: np.ndarray       # free cells connected to a goal
 
     @classmethod
-    def build(cls, blocked: np.ndarray, goal_cells, kernel: int = 9) -> "Problem":
+    def build(cls, blocked: np.ndarray, goal_cells, kernel: int = 9, moves_p=None) -> "Problem":
+        """``moves_p``: the legal steps, when they are not those of the free cells
+        (a coarse level whose cells are split by a wall: ``anytime.coarse_level``);
+        they must be symmetric and lie between free cells."""
         kernel_weights(kernel)
         blocked = np.asarray(blocked, dtype=bool)
         h, w = blocked.shape
@@ -98,10 +111,12 @@ class Problem:
             raise ValueError("a problem needs at least one goal cell")
         if (goal & blocked).any():
             raise ValueError("a goal cell lies on a blocked cell")
-        free_p = np.zeros((h + 2, w + 2), dtype=bool)
-        free_p[1:-1, 1:-1] = ~blocked
-        moves_p = move_bits(free_p)
-        reach = _flood(~blocked, goal)
+        free_p = _padded(~blocked)
+        if moves_p is None:
+            moves_p = move_bits(free_p)
+        else:
+            moves_p = np.where(free_p, moves_p, 0).astype(np.uint8)
+        reach = _flood_moves(moves_p, goal)
         active = np.zeros_like(free_p)
         active[1:-1, 1:-1] = reach & ~goal
         mask = 0xFF if kernel == 9 else 0x0F

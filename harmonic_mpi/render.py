@@ -34,6 +34,23 @@ def plan_png(path, grid, log_v, plan, start, goal, title=""):
     plt.close(fig)
 
 
+def _cut_couplings(ax, p, f):
+    """Walls between two free coarse cells (a coupling cut by ``coarse_level``) as
+    grey segments on the cell border."""
+    free = ~p.blocked
+    mv = p.moves_p[1:-1, 1:-1]
+    segs = []
+    ys, xs = np.nonzero(free[:, :-1] & free[:, 1:] & ~(mv[:, :-1] & 1).astype(bool))   # east
+    segs += [[((x + 1) * f - 0.5, y * f - 0.5), ((x + 1) * f - 0.5, (y + 1) * f - 0.5)]
+             for y, x in zip(ys, xs)]
+    ys, xs = np.nonzero(free[:-1, :] & free[1:, :] & ~(mv[:-1, :] & 8).astype(bool))   # south
+    segs += [[(x * f - 0.5, (y + 1) * f - 0.5), ((x + 1) * f - 0.5, (y + 1) * f - 0.5)]
+             for y, x in zip(ys, xs)]
+    if segs:
+        from matplotlib.collections import LineCollection
+        ax.add_collection(LineCollection(segs, colors="0.55", linewidths=1.5))
+
+
 def levels_png(path, planner, robot, title=""):
     """The anytime planner's levels side by side, as the paper's Figure 4: each
     level's log V at its own resolution over the same extent (obstacles grey,
@@ -69,6 +86,7 @@ def levels_png(path, planner, robot, title=""):
             ax.imshow(field, cmap="viridis", interpolation="nearest", extent=extent)
             ax.imshow(np.ma.masked_where(~p.blocked, np.ones(p.shape)), cmap="gray", vmin=0, vmax=2.0,
                       interpolation="nearest", extent=extent)
+            _cut_couplings(ax, p, f)
             cx, cy = rx // f, ry // f
             if 0 <= cy < ph and 0 <= cx < pw and p.reach[cy, cx]:
                 cells = np.asarray(descend(p, log_v, (cx, cy)), dtype=float)

@@ -14,7 +14,9 @@ Writes one JSON object with these sections:
                within 10 degrees of the converged finest field's, to the time after
                which every vector agreed, and to the finest level's convergence; per
                window and solver their max and median over the changes, against the
-               targets (0.020 s and 0.250 s).
+               targets (0.020 s and 0.250 s).  Per window, ``coarse_agreement``: the
+               share of the initial path's cells where each solved coarse level's
+               vector lies within 10 degrees of the finest level's.
 ``targets``    the 512 x 512 windows with the direct level solver: pass/fail of both
                targets, the rbgs figures beside them.
 ``estimates``  for each initial estimate of log V (``estimate.ESTIMATES``, the factor-2
@@ -404,6 +406,30 @@ def summarise_events(records) -> dict:
     return out
 
 
+def coarse_agreement(blocked, robot, goal) -> dict:
+    """How often a converged coarse level would steer right: at every cell of the
+    initial descent path, the angle between each coarse level's vector and the
+    finest level's (all levels solved exactly)."""
+    from harmonic_mpi.anytime import AnytimePlanner, angle
+    from harmonic_mpi.paths import plan
+    ap = AnytimePlanner(blocked, goal, robot, levels=LEVELS, solver="direct")
+    ap.step(LEVELS)
+    fine = ap.levels[0]
+    cells = [c for c in plan(fine.problem, fine.log_v(), robot).path if not fine.problem.goal[c[1], c[0]]]
+    out = {"path_cells": len(cells), "levels": []}
+    for k, lev in enumerate(ap.levels[1:], start=1):
+        ang = []
+        for x, y in cells:
+            v, ref = lev.vector(x, y), fine.vector(x, y)
+            ang.append(angle(v, ref) if v is not None and ref is not None else 180.0)
+        ang = np.array(ang)
+        out["levels"].append({"level": k, "factor": lev.factor,
+                              "share": float((ang <= AGREE_DEGREES).mean()) if len(ang) else None,
+                              "median_degrees": float(np.median(ang)) if len(ang) else None,
+                              "at_robot_degrees": float(ang[0]) if len(ang) else None})
+    return out
+
+
 def warm_up_planner():
     """Compile / load every numba function the planner and this script use."""
     from harmonic_mpi.paths import plan
@@ -458,6 +484,10 @@ def bench_events(maps_dir: Path, quick: bool, figure: dict) -> dict:
         states, notes = make_scenario(blocked, robot, goal, counts["obstacle"], counts["goal"])
         entry.update(available=True, component_cells=int(comp.sum()), robot=list(robot),
                      goal=list(goal), notes=notes, results={}, summary={})
+        entry["coarse_agreement"] = coarse_agreement(blocked, robot, goal)
+        log(f"  {spec['name']:13s} coarse levels within {AGREE_DEGREES:g} deg of the finest along "
+            f"the path: " + ", ".join(f"level {a['level']} {a['share']:.2f}"
+                                      for a in entry["coarse_agreement"]["levels"]))
         for solver in SOLVERS:
             hook = figure_hook(figure) if solver == "rbgs" and spec["name"] == FIGURE_WINDOW \
                 and "planner" not in figure else None
@@ -576,12 +606,10 @@ def direct_from(problem, initial) -> dict:
 def coarse_estimate(problem, goal, start):
     """The factor-2 coarse level solved exactly and refined, as the direct planner's
     finer level starts (holes filled with the corridor estimate)."""
-    from harmonic_mpi.anytime import coarsen, refine
+    from harmonic_mpi.anytime import coarse_level, refine
     from harmonic_mpi.estimate import corridor
-    from harmonic_mpi.problem import Problem
     from harmonic_mpi.solvers import solve
-    cb = coarsen(problem.blocked, 2, keep_free=[goal, start])
-    cp = Problem.build(cb, [(goal[0] // 2, goal[1] // 2)])
+    cp = coarse_level(problem, [(goal[0] // 2, goal[1] // 2)], keep=[goal, start])
     phi = refine(solve(cp, "direct", tol=TOL).log_v, 2, problem.shape)
     bad = problem.reach & ~np.isfinite(phi)
     if bad.any():
@@ -676,7 +704,7 @@ def bench_estimates(maps_dir: Path, quick: bool) -> dict:
                                   "that failed",
                "seconds": "estimate + sweeps (the checks not timed); direct: solve_scaled from the "
                           "estimate, its residual checked",
-               "coarse": "anytime.coarsen(blocked, 2) solved by the direct solver, anytime.refine "
+               "coarse": "anytime.coarse_level(problem) solved by the direct solver, anytime.refine "
                          "to the fine grid, holes filled with the corridor estimate",
                "previous": "see the row's 'problem'"},
            "maps": []}

@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
-from harmonic_mpi.anytime import AnytimePlanner, angle, coarsen, refine
+from harmonic_mpi.anytime import AnytimePlanner, angle, coarse_level, pyramid, refine
 from harmonic_mpi.maps import load_map
 from harmonic_mpi.problem import Problem
 from harmonic_mpi.solvers import solve
@@ -20,15 +20,52 @@ def office():
     return load_map(OFFICE).blocked
 
 
-def test_coarsen_and_refine():
-    b = np.zeros((5, 6), dtype=bool)
-    b[0:2, 0:2] = True                  # a full block
-    b[2, 2] = True                      # one cell of four: stays free
-    c = coarsen(b, 2)
-    assert c.shape == (3, 3)
-    assert c[0, 0] and not c[1, 1]
-    assert not c[2].any()               # half outside the map: exactly half, so free
-    assert not coarsen(b, 2, keep_free=[(0, 0)])[0, 0]
+def test_coarse_levels_keep_walls_and_doors():
+    """A one-cell wall splits every 2x2 (and 4x4) block it crosses in a share rule's
+    eyes only: the coarse levels must keep it as a wall, and keep its door open."""
+    b = np.zeros((16, 16), dtype=bool)
+    b[:, 7] = True                          # a wall down column 7...
+    levels = pyramid(b, [(12, 8)], (2, 8), 3)
+    for f, p in levels[1:]:
+        assert not p.blocked.any()          # no coarse cell is blocked...
+        assert not p.reach[:, 0].any(), f   # ...but the west side is cut off from the goal
+    b[9:12, 7] = False                      # ...with a three-cell door
+    levels = pyramid(b, [(12, 8)], (2, 8), 3)
+    for f, p in levels:
+        assert p.reach[8 // f, 2 // f], f   # through the door on every level
+        assert p.reach.all() or f == 1
+    # the coarse cells on the wall couple only through the door: the field's descent
+    # from the west side runs through the door rows on every level
+    for f, p in levels[1:]:
+        log_v = solve(p, "direct").log_v
+        from harmonic_mpi.paths import descend
+        cells = descend(p, log_v, (0, 0))
+        wall = 7 // f                       # the coarse column holding the wall (its west part)
+        crossing = [(x, y) for (x, y), (x2, _) in zip(cells, cells[1:]) if x <= wall < x2]
+        assert crossing and all(9 // f <= y <= 11 // f for _, y in crossing), (f, crossing)
+
+
+def test_coarse_level_drops_the_smaller_part_of_a_split_block():
+    """A diagonal wall leaves 2x2 blocks with two diagonal free cells that no legal
+    step joins: the coarse cell keeps one of them (the one holding a kept cell), so
+    the diagonal wall does not leak."""
+    b = np.ones((4, 4), dtype=bool)
+    b[0, 1] = b[1, 0] = False               # block (0,0): two free cells, not joined
+    b[0, 2] = b[0, 3] = b[1, 2] = b[1, 3] = False
+    p = Problem.build(b, [(3, 0)])
+    c = coarse_level(p, [(1, 0)], keep=[(3, 0)])
+    assert not c.blocked[0, 0] and not c.blocked[0, 1]
+    # (0,1) touches block (0,1) at (0,2): that part couples east; (1,0) would not
+    assert c.reach[0, 0]
+    c2 = coarse_level(p, [(1, 0)], keep=[(3, 0), (0, 1)])   # keep the other part: cut off
+    assert not c2.blocked[0, 0] and not c2.reach[0, 0]
+    b[0, 1] = True                          # only (1,0) left: it touches nothing east
+    p = Problem.build(b, [(3, 0)])
+    c = coarse_level(p, [(1, 0)], keep=[(3, 0)])
+    assert not c.blocked[0, 0] and not c.reach[0, 0]
+
+
+def test_refine():
     r = refine(np.array([[1.0, 2.0]]), 2, (2, 4))
     assert np.allclose(r, [[1, 1.25, 1.75, 2]] * 2)        # bilinear between centres
     r = refine(np.array([[1.0, -np.inf]]), 2, (2, 4))      # next to a blocked cell: its own
@@ -230,7 +267,13 @@ def whole_field_vector(lev, x, y):
     if not p.reach[cy, cx] or p.goal[cy, cx]:
         return None
     log_v = lev.log_v()
-    g = _bilinear_gradient(log_v, cx, cy)
+    # the interpolation square must be coupled on all four sides (cut couplings are
+    # walls on coarse levels): the cells' own move bits say so
+    mv = p.moves_p[1:-1, 1:-1]
+    h, w = p.shape
+    square = cx + 1 < w and cy + 1 < h and mv[cy, cx] & 1 and mv[cy, cx] & 8 \
+        and mv[cy + 1, cx] & 1 and mv[cy, cx + 1] & 8
+    g = _bilinear_gradient(log_v, cx, cy) if square else None
     if g is None or not (g[0] or g[1]):
         k = _best_step(log_v, p.moves_p, cy, cx)
         if k < 0:
@@ -406,3 +449,57 @@ def test_levels_png(office, tmp_path):
     ap.step()                                              # the finest not solved yet
     levels_png(tmp_path / "direct.png", ap, START)
     assert (tmp_path / "direct.png").stat().st_size > 5_000
+
+
+def test_focus_patch_steers_like_the_finest_level(office):
+    """The coarsest level's own vector is often off at fine scale (one-cell walls
+    and doors are a cell wide); the fine patch around the robot, held at the coarse
+    field on its border, agrees with the converged finest field along the path."""
+    from harmonic_mpi.paths import plan
+    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct")
+    ap.step(3)
+    fine = ap.levels[0]
+    cells = [c for c in plan(fine.problem, fine.log_v(), START).path if not fine.problem.goal[c[1], c[0]]]
+    plain, focus = [], []
+    for x, y in cells[::2]:
+        ap.robot = (x, y)
+        ref = fine.vector(x, y)
+        v = ap.levels[2].vector(x, y)
+        fv = ap._focus_vector(2)
+        assert fv is not None
+        plain.append(v is not None and angle(v, ref) <= 10)
+        focus.append(angle(fv, ref) <= 10)
+    assert np.mean(focus) >= 0.95 and np.mean(focus) > np.mean(plain) + 0.2, (np.mean(focus), np.mean(plain))
+    f = ap.focus
+    assert f.source == 2 and max(f.level.problem.shape) <= 33
+
+
+def test_planner_uses_the_focus_until_the_finest_converges(office):
+    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct")
+    ap.step()                                       # the coarsest level only
+    k, v = ap.vector()
+    assert k == 2 and ap.steered_by_focus
+    ap.step(2)
+    ref = ap.levels[0].vector(*START)
+    assert angle(v, ref) <= 10
+    k, v = ap.vector()
+    assert k == 0 and not ap.steered_by_focus and angle(v, ref) < 1e-5
+    # without the patch the coarse level's own vector steers
+    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct", focus=0)
+    ap.step()
+    k, v = ap.vector()
+    assert k == 2 and not ap.steered_by_focus and v == ap.levels[2].vector(*START)
+    with pytest.raises(ValueError, match="focus"):
+        AnytimePlanner(office, GOAL, START, focus=-1)
+
+
+def test_focus_patch_holds_only_the_sides_that_cut_the_map():
+    """At the map's edge the edge itself is the wall: no held ring cells there."""
+    b = np.zeros((40, 40), dtype=bool)
+    ap = AnytimePlanner(b, (35, 35), (1, 1), levels=2, solver="direct", focus=8)
+    ap.step(1)
+    f = ap._solve_focus(1)
+    assert f.origin == (0, 0)
+    goal = f.level.problem.goal                       # held cells are the patch's goals
+    assert not goal[0, :-1].any() and not goal[:-1, 0].any()
+    assert goal[-1, :].all() and goal[:, -1].all()

@@ -210,7 +210,7 @@ def _solve_levels(args, scene):
     levels = [{"level": k, "factor": lev.factor, "shape": [lev.problem.shape[1], lev.problem.shape[0]],
                "sweeps": lev.sweeps, "converged": lev.converged, "residual": lev.residual,
                "seconds": lev.seconds} for k, lev in enumerate(ap.levels)]
-    steer = {"level": level, "rule": args.rule,
+    steer = {"level": level, "rule": args.rule, "focus": ap.steered_by_focus,
              "direction": None if vector is None else [round(vector[0], 6), round(vector[1], 6)]}
     return res, {"levels": levels, "steering": steer, "_planner": ap}
 
@@ -355,6 +355,14 @@ def _print(out, fmt):
     print(f"  gradient path: {len(out['smooth_path'])} points, length {out['smooth_length']:.2f}")
     print(f"  solver {out['solver']}: {out['sweeps']} sweeps, {out['solve_seconds']:.3f} s, "
           f"residual {out['residual']:.1e}{'' if out['converged'] else ' (NOT converged)'}")
+    for lv in out.get("levels", []):
+        print(f"  level {lv['level']} (factor {lv['factor']}, {lv['shape'][0]}x{lv['shape'][1]}): "
+              f"{lv['sweeps']} {'LU solves' if out['solver'] == 'direct' else 'sweeps'}, "
+              f"{lv['seconds']:.3f} s, {'converged' if lv['converged'] else 'NOT converged'}")
+    if "window" in out:
+        win = out["window"]
+        print(f"  window {win['size'][0]}x{win['size'][1]} at {tuple(win['origin'])}"
+              + ("" if win["goal_inside"] else f", goal projected onto {len(win['local_goal'])} border cells"))
 
 
 def main(argv=None) -> int:
