@@ -193,11 +193,24 @@ def _doors(labels):
 
 # ------------------------------------------------------------------ projection
 
+def _reach_in_window(blocked, window, start):
+    """Free cells of the window connected to ``start`` by paths inside the window."""
+    from harmonic_mpi.problem import Problem
+    x0, y0, ww, wh = window
+    sub = blocked[y0:y0 + wh, x0:x0 + ww]
+    sx, sy = start[0] - x0, start[1] - y0
+    if not (0 <= sx < sub.shape[1] and 0 <= sy < sub.shape[0]) or sub[sy, sx]:
+        return np.zeros(sub.shape, dtype=bool)
+    return Problem.build(sub, [(sx, sy)]).reach
+
+
 def project_goal(graph: RoomGraph, blocked: np.ndarray, window, start, goal, spread: float = 2.0):
     """Goal cells for a local field over ``window`` = (x0, y0, w, h).  A goal inside
     the window is itself; otherwise the route's polyline is followed to where it
     first leaves the window, and the free border cells of the window within
-    ``spread`` cells of that exit point (and in its room) become the goal."""
+    ``spread`` cells of that exit point (and in its room) become the goal; only
+    border cells that ``start`` reaches inside the window count, and where none
+    is near, the nearest such cell."""
     x0, y0, ww, wh = window
     inside = lambda x, y: x0 <= x < x0 + ww and y0 <= y < y0 + wh   # noqa: E731
     if inside(*goal):
@@ -220,7 +233,11 @@ def project_goal(graph: RoomGraph, blocked: np.ndarray, window, start, goal, spr
     border = [(x, y) for x in range(x0, x0 + ww) for y in (y0, y0 + wh - 1)] + \
              [(x, y) for y in range(y0 + 1, y0 + wh - 1) for x in (x0, x0 + ww - 1)]
     h, w = blocked.shape
-    border = [(x, y) for x, y in border if 0 <= x < w and 0 <= y < h and not blocked[y, x]]
+    # only border cells the start reaches inside the window: the local field's goal
+    # must be reachable in the local field
+    reach = _reach_in_window(blocked, (x0, y0, ww, wh), start)
+    border = [(x, y) for x, y in border if 0 <= x < w and 0 <= y < h and not blocked[y, x]
+              and reach[y - y0, x - x0]]
     if not border:
         return []
     room = graph.labels[last[1], last[0]]

@@ -290,15 +290,19 @@ class AnytimePlanner:
 
     # -- the map -------------------------------------------------------------------
 
-    def reset(self, blocked, goal, levels=None, warm_from=None):
+    def reset(self, blocked, goal, levels=None, warm_from=None, start_finest=None):
         """Rebuild every level for a new map or goal; control drops to the coarsest.
-        ``warm_from``: the old levels, whose fields start the new ones."""
+        ``warm_from``: the old levels, whose fields start the new ones;
+        ``start_finest``: a log V to start the finest level from (a slid window's
+        carried field)."""
         self.blocked, self.goals = blocked, _goal_list(goal)
         n = levels or len(self.levels)
         old = warm_from or []
         self.levels = []
         for k, (f, p) in enumerate(pyramid(blocked, self.goals, self.robot, n, self.kernel)):
             prev = old[k].known_log() if k < len(old) and old[k].problem.shape == p.shape else None
+            if k == 0 and start_finest is not None:
+                prev = start_finest
             start = self._start_log(p, prev, direct_fine=k < n - 1)
             if self.solver == "direct" and k < n - 1:
                 # kept as log V until solved: no field conversions on the big levels

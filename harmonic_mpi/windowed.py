@@ -1,0 +1,107 @@
+"""The anytime planner on a window that slides with the robot over a larger map.
+
+The field covers W x W cells around the robot (``window.SlidingWindow``).  When the
+robot leaves the window's central region, the window re-centres and the levels are
+rebuilt; the finest starts from the old field where the windows overlap.  A goal
+outside the window is projected onto its border along the room graph's route
+(``controller.global_planner.project_goal``), and projected again after every slide.
+Coordinates in and out are the global map's cells.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .anytime import AnytimePlanner
+from .window import SlidingWindow
+
+
+class WindowedPlanner:
+    def __init__(self, blocked, goal, robot, window: int, graph=None, margin: float = 0.25,
+                 **anytime):
+        self.blocked = np.asarray(blocked, dtype=bool)
+        self.goal, self.robot = tuple(goal), tuple(robot)
+        self.window = SlidingWindow(self.blocked.shape, window, margin)
+        self.window.origin = self.window.centred_on(*self.robot)
+        self._graph = graph
+        self._extracted = graph is None
+        self.slides = 0
+        self.goals = self._local_goals()            # global cells of the local field's goal
+        self.planner = AnytimePlanner(self.window.view(self.blocked), self._to_local(self.goals),
+                                      self.window.to_local(*self.robot), **anytime)
+
+    # -- coordinates and goals -----------------------------------------------------
+
+    @property
+    def graph(self):
+        if self._graph is None:                     # extracted only once a goal lies outside
+            from controller.global_planner import extract_graph
+            self._graph = extract_graph(self.blocked)
+        return self._graph
+
+    def _to_local(self, cells):
+        return [self.window.to_local(x, y) for x, y in cells]
+
+    def _local_goals(self):
+        """The goal if inside the window, else the border cells where the route leaves
+        it; [] when the room graph has no route."""
+        if self.window.contains(*self.goal):
+            return [self.goal]
+        from controller.global_planner import project_goal
+        (x0, y0), (w, h) = self.window.origin, self.window.extent
+        return [tuple(c) for c in project_goal(self.graph, self.blocked, (x0, y0, w, h),
+                                                 self.robot, self.goal)]
+
+    @property
+    def goal_inside(self) -> bool:
+        return self.window.contains(*self.goal)
+
+    # -- the robot and the map -----------------------------------------------------
+
+    def set_robot(self, x: int, y: int) -> bool:
+        """The robot is at global (x, y); slides the window if it must.  True if it slid."""
+        self.robot = (int(x), int(y))
+        if not self.window.needs_slide(*self.robot):
+            self.planner.robot = self.window.to_local(*self.robot)
+            return False
+        old_goals, old_log = self.goals, self.planner.levels[0].known_log()
+        dummy = np.full(self.window.extent[::-1], -np.inf)
+        carried, _ = self.window.slide(*self.robot, old_log if old_log is not None else dummy, dummy)
+        self.slides += 1
+        self.goals = self._local_goals()
+        if not self.goals:
+            raise ValueError(f"no route from {self.robot} to the goal {self.goal} in the room graph")
+        self.planner.robot = self.window.to_local(*self.robot)
+        same = set(self.goals) == set(old_goals)     # a new local goal starts cold
+        self.planner.reset(self.window.view(self.blocked), self._to_local(self.goals),
+                           start_finest=carried if same else None)
+        return True
+
+    def update_map(self, blocked=None, goal=None):
+        """New global obstacles or a new global goal: the local levels restart."""
+        if blocked is not None:
+            self.blocked = np.asarray(blocked, dtype=bool)
+            if self._extracted:
+                self._graph = None                  # extracted again from the new map
+        if goal is not None:
+            self.goal = tuple(goal)
+        goals = self._local_goals()
+        if not goals:
+            raise ValueError(f"no route from {self.robot} to the goal {self.goal} in the room graph")
+        self.goals = goals
+        self.planner.update_map(blocked=self.window.view(self.blocked), goal=self._to_local(goals))
+
+    # -- planning ------------------------------------------------------------------
+
+    def step(self, n: int = 1):
+        self.planner.step(n)
+
+    @property
+    def converged(self) -> bool:
+        return self.planner.converged
+
+    def vector(self):
+        """(level, unit vector) at the robot, as ``AnytimePlanner.vector``."""
+        return self.planner.vector(self.window.to_local(*self.robot))
+
+    def at_goal(self) -> bool:
+        return self.robot == self.goal
