@@ -1,0 +1,149 @@
+"""The iterating core of the service: one anytime field over the map or a window
+of it, behind the calls an MPI master would also answer (``step``, ``vector``,
+``update_map``, ``set_robot``, ``field``, ``levels``).
+
+It wraps ``WindowedPlanner``; without a window the window is the whole map, which
+never slides, so it is the plain ``AnytimePlanner`` on the map.  A goal or map the
+planner cannot use (a goal cell made blocked, no route in the room graph) is no
+error of the request that caused it: the engine holds no field until a later
+change makes one possible, and ``note`` says why.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import UserError
+from ..windowed import WindowedPlanner
+
+# what the planner raises for a goal or map it cannot use (the room graph: UserError)
+UNUSABLE = (ValueError, UserError)
+
+
+class FieldEngine:
+    def __init__(self, blocked, window=None, levels: int = 3, solver: str = "rbgs",
+                 tol: float = 1e-6):
+        self.blocked = np.asarray(blocked, dtype=bool)
+        h, w = self.blocked.shape
+        self.window = window or max(h, w, 3)
+        self.options = {"levels": levels, "solver": solver, "tol": tol}
+        self.goal = self.robot = self.planner = None
+        self.note = "no goal yet (set_goal)"
+        self.steps = 0                          # steps since start (every level one sweep)
+        self.restarts = 0
+        self.restarted_at = time.monotonic()
+
+    # -- changes ------------------------------------------------------------------
+
+    def update_map(self, blocked=None, goal=None):
+        """A new map and/or goal cell (global): the field restarts (warm where the
+        planner can).  ``None`` keeps the current one."""
+        if blocked is not None:
+            self.blocked = np.asarray(blocked, dtype=bool)
+        if goal is not None:
+            self.goal = tuple(goal)
+        if self.planner is None:
+            self._build()
+            return
+        try:
+            self.planner.update_map(blocked=blocked, goal=goal)
+        except UNUSABLE as e:
+            self.drop_field(e)
+            return
+        self._restarted()
+
+    def clear_goal(self):
+        self.goal = self.planner = None
+        self.note = "no goal (set_goal)"
+
+    def set_robot(self, cell):
+        cell = tuple(cell)
+        moved, self.robot = cell != self.robot, cell
+        if self.planner is None:
+            if moved:                           # a new start may give a route
+                self._build()
+            return
+        try:
+            if self.planner.set_robot(*cell):   # the window slid: the levels restarted
+                self._restarted()
+        except UNUSABLE as e:
+            self.drop_field(e)
+
+    def _build(self):
+        if self.goal is None or self.robot is None:
+            self.note = "no goal yet (set_goal)" if self.goal is None else \
+                "no robot position yet (set_robot)"
+            return
+        try:
+            self.planner = WindowedPlanner(self.blocked, self.goal, self.robot,
+                                           window=self.window, **self.options)
+        except UNUSABLE as e:
+            self.drop_field(e)
+            return
+        self._restarted()
+
+    def drop_field(self, e):
+        self.planner, self.note = None, f"no field: {e}"
+
+    def _restarted(self):
+        self.note = None
+        self.restarts += 1
+        self.restarted_at = time.monotonic()
+
+    # -- iterating ------------------------------------------------------------------
+
+    @property
+    def converged(self) -> bool:
+        return self.planner is not None and self.planner.converged
+
+    @property
+    def iterating(self) -> bool:
+        return self.planner is not None and not self.planner.converged
+
+    def step(self):
+        self.planner.step()
+        self.steps += 1
+
+    def vector(self):
+        """(level, (dx, dy) unit vector in cells: x right, y down) at the robot, the
+        vector None where there is none; (None, None) without a field."""
+        if self.planner is None:
+            return None, None
+        return self.planner.vector()
+
+    @property
+    def focus(self) -> bool:
+        return self.planner is not None and self.planner.planner.steered_by_focus
+
+    def why_none(self) -> str:
+        """Why ``vector`` gives no direction."""
+        if self.planner is None:
+            return self.note
+        if self.robot == self.goal:
+            return "at the goal"
+        lev = self.planner.planner.levels[0]
+        x, y = self.planner.window.to_local(*self.robot)
+        if lev.problem.blocked[y, x]:
+            return "the robot's cell is blocked"
+        if not lev.problem.reach[y, x]:
+            return "the robot is not connected to the goal"
+        return "no level has a direction at the robot yet"
+
+    # -- reading --------------------------------------------------------------------
+
+    def field(self):
+        """(log V of the finest level or None, its blocked cells, window origin (x0, y0))."""
+        if self.planner is None:
+            return None, None, None
+        lev = self.planner.planner.levels[0]
+        return lev.known_log(), lev.problem.blocked, tuple(self.planner.window.origin)
+
+    def levels(self) -> list:
+        if self.planner is None:
+            return []
+        return [{"level": k, "factor": lev.factor, "shape": list(lev.problem.shape),
+                 "sweeps": lev.sweeps, "converged": lev.converged,
+                 "residual": lev.residual if math.isfinite(lev.residual) else None}
+                for k, lev in enumerate(self.planner.planner.levels)]

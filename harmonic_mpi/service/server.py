@@ -1,0 +1,374 @@
+"""``harmonic-planner``: the planner service (docs/service.md).
+
+One thread: the ROUTER socket is polled between the engine's steps, with timeout 0
+while the field iterates (a request waits at most one step: one Gauss-Seidel sweep
+of each level with rbgs, about 1.3 ms on 512 x 512) and 50 ms once it has
+converged or has no goal.  Exit status 0 after shutdown, SIGTERM or SIGINT (one
+JSON line of the final status on stdout); 1 with one line on stderr for bad
+arguments, a bad map or key files, or an address that cannot be bound.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from collections import Counter, deque
+from pathlib import Path
+
+import zmq
+
+from ..errors import UserError
+from . import protocol as P
+from .protocol import ProtocolError
+from .world import World
+
+IDLE_POLL_MS = 50          # converged or no goal: block this long, then look at signals
+GRACE_S = 0.0003           # after a reply, wait this long for the same client's next one
+BURST_S = 0.002            # then sweep: serving never holds the field up for longer
+HARD_FRAME = 16            # peers sending frames over 16 x --max-frame are cut off by libzmq
+SHUTDOWN_LINGER_MS = 500   # after a shutdown request, time for its reply to leave
+
+
+class Service:
+    """The requests, answered from a ``World`` (what the clients said) and a
+    ``FieldEngine`` (the field).  ``handle`` takes ROUTER frames and returns the
+    reply frames, so tests drive it without a socket."""
+
+    def __init__(self, grid, engine, max_frame: int = P.MAX_FRAME):
+        self.world, self.engine, self.max_frame = World(grid), engine, max_frame
+        self.requests, self.errors = Counter(), Counter()
+        self.started = time.monotonic()
+        self.step_times = deque()       # monotonic end of each step in the last second
+        self.stopping = self.shutdown_asked = False
+        self.handlers = {kind: getattr(self, f"_{kind}") for kind in P.SCHEMA}
+
+    # -- one message ----------------------------------------------------------------
+
+    def handle(self, frames: list) -> list:
+        """Reply frames for one ROUTER message: [identity, (b"",) payload]."""
+        if len(frames) == 2:
+            envelope, payload = frames[:1], frames[1]
+        elif len(frames) == 3 and frames[1] == b"":
+            envelope, payload = frames[:2], frames[2]
+        else:
+            return frames[:1] + [self._fail(ProtocolError(
+                "bad_frame", f"expected [identity, (empty,) payload], got {len(frames)} frames"))]
+        try:
+            req = P.decode(payload, self.max_frame)
+        except ProtocolError as e:
+            return envelope + [self._fail(e)]
+        self.requests[req["type"]] += 1
+        try:
+            reply = P.ok(req, **self.handlers[req["type"]](req))
+        except ProtocolError as e:
+            e.id = req["id"]
+            return envelope + [self._fail(e)]
+        except Exception as e:          # a bug: say so, keep serving
+            print(f"harmonic-planner: internal error on {req['type']}: {type(e).__name__}: {e}",
+                  file=sys.stderr)
+            return envelope + [self._fail(ProtocolError("internal", f"internal error: "
+                                                                    f"{type(e).__name__}", req["id"]))]
+        data = P.encode(reply)
+        if len(data) > self.max_frame:
+            return envelope + [self._fail(ProtocolError(
+                "too_large", f"the reply of {len(data)} bytes exceeds --max-frame", req["id"]))]
+        return envelope + [data]
+
+    def _fail(self, e: ProtocolError) -> bytes:
+        self.errors[e.reason] += 1
+        return P.encode(P.error(e))
+
+    # -- keeping the field in step with the world ---------------------------------
+
+    def _sync(self, map_changed: bool = False) -> dict:
+        """Give the engine the world's map and active goal where they changed; the
+        fields every changing request answers with."""
+        active = self.world.active_goal()
+        eng = self.engine
+        if active is None:
+            if eng.goal is not None:
+                eng.clear_goal()
+        elif map_changed or active[1] != eng.goal:
+            eng.update_map(blocked=self.world.blocked() if map_changed else None,
+                           goal=active[1] if active[1] != eng.goal else None)
+        return {"map_version": self.world.version, "converged": eng.converged, "note": eng.note}
+
+    # -- the requests ---------------------------------------------------------------
+
+    def _set_goal(self, req):
+        return {"changed": self.world.set_goal(req["x"], req["y"]), **self._sync()}
+
+    def _unset_goal(self, req):
+        return {"changed": self.world.unset_goal(), **self._sync()}
+
+    def _set_intermediate(self, req):
+        return {"changed": self.world.set_intermediate(req["name"], req["x"], req["y"]),
+                **self._sync()}
+
+    def _unset_intermediate(self, req):
+        return {"changed": self.world.unset_intermediate(req["name"]), **self._sync()}
+
+    def _add_obstacles(self, req):
+        changed = self.world.add_obstacles(self.world.mask(req.get("cells", ()), req.get("rects", ())))
+        return {"changed": changed, **self._sync(map_changed=changed)}
+
+    def _remove_obstacles(self, req):
+        changed = self.world.remove_obstacles(self.world.mask(req.get("cells", ()),
+                                                              req.get("rects", ())))
+        return {"changed": changed, **self._sync(map_changed=changed)}
+
+    def _set_robot(self, req):
+        cell = self.world.set_robot(req["x"], req["y"], req["theta"])
+        self.engine.set_robot(cell)
+        return {"cell": list(cell), "converged": self.engine.converged}
+
+    def _get_command(self, req):
+        eng = self.engine
+        level, vec = eng.vector()
+        out = {"direction": None if vec is None else [vec[0], -vec[1]],   # rows grow down, y up
+               "level": level, "focus": eng.focus, "converged": eng.converged,
+               "map_version": self.world.version,
+               "age": None if eng.planner is None else time.monotonic() - eng.restarted_at,
+               "at_goal": eng.robot is not None and eng.robot == eng.goal}
+        active = self.world.active_goal()
+        out["goal"] = None if active is None else {"name": active[0], "x": active[2][0],
+                                                   "y": active[2][1]}
+        if vec is None:
+            out["note"] = eng.why_none()
+        return out
+
+    def _get_field(self, req):
+        log_v, blocked, origin = self.engine.field()
+        if log_v is None:
+            raise ProtocolError("no_field", f"no field yet: {self.engine.note or 'not solved yet'}")
+        factor = P.field_factor(log_v.shape, self.max_frame)
+        if not factor:
+            raise ProtocolError("field_too_large", f"a {log_v.shape[1]}x{log_v.shape[0]} field "
+                                                   f"does not fit --max-frame {self.max_frame}")
+        lv, bl = P.downsample(log_v, blocked, factor)
+        return {**P.pack_field(lv, bl), "origin": list(origin), "factor": factor,
+                "resolution": self.world.grid.resolution * factor,
+                "map_version": self.world.version, "converged": self.engine.converged}
+
+    def _status(self, req=None):
+        eng, w = self.engine, self.world
+        now = time.monotonic()
+        self._trim(now)
+        active = w.active_goal()
+        return {"requests": dict(self.requests), "errors": dict(self.errors),
+                "sweeps": eng.steps, "sweeps_per_second": len(self.step_times),
+                "levels": eng.levels(), "converged": eng.converged, "restarts": eng.restarts,
+                "map_version": w.version, "uptime": now - self.started,
+                "robot": None if w.robot is None else list(w.robot[1]),
+                "goal": None if active is None else {"name": active[0], "x": active[2][0],
+                                                     "y": active[2][1]},
+                "intermediates": list(w.intermediates), "note": eng.note,
+                "window": None if eng.planner is None else list(eng.planner.window.origin)}
+
+    def _shutdown(self, req):
+        self.stopping = self.shutdown_asked = True
+        return {}
+
+    # -- stepping -------------------------------------------------------------------
+
+    def step(self):
+        try:
+            self.engine.step()
+        except Exception as e:          # a bug: drop the field, say so once, keep serving
+            print(f"harmonic-planner: internal error in a step: {type(e).__name__}: {e}",
+                  file=sys.stderr)
+            self.engine.drop_field(e)
+            return
+        now = time.monotonic()
+        self.step_times.append(now)
+        self._trim(now)
+
+    def _trim(self, now):
+        while self.step_times and self.step_times[0] < now - 1.0:
+            self.step_times.popleft()
+
+
+# -- the socket loop ----------------------------------------------------------------
+
+def serve(service: Service, sock, grace: float = GRACE_S):
+    poller = zmq.Poller()
+    poller.register(sock, zmq.POLLIN)
+    while not service.stopping:
+        if poller.poll(0 if service.engine.iterating else IDLE_POLL_MS):
+            _burst(service, sock, grace)
+        if service.engine.iterating and not service.stopping:
+            service.step()
+
+
+def _burst(service, sock, grace):
+    """Answer what is queued.  While the field iterates, also what comes within
+    ``grace`` of the last reply (a client that just had an answer often asks again
+    at once, and sweeping first would make it wait a whole step), for BURST_S at most."""
+    start = last = time.perf_counter()
+    while not service.stopping:
+        try:
+            frames = sock.recv_multipart(zmq.NOBLOCK)
+        except zmq.Again:
+            now = time.perf_counter()
+            if not service.engine.iterating or now - last >= grace or now - start >= BURST_S:
+                return
+            continue
+        try:
+            sock.send_multipart(service.handle(frames), zmq.NOBLOCK)
+        except zmq.Again:               # the client's queue is full: drop, as ROUTER does
+            pass
+        last = time.perf_counter()
+        if service.engine.iterating and last - start >= BURST_S:
+            return
+
+
+# -- the command line ---------------------------------------------------------------
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UserError(message)
+
+
+def build_parser():
+    p = _Parser(prog="harmonic-planner",
+                description="The planner service: a ZeroMQ ROUTER that keeps the anytime field "
+                            "iterating and answers msgpack requests (docs/service.md).")
+    p.add_argument("--bind", default="tcp://127.0.0.1:5555",
+                   help="endpoint (default tcp://127.0.0.1:5555); an address other than "
+                        "loopback or ipc needs --curve-dir or --insecure")
+    p.add_argument("--map", required=True, help="map file: .map, .yaml, .png/.pgm or .npy")
+    p.add_argument("--resolution", type=float, metavar="R",
+                   help="metres per cell (default: the map file's own; 1 for .map)")
+    p.add_argument("--window", type=int, metavar="W",
+                   help="the field covers W x W cells around the robot (default: the whole map)")
+    p.add_argument("--levels", type=int, default=3, metavar="L", help="anytime levels (default 3)")
+    p.add_argument("--solver", choices=("rbgs", "direct"), default="rbgs",
+                   help="rbgs (default): a step is one sweep per level, ~1 ms; direct: a step "
+                        "is one LU solve, ~200 ms at 512^2, and requests wait for it")
+    p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance (default 1e-6)")
+    p.add_argument("--unknown-free", action="store_true",
+                   help="unknown cells of ROS and image maps are free (default blocked)")
+    p.add_argument("--curve-dir", metavar="DIR",
+                   help="CURVE keys: DIR/server.key_secret and the authorised clients' public "
+                        "keys in DIR/clients/*.key")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a non-loopback address without CURVE")
+    p.add_argument("--max-frame", type=int, default=P.MAX_FRAME, metavar="BYTES",
+                   help=f"largest request or reply payload (default {P.MAX_FRAME})")
+    p.add_argument("--grace-ms", type=float, default=GRACE_S * 1e3, metavar="MS",
+                   help="while iterating, wait this long after a reply for the next request "
+                        f"before sweeping (default {GRACE_S * 1e3:g}; 0: sweep at once)")
+    return p
+
+
+def _check(args):
+    if args.resolution is not None and not (math.isfinite(args.resolution) and args.resolution > 0):
+        raise UserError(f"--resolution {args.resolution:g}: must be a positive number of metres")
+    if args.window is not None and args.window < 3:
+        raise UserError(f"--window {args.window}: must be at least 3 cells")
+    if args.levels < 1:
+        raise UserError(f"--levels {args.levels}: must be at least 1")
+    if not (math.isfinite(args.tol) and args.tol > 0):
+        raise UserError(f"--tol {args.tol:g}: must be positive")
+    if args.max_frame < 1024:
+        raise UserError(f"--max-frame {args.max_frame}: must be at least 1024 bytes")
+    if not (math.isfinite(args.grace_ms) and 0 <= args.grace_ms <= 100):
+        raise UserError(f"--grace-ms {args.grace_ms:g}: must be between 0 and 100")
+    if not P.is_local_endpoint(args.bind) and not (args.curve_dir or args.insecure):
+        raise UserError(f"--bind {args.bind} is not a loopback or ipc address: give --curve-dir "
+                        "DIR (server.key_secret, clients/*.key) or --insecure")
+
+
+def _curve_keys(directory):
+    """(public, secret) of the server and the clients' folder, checked."""
+    import zmq.auth
+    d = Path(directory)
+    secret_file, clients = d / "server.key_secret", d / "clients"
+    if not secret_file.is_file():
+        raise UserError(f"--curve-dir {d}: no server.key_secret (make one with "
+                        "zmq.auth.create_certificates(DIR, 'server'))")
+    if not clients.is_dir() or not any(clients.glob("*.key")):
+        raise UserError(f"--curve-dir {d}: no client public keys in {clients}/*.key")
+    try:
+        public, secret = zmq.auth.load_certificate(secret_file)
+    except (OSError, ValueError) as e:
+        raise UserError(f"{secret_file}: not a CURVE certificate: {e}") from None
+    if not secret:
+        raise UserError(f"{secret_file}: holds no secret key")
+    return public, secret, clients
+
+
+def _load(args):
+    from ..maps import OccupancyGrid, load_map
+    from .engine import FieldEngine
+    grid = load_map(args.map, unknown_blocked=not args.unknown_free)
+    if args.resolution is not None:
+        grid = OccupancyGrid(grid.blocked, args.resolution, grid.origin, grid.name, grid.meta)
+    engine = FieldEngine(grid.blocked, window=args.window, levels=args.levels,
+                         solver=args.solver, tol=args.tol)
+    return Service(grid, engine, args.max_frame)
+
+
+class _Stop:
+    """SIGTERM/SIGINT: stop the loop (or, before it runs, stop it at once)."""
+
+    def __init__(self):
+        self.service, self.early = None, False
+
+    def __call__(self, *_):
+        if self.service is None:
+            self.early = True
+        else:
+            self.service.stopping = True
+
+
+def main(argv=None) -> int:
+    stop = _Stop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, stop)
+    try:
+        args = build_parser().parse_args(argv)
+        _check(args)
+        keys = _curve_keys(args.curve_dir) if args.curve_dir else None
+        service = _load(args)
+    except UserError as e:
+        print(f"harmonic-planner: error: {e}", file=sys.stderr)
+        return 1
+    ctx = zmq.Context()
+    auth = sock = None
+    try:
+        sock = ctx.socket(zmq.ROUTER)
+        sock.linger = 0
+        sock.setsockopt(zmq.MAXMSGSIZE, HARD_FRAME * args.max_frame)
+        if keys:
+            from zmq.auth.thread import ThreadAuthenticator
+            auth = ThreadAuthenticator(ctx)
+            auth.start()
+            auth.configure_curve(domain="*", location=str(keys[2]))
+            sock.curve_publickey, sock.curve_secretkey = keys[0], keys[1]
+            sock.curve_server = True
+        try:
+            sock.bind(args.bind)
+        except zmq.ZMQError as e:
+            print(f"harmonic-planner: error: --bind {args.bind}: {e}", file=sys.stderr)
+            return 1
+        stop.service = service
+        service.stopping |= stop.early
+        print(f"harmonic-planner: serving {args.map} on {args.bind}"
+              f"{' with CURVE' if keys else ''}", file=sys.stderr, flush=True)
+        serve(service, sock, args.grace_ms / 1e3)
+        print(json.dumps(service._status()), flush=True)
+        return 0
+    finally:
+        if sock is not None:
+            sock.close(linger=SHUTDOWN_LINGER_MS if service.shutdown_asked else 0)
+        if auth is not None:
+            auth.stop()
+        ctx.term()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

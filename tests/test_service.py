@@ -1,0 +1,298 @@
+"""``harmonic-planner`` as a real subprocess on tcp://127.0.0.1:<free port> over the
+office map (0.1 m cells, a 48-cell window): answers before and after convergence,
+obstacle events, a flood of bad messages, the field, exits, arguments and CURVE."""
+import json
+import math
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+import zmq.auth
+
+from harmonic_mpi.cli.plan import main as plan_main
+from harmonic_mpi.maps import load_map
+from harmonic_mpi.service import protocol as P
+from harmonic_mpi.service.client import Curve, PlannerClient, PlannerTimeout
+from harmonic_mpi.window import SlidingWindow
+from conftest import OFFICE
+
+RES, WINDOW = 0.1, 48
+START_S = 30.0                  # numba loads its cache at start: generous, never waited out
+COMMAND = [shutil.which("harmonic-planner")] if shutil.which("harmonic-planner") else \
+    [sys.executable, "-m", "harmonic_mpi.service.server"]
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Planner:
+    """A harmonic-planner subprocess; ``stop`` kills it if it is still running."""
+
+    def __init__(self, *extra, window=True):
+        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
+        args = ["--bind", self.endpoint, "--map", str(OFFICE), "--resolution", str(RES)]
+        args += ["--window", str(WINDOW)] if window else []
+        self.proc = subprocess.Popen(COMMAND + args + list(extra), stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+
+    def client(self, **kw):
+        return PlannerClient(self.endpoint, **{"timeout": 1.0, "retries": 2, **kw})
+
+    def wait_ready(self, **kw):
+        """A client, once the service answers status."""
+        c = self.client(**kw)
+        deadline = time.monotonic() + START_S
+        while True:
+            try:
+                c.request("status")
+                return c
+            except PlannerTimeout:
+                assert self.proc.poll() is None, self.proc.communicate()
+                assert time.monotonic() < deadline, "the service did not answer"
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        return self.proc.communicate(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def grid():
+    g = load_map(OFFICE)
+    g.resolution = RES
+    return g
+
+
+@pytest.fixture(scope="module")
+def planner():
+    p = Planner()
+    try:
+        c = p.wait_ready()
+        yield p, c
+        c.close()
+    finally:
+        p.stop()
+
+
+def at(grid, x, y):
+    wx, wy = grid.cell_to_world(x, y)
+    return {"x": wx, "y": wy}
+
+
+def dealer(endpoint):
+    s = zmq.Context.instance().socket(zmq.DEALER)
+    s.linger = 0
+    s.connect(endpoint)
+    return s
+
+
+def receive(sock, n, timeout=10.0):
+    """n replies (last frame of each), waiting ``timeout`` at most in all."""
+    out, deadline = [], time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < deadline:
+        if sock.poll(100):
+            out.append(msgpack.unpackb(sock.recv_multipart()[-1], raw=False))
+    return out
+
+
+def converge(c, limit_s=20.0):
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        cmd = c.request("get_command")
+        if cmd["converged"]:
+            return cmd
+        time.sleep(0.01)
+    raise AssertionError("the field did not converge")
+
+
+def angle(a, b):
+    return math.degrees(math.acos(max(-1.0, min(1.0, (a[0] * b[0] + a[1] * b[1])
+                                                / math.hypot(*a) / math.hypot(*b)))))
+
+
+START, GOAL = (10, 24), (30, 29)          # a room, then down through its door to the hallway
+
+
+def test_command_before_and_after_convergence_follows_the_route(planner, grid, capsys):
+    p, c = planner
+    s = dealer(p.endpoint)
+    try:   # pipelined: the get_command is queued behind set_goal, answered before sweeping
+        for i, (kind, fields) in enumerate([("set_robot", {**at(grid, *START), "theta": 0.0}),
+                                            ("set_goal", at(grid, *GOAL)), ("get_command", {})]):
+            s.send(P.encode(P.request(kind, 100 + i, **fields)))
+        replies = receive(s, 3)
+    finally:
+        s.close()
+    assert [r["type"] for r in replies] == ["set_robot_ok", "set_goal_ok", "get_command_ok"]
+    early = replies[2]
+    assert not early["converged"] and early["direction"] is not None and early["age"] >= 0
+    cmd = converge(c)
+    assert cmd["level"] == 0 and not cmd["at_goal"]
+    assert math.isclose(math.hypot(*cmd["direction"]), 1.0)
+    # the single-process plan on the same window: its route and its steering vector
+    assert plan_main([str(OFFICE), "--start", *map(str, START),
+                      "--goal", *map(str, GOAL), "--window", str(WINDOW), "--levels", "3",
+                      "--solver", "rbgs"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (x0, y0), (x1, y1) = out["path"][:2]
+    first_step = (x1 - x0, -(y1 - y0))                     # cells (y down) -> world (y up)
+    assert angle(cmd["direction"], first_step) < 45
+    vx, vy = out["steering"]["direction"]
+    assert angle(cmd["direction"], (vx, -vy)) < 3
+    assert cmd["direction"][1] < -0.1                      # down the map, to the door
+
+
+def test_obstacles_bump_the_version_and_restart_the_field(planner, grid):
+    p, c = planner
+    c.request("set_robot", theta=0.0, **at(grid, *START))
+    c.request("set_goal", **at(grid, *GOAL))
+    version = converge(c)["map_version"]
+    box = [*grid.cell_to_world(20, 30), *grid.cell_to_world(21, 29)]      # in the hallway
+    r = c.request("add_obstacles", rects=[box])
+    assert r["changed"] and r["map_version"] == version + 1 and not r["converged"]
+    cmd = c.request("get_command")
+    assert cmd["map_version"] == version + 1 and cmd["direction"] is not None
+    converge(c)
+    r = c.request("remove_obstacles", rects=[box])
+    assert r["changed"] and r["map_version"] == version + 2
+    assert not c.request("add_obstacles", cells=[[*grid.cell_to_world(0, 0)]])["changed"]  # a wall
+
+
+def bad_messages(grid):
+    """(frames a DEALER sends, expected reason) for every kind of bad message."""
+    ok = P.encode(P.request("status", 1))
+    kinds = [
+        ([b"\xc1\xc1"], "not_msgpack"), ([b""], "not_msgpack"),
+        ([P.encode([1, 2, 3])], "not_map"),
+        ([P.encode({"v": 9, "type": "status", "id": 1})], "bad_version"),
+        ([P.encode({"v": 1, "type": "status"})], "missing_field"),
+        ([P.encode({"v": 1, "type": "status", "id": "x"})], "wrong_type"),
+        ([P.encode(P.request("fly", 1))], "unknown_type"),
+        ([P.encode(P.request("status", 1, loud=1))], "unknown_field"),
+        ([P.encode(P.request("set_goal", 1, x=float("nan"), y=1.0))], "non_finite"),
+        ([P.encode(P.request("set_goal", 1, x=-5.0, y=1.0))], "outside_map"),
+        ([P.encode(P.request("set_goal", 1, **at(grid, 0, 0)))], "blocked_cell"),
+        ([b"\x00" * (P.MAX_FRAME + 10)], "too_large"),
+        ([b"extra", ok], "bad_frame"), ([b"", b"", ok], "bad_frame"),
+    ]
+    return [kinds[i % len(kinds)] for i in range(500)]
+
+
+def test_a_flood_of_bad_messages_is_answered_and_counted(planner, grid):
+    p, c = planner
+    before = c.request("status")["errors"]
+    flood = bad_messages(grid)
+    s = dealer(p.endpoint)
+    try:
+        for frames, _ in flood:
+            s.send_multipart(frames)
+        replies = receive(s, len(flood), timeout=20)
+    finally:
+        s.close()
+    assert len(replies) == len(flood)
+    assert [(r["type"], r["reason"]) for r in replies] == [("error", why) for _, why in flood]
+    assert all(r["error"] and "\n" not in r["error"] for r in replies)
+    errors = c.request("status")["errors"]
+    for why in {w for _, w in flood}:
+        assert errors.get(why, 0) - before.get(why, 0) == sum(w == why for _, w in flood), why
+    cmd = c.request("get_command")
+    assert cmd["type"] == "get_command_ok" and cmd["direction"] is not None
+
+
+def test_get_field_is_the_window_around_the_robot(planner, grid):
+    p, c = planner
+    robot = (70, 40)
+    c.request("set_robot", theta=1.0, **at(grid, *robot))
+    c.request("set_goal", **at(grid, 88, 58))
+    f = c.request("get_field")
+    win = SlidingWindow(grid.blocked.shape, WINDOW)
+    origin = win.centred_on(*robot)
+    assert f["shape"] == [WINDOW, WINDOW] and f["origin"] == list(origin) and f["factor"] == 1
+    assert f["resolution"] == RES
+    log_v, blocked = P.unpack_field(f)
+    x0, y0 = origin
+    assert (blocked == grid.blocked[y0:y0 + WINDOW, x0:x0 + WINDOW]).all()
+    assert np.isneginf(log_v[blocked]).all() and np.isfinite(log_v[robot[1] - y0, robot[0] - x0])
+    assert c.request("status")["window"] == list(origin)
+
+
+def test_shutdown_replies_then_exits_0():
+    p = Planner(window=False)
+    try:
+        c = p.wait_ready()
+        assert c.request("shutdown")["type"] == "shutdown_ok"
+        c.close()
+        assert p.proc.wait(timeout=10) == 0
+        out, err = p.stop()
+    finally:
+        p.stop()
+    status = json.loads(out.strip().splitlines()[-1])
+    assert status["requests"]["shutdown"] == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signals_exit_0_with_the_final_status(sig):
+    p = Planner()
+    try:
+        p.wait_ready().close()
+        p.proc.send_signal(sig)
+        assert p.proc.wait(timeout=10) == 0
+        out, err = p.stop()
+    finally:
+        p.stop()
+    lines = out.strip().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["requests"]["status"] >= 1
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--bind", "tcp://0.0.0.0:{port}", "--map", str(OFFICE)], "not a loopback"),
+    (["--bind", "tcp://*:{port}", "--map", str(OFFICE)], "--curve-dir"),
+    (["--map", "/nonexistent.map"], "not found"),
+    (["--map", str(OFFICE), "--resolution", "-1"], "--resolution"),
+    (["--map", str(OFFICE), "--solver", "sor"], "invalid choice"),
+    (["--map", str(OFFICE), "--curve-dir", "/nonexistent"], "server.key_secret"),
+    (["--map", str(OFFICE), "--bind", "tcp://127.0.0.1:notaport"], "--bind"),
+])
+def test_bad_arguments_exit_1_with_one_line(args, words):
+    args = [a.format(port=free_port()) for a in args]
+    if "--bind" not in args:
+        args += ["--bind", f"tcp://127.0.0.1:{free_port()}"]
+    r = subprocess.run(COMMAND + args, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("harmonic-planner: error:") and words in lines[0]
+
+
+def test_curve_admits_only_authorised_clients(tmp_path):
+    keys, clients = tmp_path / "keys", tmp_path / "keys" / "clients"
+    clients.mkdir(parents=True)
+    zmq.auth.create_certificates(keys, "server")
+    for who in ("alice", "mallory"):
+        (tmp_path / who).mkdir()
+        zmq.auth.create_certificates(tmp_path / who, who)
+    shutil.copy(tmp_path / "alice" / "alice.key", clients / "alice.key")
+    p = Planner("--curve-dir", str(keys))
+    try:
+        alice = Curve.from_files(keys / "server.key", tmp_path / "alice" / "alice.key_secret")
+        c = p.wait_ready(curve=alice)
+        seen = c.request("status")["requests"]["status"]
+        mallory = Curve.from_files(keys / "server.key", tmp_path / "mallory" / "mallory.key_secret")
+        for curve in (mallory, None):            # an unknown key, and no CURVE at all
+            with p.client(curve=curve, timeout=0.3, retries=2) as other:
+                with pytest.raises(PlannerTimeout):
+                    other.request("status")
+        assert c.request("status")["requests"]["status"] == seen + 1   # only alice's got in
+        c.close()
+    finally:
+        p.stop()

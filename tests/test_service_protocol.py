@@ -1,0 +1,426 @@
+"""The planner service's protocol, in process: decoding and validation of every
+request type, the reason of every kind of bad message, the world-frame answers of
+``Service.handle`` on a small map, and fuzzing of the decoder."""
+import math
+import socket
+import threading
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+from hypothesis import given, settings, strategies as st
+
+from harmonic_mpi.maps import OccupancyGrid
+from harmonic_mpi.service import protocol as P
+from harmonic_mpi.service.client import PlannerClient, PlannerError, PlannerTimeout
+from harmonic_mpi.service.engine import FieldEngine
+from harmonic_mpi.service.server import Service
+
+RES = 0.5                                       # metres per cell of the test map
+
+
+def msg(kind, id=7, **fields):
+    return P.encode(P.request(kind, id, **fields))
+
+
+VALID = {
+    "set_goal": {"x": 1.0, "y": 2},
+    "unset_goal": {},
+    "set_intermediate": {"name": "door", "x": 1.5, "y": 2.5},
+    "unset_intermediate": {"name": "door"},
+    "add_obstacles": {"cells": [[1, 2], [3.5, 4]], "rects": [[0, 0, 1, 1]]},
+    "remove_obstacles": {"rects": [[0, 0, 1, 1]]},
+    "set_robot": {"x": 1, "y": 2, "theta": -0.5},
+    "get_command": {}, "get_field": {}, "status": {}, "shutdown": {},
+}
+
+
+def test_every_request_type_is_in_the_schema_and_decodes():
+    assert set(VALID) == set(P.SCHEMA)
+    for kind, fields in VALID.items():
+        req = P.decode(msg(kind, 41, **fields))
+        assert req["type"] == kind and req["id"] == 41
+        for key, value in fields.items():
+            if isinstance(value, list):
+                assert req[key] == [tuple(float(c) for c in item) for item in value]
+            else:
+                assert req[key] == value and type(req[key]) is type(value if key == "name" else 1.0)
+        reply = msgpack.unpackb(P.encode(P.ok(req, extra=1)))
+        assert reply == {"v": 1, "type": f"{kind}_ok", "id": 41, "extra": 1}
+
+
+BAD = [
+    (b"", "not_msgpack"),
+    (b"\xc1", "not_msgpack"),                                  # a never-used byte
+    (P.encode({"v": 1}) + b"\x00", "not_msgpack"),            # trailing data
+    (b"\xa3\xff\xfe\xfd", "not_msgpack"),                      # a str that is not UTF-8
+    (P.encode({1: 2}), "not_msgpack"),                          # a non-string key
+    (P.encode([1, 2]), "not_map"),
+    (P.encode("set_goal"), "not_map"),
+    (P.encode({"type": "status", "id": 1}), "missing_field"),
+    (P.encode({"v": 2, "type": "status", "id": 1}), "bad_version"),
+    (P.encode({"v": True, "type": "status", "id": 1}), "bad_version"),
+    (P.encode({"v": "1", "type": "status", "id": 1}), "bad_version"),
+    (P.encode({"v": 1, "type": "status"}), "missing_field"),
+    (P.encode({"v": 1, "id": 1}), "missing_field"),
+    (P.encode({"v": 1, "type": "status", "id": "1"}), "wrong_type"),
+    (P.encode({"v": 1, "type": "status", "id": 1.0}), "wrong_type"),
+    (P.encode({"v": 1, "type": 3, "id": 1}), "wrong_type"),
+    (msg("teleport"), "unknown_type"),
+    (msg("status", verbose=True), "unknown_field"),
+    (msg("set_goal", x=1.0), "missing_field"),
+    (msg("set_goal", x="1", y=2), "wrong_type"),
+    (msg("set_goal", x=True, y=2), "wrong_type"),
+    (msg("set_goal", x=float("nan"), y=2), "non_finite"),
+    (msg("set_robot", x=1, y=2, theta=float("inf")), "non_finite"),
+    (msg("set_intermediate", name="", x=1, y=2), "bad_value"),
+    (msg("set_intermediate", name="n" * 65, x=1, y=2), "bad_value"),
+    (msg("unset_intermediate", name=5), "wrong_type"),
+    (msg("add_obstacles"), "missing_field"),
+    (msg("add_obstacles", cells=[[1, 2, 3]]), "wrong_type"),
+    (msg("add_obstacles", cells=[1, 2]), "wrong_type"),
+    (msg("add_obstacles", cells={"x": 1}), "wrong_type"),
+    (msg("remove_obstacles", rects=[[0, 0, 1, float("-inf")]]), "non_finite"),
+    (b"\x00" * (P.MAX_FRAME + 1), "too_large"),
+]
+
+
+@pytest.mark.parametrize("payload, reason", BAD)
+def test_each_bad_message_has_its_reason(payload, reason):
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(payload)
+    assert e.value.reason == reason and e.value.reason in P.REASONS
+    reply = P.error(e.value)
+    assert reply["type"] == "error" and "\n" not in reply["error"] and reply["error"]
+
+
+def test_the_id_is_echoed_when_it_can_be_read():
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(msg("set_goal", id=99, x="far", y=0))
+    assert e.value.id == 99 and P.error(e.value)["id"] == 99
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(P.encode([1]))
+    assert e.value.id is None
+
+
+def test_size_is_checked_before_unpacking():
+    big = P.encode({"v": 1, "type": "status", "id": 1, "pad": "x" * 2000})
+    with pytest.raises(P.ProtocolError, match="exceeds") as e:
+        P.decode(big, max_frame=1024)
+    assert e.value.reason == "too_large"
+    # a length prefix that promises more than the frame holds is refused, not trusted
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(b"\xdd\xff\xff\xff\xff", max_frame=1024)          # array of 2^32-1
+    assert e.value.reason == "not_msgpack"
+
+
+@pytest.mark.parametrize("endpoint, local", [
+    ("tcp://127.0.0.1:5555", True), ("tcp://127.0.0.2:5555", True), ("tcp://localhost:1", True),
+    ("tcp://[::1]:5555", True), ("ipc:///tmp/planner", True), ("inproc://planner", True),
+    ("tcp://0.0.0.0:5555", False), ("tcp://*:5555", False), ("tcp://10.0.0.5:5555", False),
+    ("tcp://eth0:5555", False), ("tcp://[::]:5555", False), ("udp://127.0.0.1:5555", False),
+    ("garbage", False),
+])
+def test_which_endpoints_need_curve(endpoint, local):
+    assert P.is_local_endpoint(endpoint) is local
+
+
+# -- fuzzing ------------------------------------------------------------------------
+
+values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2 ** 63, 2 ** 64 - 1) | st.floats()
+    | st.text(max_size=20) | st.binary(max_size=20),
+    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=8), inner, max_size=5),
+    max_leaves=20)
+requests = st.fixed_dictionaries(
+    {"v": st.just(1) | values, "type": st.sampled_from(sorted(P.SCHEMA)) | values, "id": values},
+    optional={k: values for k in ("x", "y", "theta", "name", "cells", "rects", "extra")})
+
+
+def _decode_or_protocol_error(payload):
+    try:
+        P.decode(payload, max_frame=4096)
+    except P.ProtocolError as e:
+        assert e.reason in P.REASONS and e.message
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_fuzz_arbitrary_bytes(payload):
+    _decode_or_protocol_error(payload)
+
+
+@settings(max_examples=300, deadline=None)
+@given(values)
+def test_fuzz_arbitrary_msgpack_values(value):
+    _decode_or_protocol_error(msgpack.packb(value, use_bin_type=True))
+
+
+@settings(max_examples=300, deadline=None)
+@given(requests)
+def test_fuzz_request_shaped_maps(value):
+    _decode_or_protocol_error(msgpack.packb(value, use_bin_type=True))
+
+
+# -- the service in process ---------------------------------------------------------
+
+def room(h=20, w=24):
+    """A walled room with a wall from the top down to row 12 at column 12."""
+    b = np.zeros((h, w), dtype=bool)
+    b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+    b[:13, 12] = True
+    return OccupancyGrid(b, resolution=RES, origin=(-1.0, 2.0))
+
+
+def centre(grid, x, y):
+    """World metres of cell (x, y)'s centre."""
+    wx, wy = grid.cell_to_world(x, y)
+    return {"x": wx, "y": wy}
+
+
+@pytest.fixture
+def service():
+    grid = room()
+    return Service(grid, FieldEngine(grid.blocked, levels=2), max_frame=P.MAX_FRAME)
+
+
+def ask(svc, kind, envelope=(b"client",), **fields):
+    frames = svc.handle(list(envelope) + [msg(kind, **fields)])
+    assert frames[:-1] == list(envelope)
+    return msgpack.unpackb(frames[-1], raw=False)
+
+
+def converge(svc, limit=200_000):
+    for _ in range(limit):
+        if not svc.engine.iterating:
+            return
+        svc.step()
+    raise AssertionError("no convergence")
+
+
+def test_direction_is_in_the_world_frame(service):
+    grid = service.world.grid
+    # robot low in the room (world y small), goal straight above it: up is +y
+    ask(service, "set_robot", theta=0.0, **centre(grid, 5, 16))
+    r = ask(service, "set_goal", **centre(grid, 5, 3))
+    assert r["type"] == "set_goal_ok" and r["changed"] and r["map_version"] == 1
+    converge(service)
+    cmd = ask(service, "get_command")
+    assert cmd["converged"] and cmd["level"] == 0 and not cmd["at_goal"]
+    dx, dy = cmd["direction"]
+    assert math.isclose(math.hypot(dx, dy), 1.0) and dy > 0.99
+    # past the wall on the right: the route runs under its end (row 13, down in the grid)
+    ask(service, "set_robot", theta=0.0, **centre(grid, 8, 5))
+    ask(service, "set_goal", **centre(grid, 16, 5))
+    converge(service)
+    dx, dy = ask(service, "get_command")["direction"]
+    assert dy < -0.5                          # down the map is -y in the world
+
+
+def test_intermediate_goals_come_first_in_the_order_set(service):
+    grid = service.world.grid
+    ask(service, "set_robot", theta=0.0, **centre(grid, 3, 3))
+    ask(service, "set_goal", **centre(grid, 20, 16))
+    assert service.engine.goal == (20, 16)
+    ask(service, "set_intermediate", name="a", **centre(grid, 5, 16))
+    ask(service, "set_intermediate", name="b", **centre(grid, 16, 16))
+    assert service.engine.goal == (5, 16)
+    ask(service, "set_intermediate", name="a", **centre(grid, 6, 16))      # moved, keeps its place
+    assert service.engine.goal == (6, 16)
+    cmd = ask(service, "get_command")
+    assert cmd["goal"]["name"] == "a"
+    ask(service, "unset_intermediate", name="a")
+    assert service.engine.goal == (16, 16)
+    r = ask(service, "unset_intermediate", name="never-set")               # retry-safe
+    assert r["type"] == "unset_intermediate_ok" and not r["changed"]
+    ask(service, "unset_intermediate", name="b")
+    assert service.engine.goal == (20, 16)
+    for k in range(64):
+        assert ask(service, "set_intermediate", name=f"w{k}", **centre(grid, 3, 5))["changed"]
+    r = ask(service, "set_intermediate", name="one-too-many", **centre(grid, 3, 5))
+    assert r["reason"] == "bad_value" and len(service.world.intermediates) == 64
+    for k in range(64):
+        ask(service, "unset_intermediate", name=f"w{k}")
+    ask(service, "set_robot", theta=0.0, **centre(grid, 20, 16))
+    converge(service)
+    cmd = ask(service, "get_command")
+    assert cmd["at_goal"] and cmd["direction"] is None and cmd["note"] == "at the goal"
+    ask(service, "unset_goal")
+    cmd = ask(service, "get_command")
+    assert cmd["direction"] is None and cmd["goal"] is None and "no goal" in cmd["note"]
+
+
+def test_obstacles_clear_only_what_was_added(service):
+    grid = service.world.grid
+    ask(service, "set_robot", theta=0.0, **centre(grid, 3, 16))
+    ask(service, "set_goal", **centre(grid, 20, 16))
+    # a rectangle in metres: rows grow down while y grows up
+    x0, y0 = grid.cell_to_world(15, 8)
+    x1, y1 = grid.cell_to_world(17, 6)
+    r = ask(service, "add_obstacles", rects=[[x0, y0, x1, y1]], cells=[[*grid.cell_to_world(2, 2)]])
+    assert r["changed"] and r["map_version"] == 2 and not r["converged"]
+    expect = np.zeros_like(grid.blocked)
+    expect[6:9, 15:18] = expect[2, 2] = True
+    assert (service.world.added == expect).all()
+    assert ask(service, "add_obstacles", cells=[[*grid.cell_to_world(2, 2)]])["changed"] is False
+    # removing over the a-priori wall and the room clears only the added cells
+    (ox, oy), far = grid.origin, (grid.width * RES - 1e-6, grid.height * RES - 1e-6)
+    r = ask(service, "remove_obstacles", rects=[[ox, oy, ox + far[0], oy + far[1]]])
+    assert r["changed"] and r["map_version"] == 3
+    assert not service.world.added.any()
+    assert (service.world.blocked() == grid.blocked).all()
+    r = ask(service, "remove_obstacles", cells=[[*grid.cell_to_world(12, 3)]])     # the wall
+    assert not r["changed"] and service.world.blocked()[3, 12]
+
+
+def test_a_goal_made_blocked_leaves_no_field_until_cleared(service):
+    grid = service.world.grid
+    ask(service, "set_robot", theta=0.0, **centre(grid, 3, 16))
+    ask(service, "set_goal", **centre(grid, 20, 16))
+    r = ask(service, "add_obstacles", cells=[[*grid.cell_to_world(20, 16)]])
+    assert r["type"] == "add_obstacles_ok" and "blocked" in r["note"]
+    cmd = ask(service, "get_command")
+    assert cmd["direction"] is None and "blocked" in cmd["note"]
+    assert ask(service, "get_field")["reason"] == "no_field"
+    ask(service, "remove_obstacles", cells=[[*grid.cell_to_world(20, 16)]])
+    converge(service)
+    assert ask(service, "get_command")["direction"] is not None
+
+
+def test_a_far_goal_without_a_route_is_a_note_not_an_error():
+    from harmonic_mpi.maps import load_map
+    from conftest import OFFICE
+    grid = load_map(OFFICE)
+    svc = Service(grid, FieldEngine(grid.blocked, window=32, levels=2))
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 0, 31))         # on the outer wall
+    r = ask(svc, "set_goal", **centre(grid, 88, 58))                 # far outside the window
+    assert r["type"] == "set_goal_ok" and "no room" in r["note"]
+    cmd = ask(svc, "get_command")
+    assert cmd["direction"] is None and cmd["level"] is None and cmd["age"] is None
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 5, 31))          # back in the hallway
+    cmd = ask(svc, "get_command")
+    assert cmd["direction"] is not None and "note" not in cmd and svc.errors == {}
+
+
+def test_request_errors_keep_the_state(service):
+    grid = service.world.grid
+    ask(service, "set_robot", theta=0.0, **centre(grid, 3, 16))
+    ask(service, "set_goal", **centre(grid, 20, 16))
+    before = (service.world.version, service.engine.goal, service.world.added.copy())
+    bad = [("set_goal", {**centre(grid, 12, 3)}, "blocked_cell"),               # the wall
+           ("set_goal", {"x": -1.01, "y": 3.0}, "outside_map"),
+           ("set_goal", {"x": -1.0 + 24 * RES, "y": 3.0}, "outside_map"),       # the far edge
+           ("set_robot", {"x": 1e308, "y": 3.0, "theta": 0.0}, "outside_map"),
+           ("add_obstacles", {"cells": [[0.0, 3.0], [99.0, 3.0]]}, "outside_map"),
+           ("set_intermediate", {"name": "w", **centre(grid, 0, 0)}, "blocked_cell")]
+    for kind, fields, reason in bad:
+        r = ask(service, kind, id=5, **fields)
+        assert (r["type"], r["reason"], r["id"]) == ("error", reason, 5), (kind, r)
+    assert service.world.version == before[0] and service.engine.goal == before[1]
+    assert (service.world.added == before[2]).all()          # the first cell was not added
+    status = ask(service, "status")
+    assert status["errors"] == {"blocked_cell": 2, "outside_map": 4}
+
+
+def test_frames_and_envelopes(service):
+    # REQ-style [identity, empty, payload] gets the same envelope back
+    r = ask(service, "status", envelope=(b"id", b""))
+    assert r["type"] == "status_ok"
+    for frames in ([b"id"], [b"id", b"x", msg("status")], [b"id", b"", b"", msg("status")]):
+        out = service.handle(frames)
+        assert out[0] == b"id" and len(out) == 2
+        r = msgpack.unpackb(out[1])
+        assert r["type"] == "error" and r["reason"] == "bad_frame" and r["id"] is None
+    assert service.errors["bad_frame"] == 3
+
+
+def test_get_field_fits_the_frame_by_downsampling():
+    grid = OccupancyGrid(np.zeros((64, 80), dtype=bool), resolution=0.1)
+    full = Service(grid, FieldEngine(grid.blocked, levels=1), max_frame=P.MAX_FRAME)
+    small = Service(grid, FieldEngine(grid.blocked, levels=1), max_frame=2048)
+    for svc in (full, small):
+        assert ask(svc, "get_field")["reason"] == "no_field"
+        ask(svc, "set_robot", theta=0.0, **centre(grid, 3, 3))
+        ask(svc, "set_goal", **centre(grid, 70, 60))
+        for _ in range(20):
+            svc.step()
+    f = ask(full, "get_field")
+    assert (f["shape"], f["origin"], f["factor"], f["resolution"]) == ([64, 80], [0, 0], 1, 0.1)
+    log_v, blocked = P.unpack_field(f)
+    assert not blocked.any() and log_v[60, 70] == 0.0 and np.isfinite(log_v).all()
+    frames = small.handle([b"c", msg("get_field")])
+    g = msgpack.unpackb(frames[-1])
+    assert len(frames[-1]) <= 2048 and g["factor"] > 1
+    h, w = g["shape"]
+    assert (h, w) == (-(-64 // g["factor"]), -(-80 // g["factor"]))
+    assert math.isclose(g["resolution"], 0.1 * g["factor"])
+    coarse, _ = P.unpack_field(g)
+    f0 = g["factor"]
+    assert coarse[60 // f0, 70 // f0] == 0.0                  # the block holding the goal
+    assert P.field_factor((10, 10), 100) == 0                 # nothing fits: field_too_large
+
+
+def test_field_packing_round_trip():
+    rng = np.random.default_rng(1)
+    log_v = -rng.random((7, 13)) * 50
+    blocked = rng.random((7, 13)) < 0.3
+    log_v[blocked] = -np.inf
+    back, bits = P.unpack_field(P.pack_field(log_v, blocked))
+    assert (bits == blocked).all()
+    assert np.allclose(back[~blocked], log_v[~blocked], rtol=1e-6) and np.isneginf(back[blocked]).all()
+    lv, bl = P.downsample(log_v, blocked, 4)
+    assert lv.shape == bl.shape == (2, 4)
+    assert lv[0, 0] == log_v[:4, :4].max() and bl[1, 3] == blocked[4:, 12:].all()
+
+
+def test_unhandled_exceptions_become_internal_errors(service, monkeypatch, capsys):
+    monkeypatch.setattr(service.engine, "vector", lambda: 1 / 0)
+    r = ask(service, "get_command", id=3)
+    assert (r["type"], r["reason"], r["id"]) == ("error", "internal", 3)
+    assert "ZeroDivisionError" in capsys.readouterr().err
+    assert ask(service, "status")["type"] == "status_ok"
+
+
+# -- the client's Lazy Pirate retry ---------------------------------------------------
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_client_retries_then_gives_up():
+    endpoint = f"tcp://127.0.0.1:{_free_port()}"
+    ctx = zmq.Context.instance()
+    router = ctx.socket(zmq.ROUTER)
+    router.linger = 0
+    router.bind(endpoint)
+    seen = []
+
+    def serve():              # drops the first try, answers the second with an error
+        for _ in range(50):
+            if not router.poll(100):
+                continue
+            ident, payload = router.recv_multipart()
+            req = msgpack.unpackb(payload)
+            seen.append(req["id"])
+            if len(seen) == 2:
+                router.send_multipart([ident, P.encode(P.error(P.ProtocolError("outside_map", "far",
+                                                                              req["id"])))])
+                return
+
+    t = threading.Thread(target=serve)
+    t.start()
+    try:
+        with PlannerClient(endpoint, timeout=0.3, retries=3) as c:
+            with pytest.raises(PlannerError, match="outside_map") as e:
+                c.request("set_goal", x=1, y=2)
+            assert e.value.reason == "outside_map"
+    finally:
+        t.join(10)
+        router.close(linger=0)
+    assert seen == [1, 1]                 # the same request, resent on a new socket
+    with PlannerClient(endpoint, timeout=0.1, retries=2) as c:   # nobody there now
+        with pytest.raises(PlannerTimeout, match="after 2 tries"):
+            c.request("status")
