@@ -1,0 +1,8 @@
+# the demo floor, a-priori map: written by scripts/make_office_map.py
+image: spott_office.pgm
+resolution: 0.1
+origin: [0.0, 0.0, 0.0]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
+mode: trinary
