@@ -64,10 +64,10 @@ def floor() -> np.ndarray:
 
 
 def floor_world(b: np.ndarray) -> np.ndarray:
-    """The floor as it really is: a crate in the hallway and a cabinet inside a room,
-    neither on the a-priori map."""
+    """The floor as it really is: a crate in the hallway (leaving it 1.2 m clear) and
+    a cabinet inside a room, neither on the a-priori map."""
     w = b.copy()
-    w[56:64, 96:104] = True                            # in the hallway, mid-floor
+    w[52:58, 96:104] = True                            # in the hallway, against its upper wall
     w[80:88, 150:160] = True                           # in a lower room
     return w
 

@@ -37,8 +37,8 @@ class Service:
     ``FieldEngine`` (the field).  ``handle`` takes ROUTER frames and returns the
     reply frames, so tests drive it without a socket."""
 
-    def __init__(self, grid, engine, max_frame: int = P.MAX_FRAME):
-        self.world, self.engine, self.max_frame = World(grid), engine, max_frame
+    def __init__(self, grid, engine, max_frame: int = P.MAX_FRAME, radius_cells: float = 0.0):
+        self.world, self.engine, self.max_frame = World(grid, radius_cells), engine, max_frame
         self.requests, self.errors = Counter(), Counter()
         self.started = time.monotonic()
         self.step_times = deque()       # monotonic end of each step in the last second
@@ -244,6 +244,9 @@ def build_parser():
                    help="metres per cell (default: the map file's own; 1 for .map)")
     p.add_argument("--window", type=int, metavar="W",
                    help="the field covers W x W cells around the robot (default: the whole map)")
+    p.add_argument("--radius", type=float, default=0.0, metavar="R",
+                   help="robot radius in metres: obstacles (a priori and added) are grown by it, "
+                        "so the field lives in configuration space (default 0)")
     p.add_argument("--levels", type=int, default=3, metavar="L", help="anytime levels (default 3)")
     p.add_argument("--solver", choices=("rbgs", "direct"), default="rbgs",
                    help="rbgs (default): a step is one sweep per level, ~1 ms; direct: a step "
@@ -269,6 +272,8 @@ def _check(args):
         raise UserError(f"--resolution {args.resolution:g}: must be a positive number of metres")
     if args.window is not None and args.window < 3:
         raise UserError(f"--window {args.window}: must be at least 3 cells")
+    if not (math.isfinite(args.radius) and args.radius >= 0):
+        raise UserError(f"--radius {args.radius:g}: must be a number of metres >= 0")
     if args.levels < 1:
         raise UserError(f"--levels {args.levels}: must be at least 1")
     if not (math.isfinite(args.tol) and args.tol > 0):
@@ -307,9 +312,13 @@ def _load(args):
     grid = load_map(args.map, unknown_blocked=not args.unknown_free)
     if args.resolution is not None:
         grid = OccupancyGrid(grid.blocked, args.resolution, grid.origin, grid.name, grid.meta)
+    radius_cells = args.radius / grid.resolution
+    if radius_cells > 0:
+        from ..maps.padding import inflate
+        grid = inflate(grid, radius_cells)
     engine = FieldEngine(grid.blocked, window=args.window, levels=args.levels,
                          solver=args.solver, tol=args.tol)
-    return Service(grid, engine, args.max_frame)
+    return Service(grid, engine, args.max_frame, radius_cells)
 
 
 class _Stop:

@@ -7,6 +7,7 @@ standing for the cell that contains it; a point outside the map is an error.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,9 +18,11 @@ MAX_INTERMEDIATE = 64           # status lists their names: at most 16 KiB
 
 
 class World:
-    def __init__(self, grid):
-        self.grid = grid                                    # OccupancyGrid, a priori
+    def __init__(self, grid, radius_cells: float = 0.0):
+        self.grid = grid                                    # OccupancyGrid, a priori (padded)
+        self.radius_cells = float(radius_cells)             # padding of the added cells
         self.added = np.zeros_like(grid.blocked)            # cells the clients blocked
+        self.grown = self.added.copy()                      # added, padded by radius_cells
         self.robot = None                                   # (cell, (x, y, theta) metres)
         self.goal = None                                    # (cell, (x, y) metres)
         self.intermediates = {}                             # name -> (cell, (x, y)), ordered
@@ -41,11 +44,19 @@ class World:
 
     def blocked(self) -> np.ndarray:
         """The map the field plans on: a priori plus added (a new array)."""
-        return self.grid.blocked | self.added
+        return self.grid.blocked | self.grown
+
+    def _regrow(self):
+        if self.radius_cells > 0 and self.added.any():
+            from ..maps.padding import inflate
+            self.grown = inflate(dataclasses.replace(self.grid, blocked=self.added),
+                                 self.radius_cells, border_blocked=False).blocked
+        else:
+            self.grown = self.added.copy()
 
     def _free_goal(self, x, y, what):
         c = self.cell(x, y, what)
-        if self.grid.blocked[c[1], c[0]] or self.added[c[1], c[0]]:
+        if self.grid.blocked[c[1], c[0]] or self.grown[c[1], c[0]]:
             raise ProtocolError("blocked_cell", f"{what} ({x:g}, {y:g}) m lies on blocked cell {c}")
         return c
 
@@ -104,12 +115,15 @@ class World:
     def add_obstacles(self, m) -> bool:
         new = m & ~self.added
         self.added |= m
-        return self._bump(bool((new & ~self.grid.blocked).any()))
+        old = self.grown
+        self._regrow()
+        return self._bump(bool((self.grown & ~old & ~self.grid.blocked).any()))
 
     def remove_obstacles(self, m) -> bool:
-        gone = m & self.added                  # never the a-priori map
-        self.added &= ~m
-        return self._bump(bool((gone & ~self.grid.blocked).any()))
+        self.added &= ~m                       # never the a-priori map
+        old = self.grown
+        self._regrow()
+        return self._bump(bool((old & ~self.grown & ~self.grid.blocked).any()))
 
     # -- the robot --------------------------------------------------------------------
 

@@ -1,0 +1,457 @@
+"""``spott-controller``: joins the planner service and the robot (docs/controller.md).
+
+A fixed-rate loop (monotonic deadlines, zmq.Poller waits with timeouts).  Each tick:
+telemetry in, planner replies in, sonar into the map database, changed cells and the
+pose out to the planner, an asynchronous ``get_command``, the TR rule selected and its
+action run, and one ``cmd`` to the robot.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import socket
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+import zmq
+
+from harmonic_mpi.errors import UserError
+
+from . import tr
+from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
+from .mapdb import MapDB
+from .planner_link import PlannerLink
+
+CONTROLLER_ID = 1
+BEARINGS = [math.radians(22.5 * i) for i in range(16)]
+FRONT, LEFT, RIGHT = (15, 0, 1), (3, 4, 5), (11, 12, 13)
+MOUNT_RADIUS = 0.23         # the sonar ring's radius (sim-robot: ranges from the rim)
+ECHO_DEPTH = 1.0            # cells: an echo is put this far behind the surface it came from,
+#                             so that it lands in the obstacle's cell, not the free one in front
+CONE_OFFSETS = np.linspace(-math.radians(12.5), math.radians(12.5), 9)   # a sonar's cone
+EXPLAINED_M, EXPLAINED_REL = 0.1, 0.03   # a reading this close to the a-priori one is the map's
+SIDE_AXIS = math.radians(22.5)    # the axis of sonars 1 and 15
+PATH_MARGIN = 0.05                # m beyond the radius that still counts as ahead
+OVERLAP_SHIFT = math.radians(11.25)     # half-way to a neighbour's axis
+ECHO_MAX_M = 2.5            # farther echoes are not integrated: a cone is too wide there
+SEND_LOGODDS = 3.0          # a discovered cell is sent once its log-odds reach this (3 echoes)
+GOAL_HOLD_S = 1.0
+STOP_REPEATS = 5
+CELLS_PER_REQUEST = 500      # obstacle cells per add/remove request (well under --max-frame)
+EXIT_TIMEOUT = 3
+
+
+def wrap(a: float) -> float:
+    return math.remainder(a, 2 * math.pi)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UserError(message)
+
+
+def build_parser():
+    p = _Parser(prog="spott-controller", description=__doc__.splitlines()[0])
+    p.add_argument("--planner", required=True, metavar="ENDPOINT", help="planner service, tcp://HOST:PORT")
+    p.add_argument("--robot", required=True, metavar="HOST:PORT", help="the robot's UDP address")
+    p.add_argument("--map", required=True, metavar="FILE", help="the a-priori map (as the planner's)")
+    p.add_argument("--goal", required=True, nargs=2, type=float, metavar=("X", "Y"),
+                   help="goal in world metres")
+    p.add_argument("--key-file", metavar="F", help="radio key, 64 hex digits (else $SPOTT_RADIO_KEY)")
+    p.add_argument("--rules", metavar="FILE", help="TR program, YAML or JSON (default: built in)")
+    p.add_argument("--rate", type=float, default=10.0, help="loop rate in Hz (default 10)")
+    p.add_argument("--goal-tolerance", type=float, default=0.3, help="metres (default 0.3)")
+    p.add_argument("--command-timeout", type=float, default=1.0,
+                   help="planner_ok: a planner reply within this many seconds (default 1.0)")
+    p.add_argument("--timeout", type=float, metavar="S", help="give up after S seconds (exit 3)")
+    p.add_argument("--json", metavar="FILE", help="write the summary, trajectory and obstacles here")
+    p.add_argument("--curve-server-key", metavar="F", help="the planner's CURVE public key file")
+    p.add_argument("--curve-client-key", metavar="F", help="this client's CURVE secret key file")
+    return p
+
+
+def _address(text: str):
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise UserError(f"--robot {text}: expected HOST:PORT")
+    try:
+        port = int(port)
+    except ValueError:
+        port = -1
+    if not 0 < port < 65536:
+        raise UserError(f"--robot {text}: bad port")
+    try:
+        info = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_DGRAM)
+    except socket.gaierror as e:
+        raise UserError(f"--robot {text}: {e.strerror}") from None
+    return info[0][0], info[0][4]
+
+
+def _positive(name, value):
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UserError(f"{name} {value:g}: must be a positive number")
+
+
+class Controller:
+    def __init__(self, args):
+        from harmonic_mpi.maps import load_map
+        from sim_robot.radio import Codec, load_key
+        from harmonic_mpi.service.client import Curve
+        for name in ("rate", "goal_tolerance", "command_timeout", "timeout"):
+            _positive("--" + name.replace("_", "-"), getattr(args, name))
+        if args.rate > 100:
+            raise UserError(f"--rate {args.rate:g}: at most 100 Hz")
+        if not all(math.isfinite(g) for g in args.goal):
+            raise UserError("--goal: must be finite")
+        if not args.planner.startswith(("tcp://", "ipc://", "inproc://")):
+            raise UserError(f"--planner {args.planner}: expected tcp://HOST:PORT")
+        if bool(args.curve_server_key) != bool(args.curve_client_key):
+            raise UserError("--curve-server-key and --curve-client-key go together")
+        self.args = args
+        self.family, self.robot_addr = _address(args.robot)
+        grid = load_map(args.map)
+        self.grid = grid
+        gx, gy = args.goal
+        (ox, oy), r = grid.origin, grid.resolution
+        if not (ox <= gx < ox + grid.width * r and oy <= gy < oy + grid.height * r):
+            raise UserError(f"--goal {gx:g} {gy:g}: outside the map")
+        self.goal = (gx, gy)
+        self.program = (tr.load(args.rules, ACTIONS, STATE_NAMES) if args.rules
+                        else tr.build(DEFAULT_PROGRAM, ACTIONS, STATE_NAMES, origin="built-in"))
+        goal_rules = [rl.name for rl in self.program.rules if "at_goal" in rl.when.names]
+        self.goal_rule = goal_rules[0] if goal_rules else self.program.rules[0].name
+        try:
+            self.codec = Codec(load_key(args.key_file), CONTROLLER_ID)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        curve = None
+        if args.curve_server_key:
+            try:
+                curve = Curve.from_files(args.curve_server_key, args.curve_client_key)
+            except (OSError, ValueError) as e:
+                raise UserError(f"CURVE keys: {e}") from None
+        self.mapdb = MapDB(grid.blocked, grid.resolution, grid.origin)
+        from sim_robot.robot import World as PriorWorld
+        self.prior_world = PriorWorld(grid.blocked, grid.resolution, grid.origin)
+        self.sent = np.zeros_like(self.mapdb.prior)       # cells the planner was told of
+        p = np.pad(self.mapdb.prior, 1)
+        self.near_prior = np.zeros_like(self.mapdb.prior)
+        for dy in (0, 1, 2):
+            for dx in (0, 1, 2):
+                self.near_prior |= p[dy:dy + self.mapdb.h, dx:dx + self.mapdb.w]
+        self.ctx = zmq.Context()
+        self.link = PlannerLink(args.planner, curve=curve, context=self.ctx)
+        self.udp = socket.socket(self.family, socket.SOCK_DGRAM)
+        self.udp.setblocking(False)
+        self.udp.bind(("::" if self.family == socket.AF_INET6 else "0.0.0.0", 0)
+                      if not self.robot_addr[0].startswith("127.") else ("127.0.0.1", 0))
+        self.stopping = None             # the signal's name once one arrives
+        # state
+        self.tele = None                 # the latest telemetry body
+        self.tele_new = False
+        self.pending_tele = []
+        self.replies = []                # planner replies read while waiting
+        self.command = None              # the last get_command reply
+        self.command_at = None           # monotonic time it arrived
+        self.stats = Counter()
+        self.levels_used = Counter()
+        self.rules = Counter()
+        self.trajectory, self.speeds = [], []
+        self.distance = 0.0
+        self.last_pose = None
+        self.collisions = 0
+        self.deadline_misses = 0
+        self.goal_held_since = None
+        self.events = []
+
+    # -- input ----------------------------------------------------------------------
+
+    def _drain_udp(self):
+        while True:
+            try:
+                data, _ = self.udp.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:              # e.g. ICMP port unreachable before the robot is up
+                return
+            pkt = self.codec.try_unpack(data)
+            if pkt is not None and pkt.kind == "telemetry" and isinstance(pkt.body, dict):
+                self.pending_tele.append(pkt.body)
+
+    def _take_telemetry(self, now):
+        for body in self.pending_tele:
+            try:
+                x, y, th = (float(v) for v in body["pose"])
+                sonar = [float(v) for v in body["sonar"]]
+                if len(sonar) != 16:
+                    raise ValueError
+            except (KeyError, TypeError, ValueError):
+                continue
+            if self.last_pose is not None:
+                self.distance += math.hypot(x - self.last_pose[0], y - self.last_pose[1])
+            self.last_pose = (x, y, th)
+            self.tele, self.tele_new = {**body, "pose": (x, y, th), "sonar": sonar}, True
+            self.collisions = max(self.collisions, int(body.get("collisions", 0) or 0))
+            t = round(now - self.t0, 3)
+            self.trajectory.append([t, x, y, th])
+            self.speeds.append([t, float(body.get("v", 0.0)), float(body.get("w", 0.0))])
+        self.pending_tele.clear()
+
+    def _take_replies(self, now):
+        replies, self.replies = self.replies + self.link.poll(), []
+        for kind, reply in replies:
+            if reply.get("type") == "error":
+                self.stats[f"planner_error_{reply.get('reason')}"] += 1
+                continue
+            if kind == "get_command":
+                self.command, self.command_at = reply, now
+                if reply.get("direction") is not None and reply.get("level") is not None:
+                    self.levels_used[str(reply["level"])] += 1
+        if self.link.reconnected:
+            self.link.reconnected = False
+            self.events.append([round(now - self.t0, 3), "planner-up"])
+            self._send_state()
+
+    # -- output ---------------------------------------------------------------------
+
+    def _unexplained(self, pose, sonar):
+        """The readings the a-priori map does not explain; the others become NaN (MapDB
+        skips them).  A wide cone echoes off walls at its edge, and MapDB puts an echo on
+        the cone's axis: in a corridor that would be a phantom obstacle straight ahead.
+        Expected ranges are cast on the a-priori map over the same 25-degree cone."""
+        x, y, th = pose
+        bearing = th + np.asarray(BEARINGS)
+        sx, sy = x + MOUNT_RADIUS * np.cos(bearing), y + MOUNT_RADIUS * np.sin(bearing)
+        k = len(CONE_OFFSETS)
+        rays = (bearing[:, None] + CONE_OFFSETS[None, :]).ravel()
+        expected = self.prior_world.cast(np.repeat(sx, k), np.repeat(sy, k), rays,
+                                         self.mapdb.max_range).reshape(len(BEARINGS), k).min(axis=1)
+        ranges, bearings, n = [], [], len(sonar)
+        for i, (r, e) in enumerate(zip(sonar, expected)):
+            explained = math.isfinite(e) and r >= e - (EXPLAINED_M + EXPLAINED_REL * e)
+            b = BEARINGS[i]
+            if not explained:
+                # an echo that a neighbour hears at the same range lies in the two cones'
+                # overlap: put it there, not on the axis
+                near = [abs(sonar[j] - r) < 0.05 + 0.03 * r for j in ((i - 1) % n, (i + 1) % n)]
+                if near[0] != near[1]:
+                    b += OVERLAP_SHIFT * (-1 if near[0] else 1)
+            ranges.append(math.nan if explained or r > ECHO_MAX_M else r)
+            bearings.append(b)
+        return ranges, bearings
+
+    def _obstacle_changes(self):
+        """The cells to tell the planner of: discovered cells that are confident
+        (log-odds >= SEND_LOGODDS) and not next to the a-priori map (those are echoes of
+        known walls, already inside the planner's padding), kept while still found."""
+        db = self.mapdb
+        want = (self.sent & db.found) | (db.found & (db.logodds >= SEND_LOGODDS) & ~self.near_prior)
+        added = np.argwhere(want & ~self.sent)
+        cleared = np.argwhere(self.sent & ~want)
+        self.sent = want
+        return [(int(x), int(y)) for y, x in added], [(int(x), int(y)) for y, x in cleared]
+
+    def _cells_to_world(self, cells):
+        (ox, oy), r, h = self.mapdb.origin, self.mapdb.res, self.mapdb.h
+        return [[round(ox + (x + 0.5) * r, 6), round(oy + (h - 1 - y + 0.5) * r, 6)] for x, y in cells]
+
+    def _send_cells(self, kind, cells):
+        pts = self._cells_to_world(cells)
+        for i in range(0, len(pts), CELLS_PER_REQUEST):
+            if self.link.send(kind, cells=pts[i:i + CELLS_PER_REQUEST]) is not None:
+                self.stats["replans"] += 1
+
+    def _send_state(self):
+        """The goal, every discovered obstacle and the pose: at start and after a reconnect."""
+        self.link.send("set_goal", x=self.goal[0], y=self.goal[1])
+        found = [(int(x), int(y)) for y, x in zip(*self.sent.nonzero())]
+        if found:
+            self._send_cells("add_obstacles", found)
+        if self.last_pose is not None:
+            self.link.send("set_robot", x=self.last_pose[0], y=self.last_pose[1], theta=self.last_pose[2])
+
+    def _send_cmd(self, v, w):
+        try:
+            self.udp.sendto(self.codec.pack("cmd", {"v": float(v), "w": float(w)}), self.robot_addr)
+            self.stats["commands"] += 1
+        except OSError:
+            self.stats["send_errors"] += 1
+
+    # -- the tick -------------------------------------------------------------------
+
+    def state(self, now) -> dict:
+        s = self.tele
+        if s is None:
+            x, y, th = self.goal[0] + 1e6, self.goal[1], 0.0
+            sonar, bumper = [6.5] * 16, False      # no telemetry yet: has_command is false
+        else:
+            (x, y, th), sonar, bumper = s["pose"], s["sonar"], bool(s.get("bumper"))
+        dist = math.hypot(self.goal[0] - x, self.goal[1] - y)
+        cmd = self.command
+        direction = None if cmd is None else cmd.get("direction")
+        has = direction is not None and s is not None
+        return {
+            "at_goal": s is not None and dist <= self.args.goal_tolerance,
+            "bumper": bumper,
+            "front_range": self._front_range(sonar),
+            "left_range": min(sonar[i] for i in LEFT),
+            "right_range": min(sonar[i] for i in RIGHT),
+            "planner_ok": self.link.ok(self.args.command_timeout),
+            "command_age": (now - self.command_at) if self.command_at is not None else 1e9,
+            "has_command": has,
+            "heading_error": wrap(math.atan2(direction[1], direction[0]) - th) if has else 0.0,
+            "goal_distance": dist,
+        }
+
+    @staticmethod
+    def _front_range(sonar):
+        """The least range of the front three sonars, leaving out a side sonar's echo
+        that lies beside the robot's swept path (its axis point farther than the radius
+        plus a margin from the heading line): passing a wall or a crate at a few cm must
+        not read as a collision ahead."""
+        out = sonar[0]
+        for i in (FRONT[0], FRONT[2]):
+            lateral = (sonar[i] + MOUNT_RADIUS) * math.sin(SIDE_AXIS)
+            if lateral <= MOUNT_RADIUS + PATH_MARGIN:
+                out = min(out, sonar[i])
+        return out
+
+    def tick(self, now):
+        self._take_telemetry(now)
+        self._take_replies(now)
+        if self.tele_new:
+            self.tele_new = False
+            pose = self.tele["pose"]
+            self.mapdb.integrate(pose, *self._unexplained(pose, self.tele["sonar"]),
+                                 mount_radius=MOUNT_RADIUS + self.mapdb.res * ECHO_DEPTH)
+            added, cleared = self._obstacle_changes()
+            if self.link.up:
+                if added:
+                    self._send_cells("add_obstacles", added)
+                if cleared:
+                    self._send_cells("remove_obstacles", cleared)
+            self.link.send("set_robot", x=pose[0], y=pose[1], theta=pose[2])
+        if self.last_pose is not None and not self.link.outstanding("get_command"):
+            self.link.send("get_command")
+        s = self.state(now)
+        rule = self.program.select(s)
+        self.rules[rule.name] += 1
+        v, w = ACTIONS[rule.do](s)
+        self._send_cmd(v, w)
+        if rule.name == self.goal_rule:
+            if self.goal_held_since is None:
+                self.goal_held_since = now
+            return now - self.goal_held_since >= GOAL_HOLD_S
+        self.goal_held_since = None
+        return False
+
+    def run(self) -> int:
+        self.t0 = time.monotonic()
+        self.started_unix = time.time()
+        period = 1.0 / self.args.rate
+        end = None if self.args.timeout is None else self.t0 + self.args.timeout
+        poller = zmq.Poller()
+        poller.register(self.udp, zmq.POLLIN)
+        self._send_state()
+        reached = timed_out = False
+        deadline = self.t0
+        was_up = True
+        try:
+            while self.stopping is None:
+                now = time.monotonic()
+                if now - deadline > period / 2:
+                    self.deadline_misses += 1
+                self._drain_udp()
+                if self.tick(now):
+                    reached = True
+                    break
+                if was_up and not self.link.up:
+                    self.events.append([round(now - self.t0, 3), "planner-down"])
+                was_up = self.link.up
+                if end is not None and now >= end:
+                    timed_out = True
+                    break
+                deadline += period
+                if deadline < time.monotonic():        # late: skip the missed ticks
+                    deadline = time.monotonic()
+                self._wait(poller, deadline)
+        finally:
+            for _ in range(STOP_REPEATS):
+                self._send_cmd(0.0, 0.0)
+            self.finish(reached)
+        return 0 if reached or not timed_out else EXIT_TIMEOUT
+
+    def _wait(self, poller, deadline):
+        """Until the deadline, read what arrives (telemetry, planner replies); the next
+        tick acts on it.  Every wait is a poll with a timeout."""
+        while self.stopping is None and (left := deadline - time.monotonic()) > 0:
+            sock = self.link.sock           # the link may open a fresh one in poll()
+            poller.register(sock, zmq.POLLIN)
+            try:
+                events = dict(poller.poll(max(1, math.ceil(left * 1e3))))
+            finally:
+                poller.unregister(sock)
+            if sock in events:
+                self.replies.extend(self.link.poll())
+            if events:
+                self._drain_udp()
+
+    def summary(self, reached) -> dict:
+        return {"reached": bool(reached), "seconds": round(time.monotonic() - self.t0, 3),
+                "distance_m": round(self.distance, 3), "collisions": self.collisions,
+                "commands": self.stats["commands"], "levels_used": dict(self.levels_used),
+                "replans": self.stats["replans"], "rules": dict(self.rules),
+                "planner_reconnects": self.link.reconnects,
+                "telemetry": {"accepted": self.codec.stats["accepted"],
+                              "rejected": sum(v for k, v in self.codec.stats.items() if k != "accepted")},
+                "deadline_misses": self.deadline_misses}
+
+    def finish(self, reached):
+        out = self.summary(reached)
+        if self.stopping:
+            out["signal"] = self.stopping
+        print(json.dumps(out), flush=True)
+        if self.args.json:
+            full = {**out, "started_unix": self.started_unix, "goal": list(self.goal),
+                    "trajectory": self.trajectory, "speeds": self.speeds, "events": self.events,
+                    "obstacles": self._cells_to_world(
+                        [(int(x), int(y)) for y, x in zip(*self.mapdb.found.nonzero())])}
+            try:
+                with open(self.args.json, "w") as f:
+                    json.dump(full, f)
+            except OSError as e:
+                print(f"spott-controller: cannot write {self.args.json}: {e.strerror}", file=sys.stderr)
+        self.link.close()
+        self.udp.close()
+        self.ctx.term()
+
+
+def main(argv=None) -> int:
+    stop = {"sig": None, "ctl": None}
+
+    def on_signal(signum, _frame):
+        name = signal.Signals(signum).name
+        stop["sig"] = name
+        if stop["ctl"] is not None:
+            stop["ctl"].stopping = name
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    try:
+        args = build_parser().parse_args(argv)
+        ctl = Controller(args)
+    except (UserError, OSError) as e:
+        msg = " ".join(str(e).split())
+        print(f"spott-controller: error: {msg}", file=sys.stderr)
+        return 1
+    stop["ctl"] = ctl
+    ctl.stopping = stop["sig"]
+    return ctl.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

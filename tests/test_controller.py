@@ -1,0 +1,360 @@
+"""spott-controller: the planner link's retry policy against a ROUTER socket the test
+controls, the CLI's errors, and end-to-end runs with real processes on 127.0.0.1."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import msgpack
+import pytest
+import zmq
+
+from controller.planner_link import PlannerLink
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MAP = os.path.join(ROOT, "maps", "spott_office.yaml")
+WORLD = os.path.join(ROOT, "maps", "spott_office_world.yaml")
+
+
+# -- the planner link ---------------------------------------------------------------
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.fixture
+def router():
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.ROUTER)
+    sock.linger = 0
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+    yield ctx, sock, f"tcp://127.0.0.1:{port}"
+    sock.close(linger=0)
+    ctx.term()
+
+
+def _recv(sock, timeout_ms=1000):
+    assert sock.poll(timeout_ms), "no request arrived"
+    ident, payload = sock.recv_multipart()
+    return ident, msgpack.unpackb(payload, raw=False)
+
+
+def _reply(sock, ident, req, **fields):
+    sock.send_multipart([ident, msgpack.packb({"v": 1, "type": req["type"] + "_ok",
+                                                "id": req["id"], **fields})])
+
+
+def _poll_until(link, pred, timeout=1.0):
+    end = time.monotonic() + timeout
+    got = []
+    while time.monotonic() < end:
+        got += link.poll()
+        if pred(got):
+            return got
+        time.sleep(0.005)
+    return got
+
+
+def test_link_reply_and_timeout_resend(router):
+    ctx, sock, ep = router
+    clock = Clock()
+    link = PlannerLink(ep, timeout=0.25, retries=3, context=ctx, clock=clock)
+    try:
+        rid = link.send("get_command")
+        ident, req = _recv(sock)
+        assert req["id"] == rid and req["type"] == "get_command"
+        _reply(sock, ident, req, direction=[1.0, 0.0])
+        got = _poll_until(link, lambda g: g)
+        assert got[0][0] == "get_command" and got[0][1]["direction"] == [1.0, 0.0]
+        assert link.up and link.ok(1.0) and not link.outstanding("get_command")
+        # no reply: after the timeout the same request goes again on a fresh socket
+        rid = link.send("set_goal", x=1.0, y=2.0)
+        _recv(sock)                        # the first try, not answered
+        old = link.sock
+        clock.t += 0.3
+        link.poll()
+        assert link.sock is not old and link.resends == 1 and link.up
+        ident, req = _recv(sock)
+        assert req["id"] == rid and req["type"] == "set_goal"
+        _reply(sock, ident, req, changed=True, map_version=1)
+        got = _poll_until(link, lambda g: g)
+        assert got[0][1]["map_version"] == 1 and link.failures == 0
+    finally:
+        link.close()
+
+
+def test_link_down_then_probe_and_reconnect(router):
+    ctx, sock, ep = router
+    clock = Clock()
+    link = PlannerLink(ep, timeout=0.25, retries=2, reconnect=1.0, context=ctx, clock=clock)
+    try:
+        link.send("get_command")
+        _recv(sock)
+        clock.t += 0.3
+        link.poll()                        # first timeout: resend
+        _recv(sock)
+        clock.t += 0.3
+        link.poll()                        # second: down, and a status probe goes out
+        assert not link.up and not link.ok(10.0) and link.downs == 1
+        assert link.send("get_command") is None          # nothing is sent while down
+        ident, req = _recv(sock)
+        assert req["type"] == "status"
+        clock.t += 1.1                     # unanswered: a fresh socket and a new probe
+        link.poll()
+        ident, req = _recv(sock)
+        assert req["type"] == "status"
+        _reply(sock, ident, req)
+        _poll_until(link, lambda g: link.up)
+        assert link.up and link.reconnected and link.reconnects == 1
+    finally:
+        link.close()
+
+
+# -- the CLI ------------------------------------------------------------------------
+
+def _free_port(kind=socket.SOCK_STREAM):
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture
+def key_file(tmp_path):
+    p = tmp_path / "radio.key"
+    p.write_text(os.urandom(32).hex())
+    return str(p)
+
+
+def _controller_cmd(*extra):
+    return [sys.executable, "-m", "controller.main", *extra]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--robot", "127.0.0.1:9", "--map", MAP, "--goal", "18", "3"], "--planner"),
+    (["--planner", "tcp://127.0.0.1:9", "--robot", "nope", "--map", MAP, "--goal", "18", "3"], "HOST:PORT"),
+    (["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9", "--map", "/no/such.yaml",
+      "--goal", "18", "3"], "no/such"),
+    (["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9", "--map", MAP,
+      "--goal", "99", "3"], "outside"),
+    (["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9", "--map", MAP,
+      "--goal", "18", "3", "--rules", "/no/rules.yaml"], "rules"),
+])
+def test_bad_arguments_exit_1_with_one_line(args, words, key_file):
+    r = subprocess.run(_controller_cmd(*args, "--key-file", key_file), capture_output=True,
+                       text=True, timeout=30, cwd=ROOT)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("spott-controller: error:") and words in lines[0]
+
+
+def test_bad_key_exits_1(tmp_path):
+    bad = tmp_path / "bad.key"
+    bad.write_text("xyz")
+    r = subprocess.run(_controller_cmd("--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9",
+                                       "--map", MAP, "--goal", "18", "3", "--key-file", str(bad)),
+                       capture_output=True, text=True, timeout=30, cwd=ROOT)
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1
+
+
+# -- end to end ---------------------------------------------------------------------
+
+class Procs:
+    def __init__(self):
+        self.procs = []
+
+    def start(self, cmd, **kw):
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             cwd=ROOT, **kw)
+        self.procs.append(p)
+        return p
+
+    def kill_all(self):
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+
+
+@pytest.fixture
+def procs():
+    ps = Procs()
+    yield ps
+    ps.kill_all()
+
+
+def _wait_line(proc, pattern, timeout=30.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stderr.readline()
+        if not line:
+            if proc.poll() is not None:
+                raise AssertionError(f"{proc.args[:3]} exited {proc.returncode}")
+            continue
+        m = re.search(pattern, line)
+        if m:
+            return m
+    raise AssertionError(f"no {pattern!r} from {proc.args[:3]}")
+
+
+def _planner(procs, port):
+    p = procs.start([sys.executable, "-m", "harmonic_mpi.service.server", "--map", MAP,
+                     "--bind", f"tcp://127.0.0.1:{port}", "--radius", "0.25", "--levels", "3",
+                     "--solver", "rbgs"])
+    _wait_line(p, r"serving")
+    return p
+
+
+def _robot(procs, world, key_file):
+    p = procs.start([sys.executable, "-m", "sim_robot.server", "--world", world, "--bind",
+                     "127.0.0.1:0", "--start", "1.0", "6.0", "0", "--key-file", key_file])
+    return _wait_line(p, r"listening on ([\d.]+:\d+)").group(1)
+
+
+def _controller(procs, port, robot, key_file, goal, json_file, timeout):
+    return procs.start(_controller_cmd("--planner", f"tcp://127.0.0.1:{port}", "--robot", robot,
+                                       "--map", MAP, "--goal", *map(str, goal), "--key-file",
+                                       key_file, "--timeout", str(timeout), "--json", json_file))
+
+
+def _finish(proc, timeout):
+    out, err = proc.communicate(timeout=timeout)
+    summary = json.loads(out.strip().splitlines()[-1])
+    return proc.returncode, summary
+
+
+def _run_to_goal(procs, key_file, tmp_path, world, timeout):
+    """Planner, robot in ``world`` and controller to (18, 3): (summary, full JSON)."""
+    port = _free_port()
+    _planner(procs, port)
+    robot = _robot(procs, world, key_file)
+    out = tmp_path / "run.json"
+    ctl = _controller(procs, port, robot, key_file, (18.0, 3.0), str(out), timeout)
+    rc, s = _finish(ctl, timeout + 20)
+    assert rc == 0 and s["reached"] and s["collisions"] == 0, s
+    return s, json.loads(out.read_text())
+
+
+@pytest.mark.slow
+def test_reaches_the_goal_without_collision(procs, key_file, tmp_path):
+    s, full = _run_to_goal(procs, key_file, tmp_path, MAP, 70)
+    x, y = full["trajectory"][-1][1:3]
+    assert abs(x - 18.0) < 0.35 and abs(y - 3.0) < 0.35
+    assert s["levels_used"] and s["commands"] > 0 and s["telemetry"]["rejected"] == 0
+
+
+@pytest.mark.slow
+def test_an_obstacle_missing_from_the_map_is_found_and_avoided(procs, key_file, tmp_path):
+    """The crate in the hallway is not on the planner's map: sonar finds it, the
+    controller tells the planner, and the robot goes round it."""
+    s, full = _run_to_goal(procs, key_file, tmp_path, WORLD, 90)
+    assert s["replans"] > 0
+    assert any(9.3 <= x <= 10.7 and 5.9 <= y <= 7.1 for x, y in full["obstacles"])
+    # it passed the crate below it, never through it
+    beside = [(x, y) for _, x, y, _ in full["trajectory"] if 9.4 <= x <= 10.6]
+    assert beside and all(y < 6.2 - 0.2 for _, y in beside), beside[:3]
+
+
+@pytest.mark.slow
+def test_planner_killed_robot_stops_then_state_resent(procs, key_file, tmp_path):
+    port = _free_port()
+    planner = _planner(procs, port)
+    robot = _robot(procs, WORLD, key_file)
+    out = tmp_path / "run.json"
+    ctl = _controller(procs, port, robot, key_file, (8.0, 6.0), str(out), 60)
+    time.sleep(5.0)                                   # moving along the hallway by now
+    killed = time.time()
+    planner.kill()
+    planner.wait(timeout=10)
+    time.sleep(3.0)
+    _planner(procs, port)                             # the same port again
+    rc, s = _finish(ctl, 70)
+    assert rc == 0 and s["reached"] and s["collisions"] == 0, s
+    assert s["planner_reconnects"] >= 1
+    full = json.loads(out.read_text())
+    t_kill = killed - full["started_unix"]
+    moving = [t for t, v, w in full["speeds"] if t < t_kill and abs(v) > 0.1]
+    assert moving, "the robot was not moving when the planner was killed"
+    stopped = [t for t, v, w in full["speeds"] if t_kill < t < t_kill + 3.0 and v == 0.0]
+    print("stopped after", stopped[0] - t_kill if stopped else None, "s")
+    assert stopped and stopped[0] - t_kill <= 2.0, (stopped[:1], t_kill)
+    assert [e for e in full["events"] if e[1] == "planner-down"]
+
+
+# -- the sonar filters (in-process: the simulated robot, no sockets used) -------------
+
+def _drive(world_file, key_file, ticks=150):
+    from controller.main import BEARINGS, MOUNT_RADIUS, ECHO_DEPTH, Controller, build_parser
+    from sim_robot.robot import Robot, World
+    args = build_parser().parse_args(["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9",
+                                      "--map", MAP, "--goal", "18", "3", "--key-file", key_file])
+    ctl = Controller(args)
+    try:
+        robot = Robot(World.load(world_file), (1.0, 5.8, 0.0), seed=0)
+        robot.command(0.4, 0.0)
+        sent = []
+        for _ in range(ticks):
+            for _ in range(5):
+                robot.step(0.02)
+            ctl.mapdb.integrate(robot.odom, *ctl._unexplained(robot.odom, robot.sonar()),
+                                mount_radius=MOUNT_RADIUS + ctl.mapdb.res * ECHO_DEPTH)
+            added, _ = ctl._obstacle_changes()
+            sent += ctl._cells_to_world(added)
+        return sent
+    finally:
+        ctl.link.close()
+        ctl.udp.close()
+        ctl.ctx.term()
+
+
+def test_no_phantom_obstacles_in_the_known_hallway(key_file):
+    assert _drive(MAP, key_file) == []
+
+
+def test_the_crate_is_found_near_where_it_is(key_file):
+    sent = _drive(WORLD, key_file, ticks=200)       # up to x = 9.0 m
+    assert sent
+    for x, y in sent:       # the crate: x 9.6-10.4, y 6.2-6.8; a 25-degree cone places
+        # an echo up to ~0.5 m to the side of the surface at the 2.5 m range used
+        assert 9.1 <= x <= 10.9 and 5.7 <= y <= 7.3, (x, y)
+
+
+def test_front_range_leaves_out_echoes_beside_the_path():
+    from controller.main import Controller
+    ring = [6.5] * 16
+    ring[1] = 0.6                        # a wall beside the path on the left
+    assert Controller._front_range(ring) == 6.5
+    ring[0] = 0.2                        # something dead ahead
+    assert Controller._front_range(ring) == 0.2
+    ring = [6.5] * 16
+    ring[15] = 0.05                      # axis point 0.1 m beside the heading line: in the path
+    assert Controller._front_range(ring) == 0.05
+
+
+# -- harmonic-planner --radius: the world's padding of added cells ----------------------
+
+def test_planner_world_pads_added_cells_and_takes_them_back():
+    import numpy as np
+    from harmonic_mpi.maps import OccupancyGrid
+    from harmonic_mpi.service.protocol import ProtocolError
+    from harmonic_mpi.service.world import World
+    w = World(OccupancyGrid(np.zeros((20, 20), bool), 0.1, (0.0, 0.0)), radius_cells=2.5)
+    assert w.add_obstacles(w.mask(cells=[(1.05, 1.05)]))
+    grown = w.blocked()
+    assert grown.sum() == 21                       # the cells within 2.5 cells of the centre
+    with pytest.raises(ProtocolError):
+        w.set_goal(1.25, 1.05)                     # inside the padding
+    assert not w.add_obstacles(w.mask(cells=[(1.05, 1.05)]))   # the same again: no change
+    assert w.remove_obstacles(w.mask(cells=[(1.05, 1.05)]))
+    assert not w.blocked().any()
