@@ -1,0 +1,509 @@
+"""``spott-demo``: the whole SPOTT loop as separate processes, started and stopped cleanly.
+
+planner (harmonic-planner) <- ZeroMQ -> controller (spott-controller) <- UDP ->
+radio-link <- UDP -> robot (sim-robot).  See docs/demo.md.
+"""
+from __future__ import annotations
+
+import argparse
+import atexit
+import collections
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+PROG = "spott-demo"
+READY_TIMEOUT = 30.0        # seconds to wait for each ready line
+GRACE = 5.0                 # seconds between SIGTERM and SIGKILL
+EXIT_REACHED, EXIT_FAILED, EXIT_NOT_REACHED = 0, 1, 3
+
+_ALIVE: list["Child"] = []  # every child still to be reaped, for the atexit guard
+
+
+class DemoError(Exception):
+    """A one-line failure: bad input, a failed start, a process that died."""
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached the demo."""
+
+
+class Child:
+    """One process in its own session (process group), with its output collected."""
+
+    def __init__(self, name: str, argv: list[str]):
+        self.name = name
+        self.argv = argv
+        self.stderr: collections.deque[str] = collections.deque(maxlen=200)
+        self.stdout: list[str] = []
+        self._cond = threading.Condition()
+        try:
+            self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                         stderr=subprocess.PIPE, text=True, bufsize=1,
+                                         start_new_session=True)
+        except OSError as e:
+            raise DemoError(f"{name}: cannot start {argv[0]}: {e.strerror or e}") from None
+        self.pid = self.proc.pid
+        _ALIVE.append(self)
+        print(f"{PROG}: started {name} (pid {self.pid})", file=sys.stderr, flush=True)
+        self._threads = [threading.Thread(target=self._read, args=(s, sink), daemon=True)
+                         for s, sink in ((self.proc.stdout, self.stdout.append),
+                                         (self.proc.stderr, self.stderr.append))]
+        for t in self._threads:
+            t.start()
+
+    def _read(self, stream, sink) -> None:
+        for line in stream:
+            with self._cond:
+                sink(line.rstrip("\n"))
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_line(self, match, timeout: float) -> str:
+        """The first stderr line for which ``match(line)`` holds; DemoError if the
+        process exits first or nothing comes within ``timeout`` seconds."""
+        end = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for line in list(self.stderr):
+                    if match(line):
+                        return line
+                if self.proc.poll() is not None and not any(t.is_alive() for t in self._threads):
+                    raise DemoError(f"{self.name} exited with status {self.proc.returncode} "
+                                    f"before it was ready{self.tail()}")
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise DemoError(f"{self.name} was not ready within {timeout:g} s{self.tail()}")
+                self._cond.wait(min(left, 0.1))
+
+    def tail(self, n: int = 3) -> str:
+        lines = [s.strip() for s in list(self.stderr)[-n:] if s.strip()]
+        return (": " + " | ".join(lines)) if lines else ""
+
+    def stop(self, grace: float = GRACE) -> int | None:
+        """SIGTERM the group, wait ``grace`` seconds, then SIGKILL it. The exit status."""
+        if self.proc.poll() is None:
+            _signal_group(self.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(grace)
+            except subprocess.TimeoutExpired:
+                _signal_group(self.pid, signal.SIGKILL)
+                self.proc.wait()
+        _signal_group(self.pid, signal.SIGKILL)   # stragglers left in the group
+        for t in self._threads:
+            t.join(1.0)
+        if self in _ALIVE:
+            _ALIVE.remove(self)
+        return self.proc.returncode
+
+    def last_json(self) -> dict | None:
+        for line in reversed(self.stdout):
+            try:
+                value = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(value, dict):
+                return value
+        return None
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+@atexit.register
+def _reap_all() -> None:
+    """The last guard: nothing this process started outlives it."""
+    for child in list(_ALIVE):
+        _signal_group(child.pid, signal.SIGKILL)
+        try:
+            child.proc.wait(2.0)
+        except subprocess.TimeoutExpired:
+            pass
+        _ALIVE.remove(child)
+
+
+# -- arguments ---------------------------------------------------------------------------
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):           # one line, exit 1
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        sys.exit(EXIT_FAILED)
+
+
+def _finite(kind, lo=None, hi=None, lo_open=False):
+    def parse(text):
+        try:
+            x = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a{'n integer' if kind is int else ' number'}")
+        if isinstance(x, float) and not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+        if lo is not None and (x <= lo if lo_open else x < lo):
+            raise argparse.ArgumentTypeError(f"{text} must be {'>' if lo_open else '>='} {lo}")
+        if hi is not None and x > hi:
+            raise argparse.ArgumentTypeError(f"{text} must be <= {hi}")
+        return x
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Run the SPOTT loop: planner, robot, radio link "
+                "and controller as separate processes (docs/demo.md).")
+    num = _finite(float)
+    p.add_argument("--map", default="maps/spott_office.yaml", help="the a-priori map")
+    p.add_argument("--world", default="maps/spott_office_world.yaml", help="the robot's world")
+    p.add_argument("--start", nargs=3, type=num, default=[1.0, 6.0, 0.0],
+                   metavar=("X", "Y", "THETA"), help="start pose, world metres and radians")
+    p.add_argument("--goal", nargs=2, type=num, default=[18.0, 3.0], metavar=("X", "Y"))
+    p.add_argument("--ranks", type=_finite(int, 1), default=1, metavar="P",
+                   help="planner MPI ranks (only 1 for now)")
+    p.add_argument("--loss", type=_finite(float, 0.0, 1.0), default=0.0, metavar="P")
+    p.add_argument("--latency", type=_finite(float, 0.0), default=0.005, metavar="S")
+    p.add_argument("--seed", type=_finite(int, 0), default=0, metavar="N")
+    p.add_argument("--live", action="store_true", help="a live matplotlib window")
+    p.add_argument("--timeout", type=_finite(float, 0.0, lo_open=True), default=180.0, metavar="S")
+    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    p.add_argument("--png", metavar="FILE", help="draw the map, field and trajectory")
+    return p
+
+
+# -- helpers -----------------------------------------------------------------------------
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    """A free loopback port (TCP, or UDP with ``socket.SOCK_DGRAM``)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _tool(name: str) -> str:
+    """The console script ``name``: on PATH first, else next to this Python."""
+    found = shutil.which(name)
+    if found:
+        return found
+    here = Path(sys.executable).parent / name
+    return str(here) if here.exists() else name
+
+
+def _planner_has_radius() -> bool:
+    try:
+        from harmonic_mpi.service import server
+        return any("--radius" in a.option_strings for a in server.build_parser()._actions)
+    except Exception:       # no build_parser: read the source
+        try:
+            from harmonic_mpi.service import server
+            return '"--radius"' in Path(server.__file__).read_text()
+        except Exception:
+            return False
+
+
+def _write_key(tmp: Path) -> Path:
+    from sim_robot.radio import new_key
+    path = tmp / "radio.key"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(new_key().hex() + "\n")
+    return path
+
+
+def _is_ready_json(line: str) -> bool:
+    try:
+        return isinstance(json.loads(line).get("ready"), dict)
+    except (ValueError, AttributeError):
+        return False
+
+
+def link_summary(link: dict | None, robot: dict | None) -> dict:
+    c2r = (link or {}).get("controller_to_robot", {})
+    r2c = (link or {}).get("robot_to_controller", {})
+    lost = sum(int(d.get("lost", 0)) + int(d.get("overflow", 0)) for d in (c2r, r2c))
+    codec = (robot or {}).get("codec", {})
+    rejected = sum(int(v) for k, v in codec.items() if k != "accepted")
+    return {"sent": int(c2r.get("received", 0)), "lost": lost, "rejected": rejected}
+
+
+def summary(ctrl: dict | None, link: dict | None, robot: dict | None) -> dict:
+    ctrl = ctrl or {}
+    return {"reached": bool(ctrl.get("reached", False)),
+            "seconds": float(ctrl.get("seconds", 0.0)),
+            "distance_m": float(ctrl.get("distance_m", 0.0)),
+            "collisions": int(ctrl.get("collisions", (robot or {}).get("collisions", 0))),
+            "commands": int(ctrl.get("commands", 0)),
+            "levels_used": dict(ctrl.get("levels_used") or {}),
+            "link": link_summary(link, robot),
+            "replans": int(ctrl.get("replans", 0))}
+
+
+def summary_line(s: dict) -> str:
+    head = "reached the goal" if s["reached"] else "did not reach the goal"
+    link = s["link"]
+    return (f"{head} in {s['seconds']:.1f} s, {s['distance_m']:.1f} m, "
+            f"{s['collisions']} collisions, {s['replans']} replans, link: {link['sent']} sent, "
+            f"{link['lost']} lost, {link['rejected']} rejected")
+
+
+def draw_png(path: str, map_file: str, detail: dict | None, field: dict | None,
+             start, goal) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from harmonic_mpi.maps import load_map
+    grid = load_map(map_file)
+    res, (ox, oy) = grid.resolution, grid.origin
+    h, w = grid.blocked.shape
+    extent = (ox, ox + w * res, oy, oy + h * res)
+    fig, ax = plt.subplots(figsize=(10, 10 * h / max(w, 1) + 0.8))
+    if field is not None:
+        from harmonic_mpi.service.protocol import unpack_field
+        log_v, fblocked = unpack_field(field)
+        fres = float(field["resolution"])
+        fx0, fy0 = field["origin"]          # top-left cell of the window, in map cells
+        fh, fw = log_v.shape
+        cres = fres / int(field.get("factor", 1))
+        left, top = ox + fx0 * cres, oy + (h - fy0) * cres
+        shown = np.where(np.isfinite(log_v), log_v, np.nan)
+        ax.imshow(shown, extent=(left, left + fw * fres, top - fh * fres, top),
+                  cmap="viridis", alpha=0.8, interpolation="nearest")
+    ax.imshow(np.ma.masked_where(~grid.blocked, grid.blocked), extent=extent,
+              cmap="gray_r", vmin=0, vmax=1, interpolation="nearest")
+    detail = detail or {}
+    cells = detail.get("discovered") or detail.get("obstacles") or []
+    if cells:
+        xy = np.asarray(cells, dtype=float)
+        ax.scatter(xy[:, 0], xy[:, 1], s=6, c="red", marker="s", label="discovered")
+    traj = detail.get("trajectory") or []
+    if traj:
+        t = np.asarray(traj, dtype=float)
+        ax.plot(t[:, 1], t[:, 2], "-", color="orange", lw=1.5, label="trajectory")
+    ax.plot(*start[:2], "go", label="start")
+    ax.plot(*goal, "r*", ms=12, label="goal")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("SPOTT demo")
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+
+class Live:
+    """A matplotlib window with the robot's pose, polled over the radio (status packets
+    straight to the robot, as another sender). A no-op, with a note, without a display."""
+
+    def __init__(self, map_file: str, robot_addr: str, key_file: Path):
+        self.ok = False
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            print(f"{PROG}: note: --live needs a display (DISPLAY is not set); "
+                  "running without the window", file=sys.stderr)
+            return
+        try:
+            import matplotlib.pyplot as plt
+            from harmonic_mpi.maps import load_map
+            from sim_robot.radio import Codec, load_key
+            grid = load_map(map_file)
+            h, w = grid.blocked.shape
+            ox, oy = grid.origin
+            r = grid.resolution
+            plt.ion()
+            self.fig, ax = plt.subplots()
+            ax.imshow(grid.blocked, cmap="gray_r", extent=(ox, ox + w * r, oy, oy + h * r))
+            (self.line,) = ax.plot([], [], "-", color="orange")
+            self.xs, self.ys = [], []
+            self.codec = Codec(load_key(key_file), sender=0x5D3E)
+            host, port = robot_addr.rsplit(":", 1)
+            self.addr = (host, int(port))
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.settimeout(0.05)
+            self.plt = plt
+            self.ok = True
+        except Exception as e:
+            print(f"{PROG}: note: --live is off: {type(e).__name__}: {e}", file=sys.stderr)
+
+    def update(self) -> None:
+        if not self.ok:
+            return
+        try:
+            self.sock.sendto(self.codec.pack("status", {}), self.addr)
+            packet = self.codec.try_unpack(self.sock.recv(65536))
+            if packet is not None and packet.kind == "status":
+                x, y = packet.body["true_pose"][:2]
+                self.xs.append(x)
+                self.ys.append(y)
+                self.line.set_data(self.xs, self.ys)
+            self.plt.pause(0.01)
+        except Exception:
+            pass
+
+
+# -- the run -----------------------------------------------------------------------------
+
+def _install_signals():
+    def handler(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    return old
+
+
+def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
+    """Start the planner, robot, link and controller, each once the one it needs is
+    ready; every Child goes into ``children`` as soon as it exists."""
+    planner_ep = f"tcp://127.0.0.1:{free_port()}"
+    planner_argv = [_tool("harmonic-planner"), "--bind", planner_ep, "--map", args.map,
+                    "--levels", "3"]
+    if _planner_has_radius():
+        planner_argv[5:5] = ["--radius", "0.25"]
+    planner = Child("harmonic-planner", planner_argv)
+    children.append(planner)
+
+    def start_robot(bind, peer=None):
+        argv = [_tool("sim-robot"), "--world", args.world, "--bind", bind,
+                "--start", *map(repr, args.start), "--key-file", str(key),
+                "--seed", str(args.seed)] + (["--peer", peer] if peer else [])
+        children.append(Child("sim-robot", argv))
+        return children[-1]
+
+    def start_link(robot_addr):
+        children.append(Child("radio-link", [
+            _tool("radio-link"), "--listen", "127.0.0.1:0", "--robot", robot_addr,
+            "--loss", repr(args.loss), "--latency", repr(args.latency),
+            "--seed", str(args.seed)]))
+        return children[-1]
+
+    def robot_ready(robot):
+        line = robot.wait_line(lambda s: "listening on" in s, READY_TIMEOUT)
+        return line.rsplit("listening on", 1)[1].strip()
+
+    if not args.live:
+        robot = start_robot("127.0.0.1:0")
+        planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
+        robot_addr = robot_ready(robot)
+        link = start_link(robot_addr)
+        ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
+    else:
+        # the live window asks the robot for its status directly; the robot answers
+        # the asker but must keep sending telemetry to the link: a fixed --peer, so
+        # the link starts first, on a free port picked for the robot
+        robot_addr = f"127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
+        link = start_link(robot_addr)
+        ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
+        robot = start_robot(robot_addr, peer=ready["radio"])
+        planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
+        robot_ready(robot)
+    ctrl = Child("spott-controller", [
+        _tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
+        "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),
+        "--timeout", repr(args.timeout), "--json", str(detail_file)])
+    children.append(ctrl)
+    return planner_ep, robot_addr, ready["listen"]
+
+
+def run(args) -> int:
+    tmp = Path(tempfile.mkdtemp(prefix="spott-demo-"))
+    children: list[Child] = []
+    old_handlers = _install_signals()
+    try:
+        key = _write_key(tmp)
+        detail_file = tmp / "controller.json"
+        planner_ep, robot_addr, link_addr = _start_all(args, key, detail_file, children)
+        planner, robot, link, ctrl = (next(c for c in children if c.name == n) for n in
+                                      ("harmonic-planner", "sim-robot", "radio-link",
+                                       "spott-controller"))
+        print(f"{PROG}: planner {planner_ep}, robot {robot_addr}, link {link_addr}; "
+              f"running to ({args.goal[0]:g}, {args.goal[1]:g})", file=sys.stderr, flush=True)
+        live = Live(args.map, robot_addr, key) if args.live else None
+        deadline = time.monotonic() + args.timeout + 30.0
+        while ctrl.proc.poll() is None:
+            for c in (planner, robot, link):
+                if c.proc.poll() is not None:
+                    raise DemoError(f"{c.name} died unexpectedly with status "
+                                    f"{c.proc.returncode}{c.tail()}")
+            if time.monotonic() > deadline:
+                raise DemoError(f"spott-controller did not finish within {args.timeout + 30:g} s")
+            if live is not None:
+                live.update()
+            time.sleep(0.1)
+        ctrl.stop()
+        ctrl_summary = ctrl.last_json()
+        if ctrl.proc.returncode not in (0, 3) or ctrl_summary is None:
+            raise DemoError(f"spott-controller exited with status {ctrl.proc.returncode}"
+                            f"{ctrl.tail()}")
+        field = _get_field(planner_ep) if args.png else None
+        # shutdown order: link, robot, planner (controller is already gone)
+        link.stop()
+        robot.stop()
+        planner.stop()
+        result = summary(ctrl_summary, link.last_json(), robot.last_json())
+        detail = None
+        if detail_file.exists():
+            try:
+                detail = json.loads(detail_file.read_text())
+            except ValueError:
+                detail = None
+        try:
+            if args.json:
+                Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+            if args.png:
+                draw_png(args.png, args.map, detail, field, args.start, args.goal)
+        except OSError as e:
+            raise DemoError(f"cannot write {e.filename}: {e.strerror}") from None
+        print(summary_line(result), flush=True)
+        return EXIT_REACHED if result["reached"] else EXIT_NOT_REACHED
+    except DemoError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr, flush=True)
+        return EXIT_FAILED
+    except Interrupted as e:
+        print(f"{PROG}: interrupted ({e}), stopping every process", file=sys.stderr, flush=True)
+        return 130
+    finally:
+        def kill_now(signum, frame):            # a second Ctrl-C: SIGKILL at once
+            for c in list(_ALIVE):
+                _signal_group(c.pid, signal.SIGKILL)
+        for s in old_handlers:
+            signal.signal(s, kill_now)
+        try:
+            for c in reversed(children):        # controller, link, robot, planner
+                c.stop()
+        finally:
+            _reap_all()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _get_field(endpoint: str) -> dict | None:
+    try:
+        from harmonic_mpi.service.client import PlannerClient
+        with PlannerClient(endpoint, timeout=2.0, retries=2) as planner:
+            return planner.request("get_field")
+    except Exception as e:
+        print(f"{PROG}: note: no field for the picture: {type(e).__name__}: {e}",
+              file=sys.stderr)
+        return None
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.ranks > 1:
+        print(f"{PROG}: error: --ranks {args.ranks}: harmonic-planner has no MPI mode yet "
+              "(mpiexec -n P); use --ranks 1", file=sys.stderr)
+        return EXIT_FAILED
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""spott-demo: the launcher, with real processes on loopback (docs/demo.md)."""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = [sys.executable, "-m", "controller.demo"]
+SUMMARY_KEYS = {"reached", "seconds", "distance_m", "collisions", "commands", "levels_used",
+                "link", "replans"}
+
+# A stand-in for spott-controller: checks its CLI, then either sleeps (for SIGINT) or
+# writes a canned summary and --json detail at once.
+FAKE = textwrap.dedent("""\
+    #!{python}
+    import argparse, json, os, sys, time
+    p = argparse.ArgumentParser()
+    p.add_argument("--planner", required=True); p.add_argument("--robot", required=True)
+    p.add_argument("--map", required=True); p.add_argument("--goal", nargs=2, type=float)
+    p.add_argument("--key-file"); p.add_argument("--timeout", type=float)
+    p.add_argument("--json")
+    a = p.parse_args()
+    assert len(open(a.key_file).read().strip()) == 64
+    mode = os.environ.get("FAKE_MODE", "sleep")
+    if mode == "sleep":
+        time.sleep(600)
+    s = {{"reached": True, "seconds": 12.5, "distance_m": 17.25, "collisions": 0,
+         "commands": 125, "levels_used": {{"0": 100, "1": 25}}, "replans": 2, "rules": 0,
+         "planner_reconnects": 0, "telemetry": {{}}, "deadline_misses": 0}}
+    with open(a.json, "w") as f:
+        json.dump(dict(s, trajectory=[[0, 1.0, 6.0, 0], [1, 5.0, 5.0, 0], [2, 18.0, 3.0, 0]],
+                       discovered=[[10.0, 4.0], [10.1, 4.0]]), f)
+    print(json.dumps(s))
+""")
+
+
+def _env(fake_dir=None):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.pop("DISPLAY", None)
+    if fake_dir is not None:
+        env["PATH"] = str(fake_dir) + os.pathsep + env["PATH"]
+    return env
+
+
+@pytest.fixture
+def fake_dir(tmp_path):
+    d = tmp_path / "bin"
+    d.mkdir()
+    exe = d / "spott-controller"
+    exe.write_text(FAKE.format(python=sys.executable))
+    exe.chmod(0o755)
+    return d
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` is a live (not zombie) process, from /proc."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def _pids(stderr: str) -> dict:
+    return {m.group(1): int(m.group(2))
+            for m in re.finditer(r"started (\S+) \(pid (\d+)\)", stderr)}
+
+
+def _no_orphans(pids: dict, within: float = 3.0):
+    end = time.monotonic() + within
+    while time.monotonic() < end and any(_alive(p) for p in pids.values()):
+        time.sleep(0.05)
+    left = {n: p for n, p in pids.items() if _alive(p)}
+    for p in left.values():                     # clean up before failing
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"orphans: {left}"
+
+
+def _run(args, env=None, timeout=60):
+    return subprocess.run(DEMO + args, cwd=ROOT, env=env or _env(), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--bogus"], "unrecognized"),
+    (["--loss", "1.5"], "--loss"),
+    (["--latency", "-1"], "--latency"),
+    (["--start", "1", "2"], "--start"),
+    (["--goal", "1", "nan"], "--goal"),
+    (["--timeout", "0"], "--timeout"),
+    (["--ranks", "2"], "MPI"),
+])
+def test_bad_arguments_one_line_exit_1(args, words):
+    r = _run(args, timeout=20)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("spott-demo: error:") and words in lines[0]
+    assert r.stdout == ""
+
+
+@pytest.mark.parametrize("option, name", [("--map", "harmonic-planner"), ("--world", "sim-robot")])
+def test_start_failure_names_the_process_and_leaves_no_orphans(tmp_path, fake_dir, option, name):
+    r = _run([option, str(tmp_path / "missing.yaml")], env=_env(fake_dir), timeout=60)
+    assert r.returncode == 1
+    err = [s for s in r.stderr.splitlines() if "error" in s]
+    assert len(err) == 1 and name in err[0] and "missing.yaml" in err[0], r.stderr
+    pids = _pids(r.stderr)
+    assert name in pids
+    _no_orphans(pids)
+
+
+def _start_demo(env):
+    """spott-demo running the whole loop (fake controller), and the PIDs it started."""
+    p = subprocess.Popen(DEMO, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    err = []
+    for line in p.stderr:                       # until the whole loop runs
+        err.append(line)
+        if "running to" in line:
+            break
+    return p, _pids("".join(err))
+
+
+def _stop_demo(p, sig, timeout):
+    """Send ``sig`` to spott-demo; its stderr after that and the seconds it took to exit."""
+    t0 = time.monotonic()
+    try:
+        p.send_signal(sig)
+        _, rest = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    return rest, time.monotonic() - t0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_everything(fake_dir, sig):
+    p, pids = _start_demo(_env(fake_dir))
+    assert set(pids) == {"harmonic-planner", "sim-robot", "radio-link", "spott-controller"}
+    time.sleep(0.5)
+    rest, took = _stop_demo(p, sig, 15)
+    assert p.returncode == 130
+    assert f"interrupted ({sig.name})" in rest
+    assert took < 8, took
+    _no_orphans(pids)
+
+
+def test_a_process_that_dies_is_named(fake_dir):
+    p, pids = _start_demo(_env(fake_dir))
+    os.kill(pids["radio-link"], signal.SIGKILL)
+    rest, _ = _stop_demo(p, 0, 20)              # signal 0: only wait
+    assert p.returncode == 1
+    assert re.search(r"radio-link died unexpectedly with status -9", rest), rest
+    _no_orphans(pids)
+
+
+def test_summary_json_and_png_from_a_stand_in_controller(tmp_path, fake_dir):
+    env = _env(fake_dir)
+    env["FAKE_MODE"] = "done"
+    out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
+    r = _run(["--json", str(out_json), "--png", str(png), "--live"], env=env, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "--live needs a display" in r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert lines == ["reached the goal in 12.5 s, 17.2 m, 0 collisions, 2 replans, "
+                     "link: 0 sent, 0 lost, 0 rejected"], r.stdout
+    s = json.loads(out_json.read_text())
+    assert set(s) == SUMMARY_KEYS
+    assert s["link"] == {"sent": 0, "lost": 0, "rejected": 0}
+    assert s["levels_used"] == {"0": 100, "1": 25}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    _no_orphans(_pids(r.stderr))
+
+
+def test_link_summary_counts():
+    from controller.demo import link_summary
+    link = {"controller_to_robot": {"received": 10, "lost": 2, "overflow": 1},
+            "robot_to_controller": {"received": 50, "lost": 5, "overflow": 0}}
+    robot = {"codec": {"accepted": 7, "bad-signature": 1, "replayed": 2, "stale": 0}}
+    assert link_summary(link, robot) == {"sent": 10, "lost": 8, "rejected": 3}
+    assert link_summary(None, None) == {"sent": 0, "lost": 0, "rejected": 0}
+
+
+@pytest.mark.slow
+def test_full_run_reaches_the_goal(tmp_path):
+    """The whole loop with the real controller: the robot reaches the goal on the
+    demo floor (its world holds a crate the map lacks) with no collision."""
+    out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
+    r = _run(["--json", str(out_json), "--png", str(png), "--timeout", "90"], timeout=180)
+    assert r.returncode in (0, 3), r.stderr[-2000:]
+    _no_orphans(_pids(r.stderr))
+    s = json.loads(out_json.read_text())
+    assert set(s) == SUMMARY_KEYS
+    assert s["link"]["sent"] > 0 and s["link"]["rejected"] == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert r.returncode == 0 and s["reached"] is True, r.stdout
+    assert r.stdout.startswith("reached the goal in ") and s["collisions"] == 0
+    assert s["replans"] > 0                           # the crate was found on the way
+
+
+@pytest.mark.slow
+def test_full_run_over_a_lossy_link(tmp_path):
+    out_json = tmp_path / "demo.json"
+    r = _run(["--loss", "0.2", "--latency", "0.05", "--seed", "3", "--timeout", "240",
+              "--json", str(out_json)], timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    _no_orphans(_pids(r.stderr))
+    s = json.loads(out_json.read_text())
+    assert s["reached"] is True and s["link"]["lost"] > 0
