@@ -50,7 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from benchlib import check_writable, log, write_outputs  # noqa: E402
+from benchlib import add_common_args, check_outputs, log, write_outputs  # noqa: E402
 from bench_solvers import DEFAULT_MAPS, machine_info, warm_up as warm_up_solvers  # noqa: E402
 
 PROG = "bench_anytime"
@@ -629,20 +629,26 @@ def estimate_row(name, problem, blocked, goal, start, make, ref_vecs, xs, ys, ca
     return row
 
 
-def bench_estimates_map(blocked, name, quick) -> dict:
-    from harmonic_mpi.estimate import ESTIMATES, corridor
+def converged_reference(problem, start):
+    """The converged field (direct), its descent path from ``start``, the path's
+    non-goal cells (xs, ys) and the field's vectors there."""
     from harmonic_mpi.field import ExtField
     from harmonic_mpi.paths import plan
-    from harmonic_mpi.problem import Problem
     from harmonic_mpi.solvers import solve
+    ref = solve(problem, "direct", tol=TOL).log_v
+    path = plan(problem, ref, start).path
+    cells = np.array([c for c in path if not problem.goal[c[1], c[0]]])
+    xs, ys = cells[:, 0], cells[:, 1]
+    return ref, path, xs, ys, path_vectors(ExtField.from_log(ref), problem, xs, ys)
+
+
+def bench_estimates_map(blocked, name, quick) -> dict:
+    from harmonic_mpi.estimate import ESTIMATES, corridor
+    from harmonic_mpi.problem import Problem
     caps = (ESTIMATE_SWEEP_CAP[quick], ESTIMATE_TIME_CAP_S[quick])
     start, goal, comp = pick_pair(blocked, ESTIMATE_PAIR_DISTANCE, seed=4)
     p = Problem.build(blocked, [goal])
-    ref = solve(p, "direct", tol=TOL).log_v
-    path = plan(p, ref, start).path
-    cells = np.array([c for c in path if not p.goal[c[1], c[0]]])
-    xs, ys = cells[:, 0], cells[:, 1]
-    ref_vecs = path_vectors(ExtField.from_log(ref), p, xs, ys)
+    ref, path, xs, ys, ref_vecs = converged_reference(p, start)
     rows = []
     for est in ESTIMATES:
         rows.append(estimate_row(est, p, blocked, goal, start,
@@ -662,11 +668,7 @@ def bench_estimates_map(blocked, name, quick) -> dict:
         return out
     b2, centre, _ = placed
     p2 = Problem.build(b2, [goal])
-    ref2 = solve(p2, "direct", tol=TOL).log_v
-    path2 = plan(p2, ref2, start).path
-    cells2 = np.array([c for c in path2 if not p2.goal[c[1], c[0]]])
-    xs2, ys2 = cells2[:, 0], cells2[:, 1]
-    ref_vecs2 = path_vectors(ExtField.from_log(ref2), p2, xs2, ys2)
+    _, path2, xs2, ys2, ref_vecs2 = converged_reference(p2, start)
 
     def previous():
         hole = p2.reach & ~np.isfinite(ref)
@@ -862,15 +864,9 @@ def draw_figure(figure: dict, path: str) -> None:
 
 def main(argv=None) -> int:
     ap = Parser(prog=PROG, description="Benchmark the anytime planner.")
-    ap.add_argument("--quick", action="store_true", help="fewer windows, events and maps (about 2 minutes)")
-    ap.add_argument("--json", required=True, metavar="FILE", help="write the results here")
-    ap.add_argument("--png", metavar="FILE", help="draw the levels (Figure 4) here")
-    ap.add_argument("--maps", metavar="DIR", default=str(DEFAULT_MAPS),
-                    help=f"folder of Moving AI .map files (default {DEFAULT_MAPS})")
+    add_common_args(ap, "fewer windows, events and maps (about 2 minutes)", "draw the levels (Figure 4) here", DEFAULT_MAPS)
     args = ap.parse_args(argv)
-    created = [Path(args.json)] if check_writable(PROG, args.json, "--json") else []
-    if args.png:
-        check_writable(PROG, args.png, "--png", created)
+    check_outputs(PROG, args)
 
     t_start = time.perf_counter()
     quick, maps_dir = args.quick, Path(args.maps)

@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 
 PROG = "bench_solvers"
 
-from benchlib import check_writable, clean, cpu_model, log, write_outputs  # noqa: E402
+from benchlib import add_common_args, check_outputs, clean, cpu_model, log, write_outputs  # noqa: E402
 
 DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 
@@ -612,15 +612,9 @@ def print_summary(result) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Benchmark the harmonic-field solvers and kernels.")
-    ap.add_argument("--quick", action="store_true", help="smaller sizes and caps (about 2 minutes)")
-    ap.add_argument("--json", required=True, metavar="FILE", help="write the results here")
-    ap.add_argument("--png", metavar="FILE", help="draw Figure 5 here")
-    ap.add_argument("--maps", metavar="DIR", default=str(DEFAULT_MAPS),
-                    help=f"folder of Moving AI .map files (default {DEFAULT_MAPS})")
+    add_common_args(ap, "smaller sizes and caps (about 2 minutes)", "draw Figure 5 here", DEFAULT_MAPS)
     args = ap.parse_args(argv)
-    created = [Path(args.json)] if check_writable(PROG, args.json, "--json") else []
-    if args.png:
-        check_writable(PROG, args.png, "--png", created)
+    check_outputs(PROG, args)
 
     t_start = time.perf_counter()
     quick = args.quick

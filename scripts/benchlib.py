@@ -56,6 +56,22 @@ def check_writable(prog: str, path: str, what: str, created=None) -> bool:
     return not existed
 
 
+def add_common_args(ap, quick_help: str, png_help: str, maps_default) -> None:
+    """The options every single-process benchmark takes."""
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--json", required=True, metavar="FILE", help="write the results here")
+    ap.add_argument("--png", metavar="FILE", help=png_help)
+    ap.add_argument("--maps", metavar="DIR", default=str(maps_default),
+                    help=f"folder of Moving AI .map files (default {maps_default})")
+
+
+def check_outputs(prog: str, args) -> None:
+    """``check_writable`` for --json and --png, before the long run."""
+    created = [Path(args.json)] if check_writable(prog, args.json, "--json") else []
+    if args.png:
+        check_writable(prog, args.png, "--png", created)
+
+
 def cpu_model():
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

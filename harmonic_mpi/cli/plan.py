@@ -16,12 +16,12 @@ from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..errors import UserError
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
+from ..mpi.job import LEVEL_RANKS          # job.py loads mpi4py only when it runs
 from ..paths import plan as make_plan
 from ..problem import Problem
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 from ..window import SlidingWindow
 
-LEVEL_RANKS = ("shared", "split")          # as harmonic_mpi.mpi.job (not imported: MPI-free)
 
 
 class _Parser(argparse.ArgumentParser):
