@@ -260,7 +260,8 @@ def test_signals_exit_0_with_the_final_status(sig):
     (["--bind", "tcp://*:{port}", "--map", str(OFFICE)], "--curve-dir"),
     (["--map", "/nonexistent.map"], "not found"),
     (["--map", str(OFFICE), "--resolution", "-1"], "--resolution"),
-    (["--map", str(OFFICE), "--solver", "sor"], "invalid choice"),
+    (["--map", str(OFFICE), "--solver", "sor"], "needs mpiexec"),
+    (["--map", str(OFFICE), "--solver", "jacobi"], "invalid choice"),
     (["--map", str(OFFICE), "--curve-dir", "/nonexistent"], "server.key_secret"),
     (["--map", str(OFFICE), "--bind", "tcp://127.0.0.1:notaport"], "--bind"),
 ])

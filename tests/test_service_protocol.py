@@ -195,7 +195,7 @@ def converge(svc, limit=200_000):
     for _ in range(limit):
         if not svc.engine.iterating:
             return
-        svc.step()
+        svc.tick()
     raise AssertionError("no convergence")
 
 
@@ -344,7 +344,7 @@ def test_get_field_fits_the_frame_by_downsampling():
         ask(svc, "set_robot", theta=0.0, **centre(grid, 3, 3))
         ask(svc, "set_goal", **centre(grid, 70, 60))
         for _ in range(20):
-            svc.step()
+            svc.tick()
     f = ask(full, "get_field")
     assert (f["shape"], f["origin"], f["factor"], f["resolution"]) == ([64, 80], [0, 0], 1, 0.1)
     log_v, blocked = P.unpack_field(f)

@@ -35,8 +35,11 @@ from .halo import Halo
 
 DISTRIBUTED_SOLVERS = ("jacobi", "rbgs", "sor")
 DEFAULT_MPI_SOLVER = "sor"
-TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY = 11, 12, 13, 14, 15
-CMD_GRADIENT, CMD_STOP = 1, 2
+TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 15, 16
+TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
+CMD_GRADIENT, CMD_STOP, CMD_END, CMD_PATCH, CMD_SNAPSHOT = 1, 2, 3, 4, 5
+PATCH_DOUBLES = 20              # a 3x3 patch of m and of lev, then sweeps and residual
+PATCH_POLL = 1e-4              # the master's sleep while a patch or snapshot is on its way
 STATUS_BYTES = 256              # a slave's set-up report: host name, then error text
 HOST_BYTES = 64
 # a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
@@ -165,6 +168,21 @@ class Master:
         """Several fields (the anytime levels) relaxed at once; the slaves share them
         as ``sharing`` says (see ``assign_groups``).  Returns (result, None) or
         (None, error message)."""
+        rnd, error = self.start_levels(problems, initials, solver, tol, max_sweeps, decomposition,
+                                       check_every, omega, blocks, sharing)
+        if error:
+            return None, error
+        while not rnd.poll():
+            time.sleep(POLL)
+        return rnd.result(), None
+
+    def start_levels(self, problems, initials, solver: str, tol: float, max_sweeps: int,
+                     decomposition: str = "strips", check_every: int = 8, omega=None,
+                     blocks=None, sharing: str = "shared", persistent: bool = False):
+        """Set the slaves relaxing the levels; returns (``Round``, None) or (None, error
+        message).  ``persistent`` (the planner service): the slaves send each level as
+        it finishes, stop early when told, and wait for another round afterwards; a
+        level that cannot be decomposed is reported without ending the job."""
         comm = self.comm
         actives = [p.links_p[1:-1, 1:-1] != 0 for p in problems]
         groups = assign_groups([a.sum() for a in actives], self.slaves, sharing)
@@ -179,12 +197,14 @@ class Master:
             except ValueError as e:
                 msg = str(e) if len(problems) == 1 else \
                     f"level {k} ({p.shape[1]}x{p.shape[0]} cells): {e}; use fewer levels or ranks"
-                self.fail(msg, exit_code=1)
+                if not persistent:
+                    self.fail(msg, exit_code=1)
                 return None, msg
             self.levels.append({"decomposition": dec, "depth": ghost_depth(solver, dec),
                                 "group": group, "weights": p.weights})
         cfg = {"solver": solver, "tol": tol, "max_sweeps": max_sweeps, "check_every": check_every,
-               "omega": omega, "timeout": self.timeout, "levels": self.levels, "exit": None}
+               "omega": omega, "timeout": self.timeout, "levels": self.levels, "exit": None,
+               "persistent": persistent}
         t0 = time.perf_counter()
         _send_config(comm, cfg, self.timeout)
         from mpi4py import MPI
@@ -208,7 +228,69 @@ class Master:
         if bad:
             rank, msg = bad[0]
             return None, f"rank {rank} on {self.hosts[rank]}: {msg}"
-        return self._iterate(t0), None
+        return Round(self, t0, persistent), None
+
+    def ping(self):
+        """Between rounds of the service: tell the waiting slaves rank 0 is alive."""
+        _send_config(self.comm, {"exit": None, "ping": True}, self.timeout)
+
+    def gradient(self, level: int, x: int, y: int):
+        """Ask the slave owning cell (x, y) of ``level`` for log V and the
+        steepest-descent step there."""
+        lv = self.levels[level]
+        owner = lv["group"][lv["decomposition"].owner(x, y)] + 1
+        self.comm.Send(np.array([CMD_GRADIENT, x, y, level], dtype=np.int64), dest=owner, tag=TAG_CMD)
+        reply = np.zeros(3)
+        wait([self.comm.Irecv(reply, source=owner, tag=TAG_REPLY)], self.timeout,
+             f"lost rank {owner} (gradient request)", sleep=POLL)
+        return {"rank": owner, "log_v": float(reply[0]), "direction": [float(reply[1]), float(reply[2])]}
+
+    def stop(self):
+        reqs = [self.comm.Isend(np.array([CMD_STOP, 0, 0, 0], dtype=np.int64), dest=r, tag=TAG_CMD)
+                for r in range(1, self.slaves + 1)]
+        wait(reqs, self.timeout, "stopping the slaves", sleep=POLL)
+
+
+
+class Round:
+    """The master's side of one relaxation of the levels, advanced by ``poll``
+    without blocking (the planner service answers requests between polls):
+    heartbeats, then the gathered fields, then the slaves' statistics.  In a
+    persistent round each level also arrives on its own as soon as its slaves
+    finish it (``arrived``), and the master may ask for the field around a cell
+    (``patches``) or a whole level (``snapshot``) while the slaves relax."""
+
+    def __init__(self, master, t0: float, persistent: bool = False):
+        from mpi4py import MPI
+        self.master, self.comm, self.t0 = master, master.comm, t0
+        self.levels, self.slaves, self.timeout = master.levels, master.slaves, master.timeout
+        self.persistent, self.ending, self.finished = persistent, False, False
+        comm = self.comm
+        self.gather, self.bufs = self._gathers()
+        self.finals = np.zeros((self.slaves, FINAL_HEAD + FINAL_LEVEL * len(self.levels)))
+        self.final_reqs = [comm.Irecv(self.finals[s], source=s + 1, tag=TAG_FINAL)
+                           for s in range(self.slaves)]
+        self.beats = dict.fromkeys(range(1, self.slaves + 1), 0)
+        # one receive per slave: MPICH's ANY_SOURCE receives stalled across hosts
+        self.heart = np.zeros((self.slaves + 1, 3))
+        self.heart_reqs = {r: comm.Irecv(self.heart[r], source=r, tag=TAG_HEART) for r in self.beats}
+        self.steps = 0                                  # the most steps any slave reported
+        self.seen = {r: time.monotonic() for r in self.beats}
+        self.done_gather = False
+        self.cpu0, self.wall0 = time.process_time(), time.perf_counter()
+        self.cpu = self.wall = None                     # rank 0's CPU while the slaves iterate
+        self.stopped = set()
+        self.early, self.arrived = {}, []              # level -> [(part, reqs, bufs)]; [(k, field, stats)]
+        if persistent:
+            for k, lv in enumerate(self.levels):
+                parts = []
+                for s, slave in enumerate(lv["group"]):
+                    bufs = _part_buffers(lv["decomposition"], s)
+                    reqs = [comm.Irecv(b, source=slave + 1, tag=TAG_EARLY + 3 * k + i)
+                            for i, b in enumerate(bufs)]
+                    parts.append((s, reqs, bufs))
+                self.early[k] = parts
+        self._MPI = MPI
 
     def _gathers(self):
         """One Igatherv pair per level (every rank takes part; non-holders send nothing)."""
@@ -229,92 +311,151 @@ class Master:
             bufs.append((m_flat, lev_flat, counts, displs))
         return reqs, bufs
 
-    def _iterate(self, t0):
-        """Idle until the slaves finish: heartbeats, then the fields, then the stats."""
-        from mpi4py import MPI
-        comm = self.comm
-        gather, bufs = self._gathers()
-        n_levels = len(self.levels)
-        finals = np.zeros((self.slaves, FINAL_HEAD + FINAL_LEVEL * n_levels))
-        final_reqs = [comm.Irecv(finals[s], source=s + 1, tag=TAG_FINAL) for s in range(self.slaves)]
-        beats = dict.fromkeys(range(1, self.slaves + 1), 0)
-        # one receive per slave: MPICH's ANY_SOURCE receives stalled across hosts
-        heart = np.zeros((self.slaves + 1, 3))
-        heart_reqs = {r: comm.Irecv(heart[r], source=r, tag=TAG_HEART) for r in beats}
-        seen = {r: time.monotonic() for r in range(1, self.slaves + 1)}
-        done_gather = False
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        cpu = wall = None          # rank 0's CPU while the slaves iterate
-        stopped = set()
-        while True:
-            now = time.monotonic()
-            for r, req in heart_reqs.items():
-                while req.Test():
-                    seen[r] = now
-                    beats[r] += 1
-                    if heart[r, 2]:
-                        stopped.add(r)
-                        if cpu is None and len(stopped) == self.slaves:   # all stop iterating
-                            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-                    req = heart_reqs[r] = comm.Irecv(heart[r], source=r, tag=TAG_HEART)
-            if not done_gather and MPI.Request.Testall(gather):
-                done_gather = True
-                for r in seen:
-                    seen[r] = now
-            if done_gather and MPI.Request.Testall(final_reqs):
-                if all(beats[r] == int(finals[r - 1, 0]) for r in beats):
-                    break                     # every heartbeat taken: none left queued
-            silent = [r for r, t in seen.items() if now - t > 1.5 * self.timeout]
-            if silent:
-                raise LostRank(f"lost rank {', '.join(map(str, silent))} (no heartbeat)")
-            time.sleep(POLL)
-        if cpu is None:
-            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-        for req in heart_reqs.values():
+    def poll(self) -> bool:
+        """Take what has arrived; True once the round is over (fields and statistics
+        in).  Raises LostRank when a slave falls silent."""
+        if self.finished:
+            return True
+        MPI, comm, now = self._MPI, self.comm, time.monotonic()
+        for r, req in self.heart_reqs.items():
+            while req.Test():
+                self.seen[r] = now
+                self.beats[r] += 1
+                self.steps = max(self.steps, int(self.heart[r, 0]))
+                if self.heart[r, 2]:
+                    self.stopped.add(r)
+                    if self.cpu is None and len(self.stopped) == self.slaves:   # all stop iterating
+                        self.cpu = time.process_time() - self.cpu0
+                        self.wall = time.perf_counter() - self.wall0
+                req = self.heart_reqs[r] = comm.Irecv(self.heart[r], source=r, tag=TAG_HEART)
+        for k in list(self.early):
+            parts = self.early[k]
+            if all(MPI.Request.Testall(reqs) for _, reqs, _ in parts):
+                del self.early[k]
+                dec = self.levels[k]["decomposition"]
+                fld = _empty_field(dec.shape)
+                for s, _, (m, lev, _) in parts:
+                    _place(fld, dec, s, m, lev)
+                stats = parts[0][2][2]
+                self.arrived.append((k, fld, {"sweeps": int(stats[0]), "residual": float(stats[1]),
+                                              "converged": bool(stats[2])}))
+        if not self.done_gather and MPI.Request.Testall(self.gather):
+            self.done_gather = True
+            for r in self.seen:
+                self.seen[r] = now
+        if self.done_gather and not self.early and MPI.Request.Testall(self.final_reqs) \
+                and all(self.beats[r] == int(self.finals[r - 1, 0]) for r in self.beats):
+            self._close()                     # every heartbeat taken: none left queued
+            return True
+        silent = [r for r, t in self.seen.items() if now - t > 1.5 * self.timeout]
+        if silent:
+            raise LostRank(f"lost rank {', '.join(map(str, silent))} (no heartbeat)")
+        return False
+
+    def _close(self):
+        self.finished = True
+        if self.cpu is None:
+            self.cpu = time.process_time() - self.cpu0
+            self.wall = time.perf_counter() - self.wall0
+        for req in self.heart_reqs.values():
             req.Cancel()
             req.Wait()
-        loop = finals[:, 1]
+
+    def result(self) -> dict:
+        loop = self.finals[:, 1]
         halo = np.zeros(self.slaves)
         levels = []
-        for k, (lv, (m_flat, lev_flat, counts, displs)) in enumerate(zip(self.levels, bufs)):
+        for k, (lv, (m_flat, lev_flat, counts, displs)) in enumerate(zip(self.levels, self.bufs)):
             dec = lv["decomposition"]
-            h, w = dec.shape
-            m = np.zeros((h + 2, w + 2))
-            lev = np.zeros((h + 2, w + 2), dtype=np.int16)
+            fld = _empty_field(dec.shape)
             for s, slave in enumerate(lv["group"]):
                 r0, r1, c0, c1 = dec.extent(s)
                 a, n = displs[slave + 1], counts[slave + 1]
-                m[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = m_flat[a:a + n].reshape(r1 - r0, c1 - c0)
-                lev[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = lev_flat[a:a + n].reshape(r1 - r0, c1 - c0)
-            rows = finals[lv["group"], FINAL_HEAD + FINAL_LEVEL * k:FINAL_HEAD + FINAL_LEVEL * (k + 1)]
+                _place(fld, dec, s, m_flat[a:a + n].reshape(r1 - r0, c1 - c0),
+                       lev_flat[a:a + n].reshape(r1 - r0, c1 - c0))
+            rows = self.finals[lv["group"], FINAL_HEAD + FINAL_LEVEL * k:FINAL_HEAD + FINAL_LEVEL * (k + 1)]
             sweeps, residual, converged, omega = rows[0, :4]
             halo[lv["group"]] += rows[:, 5]
-            levels.append({"field": ExtField(m, lev), "sweeps": int(sweeps), "residual": float(residual),
+            levels.append({"field": fld, "sweeps": int(sweeps), "residual": float(residual),
                            "converged": bool(converged), "omega": float(omega),
                            "done_seconds": float(rows[:, 4].max()), "decomposition": dec,
                            "ranks": [s + 1 for s in lv["group"]]})
         steps = max(lv["sweeps"] for lv in levels)
         timing = {"sweep_seconds": float(loop.max() / max(steps, 1)),
                   "halo_fraction": float((halo / np.maximum(loop, 1e-12)).max()),
-                  "master_cpu_fraction": cpu / max(wall, 1e-12), "master_wall_seconds": wall}
-        return {"levels": levels, "seconds": time.perf_counter() - t0, "timing": timing,
-                "hosts": self.hosts}
+                  "master_cpu_fraction": self.cpu / max(self.wall, 1e-12),
+                  "master_wall_seconds": self.wall}
+        return {"levels": levels, "seconds": time.perf_counter() - self.t0, "timing": timing,
+                "hosts": self.master.hosts}
 
-    def gradient(self, level: int, x: int, y: int):
-        """Ask the slave owning cell (x, y) of ``level`` for log V and the
-        steepest-descent step there."""
+    # -- the persistent round's commands ----------------------------------------------
+
+    def _command(self, rank: int, cmd: int, x: int = 0, y: int = 0, level: int = 0):
+        self.comm.Send(np.array([cmd, x, y, level], dtype=np.int64), dest=rank, tag=TAG_CMD)
+
+    def owner(self, level: int, x: int, y: int) -> int:
         lv = self.levels[level]
-        owner = lv["group"][lv["decomposition"].owner(x, y)] + 1
-        self.comm.Send(np.array([CMD_GRADIENT, x, y, level], dtype=np.int64), dest=owner, tag=TAG_CMD)
-        reply = np.zeros(3)
-        wait([self.comm.Irecv(reply, source=owner, tag=TAG_REPLY)], self.timeout,
-             f"lost rank {owner} (gradient request)", sleep=POLL)
-        return {"rank": owner, "log_v": float(reply[0]), "direction": [float(reply[1]), float(reply[2])]}
+        return lv["group"][lv["decomposition"].owner(x, y)] + 1
 
-    def stop(self):
-        reqs = [self.comm.Isend(np.array([CMD_STOP, 0, 0, 0], dtype=np.int64), dest=r, tag=TAG_CMD)
-                for r in range(1, self.slaves + 1)]
-        wait(reqs, self.timeout, "stopping the slaves", sleep=POLL)
+    def patches(self, cells) -> list:
+        """For each (level, x, y): the 3x3 cells of the padded field centred on the
+        cell's padded position, as (m, lev), and the level's (sweeps, residual), from
+        the slave that owns it, answered after the sweep it is in."""
+        replies, reqs = [], []
+        for k, x, y in cells:          # receives first: a slave's blocking Send must find them
+            rank = self.owner(k, x, y)
+            buf = np.zeros(PATCH_DOUBLES)
+            reqs.append(self.comm.Irecv(buf, source=rank, tag=TAG_REPLY))
+            replies.append(buf)
+            self._command(rank, CMD_PATCH, x, y, k)
+        wait(reqs, self.timeout, "lost rank (field patch request)", sleep=PATCH_POLL)
+        return [(b[:9].reshape(3, 3).copy(), b[9:18].reshape(3, 3).astype(np.int16),
+                 int(b[18]), float(b[19])) for b in replies]
+
+    def snapshot(self, level: int) -> ExtField:
+        """The whole level as its slaves hold it now (each part after its own sweep)."""
+        lv = self.levels[level]
+        dec, parts, reqs = lv["decomposition"], [], []
+        for s, slave in enumerate(lv["group"]):
+            m, lev, _ = _part_buffers(dec, s)
+            reqs += [self.comm.Irecv(m, source=slave + 1, tag=TAG_SNAP),
+                     self.comm.Irecv(lev, source=slave + 1, tag=TAG_SNAP)]
+            parts.append((s, m, lev))
+            self._command(slave + 1, CMD_SNAPSHOT, 0, 0, level)
+        wait(reqs, self.timeout, "lost rank (field snapshot)", sleep=PATCH_POLL)
+        fld = _empty_field(dec.shape)
+        for s, m, lev in parts:
+            _place(fld, dec, s, m, lev)
+        return fld
+
+    def end(self):
+        """Ask every slave to stop relaxing: each level ends at its next check."""
+        if not self.ending and not self.finished:
+            self.ending = True
+            for r in range(1, self.slaves + 1):
+                self._command(r, CMD_END)
+
+    def release(self):
+        """After the round: the slaves go back to wait for the next configuration."""
+        for r in range(1, self.slaves + 1):
+            self._command(r, CMD_STOP)
+
+
+def _part_buffers(dec, s):
+    """Receive buffers for part s of a level: m, lev and (sweeps, residual, converged)."""
+    r0, r1, c0, c1 = dec.extent(s)
+    return np.empty((r1 - r0, c1 - c0)), np.empty((r1 - r0, c1 - c0), dtype=np.int16), np.zeros(3)
+
+
+def _empty_field(shape) -> ExtField:
+    h, w = shape
+    return ExtField(np.zeros((h + 2, w + 2)), np.zeros((h + 2, w + 2), dtype=np.int16))
+
+
+def _place(fld: ExtField, dec, s: int, m, lev):
+    r0, r1, c0, c1 = dec.extent(s)
+    fld.m[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = m
+    fld.lev[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = lev
 
 
 # ------------------------------------------------------------------ slave
@@ -477,24 +618,26 @@ class LevelBlock:
 
     # -- convergence ---------------------------------------------------------------
 
-    def _allmax(self, value: float) -> float:
+    def _allmax(self, *values: float) -> np.ndarray:
         from mpi4py import MPI
-        out = np.zeros(1)
-        req = self.comm.Iallreduce(np.array([value]), out, op=MPI.MAX)
+        out = np.zeros(len(values))
+        req = self.comm.Iallreduce(np.array(values, dtype=float), out, op=MPI.MAX)
         wait([req], self.timeout, "lost rank (residual reduction)")
-        return float(out[0])
+        return out
 
-    def check(self, gap: float, cfg: dict, since: float, every: int):
+    def check(self, gap: float, cfg: dict, since: float, every: int, stop: bool = False):
         """The reduced gap of the last sweep; the true residual once it is under tol.
-        Every part of the level takes the same decision (the values are reduced)."""
+        Every part of the level takes the same decision (the values are reduced); a
+        stop asked of any part (the service's new round) ends the level on all."""
         from ..solvers import _log_gap
-        g = _log_gap(self._allmax(gap))
+        raw, stop_any = self._allmax(gap, float(stop))
+        g = _log_gap(float(raw))
         self.adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=every)
         self.residual = g
         if g < cfg["tol"]:
             self.residual = self.true_residual()
             self.converged = self.residual < cfg["tol"]
-        if self.converged or self.sweeps >= cfg["max_sweeps"]:
+        if self.converged or self.sweeps >= cfg["max_sweeps"] or stop_any:
             self.done, self.done_seconds = True, time.perf_counter() - since
         return g
 
@@ -506,7 +649,7 @@ class LevelBlock:
         halo.exchange(self._rank)
         we, wd = self.weights
         local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
-        return _log_gap(self._allmax(local))
+        return _log_gap(float(self._allmax(local)[0]))
 
     def end(self):
         for h in self.halos.values():
@@ -521,6 +664,16 @@ class LevelBlock:
         """The owned cells (no ghosts), contiguous, for the gather."""
         own = (slice(self.depth, -self.depth), slice(1, -1))
         return np.ascontiguousarray(self.fld.m[own]), np.ascontiguousarray(self.fld.lev[own])
+
+    def patch(self, x, y) -> np.ndarray:
+        """m and lev of the 3x3 padded cells around cell (x, y), then sweeps and
+        residual: what the master needs for the vector there (``Level.vector``)."""
+        i, j = y + 1 - self.origin[0], x + 1 - self.origin[1]
+        out = np.empty(PATCH_DOUBLES)
+        out[:9] = self.fld.m[i - 1:i + 2, j - 1:j + 2].ravel()
+        out[9:18] = self.fld.lev[i - 1:i + 2, j - 1:j + 2].ravel()
+        out[18:] = (self.sweeps, self.residual)
+        return out
 
     def gradient(self, x, y):
         i, j = y + 1 - self.origin[0], x + 1 - self.origin[1]
@@ -566,6 +719,9 @@ class Slave:
         self.last_beat = -math.inf
         self.cmd = np.zeros(4, dtype=np.int64)
         self.cmd_req = None
+        self.persistent = cfg.get("persistent", False)
+        self.ending = False                             # the master asked to end the round
+        self.early = []                                 # (requests, buffers) of finished levels
 
     def prepare(self):
         """The set-up that may fail on this host; reported to the master before any sweep."""
@@ -619,7 +775,15 @@ class Slave:
                 cmd, x, y, level = (int(v) for v in self.cmd)
                 if cmd == CMD_STOP:
                     return False
-                self.world.Send(self.blocks[level].gradient(x, y), dest=0, tag=TAG_REPLY)
+                if cmd == CMD_END:
+                    self.ending = True
+                elif cmd == CMD_PATCH:
+                    self.world.Send(self.blocks[level].patch(x, y), dest=0, tag=TAG_REPLY)
+                elif cmd == CMD_SNAPSHOT:
+                    for a in self.blocks[level].own():
+                        self.world.Send(a, dest=0, tag=TAG_SNAP)
+                else:
+                    self.world.Send(self.blocks[level].gradient(x, y), dest=0, tag=TAG_REPLY)
                 self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
                 continue
             if not block:
@@ -638,6 +802,8 @@ class Slave:
         for b in order:
             b.begin(self.kb, cfg["solver"], cfg["omega"])
             b.done = cfg["max_sweeps"] <= 0
+            if b.done and self.persistent:
+                self._send_level(b)
         rank = self.world.Get_rank()
         steps = 0
         t0 = time.perf_counter()
@@ -652,8 +818,10 @@ class Slave:
             for b in order:
                 if b.done or (b.sweeps % every and b.sweeps < cfg["max_sweeps"]):
                     continue
-                gaps.append(b.check(b.gap, cfg, t0, every))
+                gaps.append(b.check(b.gap, cfg, t0, every, stop=self.ending))
                 checked = True
+                if b.done and self.persistent:
+                    self._send_level(b)
             if checked:
                 self._beat(steps, max(gaps), all(b.done for b in order))
         loop_seconds = time.perf_counter() - t0
@@ -664,9 +832,16 @@ class Slave:
             b.end()
         self._finish(loop_seconds)
 
+    def _send_level(self, b):
+        """A persistent round: the finished level's part goes to the master at once."""
+        k = next(k for k, blk in self.blocks.items() if blk is b)
+        bufs = (*b.own(), np.array([b.sweeps, b.residual, float(b.converged)]))
+        reqs = [self.world.Isend(a, dest=0, tag=TAG_EARLY + 3 * k + i) for i, a in enumerate(bufs)]
+        self.early.append((reqs, bufs))
+
     def _finish(self, loop_seconds):
         from mpi4py import MPI
-        reqs = []
+        reqs = [r for rs, _ in self.early for r in rs]
         for k in range(len(self.cfg["levels"])):   # every rank joins every level's gather
             if k in self.blocks:
                 m, lev = self.blocks[k].own()
@@ -687,35 +862,21 @@ class Slave:
         self.free()
 
 
-def slave_main(timeout: float) -> int:
-    """Everything a slave rank does; returns its exit status."""
+def slave_main(timeout: float, persistent: bool = False) -> int:
+    """Everything a slave rank does; returns its exit status.  ``persistent`` (the
+    planner service): one round after another until rank 0 says exit; between
+    rounds rank 0 pings, so a silent rank 0 still ends the job."""
     comm = world()
     try:
-        cfg = _recv_config(comm, max(timeout, SETUP_TIMEOUT))
-        if cfg["exit"] is not None:
-            return cfg["exit"]                         # rank 0 says why
-        slaves = comm.Split(1, comm.Get_rank())
-        status = np.zeros(STATUS_BYTES, dtype=np.uint8)
-        host = socket.gethostname().encode()[:HOST_BYTES]
-        status[:len(host)] = np.frombuffer(host, dtype=np.uint8)
-        slave = Slave(comm, slaves, cfg)               # receives its block first, so
-        try:                                           # the master's sends complete
-            _fault(comm.Get_rank(), "setup")
-            slave.prepare()
-        except (ValueError, OSError, MemoryError) as e:
-            msg = (str(e) or type(e).__name__).encode()[:STATUS_BYTES - HOST_BYTES]
-            status[HOST_BYTES:HOST_BYTES + len(msg)] = np.frombuffer(msg, dtype=np.uint8)
-        wait([comm.Igather(status, None, root=0)], cfg["timeout"], "lost rank 0 (set-up)")
-        go = np.zeros(1, dtype=np.int64)
-        wait([comm.Ibcast(go, root=0)], cfg["timeout"], "lost rank 0 (go signal)", sleep=POLL)
-        if not go[0]:                                  # some slave could not start
-            if slave.cmd_req is not None:
-                slave.cmd_req.Cancel()
-                slave.cmd_req.Wait()
-            slave.free()
-            return 1
-        slave.run()
-        return 0
+        while True:
+            cfg = _recv_config(comm, max(timeout, SETUP_TIMEOUT))
+            if cfg["exit"] is not None:
+                return cfg["exit"]                     # rank 0 says why
+            if cfg.get("ping"):
+                continue
+            code = _slave_round(comm, cfg)
+            if not persistent:
+                return code
     except LostRank as e:
         abort(comm, f"rank {comm.Get_rank()}: {e}")
         return 3
@@ -723,3 +884,30 @@ def slave_main(timeout: float) -> int:
         traceback.print_exc()
         abort(comm, f"rank {comm.Get_rank()}: internal error (traceback above)", code=4)
         return 4
+
+
+def _slave_round(comm, cfg) -> int:
+    """One configuration's relaxation: set up, report, relax, finish; 1 if some
+    slave could not start (rank 0 says why)."""
+    slaves = comm.Split(1, comm.Get_rank())
+    status = np.zeros(STATUS_BYTES, dtype=np.uint8)
+    host = socket.gethostname().encode()[:HOST_BYTES]
+    status[:len(host)] = np.frombuffer(host, dtype=np.uint8)
+    slave = Slave(comm, slaves, cfg)                   # receives its block first, so
+    try:                                               # the master's sends complete
+        _fault(comm.Get_rank(), "setup")
+        slave.prepare()
+    except (ValueError, OSError, MemoryError) as e:
+        msg = (str(e) or type(e).__name__).encode()[:STATUS_BYTES - HOST_BYTES]
+        status[HOST_BYTES:HOST_BYTES + len(msg)] = np.frombuffer(msg, dtype=np.uint8)
+    wait([comm.Igather(status, None, root=0)], cfg["timeout"], "lost rank 0 (set-up)")
+    go = np.zeros(1, dtype=np.int64)
+    wait([comm.Ibcast(go, root=0)], cfg["timeout"], "lost rank 0 (go signal)", sleep=POLL)
+    if not go[0]:                                      # some slave could not start
+        if slave.cmd_req is not None:
+            slave.cmd_req.Cancel()
+            slave.cmd_req.Wait()
+        slave.free()
+        return 1
+    slave.run()
+    return 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from ..windowed import WindowedPlanner
 
 # what the planner raises for a goal or map it cannot use (the room graph: UserError)
 UNUSABLE = (ValueError, UserError)
+IDLE_POLL_MS = 50          # converged or no goal: the service blocks this long for requests
 
 
 class FieldEngine:
@@ -34,6 +36,7 @@ class FieldEngine:
         self.steps = 0                          # steps since start (every level one sweep)
         self.restarts = 0
         self.restarted_at = time.monotonic()
+        self.step_times = deque()               # monotonic end of each step in the last second
 
     # -- changes ------------------------------------------------------------------
 
@@ -102,9 +105,32 @@ class FieldEngine:
     def iterating(self) -> bool:
         return self.planner is not None and not self.planner.converged
 
+    def poll_ms(self) -> int:
+        """How long the service may wait for a request before the next ``tick``."""
+        return 0 if self.iterating else IDLE_POLL_MS
+
+    def tick(self):
+        """The service's turn between requests: one step while the field iterates."""
+        if self.iterating:
+            self.step()
+
     def step(self):
         self.planner.step()
         self.steps += 1
+        now = time.monotonic()
+        self.step_times.append(now)
+        self._trim(now)
+
+    def sweeps_per_second(self) -> float:
+        self._trim(time.monotonic())
+        return float(len(self.step_times))
+
+    def _trim(self, now):
+        while self.step_times and self.step_times[0] < now - 1.0:
+            self.step_times.popleft()
+
+    def close(self):
+        """The service is stopping (nothing to release in one process)."""
 
     def vector(self):
         """(level, (dx, dy) unit vector in cells: x right, y down) at the robot, the

@@ -1,4 +1,4 @@
-"""The planner service's messages (docs/service.md): msgpack maps, version 1.
+"""The planner service's messages (docs/protocol.md): msgpack maps, version 1.
 
 A request is ``{"v": 1, "type": str, "id": int, ...fields}``; its reply is
 ``{"v": 1, "type": <type>_ok or "error", "id": <the same id>, ...}``.  ``decode``

@@ -15,17 +15,22 @@ import math
 import signal
 import sys
 import time
-from collections import Counter, deque
+from collections import Counter
 from pathlib import Path
 
 import zmq
 
 from ..errors import UserError
+from ..mpi.guard import LostRank
+from ..mpi.job import LEVEL_RANKS, under_mpiexec   # job.py loads mpi4py only when it runs
 from . import protocol as P
 from .protocol import ProtocolError
 from .world import World
 
-IDLE_POLL_MS = 50          # converged or no goal: block this long, then look at signals
+LOCAL_SOLVERS = ("rbgs", "direct")      # the first is the default
+MPI_SOLVERS = ("sor", "rbgs")
+SOLVERS = ("rbgs", "direct", "sor")
+
 GRACE_S = 0.0003           # after a reply, wait this long for the same client's next one
 BURST_S = 0.002            # then sweep: serving never holds the field up for longer
 HARD_FRAME = 16            # peers sending frames over 16 x --max-frame are cut off by libzmq
@@ -41,7 +46,6 @@ class Service:
         self.world, self.engine, self.max_frame = World(grid, radius_cells), engine, max_frame
         self.requests, self.errors = Counter(), Counter()
         self.started = time.monotonic()
-        self.step_times = deque()       # monotonic end of each step in the last second
         self.stopping = self.shutdown_asked = False
         self.handlers = {kind: getattr(self, f"_{kind}") for kind in P.SCHEMA}
 
@@ -156,10 +160,9 @@ class Service:
     def _status(self, req=None):
         eng, w = self.engine, self.world
         now = time.monotonic()
-        self._trim(now)
         active = w.active_goal()
         return {"requests": dict(self.requests), "errors": dict(self.errors),
-                "sweeps": eng.steps, "sweeps_per_second": len(self.step_times),
+                "sweeps": eng.steps, "sweeps_per_second": eng.sweeps_per_second(),
                 "levels": eng.levels(), "converged": eng.converged, "restarts": eng.restarts,
                 "map_version": w.version, "uptime": now - self.started,
                 "robot": None if w.robot is None else list(w.robot[1]),
@@ -174,21 +177,15 @@ class Service:
 
     # -- stepping -------------------------------------------------------------------
 
-    def step(self):
+    def tick(self):
         try:
-            self.engine.step()
+            self.engine.tick()
+        except LostRank:                # the MPI job is broken: nothing can be served
+            raise
         except Exception as e:          # a bug: drop the field, say so once, keep serving
             print(f"harmonic-planner: internal error in a step: {type(e).__name__}: {e}",
                   file=sys.stderr)
             self.engine.drop_field(e)
-            return
-        now = time.monotonic()
-        self.step_times.append(now)
-        self._trim(now)
-
-    def _trim(self, now):
-        while self.step_times and self.step_times[0] < now - 1.0:
-            self.step_times.popleft()
 
 
 # -- the socket loop ----------------------------------------------------------------
@@ -197,10 +194,10 @@ def serve(service: Service, sock, grace: float = GRACE_S):
     poller = zmq.Poller()
     poller.register(sock, zmq.POLLIN)
     while not service.stopping:
-        if poller.poll(0 if service.engine.iterating else IDLE_POLL_MS):
+        if poller.poll(service.engine.poll_ms()):
             _burst(service, sock, grace)
-        if service.engine.iterating and not service.stopping:
-            service.step()
+        if not service.stopping:
+            service.tick()
 
 
 def _burst(service, sock, grace):
@@ -248,9 +245,15 @@ def build_parser():
                    help="robot radius in metres: obstacles (a priori and added) are grown by it, "
                         "so the field lives in configuration space (default 0)")
     p.add_argument("--levels", type=int, default=3, metavar="L", help="anytime levels (default 3)")
-    p.add_argument("--solver", choices=("rbgs", "direct"), default="rbgs",
-                   help="rbgs (default): a step is one sweep per level, ~1 ms; direct: a step "
-                        "is one LU solve, ~200 ms at 512^2, and requests wait for it")
+    p.add_argument("--solver", choices=SOLVERS,
+                   help="one process: rbgs (default; a step is one sweep per level, ~1 ms) or "
+                        "direct (a step is one LU solve, ~200 ms at 512^2, and requests wait "
+                        "for it); under mpiexec: sor (default) or rbgs, relaxed by the slaves")
+    p.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
+                   help="under mpiexec: every slave holds a part of every level (shared, the "
+                        "default) or each level has its own slaves (split)")
+    p.add_argument("--mpi-timeout", type=float, default=30.0, metavar="S",
+                   help="under mpiexec: a rank silent this long ends the job (default 30)")
     p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance (default 1e-6)")
     p.add_argument("--unknown-free", action="store_true",
                    help="unknown cells of ROS and image maps are free (default blocked)")
@@ -267,7 +270,7 @@ def build_parser():
     return p
 
 
-def _check(args):
+def _check(args, distributed: bool):
     if args.resolution is not None and not (math.isfinite(args.resolution) and args.resolution > 0):
         raise UserError(f"--resolution {args.resolution:g}: must be a positive number of metres")
     if args.window is not None and args.window < 3:
@@ -282,6 +285,15 @@ def _check(args):
         raise UserError(f"--max-frame {args.max_frame}: must be at least 1024 bytes")
     if not (math.isfinite(args.grace_ms) and 0 <= args.grace_ms <= 100):
         raise UserError(f"--grace-ms {args.grace_ms:g}: must be between 0 and 100")
+    if not (math.isfinite(args.mpi_timeout) and args.mpi_timeout > 0):
+        raise UserError(f"--mpi-timeout {args.mpi_timeout:g}: must be a positive number of seconds")
+    allowed = MPI_SOLVERS if distributed else LOCAL_SOLVERS
+    args.solver = args.solver or allowed[0]
+    if args.solver not in allowed:
+        raise UserError(f"--solver {args.solver}: " + (
+            f"under mpiexec choose {' or '.join(MPI_SOLVERS)}" if distributed else
+            f"{args.solver} needs mpiexec -n P (P >= 2); in one process choose "
+            f"{' or '.join(LOCAL_SOLVERS)}"))
     if not P.is_local_endpoint(args.bind) and not (args.curve_dir or args.insecure):
         raise UserError(f"--bind {args.bind} is not a loopback or ipc address: give --curve-dir "
                         "DIR (server.key_secret, clients/*.key) or --insecure")
@@ -306,7 +318,7 @@ def _curve_keys(directory):
     return public, secret, clients
 
 
-def _load(args):
+def _load(args, master=None):
     from ..maps import OccupancyGrid, load_map
     from .engine import FieldEngine
     grid = load_map(args.map, unknown_blocked=not args.unknown_free)
@@ -316,8 +328,13 @@ def _load(args):
     if radius_cells > 0:
         from ..maps.padding import inflate
         grid = inflate(grid, radius_cells)
-    engine = FieldEngine(grid.blocked, window=args.window, levels=args.levels,
-                         solver=args.solver, tol=args.tol)
+    if master is None:
+        engine = FieldEngine(grid.blocked, window=args.window, levels=args.levels,
+                             solver=args.solver, tol=args.tol)
+    else:
+        from .mpi_engine import MpiEngine
+        engine = MpiEngine(master, grid.blocked, window=args.window, levels=args.levels,
+                           solver=args.solver, tol=args.tol, sharing=args.level_ranks)
     return Service(grid, engine, args.max_frame, radius_cells)
 
 
@@ -335,16 +352,58 @@ class _Stop:
 
 
 def main(argv=None) -> int:
+    """One process, or under ``mpiexec -n P`` rank 0 serving while the others relax."""
+    if under_mpiexec():
+        from ..mpi.sentinel import supervised
+        return supervised(lambda: _main(argv, distributed=True))
+    return _main(argv, distributed=False)
+
+
+def _main(argv, distributed: bool) -> int:
+    try:
+        args = build_parser().parse_args(argv)      # every rank parses: the same verdict
+    except UserError as e:
+        if not distributed or _rank() == 0:
+            print(f"harmonic-planner: error: {e}", file=sys.stderr)
+        return 1
+    if not distributed:
+        return _serve_main(args, None, distributed)
+    from ..mpi import job
+    comm = job.world()
+    if comm.Get_rank() != 0:
+        for sig in (signal.SIGTERM, signal.SIGINT):  # rank 0 tells the slaves when to go
+            signal.signal(sig, signal.SIG_IGN)
+        return job.slave_main(args.mpi_timeout, persistent=True)
+    if comm.Get_size() < 2:
+        print("harmonic-planner: error: under mpiexec give at least 2 ranks (rank 0 serves, "
+              "the others relax)", file=sys.stderr)
+        return 1
+    master = job.Master(comm, args.mpi_timeout)
+    try:
+        return _serve_main(args, master, distributed)
+    except job.LostRank as e:
+        job.abort(comm, f"rank 0: {e}")
+        return 3
+
+
+def _rank() -> int:
+    from ..mpi.job import world
+    return world().Get_rank()
+
+
+def _serve_main(args, master, distributed: bool) -> int:
     stop = _Stop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, stop)
+    service = None
     try:
-        args = build_parser().parse_args(argv)
-        _check(args)
+        _check(args, distributed)
         keys = _curve_keys(args.curve_dir) if args.curve_dir else None
-        service = _load(args)
+        service = _load(args, master)
     except UserError as e:
         print(f"harmonic-planner: error: {e}", file=sys.stderr)
+        if master is not None:
+            master.fail(str(e), exit_code=1)
         return 1
     ctx = zmq.Context()
     auth = sock = None
@@ -363,12 +422,16 @@ def main(argv=None) -> int:
             sock.bind(args.bind)
         except zmq.ZMQError as e:
             print(f"harmonic-planner: error: --bind {args.bind}: {e}", file=sys.stderr)
+            if master is not None:
+                master.fail(None, exit_code=1)
             return 1
         stop.service = service
         service.stopping |= stop.early
-        print(f"harmonic-planner: serving {args.map} on {args.bind}"
+        ranks = "" if master is None else f" with {master.slaves} relaxing ranks"
+        print(f"harmonic-planner: serving {args.map} on {args.bind}{ranks}"
               f"{' with CURVE' if keys else ''}", file=sys.stderr, flush=True)
         serve(service, sock, args.grace_ms / 1e3)
+        service.engine.close()
         print(json.dumps(service._status()), flush=True)
         return 0
     finally:

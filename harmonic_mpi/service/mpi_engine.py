@@ -1,0 +1,198 @@
+"""The service's field under mpiexec: the slaves relax the levels, rank 0 serves.
+
+Rank 0 keeps what ``FieldEngine`` keeps (the window, the level problems, the
+switching rule, the focus patch) but never sweeps: its levels are a mirror of
+what the slaves hold.  Every restart of the field (a new goal, map or window)
+starts a *round* of the MPI job (``job.Round``) on the new levels, ending the
+round in progress first.  While a round runs:
+
+- a level arrives whole at rank 0 as soon as its slaves finish it, and only then
+  counts as converged here (so the focus patch reads a whole converged field);
+- ``vector`` asks the owners of the robot's cell, for each unconverged level, for
+  the 3x3 cells around it (answered after the sweep in progress) and applies the
+  rule to the mirror: a request never waits for convergence;
+- ``field`` asks the finest level's slaves for their parts.
+
+Between rounds rank 0 pings the idle slaves, so every wait keeps a deadline.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+from ..mpi import job
+from .engine import IDLE_POLL_MS, FieldEngine
+
+ROUND_POLL_MS = 2          # while the slaves relax: how often rank 0 looks at the job
+MAX_SWEEPS = 10_000_000    # a service level relaxes until it converges (or is restarted)
+
+
+class MpiEngine(FieldEngine):
+    def __init__(self, master, blocked, window=None, levels: int = 3, solver: str = "sor",
+                 tol: float = 1e-6, sharing: str = "shared", check_every: int = 8):
+        super().__init__(blocked, window, levels=levels, solver="rbgs", tol=tol)
+        self.master = master
+        self.job = {"solver": solver, "tol": tol, "sharing": sharing, "check_every": check_every}
+        self.round = None
+        self.generation = 0                 # bumped by every restart; a round keeps its own
+        self.dirty = False                  # the levels changed since the last round started
+        self.rounds = 0
+        self.done_steps = 0                 # steps of the rounds already over
+        self.rates = deque()                # (monotonic, steps) over the last second
+        self.contact = time.monotonic()     # the last word rank 0 had with the slaves
+
+    # -- restarts --------------------------------------------------------------------
+
+    def _changed(self):
+        self.generation += 1
+        self.dirty = True
+
+    def _restarted(self):
+        super()._restarted()
+        self._changed()
+
+    def drop_field(self, e):
+        super().drop_field(e)
+        self._changed()
+
+    def clear_goal(self):
+        super().clear_goal()
+        self._changed()
+
+    # -- the service's turn ----------------------------------------------------------
+
+    @property
+    def iterating(self) -> bool:
+        return False                        # rank 0 never sweeps: no step to interleave
+
+    @property
+    def relaxing(self) -> bool:
+        """The slaves relax the current levels."""
+        r = self.round
+        return r is not None and not r.finished and not r.ending and r.generation == self.generation
+
+    def poll_ms(self) -> int:
+        return ROUND_POLL_MS if self.round is not None or self.dirty else IDLE_POLL_MS
+
+    def tick(self):
+        self._advance()
+        if self.round is None and self.dirty:
+            self.dirty = False
+            if self.planner is not None:
+                self._start()
+        elif self.round is None and time.monotonic() - self.contact > self.master.timeout / 4:
+            self.master.ping()
+            self.contact = time.monotonic()
+
+    def _advance(self):
+        """Take what the round has sent; end it if the levels changed; close it when over."""
+        r = self.round
+        if r is None:
+            return
+        over = r.poll()
+        self.contact = time.monotonic()
+        for k, fld, stats in r.arrived:
+            if r.generation == self.generation:
+                lev = self.planner.planner.levels[k]
+                lev.field = fld
+                lev.sweeps, lev.residual, lev.converged = stats["sweeps"], stats["residual"], \
+                    stats["converged"]
+                lev.changed()
+        r.arrived.clear()
+        self._rate(self.done_steps + r.steps)
+        if over:
+            r.release()
+            self.done_steps += r.steps
+            self.round = None
+        elif r.generation != self.generation:
+            r.end()
+
+    def _start(self):
+        levels = self.planner.planner.levels
+        rnd, error = self.master.start_levels(
+            [lev.problem for lev in levels], [lev.field for lev in levels], self.job["solver"],
+            self.job["tol"], MAX_SWEEPS, check_every=self.job["check_every"],
+            sharing=self.job["sharing"], persistent=True)
+        self.contact = time.monotonic()
+        if error:
+            self.drop_field(error)
+            self.dirty = False
+            return
+        rnd.generation = self.generation
+        self.round = rnd
+        self.rounds += 1
+
+    def _rate(self, steps):
+        now = time.monotonic()
+        if not self.rates or self.rates[-1][1] != steps:
+            self.rates.append((now, steps))
+        while len(self.rates) > 2 and self.rates[0][0] < now - 1.0:
+            self.rates.popleft()
+
+    @property
+    def steps(self) -> int:
+        return self.done_steps + (self.round.steps if self.round is not None else 0)
+
+    @steps.setter
+    def steps(self, value):
+        pass                                 # FieldEngine's counter; here the slaves count
+
+    def sweeps_per_second(self) -> float:
+        if len(self.rates) < 2 or time.monotonic() - self.rates[-1][0] > 1.0:
+            return 0.0
+        (t0, s0), (t1, s1) = self.rates[0], self.rates[-1]
+        return (s1 - s0) / max(t1 - t0, 1e-9)
+
+    @property
+    def converged(self) -> bool:
+        return self.planner is not None and self.planner.converged
+
+    # -- answers ---------------------------------------------------------------------
+
+    def vector(self):
+        if self.planner is None:
+            return None, None
+        self._advance()
+        if self.relaxing:
+            self._refresh_patches()
+        return self.planner.vector()
+
+    def _refresh_patches(self):
+        levels = self.planner.planner.levels
+        x, y = self.planner.window.to_local(*self.robot)
+        asks = []
+        for k, lev in enumerate(levels):
+            cx, cy = x // lev.factor, y // lev.factor
+            h, w = lev.problem.shape
+            if not lev.converged and 0 <= cx < w and 0 <= cy < h and lev.problem.reach[cy, cx]:
+                asks.append((k, cx, cy))
+        if not asks:
+            return
+        for (k, cx, cy), (m, lv, sweeps, residual) in zip(asks, self.round.patches(asks)):
+            lev = levels[k]
+            lev.field.m[cy:cy + 3, cx:cx + 3] = m          # padded rows cy..cy+2: the cell +-1
+            lev.field.lev[cy:cy + 3, cx:cx + 3] = lv
+            lev.sweeps, lev.residual = sweeps, residual
+            lev.changed()
+
+    def field(self):
+        if self.planner is not None:
+            self._advance()
+            fine = self.planner.planner.levels[0]
+            if self.relaxing and not fine.converged:
+                fine.field = self.round.snapshot(0)
+                fine.changed()
+        return super().field()
+
+    def close(self):
+        """End the round in progress and let the slaves exit."""
+        if self.round is not None:
+            self.round.end()
+            deadline = time.monotonic() + self.master.timeout
+            while not self.round.poll():
+                if time.monotonic() > deadline:
+                    raise job.LostRank("the slaves did not end their round")
+                time.sleep(job.POLL)
+            self.round.release()
+            self.round = None
+        self.master.fail(None, exit_code=0)

@@ -1,0 +1,172 @@
+"""harmonic-planner under mpiexec: rank 0 serves, the other ranks relax the levels
+(harmonic_mpi/service/mpi_engine.py, docs/service.md).  Real MPI jobs on loopback."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from harmonic_mpi.service import protocol as P
+from harmonic_mpi.service.client import PlannerClient
+from conftest import OFFICE
+from test_service import RES, WINDOW, Planner, dealer, free_port, receive
+
+pytestmark = pytest.mark.skipif(shutil.which("mpiexec") is None, reason="no mpiexec on PATH")
+
+SERVER = [sys.executable, "-m", "harmonic_mpi.service.server"]
+ROBOT, GOAL = (0.35, 6.05), (3.05, 4.05)          # metres on office.map at 0.1 m
+
+
+class MpiPlanner(Planner):
+    def __init__(self, ranks=3, *extra, env=None):
+        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
+        args = ["--bind", self.endpoint, "--map", str(OFFICE), "--resolution", str(RES),
+                "--window", str(WINDOW), *extra]
+        self.proc = subprocess.Popen(["mpiexec", "-n", str(ranks)] + SERVER + args,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, **(env or {})})
+
+    def finish(self, timeout=30):
+        """(stdout, stderr) once the job ends by itself."""
+        return self.proc.communicate(timeout=timeout)
+
+    def shutdown(self, c):
+        """Ask for shutdown; (stdout, stderr) and the exit status must be 0."""
+        c.request("shutdown")
+        c.close()
+        out, err = self.finish()
+        assert self.proc.returncode == 0, err
+        return out, err
+
+
+def one_process_field():
+    """The converged finest field of the same scene from the one-process service."""
+    p = subprocess.Popen(SERVER + ["--bind", (ep := f"tcp://127.0.0.1:{free_port()}"), "--map",
+                                   str(OFFICE), "--resolution", str(RES), "--window", str(WINDOW)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        c = PlannerClient(ep, timeout=5.0, retries=3)
+        c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
+        c.request("set_goal", x=GOAL[0], y=GOAL[1])
+        until_converged(c)
+        return P.unpack_field(c.request("get_field"))[0]
+    finally:
+        p.kill()
+        p.communicate()
+
+
+def until_converged(c, limit=60.0):
+    """get_command until converged; the replies on the way."""
+    replies, deadline = [], time.monotonic() + limit
+    while True:
+        r = c.request("get_command")
+        replies.append(r)
+        if r["converged"]:
+            return replies
+        assert time.monotonic() < deadline, "no convergence"
+        time.sleep(0.005)
+
+
+@pytest.mark.slow
+def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process():
+    p = MpiPlanner(3, "--solver", "rbgs")
+    try:
+        c = p.wait_ready()
+        assert c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)["converged"] is False
+        c.request("set_goal", x=GOAL[0], y=GOAL[1])
+        replies = until_converged(c)
+        # commands came while the field iterated, each a unit vector, from a coarse level
+        early = [r for r in replies if not r["converged"]]
+        assert early and all(r["direction"] is not None for r in early)
+        assert all(abs(np.hypot(*r["direction"]) - 1) < 1e-9 for r in replies)
+        assert replies[-1]["level"] == 0 and replies[-1]["map_version"] == 1
+        st = c.request("status")
+        assert st["converged"] and st["sweeps"] > 0 and len(st["levels"]) == 3
+        assert all(lv["converged"] for lv in st["levels"])
+        # the finest field is the one-process service's, to the tolerance
+        log_v = P.unpack_field(c.request("get_field"))[0]
+        ref = one_process_field()
+        fin = np.isfinite(ref)
+        assert (np.isfinite(log_v) == fin).all()
+        assert np.abs(log_v[fin] - ref[fin]).max() < 1e-4
+
+        # an obstacle restarts the field on the slaves: a new round, converged again
+        r = c.request("add_obstacles", rects=[[1.5, 4.2, 2.0, 6.2]])
+        assert r["changed"] and r["converged"] is False and r["map_version"] == 2
+        until_converged(c)
+        st2 = c.request("status")
+        assert st2["restarts"] == st["restarts"] + 1 and st2["sweeps"] > st["sweeps"]
+        after = P.unpack_field(c.request("get_field"))[0]
+        assert not np.allclose(after[fin & np.isfinite(after)], ref[fin & np.isfinite(after)])
+
+        # invalid messages are answered and counted; the job keeps running
+        s = dealer(p.endpoint)
+        s.send(b"\xc1 not msgpack")
+        s.send(msgpack.packb({"v": 1, "type": "set_goal", "id": 1, "x": 1e9, "y": 0.0}))
+        bad = receive(s, 2)
+        assert [m["reason"] for m in bad] == ["not_msgpack", "outside_map"]
+        assert c.request("status")["errors"] == {"not_msgpack": 1, "outside_map": 1}
+        s.close()
+        assert c.request("get_command")["direction"] is not None
+        out, err = p.shutdown(c)
+    finally:
+        p.stop()
+    final = json.loads(out.strip().splitlines()[-1])
+    assert final["requests"]["shutdown"] == 1
+    assert "with 2 relaxing ranks" in err
+
+
+@pytest.mark.slow
+def test_a_goal_change_mid_round_and_split_levels():
+    """A new goal while the slaves relax the old one ends that round at its next
+    check; the new round's field steers.  With --level-ranks split the levels run
+    on their own slaves."""
+    p = MpiPlanner(3, "--level-ranks", "split")
+    try:
+        c = p.wait_ready()
+        c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
+        c.request("set_goal", x=GOAL[0], y=GOAL[1])
+        c.request("get_command")
+        c.request("set_goal", x=0.35, y=0.35)          # straight down the map's left side
+        r = until_converged(c)[-1]
+        assert r["goal"]["x"] == 0.35 and r["map_version"] == 2
+        assert r["direction"][1] < -0.5                 # world y is up: down, to the new goal
+        c.request("unset_goal")
+        r = c.request("get_command")
+        assert r["direction"] is None and r["goal"] is None
+        p.shutdown(c)
+    finally:
+        p.stop()
+
+
+def test_bad_arguments_under_mpiexec_end_every_rank_with_one_line():
+    for extra, words in ((["--map", "/nonexistent.map"], "not found"),
+                         (["--solver", "direct"], "under mpiexec"),
+                         (["--levels", "0"], "--levels")):
+        r = subprocess.run(["mpiexec", "-n", "3"] + SERVER + extra
+                           + (["--map", str(OFFICE)] if "--map" not in extra else []),
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode != 0
+        lines = [s for s in r.stderr.splitlines() if s.startswith("harmonic-planner:")]
+        assert len(lines) == 1 and words in lines[0], r.stderr
+
+
+@pytest.mark.slow
+def test_a_lost_slave_ends_the_service_naming_it():
+    p = MpiPlanner(3, env={"HARMONIC_MPI_FAULT": "die:2:40"})
+    try:
+        c = p.wait_ready()
+        c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
+        c.request("set_goal", x=GOAL[0], y=GOAL[1])
+        out, err = p.finish(timeout=60)
+    finally:
+        p.stop()
+    assert p.proc.returncode != 0
+    assert "lost rank 2" in err, err
