@@ -27,6 +27,8 @@ class Limits:
     w_max: float = 1.0         # rad/s, steering
     accel: float = 0.5         # m/s^2
     alpha: float = 2.0         # rad/s^2
+    brake: float = 2.5         # m/s^2, an emergency stop (the watchdog): 0.2 s from 0.5 m/s
+    brake_alpha: float = 8.0   # rad/s^2, the same for steering
 
 
 @dataclass(frozen=True)
@@ -156,6 +158,7 @@ class Robot:
         self.odom = [x, y, self.theta]
         self.v = self.w = 0.0                  # actual speeds
         self.v_cmd = self.w_cmd = 0.0
+        self.braking = False                   # an emergency stop until the next command
         self.t = 0.0
         self.bumper = False
         self.collisions = 0
@@ -177,15 +180,24 @@ class Robot:
         lim = self.limits
         self.v_cmd = min(max(v, -lim.v_max), lim.v_max)
         self.w_cmd = min(max(w, -lim.w_max), lim.w_max)
+        self.braking = False
         return self.v_cmd, self.w_cmd
 
+    def emergency_stop(self) -> None:
+        """Brake to rest at the emergency limits (``Limits.brake``), not the
+        acceleration limits, until the next command."""
+        self.v_cmd = self.w_cmd = 0.0
+        self.braking = True
+
     def step(self, dt: float = 0.02) -> None:
-        """Advance dt seconds: speeds toward the commands at the acceleration limits,
+        """Advance dt seconds: speeds toward the commands at the acceleration limits
+        (the braking limits in an emergency stop),
         rotate (a cylinder's footprint does not change), then translate unless the
         disc would overlap a blocked cell anywhere along the step."""
         lim = self.limits
-        self.v += min(max(self.v_cmd - self.v, -lim.accel * dt), lim.accel * dt)
-        self.w += min(max(self.w_cmd - self.w, -lim.alpha * dt), lim.alpha * dt)
+        a, alpha = (lim.brake, lim.brake_alpha) if self.braking else (lim.accel, lim.alpha)
+        self.v += min(max(self.v_cmd - self.v, -a * dt), a * dt)
+        self.w += min(max(self.w_cmd - self.w, -alpha * dt), alpha * dt)
         dth = self.w * dt
         mid = self.theta + dth / 2             # midpoint rule along the arc
         ds = self.v * dt

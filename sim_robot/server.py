@@ -24,6 +24,10 @@ ROBOT_ID = 2                   # the controller is 1
 MAX_READS_PER_TICK = 64        # a flood of datagrams cannot stall the simulation
 MAX_CATCH_UP = 10              # steps run back to back after a stall; beyond, sim time slips
 DROPS = ("bad-body", "unknown-kind", "out-of-order")
+# A link cut must stop the robot within 0.5 s: this, plus a 20 ms step, plus braking
+# from 0.5 m/s at Limits.brake (0.2 s), leaves 30 ms to spare; a 10 Hz controller
+# trips it only by missing two commands in a row.
+WATCHDOG_S = 0.25
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,8 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key-file", metavar="FILE", help="64 hex digits; default $SPOTT_RADIO_KEY")
     p.add_argument("--rate", type=float, default=50.0, help="simulation steps per second (50)")
     p.add_argument("--telemetry-rate", type=float, default=10.0, help="telemetry packets per second (10)")
-    p.add_argument("--watchdog", type=float, default=0.5, metavar="S",
-                   help="no valid command for S seconds sets the commanded speeds to 0 (0.5)")
+    p.add_argument("--watchdog", type=float, default=WATCHDOG_S, metavar="S",
+                   help="no valid command for S seconds: an emergency stop (default "
+                        f"{WATCHDOG_S:g}: 2.5 periods of a 10 Hz controller)")
     p.add_argument("--seed", type=int, default=0, help="sonar noise and odometry drift seed")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
     p.add_argument("--peer", metavar="HOST:PORT",
@@ -178,7 +183,7 @@ class Server:
         r = self.robot
         if (self.last_cmd_at is not None and not self.stopped_by_watchdog
                 and self.clock() - self.last_cmd_at > self.watchdog):
-            r.command(0.0, 0.0)                 # decelerates at the acceleration limits
+            r.emergency_stop()                  # brakes at Limits.brake: at rest 0.2 s later
             self.stopped_by_watchdog = True
             self.watchdog_stops += 1
         r.step(self.dt)

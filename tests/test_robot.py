@@ -64,6 +64,26 @@ def test_speeds_approach_commands_at_the_acceleration_limits():
     assert (r.v, r.w) == (0.0, 0.0)
 
 
+def test_an_emergency_stop_brakes_at_the_braking_limits_until_the_next_command():
+    lim = Limits()
+    r = Robot(open_world(), (3, 10, 0))
+    r.command(0.6, 1.0)
+    run(r, 2.0)
+    r.emergency_stop()
+    run(r, 0.1)
+    assert r.v == pytest.approx(0.6 - lim.brake * 0.1)
+    assert r.w == pytest.approx(max(1.0 - lim.brake_alpha * 0.1, 0.0))
+    run(r, 0.2)                               # 0.6 / 2.5 = 0.24 s: at rest
+    assert (r.v, r.w) == (0.0, 0.0)
+    r.command(0.5, 0.0)                       # a command ends it: the acceleration limits again
+    run(r, 0.2)
+    assert r.v == pytest.approx(lim.accel * 0.2)
+    r.emergency_stop()
+    r.command(0.0, 0.0)
+    run(r, 0.1)
+    assert r.v == pytest.approx(lim.accel * 0.2 - lim.accel * 0.1)
+
+
 def test_straight_drive_covers_the_expected_distance():
     r = Robot(open_world(), (2, 3, math.pi / 2))
     r.command(0.5, 0)

@@ -132,8 +132,10 @@ def test_watchdog_stops_the_robot_after_the_last_command(robot):
                 assert pkt.body["stopped_by_watchdog"]
         if stopped_at is not None:
             break
-    # 0.5 s watchdog + 0.6 s to decelerate from 0.3 m/s; generous for a busy VM
-    assert stopped_at is not None and stopped_at - last_cmd < 2.5
+    # 0.25 s watchdog + 0.12 s of emergency braking from 0.3 m/s; telemetry comes at
+    # 10 Hz, and the VM is busy: generous, but far below the 0.85 s that braking at
+    # the acceleration limit alone would take after the watchdog
+    assert stopped_at is not None and stopped_at - last_cmd < 0.8
     st = robot.status()
     assert st["watchdog_stops"] == 1 and st["v"] == 0.0
 
