@@ -170,7 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar=("X", "Y", "THETA"), help="start pose, world metres and radians")
     p.add_argument("--goal", nargs=2, type=num, default=[18.0, 3.0], metavar=("X", "Y"))
     p.add_argument("--ranks", type=_finite(int, 1), default=1, metavar="P",
-                   help="planner MPI ranks (only 1 for now)")
+                   help="planner processes: 1 (default) runs it alone; P >= 2 runs "
+                        "mpiexec -n P harmonic-planner (rank 0 serves, P-1 relax)")
     p.add_argument("--loss", type=_finite(float, 0.0, 1.0), default=0.0, metavar="P")
     p.add_argument("--latency", type=_finite(float, 0.0), default=0.005, metavar="S")
     p.add_argument("--seed", type=_finite(int, 0), default=0, metavar="N")
@@ -245,7 +246,14 @@ def summary(ctrl: dict | None, link: dict | None, robot: dict | None) -> dict:
             "commands": int(ctrl.get("commands", 0)),
             "levels_used": dict(ctrl.get("levels_used") or {}),
             "link": link_summary(link, robot),
-            "replans": int(ctrl.get("replans", 0))}
+            "replans": int(ctrl.get("replans", 0)),
+            "deadline_misses": int(ctrl.get("deadline_misses", 0)),
+            "ticks": _ticks(ctrl.get("rules"))}
+
+
+def _ticks(rules) -> int:
+    """The controller's loop ticks: each tick selects exactly one rule."""
+    return sum(int(v) for v in rules.values()) if isinstance(rules, dict) else 0
 
 
 def summary_line(s: dict) -> str:
@@ -367,6 +375,8 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                     "--levels", "3"]
     if _planner_has_radius():
         planner_argv[5:5] = ["--radius", "0.25"]
+    if args.ranks > 1:                          # rank 0 serves, the other ranks relax
+        planner_argv = [_tool("mpiexec"), "-n", str(args.ranks)] + planner_argv
     planner = Child("harmonic-planner", planner_argv)
     children.append(planner)
 
@@ -498,10 +508,6 @@ def _get_field(endpoint: str) -> dict | None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.ranks > 1:
-        print(f"{PROG}: error: --ranks {args.ranks}: harmonic-planner has no MPI mode yet "
-              "(mpiexec -n P); use --ranks 1", file=sys.stderr)
-        return EXIT_FAILED
     return run(args)
 
 

@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = [sys.executable, "-m", "controller.demo"]
 SUMMARY_KEYS = {"reached", "seconds", "distance_m", "collisions", "commands", "levels_used",
-                "link", "replans"}
+                "link", "replans", "deadline_misses", "ticks"}
 
 # A stand-in for spott-controller: checks its CLI, then either sleeps (for SIGINT) or
 # writes a canned summary and --json detail at once.
@@ -96,7 +96,7 @@ def _run(args, env=None, timeout=60):
     (["--start", "1", "2"], "--start"),
     (["--goal", "1", "nan"], "--goal"),
     (["--timeout", "0"], "--timeout"),
-    (["--ranks", "2"], "MPI"),
+    (["--ranks", "0"], "--ranks"),
 ])
 def test_bad_arguments_one_line_exit_1(args, words):
     r = _run(args, timeout=20)
@@ -205,6 +205,23 @@ def test_full_run_reaches_the_goal(tmp_path):
     assert r.returncode == 0 and s["reached"] is True, r.stdout
     assert r.stdout.startswith("reached the goal in ") and s["collisions"] == 0
     assert s["replans"] > 0                           # the crate was found on the way
+
+
+@pytest.mark.slow
+def test_full_run_with_the_planner_under_mpiexec(tmp_path):
+    """--ranks 3: mpiexec runs the planner, rank 0 serving and two slaves relaxing the
+    levels; the robot still reaches the goal, steered by the finest level in the end."""
+    out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
+    r = _run(["--ranks", "3", "--json", str(out_json), "--png", str(png), "--timeout", "120"],
+             timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    pids = _pids(r.stderr)
+    assert "harmonic-planner" in pids
+    _no_orphans(pids)
+    s = json.loads(out_json.read_text())
+    assert s["reached"] is True and s["collisions"] == 0 and s["replans"] > 0
+    assert s["levels_used"].get("0", 0) > 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow
