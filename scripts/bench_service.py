@@ -18,6 +18,10 @@ back to back (10,000; --quick 2,000) and times each reply.  JSON sections:
                   fixed rate sends them: each lands at a random point of a step.
 ``no_grace``      2,000 back to back against a second service started with --grace-ms 0
                   (a step after every reply), the event halfway: what the grace buys.
+``mpi_back_to_back``, ``mpi_paced``  with --ranks P >= 2: the same against
+                  ``mpiexec -n P harmonic-planner --solver rbgs`` (rank 0 serves, the
+                  slaves relax; each get_command asks the slaves for the cells around the
+                  robot, answered after their sweep in progress).
 ``control_loop``  the real loop: ``spott-demo --json`` (planner, robot, radio link,
                   controller as processes, on the bundled demo floor) driven again and
                   again, alternately (1, 6) -> (18, 3) and back, seed = drive number,
@@ -114,11 +118,13 @@ def world(grid, cell):
 
 
 class Service:
-    def __init__(self, map_path, extra=()):
+    def __init__(self, map_path, extra=(), ranks=1):
         self.endpoint = f"tcp://127.0.0.1:{free_port()}"
         cmd = [sys.executable, "-m", "harmonic_mpi.service.server", "--bind", self.endpoint,
                "--map", str(map_path), "--resolution", str(RESOLUTION), "--window", str(WINDOW),
                *extra]
+        if ranks > 1:
+            cmd = ["mpiexec", "-n", str(ranks)] + cmd
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.client = PlannerClient(self.endpoint, timeout=1.0, retries=1)
         deadline = time.monotonic() + START_TIMEOUT
@@ -294,6 +300,17 @@ def service_benchmark(args, result) -> None:
         result["no_grace"] = run_requests(svc, min(n, 2000), event=event)
     finally:
         svc.close()
+    if args.ranks > 1:
+        log(f"under mpiexec -n {args.ranks} (rbgs on the slaves): {n} get_command ...")
+        svc = Service(args.map, ["--solver", "rbgs"], ranks=args.ranks)
+        try:
+            setup(svc, grid, start, goal)
+            result["mpi_back_to_back"] = run_requests(svc, n, event=event)
+            result["mpi_back_to_back"]["ranks"] = args.ranks
+            rng = random.Random(0)
+            result["mpi_paced"] = run_requests(svc, 300, pause=lambda: rng.uniform(0.002, 0.008))
+        finally:
+            svc.close()
 
 
 def main(argv=None) -> int:
@@ -307,16 +324,16 @@ def main(argv=None) -> int:
                         help=f"control loop time to gather, in drives of ~45 s "
                              f"(default {LOOP_SECONDS:g}; --quick {QUICK_LOOP_SECONDS:g})")
         ap.add_argument("--ranks", type=int, metavar="P",
-                        help="spott-demo --ranks: planner MPI ranks (default 1)")
+                        help="planner ranks (default 1): P >= 2 also measures the latency "
+                             "under mpiexec -n P (mpi_* sections), and the control loop runs "
+                             "spott-demo --ranks P")
         part = ap.add_mutually_exclusive_group()
         part.add_argument("--skip-loop", action="store_true", help="leave out the control loop")
         part.add_argument("--only-loop", action="store_true", help="only the control loop")
         args = ap.parse_args(argv)
         if args.skip_loop:
-            given = [o for o, v in (("--loop-seconds", args.loop_seconds), ("--ranks", args.ranks))
-                     if v is not None]
-            if given:
-                raise UserError(f"{' and '.join(given)} with --skip-loop: the control loop is skipped")
+            if args.loop_seconds is not None:
+                raise UserError("--loop-seconds with --skip-loop: the control loop is skipped")
         if args.loop_seconds is None:
             args.loop_seconds = QUICK_LOOP_SECONDS if args.quick else LOOP_SECONDS
         if not (math.isfinite(args.loop_seconds) and args.loop_seconds > 0):
@@ -356,7 +373,7 @@ def main(argv=None) -> int:
     result["targets"] = targets
     if not write_json(PROG, result, args.json):
         return 1
-    for name in ("back_to_back", "paced", "no_grace"):
+    for name in ("back_to_back", "paced", "no_grace", "mpi_back_to_back", "mpi_paced"):
         if name not in result:
             continue
         r = result[name]

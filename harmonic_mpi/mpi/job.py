@@ -39,7 +39,7 @@ TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 
 TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
 CMD_GRADIENT, CMD_STOP, CMD_END, CMD_PATCH, CMD_SNAPSHOT = 1, 2, 3, 4, 5
 PATCH_DOUBLES = 20              # a 3x3 patch of m and of lev, then sweeps and residual
-PATCH_POLL = 1e-4              # the master's sleep while a patch or snapshot is on its way
+PATCH_POLL = 1e-4              # rank 0's sleep while a patch is on its way, if oversubscribed
 STATUS_BYTES = 256              # a slave's set-up report: host name, then error text
 HOST_BYTES = 64
 # a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
@@ -56,6 +56,16 @@ SETUP_TIMEOUT = 300.0           # slaves wait this long for the master's first w
 def world():
     from mpi4py import MPI
     return MPI.COMM_WORLD
+
+
+def local_ranks() -> int:
+    """Ranks of this job on this host (the launcher's environment; 1 if unknown)."""
+    for var in ("MPI_LOCALNRANKS", "OMPI_COMM_WORLD_LOCAL_SIZE", "PMI_SIZE"):
+        try:
+            return int(os.environ[var])
+        except (KeyError, ValueError):
+            continue
+    return 1
 
 
 def under_mpiexec() -> bool:
@@ -147,6 +157,10 @@ class Master:
         self.timeout = timeout
         self.slaves = comm.Get_size() - 1
         self.levels = []
+        # Waiting for a slave's answer: spin where every rank of this host has a core
+        # of its own (measured at 512^2: p50 0.48 ms against 1.0 ms sleeping); sleep
+        # where they share cores, or the spin takes the slaves' time (p50 7.4 ms).
+        self.answer_sleep = 0.0 if local_ranks() <= len(os.sched_getaffinity(0)) else PATCH_POLL
 
     def fail(self, message, exit_code: int):
         """Nothing to relax (bad input, or no path): every rank is told and exits."""
@@ -408,7 +422,7 @@ class Round:
             reqs.append(self.comm.Irecv(buf, source=rank, tag=TAG_REPLY))
             replies.append(buf)
             self._command(rank, CMD_PATCH, x, y, k)
-        wait(reqs, self.timeout, "lost rank (field patch request)", sleep=PATCH_POLL)
+        wait(reqs, self.timeout, "lost rank (field patch request)", sleep=self.master.answer_sleep)
         return [(b[:9].reshape(3, 3).copy(), b[9:18].reshape(3, 3).astype(np.int16),
                  int(b[18]), float(b[19])) for b in replies]
 
@@ -422,7 +436,7 @@ class Round:
                      self.comm.Irecv(lev, source=slave + 1, tag=TAG_SNAP)]
             parts.append((s, m, lev))
             self._command(slave + 1, CMD_SNAPSHOT, 0, 0, level)
-        wait(reqs, self.timeout, "lost rank (field snapshot)", sleep=PATCH_POLL)
+        wait(reqs, self.timeout, "lost rank (field snapshot)", sleep=self.master.answer_sleep)
         fld = _empty_field(dec.shape)
         for s, m, lev in parts:
             _place(fld, dec, s, m, lev)
@@ -459,6 +473,10 @@ def _place(fld: ExtField, dec, s: int, m, lev):
 
 
 # ------------------------------------------------------------------ slave
+
+def _nothing():
+    pass
+
 
 class LevelBlock:
     """A slave's strip or block of one level: the local arrays, their halos, one sweep."""
@@ -545,19 +563,21 @@ class LevelBlock:
     def halo(self) -> Halo:
         return self.halos[id(self.fld)] if self.solver == "jacobi" else self.halos[0]
 
-    def sweep(self) -> float:
+    def sweep(self, between=_nothing) -> float:
+        """One sweep; ``between()`` runs between its Gauss-Seidel passes (the slave
+        answers the master there, so a request waits for a pass, not a sweep)."""
         if self.solver == "jacobi":
             src, dst = self.fld, self.spare
             gap = self._jacobi_sweep(src, dst, self.halos[id(src)])
             self.fld, self.spare = dst, src
         elif self.depth == 2:
-            gap = self._strip_sweep(self.halos[0], self.adapt.omega)
+            gap = self._strip_sweep(self.halos[0], self.adapt.omega, between)
         else:
-            gap = self._colour_sweep(self.halos[0], self.adapt.omega)
+            gap = self._colour_sweep(self.halos[0], self.adapt.omega, between)
         self.sweeps += 1
         return gap
 
-    def _colour_sweep(self, halo, omega):
+    def _colour_sweep(self, halo, omega, between):
         """Gauss-Seidel/SOR in colour order.  Strips swap ghost rows after each
         half-sweep (a row parity: two colours, see ``half_sweep``); blocks after each
         of the four colours, since a block's side neighbours hold same-row cells."""
@@ -576,9 +596,10 @@ class LevelBlock:
             for v in inner:
                 gap = max(gap, kernel(m[v], lev[v], links[v], which, we, wd, omega, *self._offset(v)))
             halo.finish(self._rank)
+            between()
         return gap
 
-    def _strip_sweep(self, halo, omega):
+    def _strip_sweep(self, halo, omega, between):
         """Strip Gauss-Seidel/SOR with one exchange a sweep.  The first half-sweep also
         relaxes the first ghost row on each side: it has the same inputs there as on
         the neighbour that owns it, so it gets the same bits, and the second
@@ -596,10 +617,12 @@ class LevelBlock:
             return g
 
         gap = run(inner, 0)
+        between()
         if halo.pending:
             halo.finish(self._rank)
         gap = max(gap, run(first, 0), run(second, 1))
         halo.start()
+        between()
         return max(gap, run(inner, 1))
 
     def _jacobi_sweep(self, src, dst, halo):
@@ -767,6 +790,9 @@ class Slave:
         self.heart_reqs[free] = self.world.Isend(self.heart[free], dest=0, tag=TAG_HEART)
         self.beats += 1
 
+    def _answer(self):
+        self._serve(block=False)
+
     def _serve(self, block: bool):
         """Answer the master's commands; returns False on STOP."""
         deadline = time.monotonic() + self.timeout
@@ -811,9 +837,8 @@ class Slave:
             _fault(rank, "sweep", steps)
             for b in order:
                 if not b.done:
-                    b.gap = b.sweep()
+                    b.gap = b.sweep(self._answer)
             steps += 1
-            self._serve(block=False)
             checked, gaps = False, [0.0]
             for b in order:
                 if b.done or (b.sweeps % every and b.sweeps < cfg["max_sweeps"]):
