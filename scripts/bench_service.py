@@ -13,7 +13,9 @@ back to back (10,000; --quick 2,000) and times each reply.  JSON sections:
 
 ``back_to_back``  p50/p99/max/mean latency (ms), the steps the service did meanwhile
                   (status ``sweeps`` before and after) and its rate, whether the field
-                  had converged by the end, the obstacle event's own latency.
+                  had converged by the end, the obstacle event's own latency, and
+                  ``while_iterating``: the same statistics over the replies that said
+                  ``converged: false``.
 ``paced``         the same for requests 2 to 8 ms apart (random), as a controller at a
                   fixed rate sends them: each lands at a random point of a step.
 ``no_grace``      2,000 back to back against a second service started with --grace-ms 0
@@ -156,7 +158,7 @@ def run_requests(svc, n, pause=None, event=None):
     ``event`` request (kind, fields) halfway.  Latencies, steps and the last replies."""
     c = svc.client
     before = c.request("status")
-    lat, nulls, event_out = [], 0, None
+    lat, nulls, event_out, unconverged = [], 0, None, []
     t0 = time.perf_counter()
     for i in range(n):
         if event and i == n // 2:
@@ -170,6 +172,8 @@ def run_requests(svc, n, pause=None, event=None):
         r = c.request("get_command")
         lat.append(time.perf_counter() - ts)
         nulls += r["direction"] is None
+        if not r["converged"]:
+            unconverged.append(lat[-1])
     wall = time.perf_counter() - t0
     after = c.request("status")
     out = stats(lat)
@@ -179,6 +183,8 @@ def run_requests(svc, n, pause=None, event=None):
                last_level=r["level"], last_focus=r["focus"])
     if event_out:
         out["obstacle_event"] = event_out
+    # the replies while the field had not converged (all of them, if it never did)
+    out["while_iterating"] = stats(unconverged) if unconverged else None
     return out
 
 

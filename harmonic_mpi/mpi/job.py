@@ -748,21 +748,8 @@ class Slave:
 
     def prepare(self):
         """The set-up that may fail on this host; reported to the master before any sweep."""
-        self.kb = get_backend("numba")
-        self._warm_up()
+        self.kb = warm_kernels(*self.cfg["levels"][0]["weights"])
         self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
-
-    def _warm_up(self):
-        """Load (or compile) every kernel specialisation the loop uses, contiguous and
-        strided views alike, so that no rank starts late and stalls its neighbours."""
-        we, wd = self.cfg["levels"][0]["weights"]
-        m, lev = np.ones((5, 5)), np.zeros((5, 5), dtype=np.int16)
-        links = np.zeros((5, 5), dtype=np.uint8)
-        for v in ((slice(0, 5), slice(0, 5)), (slice(0, 5), slice(0, 3))):
-            self.kb.colour_pass(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
-            self.kb.half_sweep(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
-            self.kb.jacobi(m[v], lev[v], m.copy()[v], lev.copy()[v], links[v], we, wd)
-        self.kb.residual(m, lev, links, we, wd)
 
     def free(self):
         for b in self.blocks.values():
@@ -887,12 +874,32 @@ class Slave:
         self.free()
 
 
+def warm_kernels(we: float = 1.0, wd: float = 1.0):
+    """The numba kernels, with every specialisation the loop uses loaded (or
+    compiled), contiguous and strided views alike, so that no rank starts late and
+    stalls its neighbours.  Cheap once loaded in this process."""
+    kb = get_backend("numba")
+    m, lev = np.ones((5, 5)), np.zeros((5, 5), dtype=np.int16)
+    links = np.zeros((5, 5), dtype=np.uint8)
+    for v in ((slice(0, 5), slice(0, 5)), (slice(0, 5), slice(0, 3))):
+        kb.colour_pass(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+        kb.half_sweep(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+        kb.jacobi(m[v], lev[v], m.copy()[v], lev.copy()[v], links[v], we, wd)
+    kb.residual(m, lev, links, we, wd)
+    return kb
+
+
 def slave_main(timeout: float, persistent: bool = False) -> int:
     """Everything a slave rank does; returns its exit status.  ``persistent`` (the
     planner service): one round after another until rank 0 says exit; between
     rounds rank 0 pings, so a silent rank 0 still ends the job."""
     comm = world()
     try:
+        if persistent:
+            try:
+                warm_kernels()         # now, not in the first round, which the service waits for
+            except (ValueError, OSError, MemoryError):
+                pass                   # the round's own set-up reports it
         while True:
             cfg = _recv_config(comm, max(timeout, SETUP_TIMEOUT))
             if cfg["exit"] is not None:

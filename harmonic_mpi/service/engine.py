@@ -11,6 +11,7 @@ change makes one possible, and ``note`` says why.
 from __future__ import annotations
 
 import math
+import socket
 import time
 from collections import deque
 
@@ -131,6 +132,10 @@ class FieldEngine:
 
     def close(self):
         """The service is stopping (nothing to release in one process)."""
+
+    def hosts(self) -> list:
+        """The host of each rank (one process: this one)."""
+        return [socket.gethostname()]
 
     def vector(self):
         """(level, (dx, dy) unit vector in cells: x right, y down) at the robot, the

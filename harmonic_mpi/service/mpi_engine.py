@@ -184,6 +184,10 @@ class MpiEngine(FieldEngine):
                 fine.changed()
         return super().field()
 
+    def hosts(self) -> list:
+        """Rank 0's host, then each slave's (known from the first round on)."""
+        return getattr(self.master, "hosts", None) or super().hosts() + [None] * self.master.slaves
+
     def close(self):
         """End the round in progress and let the slaves exit."""
         if self.round is not None:

@@ -168,7 +168,7 @@ class Service:
                 "robot": None if w.robot is None else list(w.robot[1]),
                 "goal": None if active is None else {"name": active[0], "x": active[2][0],
                                                      "y": active[2][1]},
-                "intermediates": list(w.intermediates), "note": eng.note,
+                "intermediates": list(w.intermediates), "note": eng.note, "hosts": eng.hosts(),
                 "window": None if eng.planner is None else list(eng.planner.window.origin)}
 
     def _shutdown(self, req):
