@@ -1,0 +1,131 @@
+# The SPOTT loop, one container per host, each running `spott-node ROLE`
+# (controller/node.py; `spott-node --help` lists every SPOTT_* variable).
+#
+#   docker compose up --build --abort-on-container-exit
+#
+# runs the demo: planner-head makes the keys in the shared `keys` volume and runs
+# `mpiexec harmonic-planner` with rank 0 on itself and one slave on each worker
+# (reached over ssh); the controller drives the robot through the radio link to the
+# goal, prints its summary in the logs and exits, which stops the rest.
+# (`--exit-code-from controller` instead of `--abort-on-container-exit` also passes
+# on the controller's exit status.)
+#
+# More workers: `docker compose up --build --abort-on-container-exit --scale planner-worker=3`.
+# planner-head finds them all through the DNS name `planner-worker`.
+# `docker compose down -v` also removes the keys; without -v the next run reuses them.
+#
+# tests/test_compose.py checks this file against controller/node.py.
+
+x-health: &health
+  interval: 3s
+  timeout: 10s
+  retries: 20
+  start_period: 120s
+
+services:
+  planner-head:
+    build: .
+    image: spott:latest
+    command: spott-node planner-head
+    hostname: planner-head
+    init: true
+    volumes:
+      - keys:/keys
+    environment:
+      SPOTT_KEYS: "/keys"
+      SPOTT_MAP: "maps/spott_office.yaml"
+      SPOTT_WORKERS: "planner-worker"
+      SPOTT_MIN_WORKERS: "1"
+      SPOTT_WAIT: "120"
+      SPOTT_LAUNCHER: "ssh"
+      SPOTT_LAUNCHER_EXEC: ""
+      SPOTT_IFACE: ""
+    expose:
+      - "5555/tcp"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "spott-node", "health", "planner-head"]
+    depends_on:
+      planner-worker:
+        condition: service_started
+
+  # Scalable: no container_name, no hostname, no host ports.
+  planner-worker:
+    image: spott:latest
+    command: spott-node planner-worker
+    init: true
+    volumes:
+      - keys:/keys
+    environment:
+      SPOTT_KEYS: "/keys"
+      SPOTT_WAIT: "120"
+    expose:
+      - "22/tcp"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "spott-node", "health", "planner-worker"]
+    deploy:
+      replicas: 2
+
+  robot:
+    image: spott:latest
+    command: spott-node robot
+    init: true
+    volumes:
+      - keys:/keys
+    environment:
+      SPOTT_KEYS: "/keys"
+      SPOTT_WAIT: "120"
+      SPOTT_WORLD: "maps/spott_office_world.yaml"
+      SPOTT_START: "1 6 0"
+    expose:
+      - "7000/udp"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "spott-node", "health", "robot"]
+
+  radio-link:
+    image: spott:latest
+    command: spott-node radio-link
+    init: true
+    volumes:
+      - keys:/keys
+    environment:
+      SPOTT_KEYS: "/keys"
+      SPOTT_WAIT: "120"
+      SPOTT_ROBOT: "robot"
+      SPOTT_LOSS: "0"
+      SPOTT_LATENCY: "0.005"
+    expose:
+      - "7001/udp"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "spott-node", "health", "radio-link"]
+    depends_on:
+      robot:
+        condition: service_healthy
+
+  # Serves nothing, so no healthcheck; the demo ends when it exits.
+  controller:
+    image: spott:latest
+    command: spott-node controller
+    init: true
+    volumes:
+      - keys:/keys
+    environment:
+      SPOTT_KEYS: "/keys"
+      SPOTT_WAIT: "120"
+      SPOTT_MAP: "maps/spott_office.yaml"
+      SPOTT_GOAL: "18 3"
+      SPOTT_PLANNER: "planner-head"
+      SPOTT_LINK: "radio-link"
+      SPOTT_TIMEOUT: "180"
+      SPOTT_JSON: ""
+    depends_on:
+      planner-head:
+        condition: service_healthy
+      radio-link:
+        condition: service_healthy
+
+volumes:
+  keys:

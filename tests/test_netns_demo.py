@@ -1,0 +1,68 @@
+"""The docker-compose topology run for real: scripts/netns_demo.sh makes six hosts of
+network namespaces (planner head, two workers, robot, radio link, controller), each
+with its own hostname and address on a bridge, and starts each role with
+``spott-node`` as docker-compose.yml does.  The MPI job spans the head and the two
+workers; the controller reaches the planner over CURVE and the robot through the
+link, all across the bridge.  Addresses exist only inside the namespaces made."""
+import json
+import os
+import shutil
+import subprocess
+
+import pytest
+
+from conftest import ROOT
+
+SCRIPT = ROOT / "scripts" / "netns_demo.sh"
+
+
+def _why_not() -> str:
+    if os.geteuid() != 0:
+        return "needs root to make network namespaces"
+    for tool in ("ip", "unshare", "mpiexec", "spott-node"):
+        if not shutil.which(tool):
+            return f"needs {tool} on PATH"
+    probe = f"sdprobe{os.getpid()}"
+    if subprocess.run(["ip", "netns", "add", probe], capture_output=True).returncode:
+        return "ip netns add failed here"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return ""
+
+
+WHY = _why_not()
+pytestmark = [pytest.mark.skipif(bool(WHY), reason=WHY or "ok"), pytest.mark.slow]
+
+
+def _namespaces() -> set:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return {line.split()[0] for line in out.splitlines() if line.strip()}
+
+
+def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
+    before = _namespaces()
+    log = tmp_path / "controller.json"
+    r = subprocess.run([str(SCRIPT), str(log)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=400, env={**os.environ, "SPOTT_TIMEOUT": "240"})
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+    summary = next(x for x in lines if "reached" in x)          # the controller's
+    final = next(x for x in lines if "hosts" in x)              # the planner's, at its exit
+    assert summary["reached"] is True and summary["collisions"] == 0
+    assert summary["replans"] > 0                          # the crate, found by sonar
+    assert summary["levels_used"].get("0", 0) > 0
+    detail = json.loads(log.read_text())
+    assert detail["reached"] is True
+    # the MPI job ran across the hosts: rank 0 on the head, one slave on each worker
+    assert "with 2 relaxing ranks with CURVE" in r.stderr, r.stderr[-3000:]
+    head, *slaves = final["hosts"]
+    assert head.endswith("head") and sorted(h[-2:] for h in slaves) == ["w1", "w2"]
+    assert len({h[:-2] for h in slaves} | {head[:-4]}) == 1       # this run's hosts
+    assert _namespaces() <= before                      # everything made was removed
+
+
+def test_the_script_refuses_clearly_without_spott_node(tmp_path):
+    env = {"PATH": "/usr/bin:/bin"}                      # no spott-node there
+    r = subprocess.run(["sh", str(SCRIPT)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=30, env=env)
+    assert r.returncode == 1
+    assert r.stderr.strip().startswith("netns_demo: ")
