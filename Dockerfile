@@ -18,6 +18,10 @@ WORKDIR /app
 COPY . /app
 # Installed exactly as README.md's Quick start does.
 RUN python3 -m pip install -e ".[test]"
+# Compile numba's kernels into the image once (cache=True writes beside the
+# sources), so that no container waits for them at start-up.
+RUN harmonic-plan maps/office.map --start 3 3 --goal 90 60 --levels 3 --format json > /dev/null \
+ && python3 -c "from harmonic_mpi.mpi.job import warm_kernels; warm_kernels()"
 
 # controller.node.PORTS: planner, ssh, robot, link.
 EXPOSE 5555/tcp 22/tcp 7000/udp 7001/udp
