@@ -70,6 +70,8 @@ class Service:
         except ProtocolError as e:
             e.id = req["id"]
             return envelope + [self._fail(e)]
+        except LostRank:                # the MPI job is broken: end the service, named
+            raise
         except Exception as e:          # a bug: say so, keep serving
             print(f"harmonic-planner: internal error on {req['type']}: {type(e).__name__}: {e}",
                   file=sys.stderr)
