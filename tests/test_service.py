@@ -19,7 +19,7 @@ import zmq.auth
 from harmonic_mpi.cli.plan import main as plan_main
 from harmonic_mpi.maps import load_map
 from harmonic_mpi.service import protocol as P
-from harmonic_mpi.service.client import Curve, PlannerClient, PlannerTimeout
+from harmonic_mpi.service.client import Curve, PlannerClient, PlannerError, PlannerTimeout
 from harmonic_mpi.window import SlidingWindow
 from conftest import OFFICE
 
@@ -238,6 +238,22 @@ def test_shutdown_replies_then_exits_0():
         p.stop()
     status = json.loads(out.strip().splitlines()[-1])
     assert status["requests"]["shutdown"] == 1 and "Traceback" not in err
+
+
+def test_without_map_the_bundled_demo_floor_is_served():
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(COMMAND + ["--bind", endpoint], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        c = PlannerClient(endpoint, timeout=START_S, retries=1)
+        with pytest.raises(PlannerError) as e:        # 20 x 12 m: x = 25 m is outside
+            c.request("set_goal", x=25.0, y=3.0)
+        assert e.value.reply["reason"] == "outside_map" and "[0, 20)" in e.value.reply["error"]
+        assert c.request("set_goal", x=18.0, y=3.0)["changed"] is True
+        c.close()
+    finally:
+        proc.kill()
+        proc.communicate(timeout=10)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

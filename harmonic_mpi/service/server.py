@@ -27,6 +27,7 @@ from . import protocol as P
 from .protocol import ProtocolError
 from .world import World
 
+DEMO_MAP = Path(__file__).resolve().parents[2] / "maps" / "spott_office.yaml"
 LOCAL_SOLVERS = ("rbgs", "direct")      # the first is the default
 MPI_SOLVERS = ("sor", "rbgs")
 SOLVERS = ("rbgs", "direct", "sor")
@@ -238,7 +239,8 @@ def build_parser():
     p.add_argument("--bind", default="tcp://127.0.0.1:5555",
                    help="endpoint (default tcp://127.0.0.1:5555); an address other than "
                         "loopback or ipc needs --curve-dir or --insecure")
-    p.add_argument("--map", required=True, help="map file: .map, .yaml, .png/.pgm or .npy")
+    p.add_argument("--map", help="map file: .map, .yaml, .png/.pgm or .npy (default: the "
+                                 "bundled demo floor, maps/spott_office.yaml)")
     p.add_argument("--resolution", type=float, metavar="R",
                    help="metres per cell (default: the map file's own; 1 for .map)")
     p.add_argument("--window", type=int, metavar="W",
@@ -323,6 +325,10 @@ def _curve_keys(directory):
 def _load(args, master=None):
     from ..maps import OccupancyGrid, load_map
     from .engine import FieldEngine
+    if args.map is None:
+        if not DEMO_MAP.is_file():
+            raise UserError(f"no --map given and no bundled map at {DEMO_MAP}")
+        args.map = str(DEMO_MAP)
     grid = load_map(args.map, unknown_blocked=not args.unknown_free)
     if args.resolution is not None:
         grid = OccupancyGrid(grid.blocked, args.resolution, grid.origin, grid.name, grid.meta)

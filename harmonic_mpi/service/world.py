@@ -113,7 +113,6 @@ class World:
         return m
 
     def add_obstacles(self, m) -> bool:
-        new = m & ~self.added
         self.added |= m
         old = self.grown
         self._regrow()
