@@ -254,6 +254,21 @@ def angle(a, b) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, a[0] * b[0] + a[1] * b[1]))))
 
 
+def switch_level(rule: str, converged, vecs, control: int, agree: float = 10.0) -> int:
+    """The paper's switching rules: the level that steers next, given the one that
+    steers now (``control``; control only climbs towards level 0) and each level's
+    converged flag and unit vector at the robot (None: no direction).
+    ``residual``: the finest converged level with a direction.  ``agreement``:
+    climb while the next finer level's vector is within ``agree`` degrees."""
+    if rule == "residual":
+        return next((k for k in range(control) if converged[k] and vecs[k] is not None), control)
+    k = control
+    while k > 0 and vecs[k] is not None and vecs[k - 1] is not None \
+            and angle(vecs[k], vecs[k - 1]) <= agree:
+        k -= 1
+    return k
+
+
 def _goal_list(goal):
     """One (x, y) cell or a list of them."""
     goal = list(goal)
@@ -476,17 +491,8 @@ class AnytimePlanner:
             self.robot = tuple(robot)
         x, y = self.robot
         vecs = [lev.vector(x, y) for lev in self.levels]
-        if self.rule == "residual":
-            for k, lev in enumerate(self.levels):
-                if lev.converged and vecs[k] is not None and k < self.control:
-                    self.control = k
-                    break
-        else:
-            k = self.control
-            while k > 0 and vecs[k] is not None and vecs[k - 1] is not None \
-                    and angle(vecs[k], vecs[k - 1]) <= self.agree:
-                k -= 1
-            self.control = k
+        self.control = switch_level(self.rule, [lev.converged for lev in self.levels], vecs,
+                                    self.control, self.agree)
         self.steered_by_focus = False
         for k in range(self.control, len(self.levels)):      # a usable level, finest first
             if vecs[k] is not None:

@@ -503,3 +503,18 @@ def test_focus_patch_holds_only_the_sides_that_cut_the_map():
     goal = f.level.problem.goal                       # held cells are the patch's goals
     assert not goal[0, :-1].any() and not goal[:-1, 0].any()
     assert goal[-1, :].all() and goal[:, -1].all()
+
+
+def test_switch_level_by_residual_and_by_agreement():
+    from harmonic_mpi.anytime import switch_level
+    east, north_east, north = (1.0, 0.0), (0.7071067811865476, 0.7071067811865476), (0.0, 1.0)
+    # residual: the finest converged level with a direction, never coarser than now
+    assert switch_level("residual", [False, True, True], [east, None, east], 2) == 2
+    assert switch_level("residual", [False, True, True], [east, east, east], 2) == 1
+    assert switch_level("residual", [True, True, True], [east, east, east], 1) == 0
+    assert switch_level("residual", [False, False, True], [east, east, east], 1) == 1
+    # agreement: climb while the next finer level is within the angle
+    assert switch_level("agreement", [False] * 3, [east, east, east], 2) == 0
+    assert switch_level("agreement", [False] * 3, [north, east, east], 2) == 1
+    assert switch_level("agreement", [False] * 3, [east, north_east, east], 2, agree=50.0) == 0
+    assert switch_level("agreement", [False] * 3, [east, north_east, east], 2, agree=10.0) == 2

@@ -321,16 +321,11 @@ def run_mpi(args) -> int:
 
 def _steering(rule, levels):
     """The level that steers at the end of the run, by the chosen rule."""
-    from ..anytime import angle
+    from ..anytime import switch_level
     vec = [lv["start_vector"]["direction"] if lv["start_vector"] else None for lv in levels]
     vec = [v if v and any(v) else None for v in vec]
     unit = [None if v is None else (v[0] / np.hypot(*v), v[1] / np.hypot(*v)) for v in vec]
-    k = len(levels) - 1
-    if rule == "residual":
-        k = next((i for i, lv in enumerate(levels) if lv["converged"] and unit[i]), k)
-    else:
-        while k > 0 and unit[k] and unit[k - 1] and angle(unit[k], unit[k - 1]) <= 10.0:
-            k -= 1
+    k = switch_level(rule, [lv["converged"] for lv in levels], unit, len(levels) - 1)
     return {"level": k, "rule": rule,
             "direction": None if unit[k] is None else [round(unit[k][0], 6), round(unit[k][1], 6)]}
 
