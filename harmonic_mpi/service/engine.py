@@ -34,7 +34,7 @@ class FieldEngine:
         self.options = {"levels": levels, "solver": solver, "tol": tol}
         self.goal = self.robot = self.planner = None
         self.note = "no goal yet (set_goal)"
-        self.steps = 0                          # steps since start (every level one sweep)
+        self._steps = 0                         # steps since start (every level one sweep)
         self.restarts = 0
         self.restarted_at = time.monotonic()
         self.step_times = deque()               # monotonic end of each step in the last second
@@ -117,10 +117,15 @@ class FieldEngine:
 
     def step(self):
         self.planner.step()
-        self.steps += 1
+        self._steps += 1
         now = time.monotonic()
         self.step_times.append(now)
         self._trim(now)
+
+    @property
+    def steps(self) -> int:
+        """Steps since the service started."""
+        return self._steps
 
     def sweeps_per_second(self) -> float:
         self._trim(time.monotonic())

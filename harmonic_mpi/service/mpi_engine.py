@@ -131,11 +131,8 @@ class MpiEngine(FieldEngine):
 
     @property
     def steps(self) -> int:
+        """The slaves' steps over every round (from their heartbeats)."""
         return self.done_steps + (self.round.steps if self.round is not None else 0)
-
-    @steps.setter
-    def steps(self, value):
-        pass                                 # FieldEngine's counter; here the slaves count
 
     def sweeps_per_second(self) -> float:
         if len(self.rates) < 2 or time.monotonic() - self.rates[-1][0] > 1.0:
