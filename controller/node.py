@@ -168,12 +168,7 @@ def find_workers() -> list:
     given = [h.strip() for h in env("SPOTT_WORKERS").split(",") if h.strip()]
     if len(given) != 1 or not _uses_ssh():
         return given
-    try:
-        least = int(env("SPOTT_MIN_WORKERS"))
-    except ValueError:
-        least = 0
-    if least < 1:
-        raise NodeError(f"SPOTT_MIN_WORKERS={env('SPOTT_MIN_WORKERS')!r}: expected an integer >= 1")
+    least = _min_workers()
     deadline, found = time.monotonic() + _seconds("SPOTT_WAIT"), []
     while True:
         found = [a for a in _addresses(given[0]) if _reachable(a, PORTS["ssh"][0])]
@@ -185,6 +180,16 @@ def find_workers() -> list:
             raise NodeError(f"{len(found)} of {least} workers {given[0]!r} answer on "
                             f"port {PORTS['ssh'][0]} after {env('SPOTT_WAIT')} s")
         time.sleep(0.5)
+
+
+def _min_workers() -> int:
+    try:
+        least = int(env("SPOTT_MIN_WORKERS"))
+    except ValueError:
+        least = 0
+    if least < 1:
+        raise NodeError(f"SPOTT_MIN_WORKERS={env('SPOTT_MIN_WORKERS')!r}: expected an integer >= 1")
+    return least
 
 
 def _addresses(name: str) -> list:
@@ -221,6 +226,7 @@ def planner_argv(workers: list) -> list:
 
 
 def planner_head():
+    _min_workers(), _seconds("SPOTT_WAIT")         # bad settings: say so before making anything
     make_keys(ssh=_uses_ssh())
     if _uses_ssh():
         _ssh_config()
