@@ -172,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ranks", type=_finite(int, 1), default=1, metavar="P",
                    help="planner processes: 1 (default) runs it alone; P >= 2 runs "
                         "mpiexec -n P harmonic-planner (rank 0 serves, P-1 relax)")
+    p.add_argument("--window", type=_finite(int, 3), metavar="W",
+                   help="the planner's field covers W x W cells around the robot and slides "
+                        "with it; a far goal is projected onto its border (default: the whole map)")
     p.add_argument("--loss", type=_finite(float, 0.0, 1.0), default=0.0, metavar="P")
     p.add_argument("--latency", type=_finite(float, 0.0), default=0.005, metavar="S")
     p.add_argument("--seed", type=_finite(int, 0), default=0, metavar="N")
@@ -375,6 +378,8 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                     "--levels", "3"]
     if _planner_has_radius():
         planner_argv[5:5] = ["--radius", "0.25"]
+    if args.window:
+        planner_argv += ["--window", str(args.window)]
     if args.ranks > 1:                          # rank 0 serves, the other ranks relax
         planner_argv = [_tool("mpiexec"), "-n", str(args.ranks)] + planner_argv
     planner = Child("harmonic-planner", planner_argv)

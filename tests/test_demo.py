@@ -97,6 +97,7 @@ def _run(args, env=None, timeout=60):
     (["--goal", "1", "nan"], "--goal"),
     (["--timeout", "0"], "--timeout"),
     (["--ranks", "0"], "--ranks"),
+    (["--window", "2"], "--window"),
 ])
 def test_bad_arguments_one_line_exit_1(args, words):
     r = _run(args, timeout=20)
@@ -222,6 +223,21 @@ def test_full_run_with_the_planner_under_mpiexec(tmp_path):
     assert s["reached"] is True and s["collisions"] == 0 and s["replans"] > 0
     assert s["levels_used"].get("0", 0) > 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_full_run_in_a_sliding_window_under_mpiexec(tmp_path):
+    """--window 64 --ranks 3: the field covers 6.4 x 6.4 m around the robot, relaxed by
+    two slaves; the goal, 17 m away, starts outside it and is projected onto the
+    window's border along the room graph, and the window slides with the robot (its
+    route spans 170 cells) until the goal is inside."""
+    out_json = tmp_path / "demo.json"
+    r = _run(["--window", "64", "--ranks", "3", "--json", str(out_json), "--timeout", "120"],
+             timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    _no_orphans(_pids(r.stderr))
+    s = json.loads(out_json.read_text())
+    assert s["reached"] is True and s["collisions"] == 0 and s["distance_m"] > 17.0
 
 
 @pytest.mark.slow
