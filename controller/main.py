@@ -7,7 +7,6 @@ action run, and one ``cmd`` to the robot.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import signal
@@ -20,6 +19,7 @@ import numpy as np
 import zmq
 
 from harmonic_mpi.errors import UserError
+from harmonic_mpi.errors import ArgumentParser as _Parser
 
 from . import tr
 from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
@@ -49,9 +49,6 @@ def wrap(a: float) -> float:
     return math.remainder(a, 2 * math.pi)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UserError(message)
 
 
 def build_parser():

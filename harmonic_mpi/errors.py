@@ -1,4 +1,5 @@
 """Errors a user can cause. Commands print them as one line and exit 1."""
+import argparse
 
 
 class UserError(Exception):
@@ -7,3 +8,11 @@ class UserError(Exception):
 
 class MapError(UserError):
     """A map file that cannot be read or is malformed; the message names the file."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a bad argument raises UserError (argparse prints a usage block and
+    exits 2; here 2 can mean something else, and every error is one line)."""
+
+    def error(self, message):
+        raise UserError(message)

@@ -28,6 +28,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from harmonic_mpi.errors import UserError
+from harmonic_mpi.errors import ArgumentParser as _Parser
 
 DIRECTIONS = ("controller_to_robot", "robot_to_controller")
 COUNTERS = ("received", "forwarded", "lost", "duplicated", "reordered", "overflow", "bytes",
@@ -293,9 +294,6 @@ def _seconds(x, what, zero=False) -> float:
     return float(x)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):               # one line, exit 1 (argparse would print usage, exit 2)
-        raise UserError(message)
 
 
 def _number(text: str) -> float:

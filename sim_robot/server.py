@@ -16,6 +16,7 @@ import sys
 import time
 
 from harmonic_mpi.errors import UserError
+from harmonic_mpi.errors import ArgumentParser as _Parser
 from sim_robot.link import parse_address
 from sim_robot.radio import Codec, RadioError, load_key
 from sim_robot.robot import Robot, World
@@ -30,9 +31,6 @@ DROPS = ("bad-body", "unknown-kind", "out-of-order")
 WATCHDOG_S = 0.25
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # argparse would exit 2 with a usage block
-        raise UserError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:

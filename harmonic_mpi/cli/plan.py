@@ -14,9 +14,10 @@ import numpy as np
 
 from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..errors import UserError
+from ..errors import ArgumentParser as _Parser
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
-from ..mpi.job import LEVEL_RANKS          # job.py loads mpi4py only when it runs
+from ..mpi.job import LEVEL_RANKS, rank    # job.py loads mpi4py only when it runs
 from ..paths import plan as make_plan
 from ..problem import Problem
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
@@ -24,9 +25,6 @@ from ..window import SlidingWindow
 
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # argparse exits 2; 2 means "unreachable" here
-        raise UserError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -361,11 +359,8 @@ def _print(out, fmt):
 
 
 def main(argv=None) -> int:
-    from ..mpi.job import under_mpiexec
-    if under_mpiexec():
-        from ..mpi.sentinel import supervised
-        return supervised(lambda: _main(argv, distributed=True))
-    return _main(argv, distributed=False)
+    from ..mpi.sentinel import entry
+    return entry(lambda distributed: _main(argv, distributed))
 
 
 def _main(argv, distributed: bool) -> int:
@@ -373,14 +368,9 @@ def _main(argv, distributed: bool) -> int:
         args = build_parser().parse_args(argv)
         return run_mpi(args) if distributed else run(args)
     except UserError as e:
-        if not distributed or _rank() == 0:       # every rank sees it; one says it
+        if not distributed or rank() == 0:        # every rank sees it; one says it
             print(f"harmonic-plan: error: {e}", file=sys.stderr)
         return 1
-
-
-def _rank() -> int:
-    from ..mpi.job import world
-    return world().Get_rank()
 
 
 if __name__ == "__main__":

@@ -58,6 +58,10 @@ def world():
     return MPI.COMM_WORLD
 
 
+def rank() -> int:
+    return world().Get_rank()
+
+
 def local_ranks() -> int:
     """Ranks of this job on this host (the launcher's environment; 1 if unknown)."""
     for var in ("MPI_LOCALNRANKS", "OMPI_COMM_WORLD_LOCAL_SIZE", "PMI_SIZE"):

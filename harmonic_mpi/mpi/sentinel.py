@@ -21,6 +21,15 @@ def _rank() -> str:
     return "?"
 
 
+def entry(work) -> int:
+    """A command's main: ``work(distributed)`` in this process, or under mpiexec with
+    more than one rank ``work(True)`` supervised (see ``supervised``)."""
+    from .job import under_mpiexec
+    if under_mpiexec():
+        return supervised(lambda: work(True))
+    return work(False)
+
+
 def supervised(work) -> int:
     """Run ``work()`` (returns an exit status) in a child process; see the module doc."""
     sys.stdout.flush()

@@ -9,7 +9,6 @@ arguments, a bad map or key files, or an address that cannot be bound.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import signal
@@ -21,8 +20,9 @@ from pathlib import Path
 import zmq
 
 from ..errors import UserError
+from ..errors import ArgumentParser as _Parser
 from ..mpi.guard import LostRank
-from ..mpi.job import LEVEL_RANKS, under_mpiexec   # job.py loads mpi4py only when it runs
+from ..mpi.job import LEVEL_RANKS, rank   # job.py loads mpi4py only when it runs
 from . import protocol as P
 from .protocol import ProtocolError
 from .world import World
@@ -227,9 +227,6 @@ def _burst(service, sock, grace):
 
 # -- the command line ---------------------------------------------------------------
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UserError(message)
 
 
 def build_parser():
@@ -361,17 +358,15 @@ class _Stop:
 
 def main(argv=None) -> int:
     """One process, or under ``mpiexec -n P`` rank 0 serving while the others relax."""
-    if under_mpiexec():
-        from ..mpi.sentinel import supervised
-        return supervised(lambda: _main(argv, distributed=True))
-    return _main(argv, distributed=False)
+    from ..mpi.sentinel import entry
+    return entry(lambda distributed: _main(argv, distributed))
 
 
 def _main(argv, distributed: bool) -> int:
     try:
         args = build_parser().parse_args(argv)      # every rank parses: the same verdict
     except UserError as e:
-        if not distributed or _rank() == 0:
+        if not distributed or rank() == 0:
             print(f"harmonic-planner: error: {e}", file=sys.stderr)
         return 1
     if not distributed:
@@ -392,11 +387,6 @@ def _main(argv, distributed: bool) -> int:
     except job.LostRank as e:
         job.abort(comm, f"rank 0: {e}")
         return 3
-
-
-def _rank() -> int:
-    from ..mpi.job import world
-    return world().Get_rank()
 
 
 def _serve_main(args, master, distributed: bool) -> int:
