@@ -24,6 +24,7 @@ import msgpack
 import zmq
 
 from harmonic_mpi.service import protocol as P
+from harmonic_mpi.service.client import dealer
 
 
 class PlannerLink:
@@ -53,13 +54,7 @@ class PlannerLink:
     def _open(self):
         if self.sock is not None:
             self.sock.close(linger=0)
-        sock = self.ctx.socket(zmq.DEALER)
-        sock.linger = 0
-        if self.curve:
-            sock.curve_serverkey = self.curve.server_public
-            sock.curve_publickey, sock.curve_secretkey = self.curve.public, self.curve.secret
-        sock.connect(self.endpoint)
-        self.sock = sock
+        self.sock = dealer(self.ctx, self.endpoint, self.curve)
 
     def close(self):
         if self.sock is not None:

@@ -58,6 +58,18 @@ class Curve:
         return cls(server_public, public, secret)
 
 
+def dealer(ctx: zmq.Context, endpoint: str, curve: Curve = None):
+    """A DEALER socket connected to the service, with CURVE keys if given; linger 0, so
+    a closed socket drops what it had not sent (the Lazy Pirate retries resend)."""
+    sock = ctx.socket(zmq.DEALER)
+    sock.linger = 0
+    if curve:
+        sock.curve_serverkey = curve.server_public
+        sock.curve_publickey, sock.curve_secretkey = curve.public, curve.secret
+    sock.connect(endpoint)
+    return sock
+
+
 class PlannerClient:
     def __init__(self, endpoint: str, timeout: float = 0.5, retries: int = 3, curve: Curve = None,
                  context: zmq.Context = None):
@@ -70,13 +82,7 @@ class PlannerClient:
         self._open()
 
     def _open(self):
-        sock = self.ctx.socket(zmq.DEALER)
-        sock.linger = 0                  # a closed socket drops what it had not sent
-        if self.curve:
-            sock.curve_serverkey = self.curve.server_public
-            sock.curve_publickey, sock.curve_secretkey = self.curve.public, self.curve.secret
-        sock.connect(self.endpoint)
-        self.sock = sock
+        self.sock = dealer(self.ctx, self.endpoint, self.curve)
 
     def request(self, kind: str, **fields) -> dict:
         """Send one request and return its ``<kind>_ok`` reply; ``PlannerError`` for an
