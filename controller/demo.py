@@ -25,6 +25,8 @@ PROG = "spott-demo"
 READY_TIMEOUT = 30.0        # seconds to wait for each ready line
 GRACE = 5.0                 # seconds between SIGTERM and SIGKILL
 EXIT_REACHED, EXIT_FAILED, EXIT_NOT_REACHED = 0, 1, 3
+# the planner plans for the robot's disc (0.23 m and a margin) on three levels
+PLANNER_OPTIONS = ["--radius", "0.25", "--levels", "3"]
 
 _ALIVE: list["Child"] = []  # every child still to be reaped, for the atexit guard
 
@@ -203,18 +205,6 @@ def _tool(name: str) -> str:
     return str(here) if here.exists() else name
 
 
-def _planner_has_radius() -> bool:
-    try:
-        from harmonic_mpi.service import server
-        return any("--radius" in a.option_strings for a in server.build_parser()._actions)
-    except Exception:       # no build_parser: read the source
-        try:
-            from harmonic_mpi.service import server
-            return '"--radius"' in Path(server.__file__).read_text()
-        except Exception:
-            return False
-
-
 def _write_key(tmp: Path) -> Path:
     from sim_robot.radio import new_key
     path = tmp / "radio.key"
@@ -375,9 +365,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     ready; every Child goes into ``children`` as soon as it exists."""
     planner_ep = f"tcp://127.0.0.1:{free_port()}"
     planner_argv = [_tool("harmonic-planner"), "--bind", planner_ep, "--map", args.map,
-                    "--levels", "3"]
-    if _planner_has_radius():
-        planner_argv[5:5] = ["--radius", "0.25"]
+                    *PLANNER_OPTIONS]
     if args.window:
         planner_argv += ["--window", str(args.window)]
     if args.ranks > 1:                          # rank 0 serves, the other ranks relax

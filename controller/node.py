@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from .demo import PLANNER_OPTIONS      # the same planner as spott-demo's
+
 PROG = "spott-node"
 ROLES = ("planner-head", "planner-worker", "robot", "radio-link", "controller")
 PORTS = {"planner": (5555, "tcp"), "ssh": (22, "tcp"), "robot": (7000, "udp"),
@@ -221,8 +223,7 @@ def planner_argv(workers: list) -> list:
     port = PORTS["planner"][0]
     return ["mpiexec", *launcher, "-hosts", ",".join([socket.gethostname()] + workers), *iface,
             "-n", str(1 + len(workers)), "harmonic-planner", "--bind", f"tcp://*:{port}",
-            "--curve-dir", str(keys() / "curve"), "--map", env("SPOTT_MAP"),
-            "--radius", "0.25", "--levels", "3"]
+            "--curve-dir", str(keys() / "curve"), "--map", env("SPOTT_MAP"), *PLANNER_OPTIONS]
 
 
 def planner_head():

@@ -140,10 +140,6 @@ class MpiEngine(FieldEngine):
         (t0, s0), (t1, s1) = self.rates[0], self.rates[-1]
         return (s1 - s0) / max(t1 - t0, 1e-9)
 
-    @property
-    def converged(self) -> bool:
-        return self.planner is not None and self.planner.converged
-
     # -- answers ---------------------------------------------------------------------
 
     def vector(self):
