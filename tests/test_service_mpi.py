@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from harmonic_mpi.service import protocol as P
-from harmonic_mpi.service.client import PlannerClient
 from conftest import OFFICE
 from test_service import RES, WINDOW, Planner, dealer, free_port, receive
 
@@ -48,18 +47,15 @@ class MpiPlanner(Planner):
 
 def one_process_field():
     """The converged finest field of the same scene from the one-process service."""
-    p = subprocess.Popen(SERVER + ["--bind", (ep := f"tcp://127.0.0.1:{free_port()}"), "--map",
-                                   str(OFFICE), "--resolution", str(RES), "--window", str(WINDOW)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = Planner()                       # the same map, resolution and window
     try:
-        c = PlannerClient(ep, timeout=5.0, retries=3)
+        c = p.wait_ready(timeout=5.0, retries=3)
         c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
         c.request("set_goal", x=GOAL[0], y=GOAL[1])
         until_converged(c)
         return P.unpack_field(c.request("get_field"))[0]
     finally:
-        p.kill()
-        p.communicate()
+        p.stop()
 
 
 def until_converged(c, limit=60.0):
