@@ -115,6 +115,18 @@ def load_blocked(maps_dir: Path, name: str):
     return (load_map(path).blocked, str(path)) if path.exists() else (None, str(path))
 
 
+def present_maps(maps_dir: Path, names, out: dict):
+    """(name, blocked, path) of each map that is there; each missing one goes into
+    ``out["maps"]`` as skipped, with the reason."""
+    for name in names:
+        blocked, path = load_blocked(maps_dir, name)
+        if blocked is None:
+            out["maps"].append({"map": name, "available": False, "reason": f"{path} missing: skipped"})
+            log(f"  {name}: skipped ({path} missing)")
+            continue
+        yield name, blocked, path
+
+
 def load_window(maps_dir: Path, spec: dict):
     """The window's blocked array (crop, then pad with blocked cells), or None."""
     b, path = load_blocked(maps_dir, spec["map"])
@@ -711,12 +723,7 @@ def bench_estimates(maps_dir: Path, quick: bool) -> dict:
                "previous": "see the row's 'problem'"},
            "maps": []}
     warm_up_planner()
-    for name in names:
-        blocked, path = load_blocked(maps_dir, name)
-        if blocked is None:
-            out["maps"].append({"map": name, "available": False, "reason": f"{path} missing: skipped"})
-            log(f"  {name}: skipped ({path} missing)")
-            continue
+    for name, blocked, path in present_maps(maps_dir, names, out):
         t0 = time.perf_counter()
         entry = bench_estimates_map(blocked, name, quick)
         entry.update(available=True, path=path)
@@ -757,11 +764,7 @@ def bench_seeding(maps_dir: Path, quick: bool) -> dict:
                    "seed; wall_s: construction and every step of all levels",
            "maps": []}
     warm_up_planner()
-    for name in names:
-        blocked, path = load_blocked(maps_dir, name)
-        if blocked is None:
-            out["maps"].append({"map": name, "available": False, "reason": f"{path} missing: skipped"})
-            continue
+    for name, blocked, _ in present_maps(maps_dir, names, out):
         start, goal, _ = pick_pair(blocked, ESTIMATE_PAIR_DISTANCE, seed=4)
         p = Problem.build(blocked, [goal])
         ref = solve(p, "direct", tol=TOL).log_v

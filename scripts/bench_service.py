@@ -48,7 +48,6 @@ import math
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -63,6 +62,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from benchlib import check_writable, log, write_json  # noqa: E402
 from bench_solvers import DEFAULT_MAPS, machine_info  # noqa: E402
+from controller.demo import free_port  # noqa: E402
 from harmonic_mpi.errors import UserError  # noqa: E402
 from harmonic_mpi.service.client import PlannerClient, PlannerTimeout  # noqa: E402
 
@@ -83,12 +83,6 @@ MIN_DRIVE_SECONDS = 20.0            # bounds the number of drives: S / this + 2
 class Parser(argparse.ArgumentParser):
     def error(self, message):
         raise UserError(message)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def far_pair(blocked):
