@@ -15,6 +15,18 @@ from .anytime import AnytimePlanner
 from .window import SlidingWindow
 
 
+def window_goals(window, blocked, graph, start, goal) -> list:
+    """The global cells of a window's goal: the goal itself if inside, else the
+    border cells where the room graph's route from ``start`` leaves the window; []
+    when the graph has no route.  ``graph()`` gives the graph, asked for only when
+    the goal lies outside."""
+    if window.contains(*goal):
+        return [tuple(goal)]
+    from controller.global_planner import project_goal
+    (x0, y0), (w, h) = window.origin, window.extent
+    return [tuple(c) for c in project_goal(graph(), blocked, (x0, y0, w, h), start, goal)]
+
+
 class WindowedPlanner:
     def __init__(self, blocked, goal, robot, window: int, graph=None, margin: float = 0.25,
                  **anytime):
@@ -42,14 +54,8 @@ class WindowedPlanner:
         return [self.window.to_local(x, y) for x, y in cells]
 
     def _local_goals(self):
-        """The goal if inside the window, else the border cells where the route leaves
-        it; [] when the room graph has no route."""
-        if self.window.contains(*self.goal):
-            return [self.goal]
-        from controller.global_planner import project_goal
-        (x0, y0), (w, h) = self.window.origin, self.window.extent
-        return [tuple(c) for c in project_goal(self.graph, self.blocked, (x0, y0, w, h),
-                                                 self.robot, self.goal)]
+        """The local field's goal cells (global); [] when the room graph has no route."""
+        return window_goals(self.window, self.blocked, lambda: self.graph, self.robot, self.goal)
 
     @property
     def goal_inside(self) -> bool:

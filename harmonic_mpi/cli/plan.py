@@ -13,8 +13,7 @@ import sys
 import numpy as np
 
 from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
-from ..errors import UserError
-from ..errors import ArgumentParser as _Parser
+from ..errors import ArgumentParser as _Parser, UserError
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
 from ..mpi.job import LEVEL_RANKS, rank    # job.py loads mpi4py only when it runs
@@ -22,6 +21,7 @@ from ..paths import plan as make_plan
 from ..problem import Problem
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 from ..window import SlidingWindow
+from ..windowed import window_goals
 
 
 
@@ -155,17 +155,17 @@ def _place_window(args, scene):
     scene.origin = (x0, y0)
     scene.local = OccupancyGrid(win.view(grid.blocked), resolution=grid.resolution, name=grid.name)
     scene.local_start = win.to_local(*scene.start)
-    if win.contains(*scene.goal):
-        scene.goals = [win.to_local(*scene.goal)]
-        return
-    from controller.global_planner import extract_graph, load_graph, project_goal
-    graph = load_graph(args.rooms, grid.blocked.shape) if args.rooms else extract_graph(grid.blocked)
-    cells = project_goal(graph, grid.blocked, (x0, y0, w, h), scene.start, scene.goal)
+
+    def graph():
+        from controller.global_planner import extract_graph, load_graph
+        return load_graph(args.rooms, grid.blocked.shape) if args.rooms else extract_graph(grid.blocked)
+
+    cells = window_goals(win, grid.blocked, graph, scene.start, scene.goal)
     if not cells:
         raise UserError(f"goal {scene.goal} is outside the {w}x{h} window and the room graph "
                         f"has no route to it from {scene.start}")
     scene.goals = [win.to_local(x, y) for x, y in cells]
-    scene.goal_in_window = False
+    scene.goal_in_window = win.contains(*scene.goal)
 
 
 def _solver_options(args) -> dict:

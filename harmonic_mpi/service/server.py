@@ -19,8 +19,7 @@ from pathlib import Path
 
 import zmq
 
-from ..errors import UserError
-from ..errors import ArgumentParser as _Parser
+from ..errors import ArgumentParser as _Parser, UserError
 from ..mpi.guard import LostRank
 from ..mpi.job import LEVEL_RANKS, rank   # job.py loads mpi4py only when it runs
 from . import protocol as P
