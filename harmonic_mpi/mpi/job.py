@@ -252,11 +252,15 @@ class Master:
         """Between rounds of the service: tell the waiting slaves rank 0 is alive."""
         _send_config(self.comm, {"exit": None, "ping": True}, self.timeout)
 
+    def owner(self, level: int, x: int, y: int) -> int:
+        """The world rank of the slave that owns cell (x, y) of ``level``."""
+        lv = self.levels[level]
+        return lv["group"][lv["decomposition"].owner(x, y)] + 1
+
     def gradient(self, level: int, x: int, y: int):
         """Ask the slave owning cell (x, y) of ``level`` for log V and the
         steepest-descent step there."""
-        lv = self.levels[level]
-        owner = lv["group"][lv["decomposition"].owner(x, y)] + 1
+        owner = self.owner(level, x, y)
         self.comm.Send(np.array([CMD_GRADIENT, x, y, level], dtype=np.int64), dest=owner, tag=TAG_CMD)
         reply = np.zeros(3)
         wait([self.comm.Irecv(reply, source=owner, tag=TAG_REPLY)], self.timeout,
@@ -411,17 +415,13 @@ class Round:
     def _command(self, rank: int, cmd: int, x: int = 0, y: int = 0, level: int = 0):
         self.comm.Send(np.array([cmd, x, y, level], dtype=np.int64), dest=rank, tag=TAG_CMD)
 
-    def owner(self, level: int, x: int, y: int) -> int:
-        lv = self.levels[level]
-        return lv["group"][lv["decomposition"].owner(x, y)] + 1
-
     def patches(self, cells) -> list:
         """For each (level, x, y): the 3x3 cells of the padded field centred on the
         cell's padded position, as (m, lev), and the level's (sweeps, residual), from
         the slave that owns it, answered after the sweep it is in."""
         replies, reqs = [], []
         for k, x, y in cells:          # receives first: a slave's blocking Send must find them
-            rank = self.owner(k, x, y)
+            rank = self.master.owner(k, x, y)
             buf = np.zeros(PATCH_DOUBLES)
             reqs.append(self.comm.Irecv(buf, source=rank, tag=TAG_REPLY))
             replies.append(buf)
