@@ -206,12 +206,8 @@ def _tool(name: str) -> str:
 
 
 def _write_key(tmp: Path) -> Path:
-    from sim_robot.radio import new_key
-    path = tmp / "radio.key"
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(new_key().hex() + "\n")
-    return path
+    from sim_robot.radio import write_new_key
+    return write_new_key(tmp / "radio.key")
 
 
 def _is_ready_json(line: str) -> bool:

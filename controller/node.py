@@ -95,7 +95,7 @@ def make_keys(ssh: bool):
     from an earlier run); the folder is filled first and READY written last."""
     import zmq.auth
 
-    from sim_robot.radio import new_key
+    from sim_robot.radio import write_new_key
     d = keys()
     if (d / "READY").exists():
         return
@@ -107,9 +107,8 @@ def make_keys(ssh: bool):
         public, _ = zmq.auth.create_certificates(tmp, CLIENT)
         shutil.copy(public, curve / "clients" / f"{CLIENT}.key")
         shutil.copy(Path(tmp) / f"{CLIENT}.key_secret", curve / f"{CLIENT}.key_secret")
-    radio = d / "radio.key"
-    radio.write_text(new_key().hex() + "\n")
-    radio.chmod(0o600)
+    (d / "radio.key").unlink(missing_ok=True)        # a run that stopped before READY
+    write_new_key(d / "radio.key")
     if ssh:
         (d / "ssh").mkdir(exist_ok=True)
         ident = d / "ssh" / "id_ed25519"

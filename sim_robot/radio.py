@@ -269,3 +269,12 @@ def load_key(path=None, env: str = "SPOTT_RADIO_KEY") -> bytes:
 def new_key() -> bytes:
     """A fresh random key (write it as ``key.hex()`` for ``load_key``)."""
     return secrets.token_bytes(KEY_BYTES)
+
+
+def write_new_key(path) -> Path:
+    """A fresh key in a new file that only its owner can read (never readable by
+    others, not even for a moment); FileExistsError if ``path`` exists."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(new_key().hex() + "\n")
+    return Path(path)
