@@ -36,7 +36,7 @@ from .kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
 from .paths import _bilinear_gradient
 from .direct import solve_scaled
 from .problem import Problem
-from .solvers import _log_gap
+from .convergence import log_gap
 
 RULES = ("residual", "agreement")
 LEVEL_SOLVERS = ("rbgs", "direct")
@@ -384,9 +384,9 @@ class AnytimePlanner:
                 gap = self.kb.sweep(lev.field.m, lev.field.lev, p.links_p, we, wd, 1.0, 0, 0)
                 lev.sweeps += 1
                 lev.changed()
-                r = _log_gap(gap)
+                r = log_gap(gap)
                 if r < self.tol:
-                    r = _log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
+                    r = log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
                 lev.residual = r
                 if r < self.tol or not p.links_p.any():
                     lev.converged = True
@@ -439,9 +439,9 @@ class AnytimePlanner:
         while not r < self.tol and polish < DIRECT_POLISH:   # Gauss-Seidel polish, as solve_direct
             gap = self.kb.sweep(lev.field.m, lev.field.lev, p.links_p, we, wd, 1.0, 0, 0)
             polish += 1
-            r = _log_gap(gap)
+            r = log_gap(gap)
             if r < self.tol:
-                r = _log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
+                r = log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
         if polish:
             lev.changed()
         lev.residual = r
@@ -462,7 +462,7 @@ class AnytimePlanner:
         if not p.links_p.any():
             return f, log_v, rounds, 0.0
         we, wd = p.weights
-        return f, log_v, rounds, _log_gap(self.kb.residual(f.m, f.lev, p.links_p, we, wd))
+        return f, log_v, rounds, log_gap(self.kb.residual(f.m, f.lev, p.links_p, we, wd))
 
     def _seed_finer(self, k: int):
         """Start the next finer level, if unconverged and unseeded, from this level's

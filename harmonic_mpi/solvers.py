@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import direct
+from .convergence import AdaptiveOmega, log_gap
 from .estimate import ESTIMATES
 from .field import ExtField
 from .kernels import backend as get_backend
@@ -30,10 +31,6 @@ class SolveResult:
     history: list = field(default_factory=list)   # (sweep, monitored residual)
     omega: float = 1.0
     factorisations: int = 0
-
-
-def _log_gap(gap: float) -> float:
-    return math.log1p(gap) if math.isfinite(gap) else math.inf
 
 
 def initial_field(problem: Problem, estimate) -> ExtField:
@@ -60,10 +57,10 @@ class _Stopper:
 
     def true_residual(self) -> float:
         we, wd = self.problem.weights
-        return _log_gap(self.kb.residual(self.fld.m, self.fld.lev, self.problem.links_p, we, wd))
+        return log_gap(self.kb.residual(self.fld.m, self.fld.lev, self.problem.links_p, we, wd))
 
     def done(self, sweep: int, gap: float) -> bool:
-        r = _log_gap(gap)
+        r = log_gap(gap)
         self.history.append((sweep, r))
         return r < self.tol and self.true_residual() < self.tol
 
@@ -134,7 +131,7 @@ def solve_sor(problem, tol=1e-6, max_sweeps=200_000, estimate="corridor", backen
     fld = initial_field(problem, estimate)
     we, wd = problem.weights
     order = _outward_order(problem, fld)
-    adapt = _AdaptiveOmega(fixed=omega)
+    adapt = AdaptiveOmega(fixed=omega)
 
     def step(k):
         gap = kb.ordered_pass(fld.m, fld.lev, problem.links_p, order, we, wd, adapt.omega)
@@ -151,43 +148,6 @@ def _outward_order(problem, fld) -> np.ndarray:
     ii, jj = np.nonzero(problem.links_p)
     log_v = fld.to_log()[ii - 1, jj - 1]
     return (ii * problem.links_p.shape[1] + jj)[np.argsort(-log_v, kind="stable")].astype(np.int64)
-
-
-class _AdaptiveOmega:
-    """Hageman-Young adaptive SOR: from the residual's decay rate q per sweep under the
-    current omega, estimate rho_J^2 = (q + omega - 1)^2 / (q omega^2) and move omega to
-    2 / (1 + sqrt(1 - rho_J^2)); halve the over-relaxation whenever the residual grows
-    over a window.  ``observe`` takes the residual every ``sweeps`` sweeps (1 in one
-    process; the reduction interval in the MPI job)."""
-
-    WINDOW = 8          # sweeps per decision
-    CAP = 1.95
-
-    def __init__(self, fixed=None):
-        self.fixed = fixed is not None
-        self.omega = float(fixed) if self.fixed else 1.0
-        self.seen = []          # (sweep, gap)
-
-    def observe(self, gap, sweeps=1):
-        last = self.seen[-1][0] if self.seen else 0
-        now = last + sweeps
-        self.seen.append((now, gap))
-        # decide once per WINDOW sweeps, after a first window of plain Gauss-Seidel
-        if self.fixed or now < 2 * self.WINDOW or now // self.WINDOW == last // self.WINDOW:
-            return
-        n0, a = next(((n, g) for n, g in reversed(self.seen) if now - n >= self.WINDOW), (0, None))
-        b = gap
-        if a is None or not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
-            return
-        if b >= a:
-            self.omega = 1.0 + 0.5 * (self.omega - 1.0)
-            return
-        q, w = (b / a) ** (1.0 / (now - n0)), self.omega
-        if q <= w - 1.0:                      # already at (or past) the optimum
-            return
-        rho2 = (q + w - 1.0) ** 2 / (q * w * w)
-        if rho2 < 1.0:
-            self.omega = max(w, min(2.0 / (1.0 + math.sqrt(1.0 - rho2)), self.CAP))
 
 
 @_timed

@@ -601,7 +601,7 @@ def direct_from(problem, initial) -> dict:
     from harmonic_mpi.direct import solve_scaled
     from harmonic_mpi.field import ExtField
     from harmonic_mpi.kernels import backend
-    from harmonic_mpi.solvers import _log_gap
+    from harmonic_mpi.convergence import log_gap
     t0 = time.perf_counter()
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -611,7 +611,7 @@ def direct_from(problem, initial) -> dict:
     secs = time.perf_counter() - t0
     f = ExtField.from_log(log_v)
     we, wd = problem.weights
-    r = _log_gap(backend("numba").residual(f.m, f.lev, problem.links_p, we, wd))
+    r = log_gap(backend("numba").residual(f.m, f.lev, problem.links_p, we, wd))
     return {"seconds": secs, "ok": bool(r < TOL), "lu_solves": rounds, "residual": r}
 
 

@@ -551,7 +551,7 @@ class LevelBlock:
     # -- one sweep of each solver --------------------------------------------------
 
     def begin(self, kb, solver: str, omega):
-        from ..solvers import _AdaptiveOmega
+        from ..convergence import AdaptiveOmega
         self.kb, self.solver = kb, solver
         if solver == "jacobi":
             self.spare = self.fld.copy()
@@ -562,7 +562,7 @@ class LevelBlock:
         else:
             self.halos = {0: Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev],
                                   self.timeout, self.depth)}
-        self.adapt = _AdaptiveOmega(fixed=1.0 if solver == "rbgs" else omega)
+        self.adapt = AdaptiveOmega(fixed=1.0 if solver == "rbgs" else omega)
 
     def halo(self) -> Halo:
         return self.halos[id(self.fld)] if self.solver == "jacobi" else self.halos[0]
@@ -656,9 +656,9 @@ class LevelBlock:
         """The reduced gap of the last sweep; the true residual once it is under tol.
         Every part of the level takes the same decision (the values are reduced); a
         stop asked of any part (the service's new round) ends the level on all."""
-        from ..solvers import _log_gap
+        from ..convergence import log_gap
         raw, stop_any = self._allmax(gap, float(stop))
-        g = _log_gap(float(raw))
+        g = log_gap(float(raw))
         self.adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=every)
         self.residual = g
         if g < cfg["tol"]:
@@ -669,14 +669,14 @@ class LevelBlock:
         return g
 
     def true_residual(self) -> float:
-        from ..solvers import _log_gap
+        from ..convergence import log_gap
         halo = self.halo()
         if halo.pending:
             halo.finish(self._rank)
         halo.exchange(self._rank)
         we, wd = self.weights
         local = self.kb.residual(self.fld.m, self.fld.lev, self.links, we, wd)
-        return _log_gap(float(self._allmax(local)[0]))
+        return log_gap(float(self._allmax(local)[0]))
 
     def end(self):
         for h in self.halos.values():
