@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .demo import PLANNER_OPTIONS      # the same planner as spott-demo's
+from .launch import PLANNER_OPTIONS     # the same planner as spott-demo's
 
 PROG = "spott-node"
 ROLES = ("planner-head", "planner-worker", "robot", "radio-link", "controller")

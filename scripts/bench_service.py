@@ -62,7 +62,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from benchlib import check_writable, log, write_json  # noqa: E402
 from bench_solvers import DEFAULT_MAPS, machine_info  # noqa: E402
-from controller.demo import free_port  # noqa: E402
+from controller.launch import free_port  # noqa: E402
 from harmonic_mpi.errors import UserError  # noqa: E402
 from harmonic_mpi.service.client import PlannerClient, PlannerTimeout  # noqa: E402
 
