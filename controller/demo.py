@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 # -- helpers -----------------------------------------------------------------------------
 
 def _write_key(tmp: Path) -> Path:
-    from sim_robot.radio import write_new_key
+    from harmonic_mpi.radio import write_new_key
     return write_new_key(tmp / "radio.key")
 
 
@@ -186,7 +186,7 @@ class Live:
         try:
             import matplotlib.pyplot as plt
             from harmonic_mpi.maps import load_map
-            from sim_robot.radio import Codec, load_key
+            from harmonic_mpi.radio import Codec, load_key
             grid = load_map(map_file)
             h, w = grid.blocked.shape
             ox, oy = grid.origin

@@ -95,7 +95,7 @@ def make_keys(ssh: bool):
     from an earlier run); the folder is filled first and READY written last."""
     import zmq.auth
 
-    from sim_robot.radio import write_new_key
+    from harmonic_mpi.radio import write_new_key
     d = keys()
     if (d / "READY").exists():
         return

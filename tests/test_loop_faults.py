@@ -23,7 +23,7 @@ import msgpack
 import pytest
 import zmq
 
-from sim_robot.radio import Codec, load_key, new_key
+from harmonic_mpi.radio import Codec, load_key, new_key
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAP = os.path.join(ROOT, "maps", "spott_office.yaml")

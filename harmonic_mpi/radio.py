@@ -6,7 +6,8 @@ A datagram is the msgpack array ``[VERSION, kind, sender, seq, stamp, body, sig]
 key, fresh (``stamp`` within ``max_age`` of the local clock) and not seen before from
 that sender (a sliding window of sequence numbers). Everything else raises
 ``RadioError`` with one of ``REASONS`` and is counted in ``Codec.stats``.
-See docs/radio.md.
+It lives in the core because both ends speak it: the controller and sim_robot import
+it from here, never from each other. See docs/radio.md.
 """
 from __future__ import annotations
 
