@@ -20,6 +20,7 @@ import zmq
 
 from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
+from harmonic_mpi.geometry import wrap_angle
 
 from . import tr
 from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
@@ -43,11 +44,6 @@ GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
 CELLS_PER_REQUEST = 500      # obstacle cells per add/remove request (well under --max-frame)
 EXIT_TIMEOUT = 3
-
-
-def wrap(a: float) -> float:
-    return math.remainder(a, 2 * math.pi)
-
 
 
 
@@ -95,8 +91,8 @@ def _positive(name, value):
 
 class Controller:
     def __init__(self, args):
-        from harmonic_mpi.maps import load_map
-        from sim_robot.radio import Codec, load_key
+        from harmonic_mpi.maps import Raycaster, load_map
+        from harmonic_mpi.radio import Codec, load_key
         from harmonic_mpi.service.client import Curve
         for name in ("rate", "goal_tolerance", "command_timeout", "timeout"):
             _positive("--" + name.replace("_", "-"), getattr(args, name))
@@ -132,8 +128,7 @@ class Controller:
             except (OSError, ValueError) as e:
                 raise UserError(f"CURVE keys: {e}") from None
         self.mapdb = MapDB(grid.blocked, grid.resolution, grid.origin)
-        from sim_robot.robot import World as PriorWorld
-        self.prior_world = PriorWorld(grid.blocked, grid.resolution, grid.origin)
+        self.prior_rays = Raycaster.from_grid(grid)
         self.sent = np.zeros_like(self.mapdb.prior)       # cells the planner was told of
         p = np.pad(self.mapdb.prior, 1)
         self.near_prior = np.zeros_like(self.mapdb.prior)
@@ -225,8 +220,8 @@ class Controller:
         sx, sy = x + MOUNT_RADIUS * np.cos(bearing), y + MOUNT_RADIUS * np.sin(bearing)
         k = len(CONE_OFFSETS)
         rays = (bearing[:, None] + CONE_OFFSETS[None, :]).ravel()
-        expected = self.prior_world.cast(np.repeat(sx, k), np.repeat(sy, k), rays,
-                                         self.mapdb.max_range).reshape(len(BEARINGS), k).min(axis=1)
+        expected = self.prior_rays.cast(np.repeat(sx, k), np.repeat(sy, k), rays,
+                                        self.mapdb.max_range).reshape(len(BEARINGS), k).min(axis=1)
         ranges, bearings, n = [], [], len(sonar)
         for i, (r, e) in enumerate(zip(sonar, expected)):
             explained = math.isfinite(e) and r >= e - (EXPLAINED_M + EXPLAINED_REL * e)
@@ -300,7 +295,7 @@ class Controller:
             "planner_ok": self.link.ok(self.args.command_timeout),
             "command_age": (now - self.command_at) if self.command_at is not None else 1e9,
             "has_command": has,
-            "heading_error": wrap(math.atan2(direction[1], direction[0]) - th) if has else 0.0,
+            "heading_error": wrap_angle(math.atan2(direction[1], direction[0]) - th) if has else 0.0,
             "goal_distance": dist,
         }
 

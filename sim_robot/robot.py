@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from harmonic_mpi.errors import UserError
-from harmonic_mpi.maps import OccupancyGrid, load_map
+from harmonic_mpi.geometry import wrap_angle
+from harmonic_mpi.maps import Raycaster, load_map
 
 RADIUS = 0.23                  # Nomad 200 body radius, metres
 SONAR_COUNT = 16
@@ -42,28 +43,13 @@ class SonarModel:
     noise_abs: float = 0.01
 
 
-class World:
+class World(Raycaster):
     """The true world: blocked square cells in metres, the outside counts as blocked.
 
-    Stored bottom-up (index j = row from the bottom) with a one-cell blocked border,
-    so world-to-index is a floor and out-of-map points clamp onto the border.
+    Casting, ``blocked_at`` and the padded bottom-up layout are the map's
+    (``harmonic_mpi.maps.raycast.Raycaster``); the world adds loading, obstacles and
+    the robot disc's overlap test.
     """
-
-    def __init__(self, blocked: np.ndarray, resolution: float, origin=(0.0, 0.0)):
-        blocked = np.asarray(blocked, dtype=bool)
-        if blocked.ndim != 2 or 0 in blocked.shape:
-            raise ValueError("a world needs a non-empty 2-D array of blocked cells")
-        if not (math.isfinite(resolution) and resolution > 0):
-            raise ValueError(f"resolution {resolution!r}: must be a positive number of metres")
-        self.resolution = float(resolution)
-        self.origin = (float(origin[0]), float(origin[1]))
-        self.height, self.width = blocked.shape
-        self._cells = np.pad(blocked[::-1], 1, constant_values=True)
-
-    @classmethod
-    def from_grid(cls, grid: OccupancyGrid, resolution: float | None = None) -> World:
-        """The grid's cells; ``resolution`` (metres per cell) replaces the grid's, origin kept."""
-        return cls(grid.blocked, grid.resolution if resolution is None else resolution, grid.origin)
 
     @classmethod
     def load(cls, path, resolution: float | None = None) -> World:
@@ -73,28 +59,17 @@ class World:
     @property
     def blocked(self) -> np.ndarray:
         """A copy as ``OccupancyGrid.blocked``: [y, x], row 0 at the top."""
-        return self._cells[1:-1, 1:-1][::-1].copy()
+        return self.cells[1:-1, 1:-1][::-1].copy()
 
     def add_box(self, x0: float, y0: float, x1: float, y1: float) -> None:
         """Block every cell that overlaps the world rectangle [x0, x1] x [y0, y1]."""
-        (i0, j0), (i1, j1) = self._index(min(x0, x1), min(y0, y1)), self._index(max(x0, x1), max(y0, y1))
-        self._cells[max(j0, 1):min(j1, self.height) + 1, max(i0, 1):min(i1, self.width) + 1] = True
-
-    def _index(self, wx, wy):
-        """Padded (column, row-from-bottom) indices of world points, clamped to the border."""
-        i = np.floor((np.asarray(wx) - self.origin[0]) / self.resolution).astype(np.int64) + 1
-        j = np.floor((np.asarray(wy) - self.origin[1]) / self.resolution).astype(np.int64) + 1
-        return np.clip(i, 0, self.width + 1), np.clip(j, 0, self.height + 1)
-
-    def blocked_at(self, wx, wy) -> np.ndarray:
-        """Whether the world points lie in blocked cells (or outside the map)."""
-        i, j = self._index(wx, wy)
-        return self._cells[j, i]
+        (i0, j0), (i1, j1) = self.index(min(x0, x1), min(y0, y1)), self.index(max(x0, x1), max(y0, y1))
+        self.cells[max(j0, 1):min(j1, self.height) + 1, max(i0, 1):min(i1, self.width) + 1] = True
 
     def disc_overlaps(self, x: float, y: float, r: float) -> bool:
         """Whether a disc overlaps a blocked cell; touching is not overlapping."""
-        (i0, j0), (i1, j1) = self._index(x - r, y - r), self._index(x + r, y + r)
-        sub = self._cells[j0:j1 + 1, i0:i1 + 1]
+        (i0, j0), (i1, j1) = self.index(x - r, y - r), self.index(x + r, y + r)
+        sub = self.cells[j0:j1 + 1, i0:i1 + 1]
         if not sub.any():
             return False
         jj, ii = np.nonzero(sub)
@@ -104,33 +79,6 @@ class World:
         dx = np.maximum(np.maximum(left - x, x - left - res), 0.0)
         dy = np.maximum(np.maximum(bottom - y, y - bottom - res), 0.0)
         return bool((dx * dx + dy * dy < r * r).any())
-
-    def cast(self, x0, y0, angles, max_range: float, refine: int = 6) -> np.ndarray:
-        """Distance along each ray to the first blocked cell; inf when none within max_range.
-
-        Vectorised: every ray is sampled every half cell, then the free/blocked
-        interval of the first hit is bisected ``refine`` times (res/2^(refine+1)).
-        """
-        angles = np.asarray(angles, dtype=float)
-        x0 = np.broadcast_to(np.asarray(x0, dtype=float), angles.shape)[:, None]
-        y0 = np.broadcast_to(np.asarray(y0, dtype=float), angles.shape)[:, None]
-        c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
-        step = self.resolution / 2
-        t = np.arange(1, int(math.ceil(max_range / step)) + 1) * step
-        hit = self.blocked_at(x0 + c * t, y0 + s * t)
-        any_hit = hit.any(axis=1)
-        first = hit.argmax(axis=1)
-        hi = t[first]
-        lo = np.where(first > 0, t[np.maximum(first - 1, 0)], 0.0)
-        for _ in range(refine):
-            mid = (lo + hi) / 2
-            b = self.blocked_at(x0[:, 0] + c[:, 0] * mid, y0[:, 0] + s[:, 0] * mid)
-            hi, lo = np.where(b, mid, hi), np.where(b, lo, mid)
-        return np.where(any_hit & (hi <= max_range), hi, np.inf)
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 class Robot:
@@ -154,7 +102,7 @@ class Robot:
         if not (math.isfinite(odom_drift) and odom_drift >= 0):
             raise UserError(f"odometry drift {odom_drift!r}: must be a non-negative number")
         self.world, self.limits, self.radius, self.sonar_model = world, limits, radius, sonar
-        self.x, self.y, self.theta = x, y, _wrap(theta)
+        self.x, self.y, self.theta = x, y, wrap_angle(theta)
         self.odom = [x, y, self.theta]
         self.v = self.w = 0.0                  # actual speeds
         self.v_cmd = self.w_cmd = 0.0
@@ -207,7 +155,7 @@ class Robot:
             ds, self.v = 0.0, 0.0               # the step is not taken: the robot stops here
         else:
             self.x, self.y = nx, ny
-        self.theta = _wrap(self.theta + dth)
+        self.theta = wrap_angle(self.theta + dth)
         self._odometry(ds, dth)
         # One contact episode lasts until the robot is clear of every wall by a margin
         # (plus one full-speed step, the gap a refused step can leave).
@@ -235,7 +183,7 @@ class Robot:
             ds, dth = ds * (1 + e[0]), dth + e[1] * abs(ds)
         ox, oy, oth = self.odom
         mid = oth + dth / 2
-        self.odom = [ox + ds * math.cos(mid), oy + ds * math.sin(mid), _wrap(oth + dth)]
+        self.odom = [ox + ds * math.cos(mid), oy + ds * math.sin(mid), wrap_angle(oth + dth)]
 
     def sonar_angles(self) -> np.ndarray:
         """World bearing of each sonar: sonar 0 looks ahead, the index grows counter-clockwise."""

@@ -12,9 +12,10 @@ from harmonic_mpi.maps.grid import OccupancyGrid
 from harmonic_mpi.maps.image import load_image, load_npy
 from harmonic_mpi.maps.movingai import load_movingai, save_movingai
 from harmonic_mpi.maps.padding import inflate
+from harmonic_mpi.maps.raycast import Raycaster
 from harmonic_mpi.maps.ros import load_ros_yaml
 
-__all__ = ["OccupancyGrid", "inflate", "load_image", "load_map", "load_movingai",
+__all__ = ["OccupancyGrid", "Raycaster", "inflate", "load_image", "load_map", "load_movingai",
            "load_npy", "load_ros_yaml", "save_movingai"]
 
 
