@@ -308,6 +308,17 @@ def test_robot_on_the_links_own_address_exits_1(spawn):
     assert p.returncode == 1 and "own --listen address" in err
 
 
+def test_listen_port_zero_prints_the_ports_it_bound(spawn):
+    with endpoints() as (ctl, robot):
+        p, ready = relay(spawn, robot)          # --listen 127.0.0.1:0
+        (host, port), (_, radio_port) = ready["listen"], ready["radio"]
+        assert host == LOCAL and port > 0 and radio_port > 0
+        assert ready["robot"] == robot.getsockname()
+        ctl.sendto(b"x", (LOCAL, port))          # the printed port is the one that listens
+        assert robot.recvfrom(10) == (b"x", (LOCAL, radio_port))
+        finish(p)
+
+
 def test_sigint_duration_and_periodic_stats(spawn):
     with endpoints() as (ctl, robot):
         p, ready = relay(spawn, robot)

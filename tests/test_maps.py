@@ -401,3 +401,43 @@ def test_inflate_border_only():
     expected = np.ones((6, 5), dtype=bool)
     expected[1:-1, 1:-1] = False
     np.testing.assert_array_equal(padded, expected)
+
+
+# -- ray casting ------------------------------------------------------------------------------
+
+def test_raycast_finds_the_first_blocked_cell_and_the_map_edge():
+    from harmonic_mpi.maps.raycast import Raycaster, cast
+    blocked = np.zeros((10, 20), bool)          # 2 m x 1 m at 0.1 m per cell, origin (1, 2)
+    blocked[:, 12] = True                       # a wall from x = 2.2 to 2.3
+    blocked[0, 3] = True                        # one cell in the top row: x 1.3-1.4, y 2.9-3.0
+    rc = Raycaster(blocked, 0.1, (1.0, 2.0))
+    x0, y0 = 1.05, 2.55
+    angles = np.array([0.0, math.pi, math.pi / 2, -math.pi / 2, math.atan2(0.4, 0.3)])
+    d = rc.cast(x0, y0, angles, 5.0)
+    tol = 0.1 / 2 ** 7 + 1e-12                  # six bisections of a half-cell interval
+    # the wall, the west edge, the north edge, the south edge, the cell's bottom side
+    want = np.array([1.15, 0.05, 0.45, 0.55, 0.4375])
+    assert np.all(d - want <= tol) and np.all(d >= want - 1e-12)       # never short of a wall
+    assert np.all(np.isinf(rc.cast(x0, y0, angles[:1], 1.0)))   # the wall is beyond max_range
+    # the one-off function gives the very same numbers, and so does a grid's Raycaster
+    assert np.array_equal(cast(blocked, 0.1, (1.0, 2.0), x0, y0, angles, 5.0), d)
+    grid = OccupancyGrid(blocked, 0.1, (1.0, 2.0))
+    assert np.array_equal(Raycaster.from_grid(grid).cast(x0, y0, angles, 5.0), d)
+    # points are vectorised with the angles; outside the map counts as blocked
+    many = rc.cast(np.array([1.05, 1.55]), np.array([2.55, 2.55]), np.zeros(2), 5.0)
+    assert np.all(np.abs(many - [1.15, 0.65]) <= tol)
+    assert rc.blocked_at(np.array([0.5, 1.05, 1.35, 2.25]), np.array([2.5, 2.5, 2.95, 2.5])).tolist() \
+        == [True, False, True, True]
+    # the cells a caster sees are the padded, bottom-up copy it documents
+    assert rc.cells.shape == (12, 22) and rc.cells[1:-1, 1:-1][::-1].tolist() == blocked.tolist()
+
+
+@pytest.mark.parametrize("blocked, resolution", [(np.zeros((0, 3), bool), 0.1),
+                                                 (np.zeros(5, bool), 0.1),
+                                                 (np.zeros((2, 2), bool), 0.0),
+                                                 (np.zeros((2, 2), bool), math.nan)])
+def test_raycast_refuses_an_empty_grid_or_a_bad_resolution(blocked, resolution):
+    from harmonic_mpi.maps.raycast import Raycaster
+    with pytest.raises(ValueError) as e:
+        Raycaster(blocked, resolution)
+    assert "\n" not in str(e.value)

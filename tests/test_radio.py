@@ -2,14 +2,17 @@
 import hashlib
 import hmac
 import math
+import os
+import stat
 
 import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sim_robot.radio import (MAX_DATAGRAM, REASONS, SIG_BYTES, VERSION, Codec, Packet, RadioError,
-                             RadioKeyError, load_key, new_key)
+from harmonic_mpi.radio import (MAX_DATAGRAM, MAX_SENDERS, REASONS, SIG_BYTES, VERSION, Codec,
+                                Packet, RadioError, RadioKeyError, load_key, new_key,
+                                write_new_key)
 
 KEY = bytes(range(32))
 CONTROLLER, ROBOT = 7, 42
@@ -141,6 +144,26 @@ def test_restarted_sender_gets_back_in_after_its_window_expires():
     assert refused(rob, old) == "stale"                             # the forgotten ones are stale
 
 
+def test_replay_windows_of_the_least_recently_used_senders_are_evicted_past_1024():
+    assert MAX_SENDERS == 1024
+    clock = FakeClock()
+    rob = Codec(KEY, ROBOT, clock=clock)
+    senders = [Codec(KEY, 1000 + i, clock=clock) for i in range(MAX_SENDERS + 2)]
+    first = [c.pack("cmd", {}) for c in senders]                    # each sender's seq 1
+    for data in first[:MAX_SENDERS]:
+        rob.unpack(data)
+    assert refused(rob, first[0]) == "replayed"                     # 1024 windows: all kept
+    rob.unpack(senders[0].pack("cmd", {}))                          # sender 0 is used again...
+    rob.unpack(first[MAX_SENDERS])                                  # ...so 1025 evicts sender 1
+    assert rob.unpack(first[1]).seq == 1                            # its window was forgotten
+    # sender 1 came back as the newest and evicted sender 2, now the least recently used;
+    # every other window, sender 0's included, still refuses its replays
+    for data in first[:2] + first[3:MAX_SENDERS + 1]:
+        assert refused(rob, data) == "replayed"
+    assert rob.unpack(first[2]).seq == 1
+    assert rob.stats["accepted"] == MAX_SENDERS + 4
+
+
 def test_tampering_and_wrong_key():
     ctl, rob, _ = pair()
     data = ctl.pack("cmd", {"v": 0.5, "w": 0.1})
@@ -209,6 +232,20 @@ def test_load_key(tmp_path, monkeypatch):
     monkeypatch.delenv("SPOTT_RADIO_KEY")
     with pytest.raises(ValueError, match="SPOTT_RADIO_KEY"):
         load_key()
+
+
+def test_a_new_key_file_is_owner_only_and_never_overwritten(tmp_path):
+    old = os.umask(0)                          # even a umask that masks nothing...
+    try:
+        path = write_new_key(tmp_path / "radio.key")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600       # ...leaves group and others out
+    key = load_key(path)
+    assert len(key) == 32 and path.read_text() == key.hex() + "\n"
+    with pytest.raises(FileExistsError):
+        write_new_key(path)
+    assert load_key(path) == key                             # the first key is kept
 
 
 # -- fuzzing --------------------------------------------------------------------------------

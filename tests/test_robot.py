@@ -210,3 +210,14 @@ def test_office_map_with_a_resolution_override():
     assert s[12] == pytest.approx(3.2 - 2.8 - RADIUS, abs=0.01)
     with pytest.raises(ValueError, match="resolution"):
         World.load(OFFICE, resolution=-1)
+
+
+def test_wrap_angle_is_exact_in_range_and_equal_modulo_a_turn():
+    from harmonic_mpi.geometry import wrap_angle
+    for a in (0.0, 0.3, -2.5, math.pi, -math.pi, 1e-300):
+        assert wrap_angle(a) == a                        # already in range: unchanged
+    for a in (3 * math.pi / 2, -7.0, 100.0, 2 * math.pi, -1e6):
+        w = wrap_angle(a)
+        assert -math.pi <= w <= math.pi and w != a
+        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+        assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)

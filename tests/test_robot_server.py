@@ -12,7 +12,7 @@ import time
 import msgpack
 import pytest
 
-from sim_robot.radio import Codec, new_key
+from harmonic_mpi.radio import Codec, new_key
 from tests.conftest import OFFICE
 
 START = (0.5, 3.2, 0.0)        # in the office corridor at 0.1 m per cell, facing +x
@@ -28,8 +28,8 @@ def robot_cmd(*args, key_file=None):
 class Robot:
     """The subprocess and a controller-side socket and codec talking to it."""
 
-    def __init__(self, proc, port, key):
-        self.proc, self.addr, self.key = proc, ("127.0.0.1", port), key
+    def __init__(self, proc, port, key, ready=""):
+        self.proc, self.addr, self.key, self.ready = proc, ("127.0.0.1", port), key, ready
         self.codec = Codec(key, CONTROLLER)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -81,7 +81,14 @@ def start(tmp_path, *args, key=None):
     if "listening on" not in line:
         proc.kill()
         raise AssertionError(f"sim-robot did not start: {line!r} {proc.stderr.read()!r}")
-    return Robot(proc, int(line.rsplit(":", 1)[1]), key)
+    return Robot(proc, int(line.rsplit(":", 1)[1]), key, line.strip())
+
+
+def stop(r):
+    r.sock.close()
+    if r.proc.poll() is None:
+        r.proc.kill()
+    r.proc.communicate(timeout=10)
 
 
 @pytest.fixture
@@ -90,10 +97,7 @@ def robot(tmp_path):
     try:
         yield r
     finally:
-        r.sock.close()
-        if r.proc.poll() is None:
-            r.proc.kill()
-        r.proc.communicate(timeout=10)
+        stop(r)
 
 
 def test_commands_move_the_robot_in_the_commanded_direction(robot):
@@ -120,24 +124,44 @@ def test_telemetry_arrives_at_about_ten_hertz(robot):
     assert all(len(p.body["sonar"]) == 16 and p.body["last_cmd"] == 0 for p in tel)
 
 
-def test_watchdog_stops_the_robot_after_the_last_command(robot):
-    tel = robot.drive(0.3, 0.0, 1.2)
-    assert tel and tel[-1].body["v"] == pytest.approx(0.3) and not tel[-1].body["stopped_by_watchdog"]
-    last_cmd = time.monotonic()
-    stopped_at = None
-    for _ in range(40):                     # bounded: at most 40 x 0.1 s
-        for pkt in robot.packets(0.1, "telemetry"):
-            if pkt.body["v"] == 0.0 and stopped_at is None:
-                stopped_at = time.monotonic()
-                assert pkt.body["stopped_by_watchdog"]
-        if stopped_at is not None:
+def test_watchdog_stops_the_robot_within_half_a_second_of_the_last_command(robot):
+    for _ in range(40):                      # bounded: up to 4 s to reach full speed
+        tel = robot.drive(0.3, 0.0, 0.1)
+        if tel and tel[-1].body["v"] == pytest.approx(0.3):
             break
-    # 0.25 s watchdog + 0.12 s of emergency braking from 0.3 m/s; telemetry comes at
-    # 10 Hz, and the VM is busy: generous, but far below the 0.85 s that braking at
-    # the acceleration limit alone would take after the watchdog
-    assert stopped_at is not None and stopped_at - last_cmd < 0.8
-    st = robot.status()
-    assert st["watchdog_stops"] == 1 and st["v"] == 0.0
+    assert tel and tel[-1].body["v"] == pytest.approx(0.3) and not tel[-1].body["stopped_by_watchdog"]
+    # The time runs from the moment the last command leaves; status requests every 20 ms
+    # (cheap for the robot, unlike telemetry with its sonar) see the stop when it happens.
+    robot.send("cmd", {"v": 0.3, "w": 0.0})
+    last_cmd = time.monotonic()
+    stopped = None
+    for _ in range(150):                     # bounded: at most 150 x 20 ms
+        robot.send("status", {})
+        for pkt in robot.packets(0.02, "status"):
+            if pkt.body["v"] == 0.0 and stopped is None:
+                stopped = time.monotonic(), pkt.body
+        if stopped is not None:
+            break
+    assert stopped is not None, "the robot did not stop within 3 s of the last command"
+    at, st = stopped
+    assert st["stopped_by_watchdog"] and st["watchdog_stops"] == 1
+    # 0.25 s watchdog + one 20 ms step + 0.12 s of emergency braking from 0.3 m/s
+    # (Limits.brake): inside the 0.5 s target, which braking at the acceleration limit
+    # alone (0.6 s after the watchdog) would miss
+    assert at - last_cmd < 0.5
+
+
+def test_bind_port_zero_prints_the_port_it_bound(tmp_path):
+    r = start(tmp_path)                      # robot_cmd binds 127.0.0.1:0
+    try:
+        assert r.ready == f"sim-robot: listening on 127.0.0.1:{r.addr[1]}"
+        assert r.addr[1] > 0
+        r.send("status", {})
+        assert select.select([r.sock], [], [], 5.0)[0], "no reply from the printed port"
+        data, source = r.sock.recvfrom(65536)
+        assert source == r.addr and r.codec.unpack(data).kind == "status"
+    finally:
+        stop(r)
 
 
 def test_bad_datagrams_are_counted_and_never_move_the_robot(robot):
