@@ -1,1 +1,1 @@
-"""Simulated Nomad 200 over UDP (later issues)."""
+"""The simulated Nomad 200 (robot.py; sim-robot: server.py) and the radio-link emulator (link.py)."""
