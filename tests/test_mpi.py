@@ -84,7 +84,7 @@ def test_thin_strips_fall_back_to_one_ghost_row(tmp_path):
     """Strips under four rows cannot use the two-ghost-row, one-exchange sweep; the
     fallback (an exchange per half-sweep) must give the same bits too."""
     from harmonic_mpi.mpi.decomposition import Decomposition
-    from harmonic_mpi.mpi.job import ghost_depth
+    from harmonic_mpi.mpi.config import ghost_depth
     b = np.zeros((6, 40), dtype=bool)
     b[1:5, 20] = True
     np.save(tmp_path / "thin.npy", b)
@@ -222,8 +222,7 @@ def test_levels_converge_coarse_first_and_steer():
     out = json.loads(got.stdout)
     lv = out["levels"]
     assert all(x["converged"] for x in lv) and out["arrived"]
-    assert lv[2]["sweeps"] < lv[1]["sweeps"] < lv[0]["sweeps"]
-    assert lv[0]["seconds"] >= lv[2]["seconds"]
+    assert lv[2]["sweeps"] < lv[1]["sweeps"] < lv[0]["sweeps"]     # level times: bench_scaling
     assert out["steering"]["level"] == 0 and out["steering"]["direction"]
 
 

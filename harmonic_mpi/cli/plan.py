@@ -16,7 +16,7 @@ from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..errors import ArgumentParser as _Parser, UserError
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
-from ..mpi.job import LEVEL_RANKS, rank    # job.py loads mpi4py only when it runs
+from ..mpi.config import LEVEL_RANKS        # loads no MPI: mpi4py only under mpiexec
 from ..paths import plan as make_plan
 from ..problem import Problem
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
@@ -263,19 +263,17 @@ def _report(args, scene, res, extra) -> int:
     return 0
 
 
-def run_mpi(args) -> int:
-    """Under mpiexec: rank 0 is the master and answers; the other ranks relax."""
-    from ..mpi import job
+def run_mpi(args, master) -> int:
+    """Under mpiexec, on rank 0 (the master): it answers; the other ranks relax."""
+    from dataclasses import asdict
+    from ..mpi.config import DEFAULT_MPI_SOLVER, DISTRIBUTED_SOLVERS, JobConfig
     from ..solvers import initial_field
-    comm = job.world()
-    if comm.Get_rank() != 0:
-        return job.slave_main(args.mpi_timeout)
-    master = job.Master(comm, args.mpi_timeout)
+    comm = master.comm
     try:
-        args.solver = args.solver or job.DEFAULT_MPI_SOLVER
-        if args.solver not in job.DISTRIBUTED_SOLVERS:
+        args.solver = args.solver or DEFAULT_MPI_SOLVER
+        if args.solver not in DISTRIBUTED_SOLVERS:
             raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
-                            f"choose {', '.join(job.DISTRIBUTED_SOLVERS)}")
+                            f"choose {', '.join(DISTRIBUTED_SOLVERS)}")
         scene = _setup(args)
     except UserError as e:
         master.fail(str(e), exit_code=1)
@@ -288,31 +286,27 @@ def run_mpi(args) -> int:
     levels = [(1, scene.problem)] if args.levels == 1 else \
         pyramid(scene.local.blocked, scene.goals, start, args.levels, args.kernel)
     initials = [initial_field(p, estimate) for _, p in levels]
-    try:
-        result, error = master.solve_levels([p for _, p in levels], initials, args.solver, args.tol,
-                                            args.max_sweeps, args.decomposition, args.check_every,
-                                            blocks=args.blocks, sharing=args.level_ranks)
-        if error:
-            raise UserError(error)
-        vectors = [master.gradient(k, start[0] // f, start[1] // f)
-                   if p.reachable(start[0] // f, start[1] // f) else None
-                   for k, (f, p) in enumerate(levels)]
-        master.stop()
-    except job.LostRank as e:
-        job.abort(comm, f"rank 0: {e}")
-        return 3
-    fine = result["levels"][0]
-    res = SolveResult(fine["field"].to_log(), args.solver, fine["sweeps"], result["seconds"],
-                      fine["residual"], fine["converged"], omega=fine["omega"])
-    extra = {"ranks": comm.Get_size(), "decomposition": fine["decomposition"].describe(),
-             "start_vector": vectors[0], "timing": result["timing"], "hosts": result["hosts"]}
+    job = JobConfig(args.solver, args.tol, args.max_sweeps, args.check_every,
+                    decomposition=args.decomposition, blocks=args.blocks, sharing=args.level_ranks)
+    result, error = master.solve_levels([p for _, p in levels], initials, job)
+    if error:
+        raise UserError(error)
+    vectors = [master.gradient(k, start[0] // f, start[1] // f)
+               if p.reachable(start[0] // f, start[1] // f) else None
+               for k, (f, p) in enumerate(levels)]
+    master.stop()
+    fine = result.levels[0]
+    res = SolveResult(fine.field.to_log(), args.solver, fine.sweeps, result.seconds,
+                      fine.residual, fine.converged, omega=fine.omega)
+    extra = {"ranks": comm.Get_size(), "decomposition": fine.decomposition.describe(),
+             "start_vector": vectors[0], "timing": asdict(result.timing), "hosts": result.hosts}
     if args.levels > 1:
         extra["level_ranks"] = args.level_ranks
         extra["levels"] = [{"level": k, "factor": f, "shape": [p.shape[1], p.shape[0]],
-                            "sweeps": lv["sweeps"], "converged": lv["converged"],
-                            "residual": lv["residual"], "seconds": lv["done_seconds"],
-                            "ranks": lv["ranks"], "start_vector": vec}
-                           for k, ((f, p), lv, vec) in enumerate(zip(levels, result["levels"], vectors))]
+                            "sweeps": lv.sweeps, "converged": lv.converged,
+                            "residual": lv.residual, "seconds": lv.done_seconds,
+                            "ranks": lv.ranks, "start_vector": vec}
+                           for k, ((f, p), lv, vec) in enumerate(zip(levels, result.levels, vectors))]
         extra["steering"] = _steering(args.rule, extra["levels"])
     return _report(args, scene, res, extra)
 
@@ -359,18 +353,8 @@ def _print(out, fmt):
 
 
 def main(argv=None) -> int:
-    from ..mpi.sentinel import entry
-    return entry(lambda distributed: _main(argv, distributed))
-
-
-def _main(argv, distributed: bool) -> int:
-    try:
-        args = build_parser().parse_args(argv)
-        return run_mpi(args) if distributed else run(args)
-    except UserError as e:
-        if not distributed or rank() == 0:        # every rank sees it; one says it
-            print(f"harmonic-plan: error: {e}", file=sys.stderr)
-        return 1
+    from ..mpi.roles import dispatch
+    return dispatch("harmonic-plan", lambda: build_parser().parse_args(argv), run, run_mpi)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 with a message naming it instead of hanging it."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -27,7 +28,18 @@ def wait(requests, timeout: float, what, sleep: float = 0.0):
             time.sleep(sleep)
 
 
-def abort(comm, message: str, code: int = 3):
-    """Say why on stderr, then take every rank down (mpiexec exits non-zero)."""
-    print(f"harmonic-plan: error: {message}", file=sys.stderr, flush=True)
+def say(prog: str, message: str):
+    """``prog: error: message`` on stderr in one write: the ranks share mpiexec's
+    stream, and a line written in pieces (``print`` writes the text, then the
+    newline, each at once when Python runs unbuffered) runs into another rank's."""
+    sys.stderr.flush()
+    data = f"{prog}: error: {message}\n".encode(errors="replace")
+    while data:
+        data = data[os.write(2, data):]
+
+
+def abort(comm, prog: str, message: str, code: int = 3):
+    """Say why on stderr (``prog``: the command that runs), then take every rank
+    down (mpiexec exits non-zero)."""
+    say(prog, message)
     comm.Abort(code)

@@ -11,6 +11,8 @@ import signal
 import socket
 import sys
 
+from .guard import say
+
 _PR_SET_PDEATHSIG = 1
 
 
@@ -21,17 +23,9 @@ def _rank() -> str:
     return "?"
 
 
-def entry(work) -> int:
-    """A command's main: ``work(distributed)`` in this process, or under mpiexec with
-    more than one rank ``work(True)`` supervised (see ``supervised``)."""
-    from .job import under_mpiexec
-    if under_mpiexec():
-        return supervised(lambda: work(True))
-    return work(False)
-
-
-def supervised(work) -> int:
-    """Run ``work()`` (returns an exit status) in a child process; see the module doc."""
+def supervised(work, prog: str) -> int:
+    """Run ``work()`` (returns an exit status) in a child process; see the module doc.
+    ``prog`` names the command in the message of a killed rank."""
     sys.stdout.flush()
     sys.stderr.flush()
     child = os.fork()
@@ -53,7 +47,7 @@ def supervised(work) -> int:
             continue
     if os.WIFSIGNALED(status):
         sig = os.WTERMSIG(status)
-        print(f"harmonic-plan: error: lost rank {_rank()} (pid {child} on {socket.gethostname()}): "
-              f"killed by {signal.Signals(sig).name}", file=sys.stderr, flush=True)
+        say(prog, f"lost rank {_rank()} (pid {child} on {socket.gethostname()}): "
+                  f"killed by {signal.Signals(sig).name}")
         return 128 + sig
     return os.WEXITSTATUS(status)

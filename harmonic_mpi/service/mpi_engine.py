@@ -3,7 +3,7 @@
 Rank 0 keeps what ``FieldEngine`` keeps (the window, the level problems, the
 switching rule, the focus patch) but never sweeps: its levels are a mirror of
 what the slaves hold.  Every restart of the field (a new goal, map or window)
-starts a *round* of the MPI job (``job.Round``) on the new levels, ending the
+starts a *round* of the MPI job (``mpi.round.Round``) on the new levels, ending the
 round in progress first.  While a round runs:
 
 - a level arrives whole at rank 0 as soon as its slaves finish it, and only then
@@ -19,12 +19,24 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from dataclasses import dataclass
 
-from ..mpi import job
+from ..mpi.config import JobConfig
+from ..mpi.guard import LostRank
+from ..mpi.round import Round
+from ..mpi.wire import POLL
 from .engine import IDLE_POLL_MS, FieldEngine
 
 ROUND_POLL_MS = 2          # while the slaves relax: how often rank 0 looks at the job
 MAX_SWEEPS = 10_000_000    # a service level relaxes until it converges (or is restarted)
+
+
+@dataclass
+class Running:
+    """The round in progress and the generation of the levels it relaxes: once the
+    engine's generation moves on, what the round sends is stale."""
+    round: Round
+    generation: int
 
 
 class MpiEngine(FieldEngine):
@@ -32,8 +44,8 @@ class MpiEngine(FieldEngine):
                  tol: float = 1e-6, sharing: str = "shared", check_every: int = 8):
         super().__init__(blocked, window, levels=levels, solver="rbgs", tol=tol)
         self.master = master
-        self.job = {"solver": solver, "tol": tol, "sharing": sharing, "check_every": check_every}
-        self.round = None
+        self.job = JobConfig(solver, tol, MAX_SWEEPS, check_every, sharing=sharing, persistent=True)
+        self.running: Running | None = None
         self.generation = 0                 # bumped by every restart; a round keeps its own
         self.dirty = False                  # the levels changed since the last round started
         self.rounds = 0
@@ -68,58 +80,60 @@ class MpiEngine(FieldEngine):
     @property
     def relaxing(self) -> bool:
         """The slaves relax the current levels."""
-        r = self.round
-        return r is not None and not r.finished and not r.ending and r.generation == self.generation
+        run = self.running
+        return run is not None and not run.round.finished and not run.round.ending \
+            and run.generation == self.generation
 
     def poll_ms(self) -> int:
-        return ROUND_POLL_MS if self.round is not None or self.dirty else IDLE_POLL_MS
+        return ROUND_POLL_MS if self.running is not None or self.dirty else IDLE_POLL_MS
 
     def tick(self):
         self._advance()
-        if self.round is None and self.dirty:
+        if self.running is None and self.dirty:
             self.dirty = False
             if self.planner is not None:
                 self._start()
-        elif self.round is None and time.monotonic() - self.contact > self.master.timeout / 4:
+        elif self.running is None and time.monotonic() - self.contact > self.master.timeout / 4:
             self.master.ping()
             self.contact = time.monotonic()
 
     def _advance(self):
         """Take what the round has sent; end it if the levels changed; close it when over."""
-        r = self.round
-        if r is None:
+        run = self.running
+        if run is None:
             return
+        r, current = run.round, run.generation == self.generation
         over = r.poll()
         self.contact = time.monotonic()
-        for k, fld, stats in r.arrived:
-            if r.generation == self.generation:
-                lev = self.planner.planner.levels[k]
-                lev.field = fld
-                lev.sweeps, lev.residual, lev.converged = stats["sweeps"], stats["residual"], \
-                    stats["converged"]
+        for a in r.arrived:
+            if current:
+                lev = self._levels()[a.level]
+                lev.field = a.field
+                lev.sweeps, lev.residual, lev.converged = a.sweeps, a.residual, a.converged
                 lev.changed()
         r.arrived.clear()
         self._rate(self.done_steps + r.steps)
         if over:
             r.release()
             self.done_steps += r.steps
-            self.round = None
-        elif r.generation != self.generation:
+            self.running = None
+        elif not current:
             r.end()
 
+    def _levels(self) -> list:
+        """The anytime levels rank 0 mirrors (the windowed planner's)."""
+        return self.planner.planner.levels
+
     def _start(self):
-        levels = self.planner.planner.levels
-        rnd, error = self.master.start_levels(
-            [lev.problem for lev in levels], [lev.field for lev in levels], self.job["solver"],
-            self.job["tol"], MAX_SWEEPS, check_every=self.job["check_every"],
-            sharing=self.job["sharing"], persistent=True)
+        levels = self._levels()
+        rnd, error = self.master.start_levels([lev.problem for lev in levels],
+                                              [lev.field for lev in levels], self.job)
         self.contact = time.monotonic()
         if error:
             self.drop_field(error)
             self.dirty = False
             return
-        rnd.generation = self.generation
-        self.round = rnd
+        self.running = Running(rnd, self.generation)
         self.rounds += 1
 
     def _rate(self, steps):
@@ -132,7 +146,7 @@ class MpiEngine(FieldEngine):
     @property
     def steps(self) -> int:
         """The slaves' steps over every round (from their heartbeats)."""
-        return self.done_steps + (self.round.steps if self.round is not None else 0)
+        return self.done_steps + (self.running.round.steps if self.running is not None else 0)
 
     def sweeps_per_second(self) -> float:
         if len(self.rates) < 2 or time.monotonic() - self.rates[-1][0] > 1.0:
@@ -151,7 +165,7 @@ class MpiEngine(FieldEngine):
         return self.planner.vector()
 
     def _refresh_patches(self):
-        levels = self.planner.planner.levels
+        levels = self._levels()
         x, y = self.planner.window.to_local(*self.robot)
         asks = []
         for k, lev in enumerate(levels):
@@ -161,35 +175,36 @@ class MpiEngine(FieldEngine):
                 asks.append((k, cx, cy))
         if not asks:
             return
-        for (k, cx, cy), (m, lv, sweeps, residual) in zip(asks, self.round.patches(asks)):
+        for (k, cx, cy), patch in zip(asks, self.running.round.patches(asks)):
             lev = levels[k]
-            lev.field.m[cy:cy + 3, cx:cx + 3] = m          # padded rows cy..cy+2: the cell +-1
-            lev.field.lev[cy:cy + 3, cx:cx + 3] = lv
-            lev.sweeps, lev.residual = sweeps, residual
+            lev.field.m[cy:cy + 3, cx:cx + 3] = patch.m    # padded rows cy..cy+2: the cell +-1
+            lev.field.lev[cy:cy + 3, cx:cx + 3] = patch.lev
+            lev.sweeps, lev.residual = patch.sweeps, patch.residual
             lev.changed()
 
     def field(self):
         if self.planner is not None:
             self._advance()
-            fine = self.planner.planner.levels[0]
+            fine = self._levels()[0]
             if self.relaxing and not fine.converged:
-                fine.field = self.round.snapshot(0)
+                fine.field = self.running.round.snapshot(0)
                 fine.changed()
         return super().field()
 
     def hosts(self) -> list:
         """Rank 0's host, then each slave's (known from the first round on)."""
-        return getattr(self.master, "hosts", None) or super().hosts() + [None] * self.master.slaves
+        return self.master.hosts or super().hosts() + [None] * self.master.slaves
 
     def close(self):
         """End the round in progress and let the slaves exit."""
-        if self.round is not None:
-            self.round.end()
+        if self.running is not None:
+            r = self.running.round
+            r.end()
             deadline = time.monotonic() + self.master.timeout
-            while not self.round.poll():
+            while not r.poll():
                 if time.monotonic() > deadline:
-                    raise job.LostRank("the slaves did not end their round")
-                time.sleep(job.POLL)
-            self.round.release()
-            self.round = None
+                    raise LostRank("the slaves did not end their round")
+                time.sleep(POLL)
+            r.release()
+            self.running = None
         self.master.fail(None, exit_code=0)

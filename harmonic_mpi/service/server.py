@@ -21,7 +21,7 @@ import zmq
 
 from ..errors import ArgumentParser as _Parser, UserError
 from ..mpi.guard import LostRank
-from ..mpi.job import LEVEL_RANKS, rank   # job.py loads mpi4py only when it runs
+from ..mpi.config import LEVEL_RANKS      # loads no MPI: mpi4py only under mpiexec
 from . import protocol as P
 from .protocol import ProtocolError
 from .world import World
@@ -357,35 +357,17 @@ class _Stop:
 
 def main(argv=None) -> int:
     """One process, or under ``mpiexec -n P`` rank 0 serving while the others relax."""
-    from ..mpi.sentinel import entry
-    return entry(lambda distributed: _main(argv, distributed))
+    from ..mpi.roles import dispatch
+    return dispatch("harmonic-planner", lambda: build_parser().parse_args(argv),
+                    lambda args: _serve_main(args, None, False), _serve_master, persistent=True)
 
 
-def _main(argv, distributed: bool) -> int:
-    try:
-        args = build_parser().parse_args(argv)      # every rank parses: the same verdict
-    except UserError as e:
-        if not distributed or rank() == 0:
-            print(f"harmonic-planner: error: {e}", file=sys.stderr)
-        return 1
-    if not distributed:
-        return _serve_main(args, None, distributed)
-    from ..mpi import job
-    comm = job.world()
-    if comm.Get_rank() != 0:
-        for sig in (signal.SIGTERM, signal.SIGINT):  # rank 0 tells the slaves when to go
-            signal.signal(sig, signal.SIG_IGN)
-        return job.slave_main(args.mpi_timeout, persistent=True)
-    if comm.Get_size() < 2:
+def _serve_master(args, master) -> int:
+    if master.slaves < 1:
         print("harmonic-planner: error: under mpiexec give at least 2 ranks (rank 0 serves, "
               "the others relax)", file=sys.stderr)
         return 1
-    master = job.Master(comm, args.mpi_timeout)
-    try:
-        return _serve_main(args, master, distributed)
-    except job.LostRank as e:
-        job.abort(comm, f"rank 0: {e}")
-        return 3
+    return _serve_main(args, master, True)
 
 
 def _serve_main(args, master, distributed: bool) -> int:

@@ -1,0 +1,119 @@
+"""Rank 0 of the job: it builds each level's layout, scatters each slave its
+blocks (couplings and the initial field), then idles while the slaves relax: it
+polls with sleeps (``Round.poll``), so that it costs almost no CPU (MPICH's
+blocking calls spin).  Afterwards it may ask the owner of a cell for the
+trajectory vector there.  Every wait has a deadline: a lost rank ends the job,
+named."""
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import numpy as np
+
+from .config import JobConfig, LevelConfig, RoundSetup, assign_groups, ghost_depth
+from .decomposition import Decomposition
+from .env import local_ranks
+from .guard import wait
+from .round import Round
+from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, STATUS_BYTES, TAG_BLOCK,
+                   TAG_CMD, TAG_REPLY, Exit, Ping, send_config)
+
+
+class Master:
+    def __init__(self, comm, timeout: float):
+        self.comm = comm
+        self.timeout = timeout
+        self.slaves = comm.Get_size() - 1
+        self.levels: list[LevelConfig] = []
+        self.hosts: list | None = None       # rank 0's, then each slave's (from the first round)
+        # Waiting for a slave's answer: spin where every rank of this host has a core
+        # of its own (measured at 512^2: p50 0.48 ms against 1.0 ms sleeping); sleep
+        # where they share cores, or the spin takes the slaves' time (p50 7.4 ms).
+        self.answer_sleep = 0.0 if local_ranks() <= len(os.sched_getaffinity(0)) else PATCH_POLL
+
+    def fail(self, message, exit_code: int):
+        """Nothing to relax (bad input, or no path): every rank is told and exits."""
+        send_config(self.comm, Exit(exit_code, message), self.timeout)
+
+    def solve_levels(self, problems, initials, job: JobConfig):
+        """Relax the fields (one per level) to the end; returns (``RoundResult``,
+        None) or (None, error message)."""
+        rnd, error = self.start_levels(problems, initials, job)
+        if error:
+            return None, error
+        while not rnd.poll():
+            time.sleep(POLL)
+        return rnd.result(), None
+
+    def start_levels(self, problems, initials, job: JobConfig):
+        """Set the slaves relaxing the levels; returns (``Round``, None) or (None,
+        error message).  In a persistent job a level that cannot be decomposed is
+        reported without ending the job."""
+        comm = self.comm
+        actives = [p.links_p[1:-1, 1:-1] != 0 for p in problems]
+        groups = assign_groups([a.sum() for a in actives], self.slaves, job.sharing)
+        self.levels = []
+        for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
+            try:
+                if job.decomposition == "blocks":
+                    dims = job.blocks if len(group) == self.slaves else None
+                    dec = Decomposition.blocks(active, len(group), dims)
+                else:
+                    dec = Decomposition.strips(active, len(group))
+            except ValueError as e:
+                msg = str(e) if len(problems) == 1 else \
+                    f"level {k} ({p.shape[1]}x{p.shape[0]} cells): {e}; use fewer levels or ranks"
+                if not job.persistent:
+                    self.fail(msg, exit_code=1)
+                return None, msg
+            self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights))
+        t0 = time.perf_counter()
+        send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
+        from mpi4py import MPI
+        comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
+        sends = []
+        for lv, p, init in zip(self.levels, problems, initials):
+            for s, slave in enumerate(lv.group):
+                for arr in (p.links_p, init.m, init.lev):
+                    sends.append(comm.Isend(lv.decomposition.block(arr, s, lv.depth),
+                                            dest=slave + 1, tag=TAG_BLOCK))
+        wait(sends, self.timeout, "sending the blocks", sleep=POLL)
+        status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
+        wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
+             "set-up status of the slaves", sleep=POLL)
+        self.hosts = [socket.gethostname()] + [bytes(row[:HOST_BYTES]).rstrip(b"\0").decode(errors="replace")
+                                               for row in status[1:]]
+        bad = [(r, bytes(status[r, HOST_BYTES:]).rstrip(b"\0").decode(errors="replace"))
+               for r in range(1, self.slaves + 1) if status[r, HOST_BYTES:].any()]
+        go = np.array([0 if bad else 1], dtype=np.int64)
+        wait([comm.Ibcast(go, root=0)], self.timeout, "go signal", sleep=POLL)
+        if bad:
+            rank, msg = bad[0]
+            return None, f"rank {rank} on {self.hosts[rank]}: {msg}"
+        return Round(self, t0, job.persistent), None
+
+    def ping(self):
+        """Between rounds of the service: tell the waiting slaves rank 0 is alive."""
+        send_config(self.comm, Ping(), self.timeout)
+
+    def owner(self, level: int, x: int, y: int) -> int:
+        """The world rank of the slave that owns cell (x, y) of ``level``."""
+        return self.levels[level].owner(x, y)
+
+    def gradient(self, level: int, x: int, y: int) -> dict:
+        """Ask the slave owning cell (x, y) of ``level`` for log V and the
+        steepest-descent step there (the JSON shape of ``start_vector``)."""
+        owner = self.owner(level, x, y)
+        self.comm.Send(np.array([CMD_GRADIENT, x, y, level], dtype=np.int64), dest=owner, tag=TAG_CMD)
+        reply = np.zeros(3)
+        wait([self.comm.Irecv(reply, source=owner, tag=TAG_REPLY)], self.timeout,
+             f"lost rank {owner} (gradient request)", sleep=POLL)
+        return {"rank": owner, "log_v": float(reply[0]), "direction": [float(reply[1]), float(reply[2])]}
+
+    def stop(self):
+        reqs = [self.comm.Isend(np.array([CMD_STOP, 0, 0, 0], dtype=np.int64), dest=r, tag=TAG_CMD)
+                for r in range(1, self.slaves + 1)]
+        wait(reqs, self.timeout, "stopping the slaves", sleep=POLL)
+

@@ -1,0 +1,275 @@
+"""A slave rank (ranks 1..P-1): it waits for a round's set-up, receives its blocks
+of the levels it holds, relaxes them with the core kernels (every step one sweep
+of each unfinished level, coarsest first), reports heartbeats to rank 0, answers
+the master's commands between passes, and at the end sends its parts and its
+statistics.  In the planner service (``persistent``) it does one round after
+another until rank 0 says exit."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import time
+import traceback
+
+import numpy as np
+
+from ..kernels import backend as get_backend
+from .config import RoundSetup
+from .env import world
+from .guard import LostRank, abort, wait
+from .level_block import LevelBlock
+from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, FINAL_HEAD, FINAL_LEVEL, HEART_INTERVAL,
+                   HEART_SLOTS, HOST_BYTES, POLL, SETUP_TIMEOUT, STATUS_BYTES, TAG_CMD, TAG_EARLY,
+                   TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP, Exit, Ping, recv_config)
+
+
+def _fault(rank: int, when: str, sweep: int = -1):
+    """Fault injection for the fault tests: HARMONIC_MPI_FAULT=kind:rank[:sweep], kind
+    one of setup (a bad input seen on that rank), die (SIGKILL), hang (stops answering)."""
+    parts = os.environ.get("HARMONIC_MPI_FAULT", "").split(":")
+    if len(parts) < 2 or not all(p.isdigit() for p in parts[1:]):
+        return                                         # unset or malformed: no fault
+    kind, r, *at = parts
+    if int(r) != rank:
+        return
+    if kind == "setup" and when == "setup":
+        raise ValueError(f"cannot use the map on this host (injected fault on rank {rank})")
+    if when == "sweep" and at and int(at[0]) == sweep:
+        if kind == "die":
+            os.kill(os.getpid(), signal.SIGKILL)
+        if kind == "hang":
+            time.sleep(3600)
+
+
+
+class Slave:
+    """A slave rank: its blocks of the levels it holds, heartbeats, the master's commands."""
+
+    def __init__(self, comm, slaves, cfg: RoundSetup):
+        from mpi4py import MPI
+        self.world, self.cfg, self.job = comm, cfg, cfg.job
+        self.timeout = cfg.timeout
+        me = comm.Get_rank() - 1
+        self.blocks = {}                                # level index -> LevelBlock
+        for k, lv in enumerate(cfg.levels):
+            inside = me in lv.group
+            sub = slaves.Split(0 if inside else MPI.UNDEFINED, me)
+            if not inside:
+                continue
+            # the level's slaves as a Cartesian grid (strips: n x 1); no reordering, so
+            # a slave's grid rank is its part number and Decomposition.neighbour holds
+            cart = sub.Create_cart(list(lv.decomposition.dims), periods=[False, False],
+                                   reorder=False)
+            sub.Free()
+            self.blocks[k] = LevelBlock(comm, cart, lv, lv.group.index(me), self.timeout)
+        slaves.Free()
+        self.heart = np.zeros((HEART_SLOTS, 3))        # steps, gap, done
+        self.heart_reqs = [None] * HEART_SLOTS
+        self.beats = 0
+        self.last_beat = -math.inf
+        self.cmd = np.zeros(4, dtype=np.int64)
+        self.cmd_req = None
+        self.persistent = cfg.job.persistent
+        self.ending = False                             # the master asked to end the round
+        self.early = []                                 # (requests, buffers) of finished levels
+
+    def prepare(self):
+        """The set-up that may fail on this host; reported to the master before any sweep."""
+        self.kb = warm_kernels(*self.cfg.levels[0].weights)
+        self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+
+    def free(self):
+        for b in self.blocks.values():
+            b.comm.Free()
+
+    # -- the loop ------------------------------------------------------------------
+
+    def _beat(self, steps, gap, done):
+        """Tell rank 0 we are alive, at most every HEART_INTERVAL s, without waiting
+        for it.  Rank 0 takes messages only when it wakes from its polling sleep, and
+        while a message to it is pending MPICH holds back this rank's halo messages
+        too (measured: ~1 ms per heartbeat), so heartbeats must be rare.  With every
+        slot in flight a beat is skipped; the last one (done) always goes."""
+        now = time.monotonic()
+        if not done and now - self.last_beat < min(HEART_INTERVAL, self.timeout / 10):
+            return
+        self.last_beat = now
+        free = next((k for k, r in enumerate(self.heart_reqs) if r is None or r.Test()), None)
+        if free is None:
+            if not done:
+                return
+            wait(self.heart_reqs[:1], self.timeout, "lost rank 0 (heartbeat)")
+            free = 0
+        self.heart[free] = (steps, gap, float(done))
+        self.heart_reqs[free] = self.world.Isend(self.heart[free], dest=0, tag=TAG_HEART)
+        self.beats += 1
+
+    def _answer(self):
+        self._serve(block=False)
+
+    def _serve(self, block: bool):
+        """Answer the master's commands; returns False on STOP."""
+        deadline = time.monotonic() + self.timeout
+        while True:
+            if self.cmd_req.Test():
+                cmd, x, y, level = (int(v) for v in self.cmd)
+                if cmd == CMD_STOP:
+                    return False
+                if cmd == CMD_END:
+                    self.ending = True
+                elif cmd == CMD_PATCH:
+                    self.world.Send(self.blocks[level].patch(x, y), dest=0, tag=TAG_REPLY)
+                elif cmd == CMD_SNAPSHOT:
+                    for a in self.blocks[level].own():
+                        self.world.Send(a, dest=0, tag=TAG_SNAP)
+                else:
+                    self.world.Send(self.blocks[level].gradient(x, y), dest=0, tag=TAG_REPLY)
+                self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
+                continue
+            if not block:
+                return True
+            if time.monotonic() > deadline:
+                raise LostRank("lost rank 0 (no command)")
+            time.sleep(POLL)
+
+    def run(self):
+        """Every step, one sweep of each unfinished level held, coarsest first; each
+        level checks its residual every ``check_every`` of its sweeps and stops when
+        converged or out of sweeps."""
+        job = self.job
+        every = max(1, job.check_every)
+        order = [self.blocks[k] for k in sorted(self.blocks, reverse=True)]
+        for b in order:
+            b.begin(self.kb, job.solver, job.omega)
+            b.done = job.max_sweeps <= 0
+            if b.done and self.persistent:
+                self._send_level(b)
+        rank = self.world.Get_rank()
+        steps = 0
+        t0 = time.perf_counter()
+        while not all(b.done for b in order):
+            _fault(rank, "sweep", steps)
+            for b in order:
+                if not b.done:
+                    b.gap = b.sweep(self._answer)
+            steps += 1
+            checked, gaps = False, [0.0]
+            for b in order:
+                if b.done or (b.sweeps % every and b.sweeps < job.max_sweeps):
+                    continue
+                gaps.append(b.check(b.gap, job, t0, every, stop=self.ending))
+                checked = True
+                if b.done and self.persistent:
+                    self._send_level(b)
+            if checked:
+                self._beat(steps, max(gaps), all(b.done for b in order))
+        loop_seconds = time.perf_counter() - t0
+        for k in sorted(self.blocks):               # the same level order on every rank
+            b = self.blocks[k]
+            if not b.converged:
+                b.residual = b.true_residual()
+            b.end()
+        self._finish(loop_seconds)
+
+    def _send_level(self, b):
+        """A persistent round: the finished level's part goes to the master at once."""
+        k = next(k for k, blk in self.blocks.items() if blk is b)
+        bufs = (*b.own(), np.array([b.sweeps, b.residual, float(b.converged)]))
+        reqs = [self.world.Isend(a, dest=0, tag=TAG_EARLY + 3 * k + i) for i, a in enumerate(bufs)]
+        self.early.append((reqs, bufs))
+
+    def _finish(self, loop_seconds):
+        from mpi4py import MPI
+        reqs = [r for rs, _ in self.early for r in rs]
+        for k in range(len(self.cfg.levels)):   # every rank joins every level's gather
+            if k in self.blocks:
+                m, lev = self.blocks[k].own()
+            else:
+                m, lev = np.empty(0), np.empty(0, dtype=np.int16)
+            reqs += [self.world.Igatherv([m, MPI.DOUBLE], None, root=0),
+                     self.world.Igatherv([lev, MPI.SHORT], None, root=0)]
+        wait(reqs, self.timeout, "lost rank 0 (field gather)")
+        wait([r for r in self.heart_reqs if r is not None], self.timeout, "lost rank 0 (heartbeat)")
+        final = np.zeros(FINAL_HEAD + FINAL_LEVEL * len(self.cfg.levels))
+        final[:FINAL_HEAD] = (self.beats, loop_seconds)
+        for k, b in self.blocks.items():
+            at = FINAL_HEAD + FINAL_LEVEL * k
+            final[at:at + FINAL_LEVEL] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
+                                          b.done_seconds, b.halo_seconds())
+        self.world.Send(final, dest=0, tag=TAG_FINAL)
+        self._serve(block=True)
+        self.free()
+
+
+def warm_kernels(we: float = 1.0, wd: float = 1.0):
+    """The numba kernels, with every specialisation the loop uses loaded (or
+    compiled), contiguous and strided views alike, so that no rank starts late and
+    stalls its neighbours.  Cheap once loaded in this process."""
+    kb = get_backend("numba")
+    m, lev = np.ones((5, 5)), np.zeros((5, 5), dtype=np.int16)
+    links = np.zeros((5, 5), dtype=np.uint8)
+    for v in ((slice(0, 5), slice(0, 5)), (slice(0, 5), slice(0, 3))):
+        kb.colour_pass(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+        kb.half_sweep(m[v], lev[v], links[v], 0, we, wd, 1.0, 0, 0)
+        kb.jacobi(m[v], lev[v], m.copy()[v], lev.copy()[v], links[v], we, wd)
+    kb.residual(m, lev, links, we, wd)
+    return kb
+
+
+def slave_main(prog: str, timeout: float, persistent: bool = False) -> int:
+    """Everything a slave rank does; returns its exit status.  ``persistent`` (the
+    planner service): one round after another until rank 0 says exit; between
+    rounds rank 0 pings, so a silent rank 0 still ends the job.  ``prog`` names
+    the command in the message of a lost rank."""
+    comm = world()
+    try:
+        if persistent:
+            try:
+                warm_kernels()         # now, not in the first round, which the service waits for
+            except (ValueError, OSError, MemoryError):
+                pass                   # the round's own set-up reports it
+        while True:
+            cfg = recv_config(comm, max(timeout, SETUP_TIMEOUT))
+            if isinstance(cfg, Exit):
+                return cfg.code                        # rank 0 says why
+            if isinstance(cfg, Ping):
+                continue
+            code = _slave_round(comm, cfg)
+            if not persistent:
+                return code
+    except LostRank as e:
+        abort(comm, prog, f"rank {comm.Get_rank()}: {e}")
+        return 3
+    except Exception:                                  # a bug: say where, end the job now
+        traceback.print_exc()
+        abort(comm, prog, f"rank {comm.Get_rank()}: internal error (traceback above)", code=4)
+        return 4
+
+
+def _slave_round(comm, cfg: RoundSetup) -> int:
+    """One configuration's relaxation: set up, report, relax, finish; 1 if some
+    slave could not start (rank 0 says why)."""
+    slaves = comm.Split(1, comm.Get_rank())
+    status = np.zeros(STATUS_BYTES, dtype=np.uint8)
+    host = socket.gethostname().encode()[:HOST_BYTES]
+    status[:len(host)] = np.frombuffer(host, dtype=np.uint8)
+    slave = Slave(comm, slaves, cfg)                   # receives its block first, so
+    try:                                               # the master's sends complete
+        _fault(comm.Get_rank(), "setup")
+        slave.prepare()
+    except (ValueError, OSError, MemoryError) as e:
+        msg = (str(e) or type(e).__name__).encode()[:STATUS_BYTES - HOST_BYTES]
+        status[HOST_BYTES:HOST_BYTES + len(msg)] = np.frombuffer(msg, dtype=np.uint8)
+    wait([comm.Igather(status, None, root=0)], cfg.timeout, "lost rank 0 (set-up)")
+    go = np.zeros(1, dtype=np.int64)
+    wait([comm.Ibcast(go, root=0)], cfg.timeout, "lost rank 0 (go signal)", sleep=POLL)
+    if not go[0]:                                      # some slave could not start
+        if slave.cmd_req is not None:
+            slave.cmd_req.Cancel()
+            slave.cmd_req.Wait()
+        slave.free()
+        return 1
+    slave.run()
+    return 0

@@ -1,0 +1,60 @@
+"""What travels between the ranks: message tags, the master's commands, buffer
+sizes, the polling intervals, and the set-up exchange (one pickled broadcast per
+round: a ``RoundSetup``, an ``Exit`` or a ``Ping``; see docs/mpi.md)."""
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+
+from .guard import wait
+
+# tags
+TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 15, 16
+TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
+# the master's commands, int64 [cmd, x, y, level] on TAG_CMD
+CMD_GRADIENT, CMD_STOP, CMD_END, CMD_PATCH, CMD_SNAPSHOT = 1, 2, 3, 4, 5
+# sizes
+PATCH_DOUBLES = 20              # a 3x3 patch of m and of lev, then sweeps and residual
+STATUS_BYTES = 256              # a slave's set-up report: host name, then error text
+HOST_BYTES = 64
+# a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
+# level: sweeps, residual, converged, omega, seconds until done, seconds in the halo
+# exchange (zeros for the levels it does not hold)
+FINAL_HEAD, FINAL_LEVEL = 2, 6
+# waiting
+POLL = 0.002                    # the master's polling sleep (s)
+PATCH_POLL = 1e-4               # rank 0's sleep while a patch is on its way, if oversubscribed
+HEART_SLOTS = 4                 # heartbeats a slave may have in flight
+HEART_INTERVAL = 0.25           # s between a slave's heartbeats (and a tenth of the timeout)
+SETUP_TIMEOUT = 300.0           # slaves wait this long for the master's first word
+
+
+@dataclass(frozen=True)
+class Exit:
+    """Every slave leaves with ``code`` (rank 0 says why: ``error``, if any)."""
+    code: int
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class Ping:
+    """Between the service's rounds: rank 0 is alive, wait on."""
+
+
+def send_config(comm, message, timeout: float):
+    """Pickled broadcast of a set-up message (set-up only, never in the loop),
+    non-blocking so that a rank waiting for it can give up."""
+    data = np.frombuffer(pickle.dumps(message), dtype=np.uint8)
+    size = np.array([data.size], dtype=np.int64)
+    wait([comm.Ibcast(size, root=0)], timeout, "configuration size", sleep=POLL)
+    wait([comm.Ibcast(data.copy(), root=0)], timeout, "configuration", sleep=POLL)
+
+
+def recv_config(comm, timeout: float):
+    size = np.zeros(1, dtype=np.int64)
+    wait([comm.Ibcast(size, root=0)], timeout, "lost rank 0 (no configuration)", sleep=POLL)
+    data = np.empty(int(size[0]), dtype=np.uint8)
+    wait([comm.Ibcast(data, root=0)], timeout, "lost rank 0 (no configuration)", sleep=POLL)
+    return pickle.loads(data.tobytes())
