@@ -166,3 +166,7 @@ def test_a_lost_slave_ends_the_service_naming_it():
         p.stop()
     assert p.proc.returncode != 0
     assert "lost rank 2" in err, err
+    # the service's name on every last word (the sentinel's, the slaves'), one a line
+    said = [ln for ln in err.splitlines() if "lost rank" in ln]
+    assert all(ln.startswith("harmonic-planner: error: ") and ln.count("error:") == 1
+               for ln in said), err
