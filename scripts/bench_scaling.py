@@ -690,7 +690,8 @@ def bench_levels(runner: Runner, maps_dir: Path, names, reps: int) -> dict:
     """--levels 3 under mpiexec with each way of sharing the slaves."""
     out = {"levels": LEVEL_COUNT, "solver": "rbgs", "tol": TOL, "estimate": "corridor",
            "note": "seconds: from the slaves' first sweep until the level converged (the "
-                   "slowest slave holding it); best of the repeats by the finest level's time",
+                   "slowest slave holding it); best of the repeats by the finest level's time; "
+                   "finest_over_coarsest_seconds >= 1: the coarse level steers first",
            "runs": [], "skipped": []}
     for name in names:
         path = maps_dir / f"{name}.map"
@@ -715,6 +716,8 @@ def bench_levels(runner: Runner, maps_dir: Path, names, reps: int) -> dict:
                                                                "seconds", "ranks")}
                                           for lv in res["levels"]],
                                "solve_seconds": res["solve_seconds"], "arrived": res["arrived"]}
+                        rec["finest_over_coarsest_seconds"] = (rec["levels"][0]["seconds"]
+                                                               / max(rec["levels"][-1]["seconds"], 1e-12))
                     if best is None or ("error" not in rec and ("error" in best or
                                         rec["levels"][0]["seconds"] < best["levels"][0]["seconds"])):
                         best = rec
@@ -727,7 +730,8 @@ def bench_levels(runner: Runner, maps_dir: Path, names, reps: int) -> dict:
                 else:
                     secs = " ".join(f"L{k} {lv['seconds']:.3f}s/{lv['sweeps']}"
                                     for k, lv in enumerate(best["levels"]))
-                    log(f"    {name} S={slaves} {sharing:6s}: {secs}")
+                    log(f"    {name} S={slaves} {sharing:6s}: {secs}  "
+                        f"finest/coarsest {best['finest_over_coarsest_seconds']:.2f}")
     out["comparison"] = []
     for name in names:
         for slaves in LEVEL_SLAVES:
