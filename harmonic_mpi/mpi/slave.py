@@ -3,7 +3,12 @@ of the levels it holds, relaxes them with the core kernels (every step one sweep
 of each unfinished level, coarsest first), reports heartbeats to rank 0, answers
 the master's commands between passes, and at the end sends its parts and its
 statistics.  In the planner service (``persistent``) it does one round after
-another until rank 0 says exit."""
+another until rank 0 says exit.
+
+Each level has its own communicator among the slaves that hold it, so levels
+never mix messages: with ``shared`` every slave holds a part of every level and
+sweeps them in turn; with ``split`` each level has its own group of slaves
+(``config.assign_groups``)."""
 from __future__ import annotations
 
 import math
@@ -41,7 +46,6 @@ def _fault(rank: int, when: str, sweep: int = -1):
             os.kill(os.getpid(), signal.SIGKILL)
         if kind == "hang":
             time.sleep(3600)
-
 
 
 class Slave:
