@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from controller import node
-from harmonic_mpi.service import server
+from harmonic_mpi.cli import serve as server
 
 NODE = [sys.executable, "-m", "controller.node"]
 

@@ -25,8 +25,7 @@ from conftest import OFFICE
 
 RES, WINDOW = 0.1, 48
 START_S = 30.0                  # numba loads its cache at start: generous, never waited out
-COMMAND = [shutil.which("harmonic-planner")] if shutil.which("harmonic-planner") else \
-    [sys.executable, "-m", "harmonic_mpi.service.server"]
+COMMAND = [sys.executable, "-m", "harmonic_mpi.cli.serve"]      # this tree's, not what is on PATH
 
 
 def free_port():
