@@ -109,5 +109,15 @@ class WindowedPlanner:
         """(level, unit vector) at the robot, as ``AnytimePlanner.vector``."""
         return self.planner.vector(self.window.to_local(*self.robot))
 
+    @property
+    def levels(self) -> list:
+        """The local field's levels, finest first (``AnytimePlanner.levels``)."""
+        return self.planner.levels
+
+    @property
+    def steered_by_focus(self) -> bool:
+        """Whether the last ``vector`` came from the focus patch."""
+        return self.planner.steered_by_focus
+
     def at_goal(self) -> bool:
         return self.robot == self.goal

@@ -348,8 +348,8 @@ def test_planner_world_pads_added_cells_and_takes_them_back():
     import numpy as np
     from harmonic_mpi.maps import OccupancyGrid
     from harmonic_mpi.service.protocol import ProtocolError
-    from harmonic_mpi.service.world import World
-    w = World(OccupancyGrid(np.zeros((20, 20), bool), 0.1, (0.0, 0.0)), radius_cells=2.5)
+    from harmonic_mpi.service.state import ServiceState
+    w = ServiceState(OccupancyGrid(np.zeros((20, 20), bool), 0.1, (0.0, 0.0)), radius_cells=2.5)
     assert w.add_obstacles(w.mask(cells=[(1.05, 1.05)]))
     grown = w.blocked()
     assert grown.sum() == 21                       # the cells within 2.5 cells of the centre

@@ -200,7 +200,7 @@ def converge(svc, limit=200_000):
 
 
 def test_direction_is_in_the_world_frame(service):
-    grid = service.world.grid
+    grid = service.state.grid
     # robot low in the room (world y small), goal straight above it: up is +y
     ask(service, "set_robot", theta=0.0, **centre(grid, 5, 16))
     r = ask(service, "set_goal", **centre(grid, 5, 3))
@@ -219,7 +219,7 @@ def test_direction_is_in_the_world_frame(service):
 
 
 def test_intermediate_goals_come_first_in_the_order_set(service):
-    grid = service.world.grid
+    grid = service.state.grid
     ask(service, "set_robot", theta=0.0, **centre(grid, 3, 3))
     ask(service, "set_goal", **centre(grid, 20, 16))
     assert service.engine.goal == (20, 16)
@@ -239,7 +239,7 @@ def test_intermediate_goals_come_first_in_the_order_set(service):
     for k in range(64):
         assert ask(service, "set_intermediate", name=f"w{k}", **centre(grid, 3, 5))["changed"]
     r = ask(service, "set_intermediate", name="one-too-many", **centre(grid, 3, 5))
-    assert r["reason"] == "bad_value" and len(service.world.intermediates) == 64
+    assert r["reason"] == "bad_value" and len(service.state.intermediates) == 64
     for k in range(64):
         ask(service, "unset_intermediate", name=f"w{k}")
     ask(service, "set_robot", theta=0.0, **centre(grid, 20, 16))
@@ -252,7 +252,7 @@ def test_intermediate_goals_come_first_in_the_order_set(service):
 
 
 def test_obstacles_clear_only_what_was_added(service):
-    grid = service.world.grid
+    grid = service.state.grid
     ask(service, "set_robot", theta=0.0, **centre(grid, 3, 16))
     ask(service, "set_goal", **centre(grid, 20, 16))
     # a rectangle in metres: rows grow down while y grows up
@@ -262,20 +262,20 @@ def test_obstacles_clear_only_what_was_added(service):
     assert r["changed"] and r["map_version"] == 2 and not r["converged"]
     expect = np.zeros_like(grid.blocked)
     expect[6:9, 15:18] = expect[2, 2] = True
-    assert (service.world.added == expect).all()
+    assert (service.state.added == expect).all()
     assert ask(service, "add_obstacles", cells=[[*grid.cell_to_world(2, 2)]])["changed"] is False
     # removing over the a-priori wall and the room clears only the added cells
     (ox, oy), far = grid.origin, (grid.width * RES - 1e-6, grid.height * RES - 1e-6)
     r = ask(service, "remove_obstacles", rects=[[ox, oy, ox + far[0], oy + far[1]]])
     assert r["changed"] and r["map_version"] == 3
-    assert not service.world.added.any()
-    assert (service.world.blocked() == grid.blocked).all()
+    assert not service.state.added.any()
+    assert (service.state.blocked() == grid.blocked).all()
     r = ask(service, "remove_obstacles", cells=[[*grid.cell_to_world(12, 3)]])     # the wall
-    assert not r["changed"] and service.world.blocked()[3, 12]
+    assert not r["changed"] and service.state.blocked()[3, 12]
 
 
 def test_a_goal_made_blocked_leaves_no_field_until_cleared(service):
-    grid = service.world.grid
+    grid = service.state.grid
     ask(service, "set_robot", theta=0.0, **centre(grid, 3, 16))
     ask(service, "set_goal", **centre(grid, 20, 16))
     r = ask(service, "add_obstacles", cells=[[*grid.cell_to_world(20, 16)]])
@@ -304,10 +304,10 @@ def test_a_far_goal_without_a_route_is_a_note_not_an_error():
 
 
 def test_request_errors_keep_the_state(service):
-    grid = service.world.grid
+    grid = service.state.grid
     ask(service, "set_robot", theta=0.0, **centre(grid, 3, 16))
     ask(service, "set_goal", **centre(grid, 20, 16))
-    before = (service.world.version, service.engine.goal, service.world.added.copy())
+    before = (service.state.version, service.engine.goal, service.state.added.copy())
     bad = [("set_goal", {**centre(grid, 12, 3)}, "blocked_cell"),               # the wall
            ("set_goal", {"x": -1.01, "y": 3.0}, "outside_map"),
            ("set_goal", {"x": -1.0 + 24 * RES, "y": 3.0}, "outside_map"),       # the far edge
@@ -317,8 +317,8 @@ def test_request_errors_keep_the_state(service):
     for kind, fields, reason in bad:
         r = ask(service, kind, id=5, **fields)
         assert (r["type"], r["reason"], r["id"]) == ("error", reason, 5), (kind, r)
-    assert service.world.version == before[0] and service.engine.goal == before[1]
-    assert (service.world.added == before[2]).all()          # the first cell was not added
+    assert service.state.version == before[0] and service.engine.goal == before[1]
+    assert (service.state.added == before[2]).all()          # the first cell was not added
     status = ask(service, "status")
     assert status["errors"] == {"blocked_cell": 2, "outside_map": 4}
 

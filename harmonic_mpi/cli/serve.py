@@ -35,8 +35,9 @@ def build_parser():
                 description="The planner service: a ZeroMQ ROUTER that keeps the anytime field "
                             "iterating and answers msgpack requests (docs/service.md).")
     p.add_argument("--bind", default="tcp://127.0.0.1:5555",
-                   help="endpoint (default tcp://127.0.0.1:5555); an address other than "
-                        "loopback or ipc needs --curve-dir or --insecure")
+                   help="endpoint (default tcp://127.0.0.1:5555; port 0 or *: any free one, "
+                        "printed when serving); an address other than loopback or ipc needs "
+                        "--curve-dir or --insecure")
     p.add_argument("--map", help="map file: .map, .yaml, .png/.pgm or .npy (default: the "
                                  "bundled demo floor, maps/spott_office.yaml)")
     p.add_argument("--resolution", type=float, metavar="R",
@@ -199,6 +200,7 @@ def _serve_main(args, master, distributed: bool) -> int:
         _check(args, distributed)
         keys = _curve_keys(args.curve_dir) if args.curve_dir else None
         service = _load(args, master)
+        service.engine.warm_up()                # before serving: no request waits for it
     except UserError as e:
         print(f"harmonic-planner: error: {e}", file=sys.stderr)
         if master is not None:
@@ -224,10 +226,11 @@ def _serve_main(args, master, distributed: bool) -> int:
             if master is not None:
                 master.fail(None, exit_code=1)
             return 1
+        service.endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)   # port 0 or *: the one taken
         stop.service = service
         service.stopping |= stop.early
         ranks = "" if master is None else f" with {master.slaves} relaxing ranks"
-        print(f"harmonic-planner: serving {args.map} on {args.bind}{ranks}"
+        print(f"harmonic-planner: serving {args.map} on {service.endpoint}{ranks}"
               f"{' with CURVE' if keys else ''}", file=sys.stderr, flush=True)
         serve(service, sock, args.grace_ms / 1e3)
         service.engine.close()

@@ -14,6 +14,8 @@ import math
 import socket
 import time
 from collections import deque
+from dataclasses import asdict, dataclass
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -23,6 +25,36 @@ from ..windowed import WindowedPlanner
 # what the planner raises for a goal or map it cannot use (the room graph: UserError)
 UNUSABLE = (ValueError, UserError)
 IDLE_POLL_MS = 50          # converged or no goal: the service blocks this long for requests
+WARM_STEPS = 20_000        # warm_up's bound on the steps of its scratch field (a few hundred do)
+
+
+class Steer(NamedTuple):
+    """What steers at the robot: the level (None without a field) and the unit
+    vector in cells, x right and y down (None where there is none)."""
+    level: Optional[int]
+    direction: Optional[tuple]
+
+
+class FieldView(NamedTuple):
+    """The finest level's field: log V (None without a field), its blocked cells and
+    the window's top-left cell (x0, y0) in the map."""
+    log_v: Optional[np.ndarray]
+    blocked: Optional[np.ndarray]
+    origin: Optional[tuple]
+
+
+@dataclass(frozen=True)
+class LevelState:
+    """One level as ``status`` shows it (residual None while not finite)."""
+    level: int
+    factor: int
+    shape: list
+    sweeps: int
+    converged: bool
+    residual: Optional[float]
+
+    def as_dict(self) -> dict:
+        return asdict(self)
 
 
 class FieldEngine:
@@ -30,6 +62,7 @@ class FieldEngine:
                  tol: float = 1e-6):
         self.blocked = np.asarray(blocked, dtype=bool)
         h, w = self.blocked.shape
+        self.windowed = window is not None      # without --window the window never slides
         self.window = window or max(h, w, 3)
         self.options = {"levels": levels, "solver": solver, "tol": tol}
         self.goal = self.robot = self.planner = None
@@ -142,16 +175,15 @@ class FieldEngine:
         """The host of each rank (one process: this one)."""
         return [socket.gethostname()]
 
-    def vector(self):
-        """(level, (dx, dy) unit vector in cells: x right, y down) at the robot, the
-        vector None where there is none; (None, None) without a field."""
+    def vector(self) -> Steer:
+        """What steers at the robot; ``Steer(None, None)`` without a field."""
         if self.planner is None:
-            return None, None
-        return self.planner.vector()
+            return Steer(None, None)
+        return Steer(*self.planner.vector())
 
     @property
     def focus(self) -> bool:
-        return self.planner is not None and self.planner.planner.steered_by_focus
+        return self.planner is not None and self.planner.steered_by_focus
 
     def why_none(self) -> str:
         """Why ``vector`` gives no direction."""
@@ -159,7 +191,7 @@ class FieldEngine:
             return self.note
         if self.robot == self.goal:
             return "at the goal"
-        lev = self.planner.planner.levels[0]
+        lev = self.planner.levels[0]
         x, y = self.planner.window.to_local(*self.robot)
         if lev.problem.blocked[y, x]:
             return "the robot's cell is blocked"
@@ -169,17 +201,47 @@ class FieldEngine:
 
     # -- reading --------------------------------------------------------------------
 
-    def field(self):
-        """(log V of the finest level or None, its blocked cells, window origin (x0, y0))."""
+    def window_origin(self):
+        """The window's top-left cell (x0, y0) in the map; None without ``window``
+        (the field is the whole map) or without a field."""
+        if not self.windowed or self.planner is None:
+            return None
+        return tuple(self.planner.window.origin)
+
+    def field(self) -> FieldView:
         if self.planner is None:
-            return None, None, None
-        lev = self.planner.planner.levels[0]
-        return lev.known_log(), lev.problem.blocked, tuple(self.planner.window.origin)
+            return FieldView(None, None, None)
+        lev = self.planner.levels[0]
+        return FieldView(lev.known_log(), lev.problem.blocked, tuple(self.planner.window.origin))
 
     def levels(self) -> list:
+        """A ``LevelState`` for each level, finest first; [] without a field."""
         if self.planner is None:
             return []
-        return [{"level": k, "factor": lev.factor, "shape": list(lev.problem.shape),
-                 "sweeps": lev.sweeps, "converged": lev.converged,
-                 "residual": lev.residual if math.isfinite(lev.residual) else None}
-                for k, lev in enumerate(self.planner.planner.levels)]
+        return [LevelState(k, lev.factor, list(lev.problem.shape), lev.sweeps, lev.converged,
+                           lev.residual if math.isfinite(lev.residual) else None)
+                for k, lev in enumerate(self.planner.levels)]
+
+    # -- start-up -------------------------------------------------------------------
+
+    def warm_up(self):
+        """Load now what the first goal would load on the request path (numba's
+        cached kernels for the pyramid, the estimate and the sweep; scipy for the
+        focus patch and direct solves; the room graph for a goal outside a window):
+        a scratch field of two rooms and a door, with these options, built, stepped
+        until converged and asked for its vector and field.  Measured on the office
+        map under load: the first set_goal took 2.1-3.2 s without it, 10-21 ms with it."""
+        b = np.zeros((16, 40), dtype=bool)
+        b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
+        b[:, 20] = True
+        b[7:9, 20] = False                          # the door
+        scratch = FieldEngine(b, window=12 if self.windowed else None, **self.options)
+        scratch.set_robot((3, 8))
+        scratch.update_map(goal=(36, 8))            # outside a window: projected on its border
+        for _ in range(WARM_STEPS):
+            if not scratch.iterating:
+                break
+            scratch.step()
+            scratch.vector()
+        scratch.vector()
+        scratch.field()

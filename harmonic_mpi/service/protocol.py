@@ -112,6 +112,19 @@ def _kind(v) -> str:
 
 # -- decoding -----------------------------------------------------------------------
 
+class _KeyNotString(ValueError):
+    pass
+
+
+def _str_keys(pairs):
+    """A map's pairs as a dict; a key that is not a string (msgpack takes bin keys
+    too) is refused, at any depth."""
+    for key, _ in pairs:
+        if not isinstance(key, str):
+            raise _KeyNotString(f"a map key is {_kind(key)}, not a string")
+    return dict(pairs)
+
+
 def unpack(payload: bytes, max_frame: int = MAX_FRAME):
     """One msgpack value from ``payload``, the size checked before unpacking and
     every length bounded by it (msgpack would otherwise trust the length prefixes)."""
@@ -120,8 +133,11 @@ def unpack(payload: bytes, max_frame: int = MAX_FRAME):
                                          f"{max_frame}-byte limit")
     try:   # msgpack raises ValueError, FormatError, StackError, ExtraData, UnicodeDecodeError...
         return msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True,
+                               object_pairs_hook=_str_keys,
                                max_str_len=max_frame, max_bin_len=max_frame, max_array_len=max_frame,
                                max_map_len=max_frame, max_ext_len=max_frame)
+    except _KeyNotString as e:
+        raise ProtocolError("not_msgpack", f"not a request's msgpack: {e}") from None
     except Exception as e:
         raise ProtocolError("not_msgpack", f"not one msgpack value: {type(e).__name__}") from None
 

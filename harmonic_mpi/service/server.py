@@ -17,19 +17,20 @@ import zmq
 from ..mpi.guard import LostRank
 from . import protocol as P
 from .protocol import ProtocolError
-from .world import World
+from .state import ServiceState
 
 GRACE_S = 0.0003           # after a reply, wait this long for the same client's next one
 BURST_S = 0.002            # then sweep: serving never holds the field up for longer
 
 
 class Service:
-    """The requests, answered from a ``World`` (what the clients said) and a
+    """The requests, answered from a ``ServiceState`` (what the clients said) and a
     ``FieldEngine`` (the field).  ``handle`` takes ROUTER frames and returns the
     reply frames, so tests drive it without a socket."""
 
     def __init__(self, grid, engine, max_frame: int = P.MAX_FRAME, radius_cells: float = 0.0):
-        self.world, self.engine, self.max_frame = World(grid, radius_cells), engine, max_frame
+        self.state, self.engine, self.max_frame = ServiceState(grid, radius_cells), engine, max_frame
+        self.endpoint = None                # the bound endpoint, once bound (status shows it)
         self.requests, self.errors = Counter(), Counter()
         self.started = time.monotonic()
         self.stopping = self.shutdown_asked = False
@@ -50,87 +51,99 @@ class Service:
             req = P.decode(payload, self.max_frame)
         except ProtocolError as e:
             return envelope + [self._fail(e)]
-        self.requests[req["type"]] += 1
+        kind = req["type"]
+        self.requests[kind] += 1        # now, so that a status reply counts itself
         try:
-            reply = P.ok(req, **self.handlers[req["type"]](req))
-        except ProtocolError as e:
+            return envelope + [self._reply(req)]
+        except ProtocolError as e:      # refused: counted in errors only, as a decoding error is
+            self.requests[kind] -= 1
+            if not self.requests[kind]:
+                del self.requests[kind]
             e.id = req["id"]
             return envelope + [self._fail(e)]
-        except LostRank:                # the MPI job is broken: end the service, named
+
+    def _reply(self, req) -> bytes:
+        try:
+            reply = P.ok(req, **self.handlers[req["type"]](req))
+        except (ProtocolError, LostRank):   # LostRank: the MPI job is broken, end the service
             raise
         except Exception as e:          # a bug: say so, keep serving
             print(f"harmonic-planner: internal error on {req['type']}: {type(e).__name__}: {e}",
                   file=sys.stderr)
-            return envelope + [self._fail(ProtocolError("internal", f"internal error: "
-                                                                    f"{type(e).__name__}", req["id"]))]
+            raise ProtocolError("internal", f"internal error: {type(e).__name__}") from None
         data = P.encode(reply)
         if len(data) > self.max_frame:
-            return envelope + [self._fail(ProtocolError(
-                "too_large", f"the reply of {len(data)} bytes exceeds --max-frame", req["id"]))]
-        return envelope + [data]
+            raise ProtocolError("too_large", f"the reply of {len(data)} bytes exceeds --max-frame")
+        return data
 
     def _fail(self, e: ProtocolError) -> bytes:
         self.errors[e.reason] += 1
         return P.encode(P.error(e))
 
-    # -- keeping the field in step with the world ---------------------------------
+    # -- keeping the field in step with the state ---------------------------------
 
     def _sync(self, map_changed: bool = False) -> dict:
-        """Give the engine the world's map and active goal where they changed; the
+        """Give the engine the state's map and active goal where they changed; the
         fields every changing request answers with."""
-        active = self.world.active_goal()
+        active = self.state.active_goal()
         eng = self.engine
         if active is None:
             if eng.goal is not None:
                 eng.clear_goal()
         elif map_changed or active[1] != eng.goal:
-            eng.update_map(blocked=self.world.blocked() if map_changed else None,
+            eng.update_map(blocked=self.state.blocked() if map_changed else None,
                            goal=active[1] if active[1] != eng.goal else None)
-        return {"map_version": self.world.version, "converged": eng.converged, "note": eng.note}
+        return {"map_version": self.state.version, "converged": eng.converged, "note": eng.note}
 
     # -- the requests ---------------------------------------------------------------
 
     def _set_goal(self, req):
-        return {"changed": self.world.set_goal(req["x"], req["y"]), **self._sync()}
+        return {"changed": self.state.set_goal(req["x"], req["y"]), **self._sync()}
 
     def _unset_goal(self, req):
-        return {"changed": self.world.unset_goal(), **self._sync()}
+        return {"changed": self.state.unset_goal(), **self._sync()}
 
     def _set_intermediate(self, req):
-        return {"changed": self.world.set_intermediate(req["name"], req["x"], req["y"]),
+        return {"changed": self.state.set_intermediate(req["name"], req["x"], req["y"]),
                 **self._sync()}
 
     def _unset_intermediate(self, req):
-        return {"changed": self.world.unset_intermediate(req["name"]), **self._sync()}
+        return {"changed": self.state.unset_intermediate(req["name"]), **self._sync()}
 
     def _add_obstacles(self, req):
-        changed = self.world.add_obstacles(self.world.mask(req.get("cells", ()), req.get("rects", ())))
+        changed = self.state.add_obstacles(self.state.mask(req.get("cells", ()), req.get("rects", ())))
         return {"changed": changed, **self._sync(map_changed=changed)}
 
     def _remove_obstacles(self, req):
-        changed = self.world.remove_obstacles(self.world.mask(req.get("cells", ()),
+        changed = self.state.remove_obstacles(self.state.mask(req.get("cells", ()),
                                                               req.get("rects", ())))
         return {"changed": changed, **self._sync(map_changed=changed)}
 
     def _set_robot(self, req):
-        cell = self.world.set_robot(req["x"], req["y"], req["theta"])
+        cell = self.state.set_robot(req["x"], req["y"], req["theta"])
         self.engine.set_robot(cell)
         return {"cell": list(cell), "converged": self.engine.converged}
 
     def _get_command(self, req):
-        eng = self.engine
-        level, vec = eng.vector()
+        eng, st = self.engine, self.state
+        # the levels may hold a vector on a blocked cell (a coarse block around a wall
+        # cell has free parts), and an engine reads only its own levels: say none here
+        blocked = st.robot_blocked()
+        level, vec = (None, None) if blocked else eng.vector()
         out = {"direction": None if vec is None else [vec[0], -vec[1]],   # rows grow down, y up
-               "level": level, "focus": eng.focus, "converged": eng.converged,
-               "map_version": self.world.version,
+               "level": level, "focus": eng.focus and not blocked, "converged": eng.converged,
+               "map_version": st.version,
                "age": None if eng.planner is None else time.monotonic() - eng.restarted_at,
-               "at_goal": eng.robot is not None and eng.robot == eng.goal}
-        active = self.world.active_goal()
-        out["goal"] = None if active is None else {"name": active[0], "x": active[2][0],
-                                                   "y": active[2][1]}
+               "at_goal": eng.robot is not None and eng.robot == eng.goal,
+               "goal": self._goal()}
         if vec is None:
-            out["note"] = eng.why_none()
+            out["note"] = f"the robot's cell {st.robot[0]} is blocked" if blocked else eng.why_none()
         return out
+
+    def _goal(self):
+        """The steering goal as it was given: {"name": None for the task goal, "x", "y"}."""
+        active = self.state.active_goal()
+        return None if active is None else {"name": active[0], "x": active[2][0], "y": active[2][1]}
 
     def _get_field(self, req):
         log_v, blocked, origin = self.engine.field()
@@ -142,22 +155,23 @@ class Service:
                                                    f"does not fit --max-frame {self.max_frame}")
         lv, bl = P.downsample(log_v, blocked, factor)
         return {**P.pack_field(lv, bl), "origin": list(origin), "factor": factor,
-                "resolution": self.world.grid.resolution * factor,
-                "map_version": self.world.version, "converged": self.engine.converged}
+                "resolution": self.state.grid.resolution * factor,
+                "map_version": self.state.version, "converged": self.engine.converged}
 
     def _status(self, req=None):
-        eng, w = self.engine, self.world
-        now = time.monotonic()
-        active = w.active_goal()
+        eng, st = self.engine, self.state
+        g, window = st.grid, eng.window_origin()
         return {"requests": dict(self.requests), "errors": dict(self.errors),
                 "sweeps": eng.steps, "sweeps_per_second": eng.sweeps_per_second(),
-                "levels": eng.levels(), "converged": eng.converged, "restarts": eng.restarts,
-                "map_version": w.version, "uptime": now - self.started,
-                "robot": None if w.robot is None else list(w.robot[1]),
-                "goal": None if active is None else {"name": active[0], "x": active[2][0],
-                                                     "y": active[2][1]},
-                "intermediates": list(w.intermediates), "note": eng.note, "hosts": eng.hosts(),
-                "window": None if eng.planner is None else list(eng.planner.window.origin)}
+                "levels": [lev.as_dict() for lev in eng.levels()], "converged": eng.converged,
+                "restarts": eng.restarts, "map_version": st.version,
+                "uptime": time.monotonic() - self.started,
+                "map": {"shape": [g.height, g.width], "resolution": g.resolution,
+                        "origin": [float(g.origin[0]), float(g.origin[1])]},
+                "robot": None if st.robot is None else list(st.robot[1]),
+                "goal": self._goal(), "intermediates": list(st.intermediates), "note": eng.note,
+                "hosts": eng.hosts(), "window": None if window is None else list(window),
+                "endpoint": self.endpoint}
 
     def _shutdown(self, req):
         self.stopping = self.shutdown_asked = True

@@ -17,7 +17,7 @@ from .protocol import ProtocolError
 MAX_INTERMEDIATE = 64           # status lists their names: at most 16 KiB
 
 
-class World:
+class ServiceState:
     def __init__(self, grid, radius_cells: float = 0.0):
         self.grid = grid                                    # OccupancyGrid, a priori (padded)
         self.radius_cells = float(radius_cells)             # padding of the added cells
@@ -125,6 +125,13 @@ class World:
         return self._bump(bool((old & ~self.grown & ~self.grid.blocked).any()))
 
     # -- the robot --------------------------------------------------------------------
+
+    def robot_blocked(self) -> bool:
+        """Whether the robot's cell is blocked: a priori, added, or their padding."""
+        if self.robot is None:
+            return False
+        x, y = self.robot[0]
+        return bool(self.grid.blocked[y, x] or self.grown[y, x])
 
     def set_robot(self, x, y, theta) -> tuple:
         c = self.cell(x, y, "robot")
