@@ -1,8 +1,12 @@
-"""``harmonic-planner`` as a real subprocess on tcp://127.0.0.1:<free port> over the
+"""``harmonic-planner`` as a real subprocess on tcp://127.0.0.1:0 (the port it took read
+back from its serving line) over the
 office map (0.1 m cells, a 48-cell window): answers before and after convergence,
 obstacle events, a flood of bad messages, the field, exits, arguments and CURVE."""
 import json
 import math
+import os
+import re
+import select
 import shutil
 import signal
 import socket
@@ -28,27 +32,50 @@ START_S = 30.0                  # numba loads its cache at start: generous, neve
 COMMAND = [sys.executable, "-m", "harmonic_mpi.cli.serve"]      # this tree's, not what is on PATH
 
 
+SERVING = re.compile(r"^harmonic-planner: serving \S+ on (\S+)", re.M)
+
+
 def free_port():
+    """A port free now (test_service_mpi's mpiexec jobs still bind one)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
 class Planner:
-    """A harmonic-planner subprocess; ``stop`` kills it if it is still running."""
+    """A harmonic-planner subprocess bound to a port of its choosing (``bind``, port 0
+    or *); ``stop`` kills it if it is still running."""
+    endpoint = None             # known from the serving line (or given, by a subclass)
+    early = ""                  # stderr read while waiting for that line
 
-    def __init__(self, *extra, window=True):
-        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
-        args = ["--bind", self.endpoint, "--map", str(OFFICE), "--resolution", str(RES)]
+    def __init__(self, *extra, window=True, map=OFFICE, bind="tcp://127.0.0.1:0"):
+        args = ["--bind", bind]
+        args += [] if map is None else ["--map", str(map), "--resolution", str(RES)]
         args += ["--window", str(WINDOW)] if window else []
         self.proc = subprocess.Popen(COMMAND + args + list(extra), stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
+
+    def wait_serving(self, limit=START_S) -> str:
+        """The endpoint of the serving line on stderr, waiting ``limit`` at most."""
+        fd, buf, deadline = self.proc.stderr.fileno(), b"", time.monotonic() + limit
+        while not SERVING.search(buf.decode(errors="replace")):
+            left = deadline - time.monotonic()
+            assert left > 0, f"no serving line: {buf!r}"
+            if select.select([fd], [], [], min(left, 0.5))[0]:
+                chunk = os.read(fd, 4096)
+                assert chunk, f"the service ended: {buf!r}"
+                buf += chunk
+        self.early = buf.decode(errors="replace")
+        self.endpoint = SERVING.search(self.early).group(1)
+        return self.endpoint
 
     def client(self, **kw):
         return PlannerClient(self.endpoint, **{"timeout": 1.0, "retries": 2, **kw})
 
     def wait_ready(self, **kw):
         """A client, once the service answers status."""
+        if self.endpoint is None:
+            self.wait_serving()
         c = self.client(**kw)
         deadline = time.monotonic() + START_S
         while True:
@@ -60,9 +87,12 @@ class Planner:
                 assert time.monotonic() < deadline, "the service did not answer"
 
     def stop(self):
+        """(stdout, stderr), all of it."""
         if self.proc.poll() is None:
             self.proc.kill()
-        return self.proc.communicate(timeout=10)
+        out, err = self.proc.communicate(timeout=10)
+        early, self.early = self.early, ""
+        return out, early + err
 
 
 @pytest.fixture(scope="module")
@@ -240,19 +270,34 @@ def test_shutdown_replies_then_exits_0():
 
 
 def test_without_map_the_bundled_demo_floor_is_served():
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
-    proc = subprocess.Popen(COMMAND + ["--bind", endpoint], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    p = Planner(map=None, window=False)
     try:
-        c = PlannerClient(endpoint, timeout=START_S, retries=1)
+        p.wait_serving()
+        c = PlannerClient(p.endpoint, timeout=START_S, retries=1)
         with pytest.raises(PlannerError) as e:        # 20 x 12 m: x = 25 m is outside
             c.request("set_goal", x=25.0, y=3.0)
         assert e.value.reply["reason"] == "outside_map" and "[0, 20)" in e.value.reply["error"]
         assert c.request("set_goal", x=18.0, y=3.0)["changed"] is True
         c.close()
     finally:
-        proc.kill()
-        proc.communicate(timeout=10)
+        p.stop()
+
+
+@pytest.mark.parametrize("bind", ["tcp://127.0.0.1:0", "tcp://127.0.0.1:*"])
+def test_a_port_of_its_choosing_is_named_in_the_serving_line_and_status(bind):
+    p = Planner(window=False, bind=bind)
+    try:
+        endpoint = p.wait_serving()
+        host, port = endpoint.rsplit(":", 1)
+        assert host == "tcp://127.0.0.1" and 0 < int(port) < 65536
+        assert re.fullmatch(r"harmonic-planner: serving \S+ on tcp://127\.0\.0\.1:\d+\n", p.early)
+        c = p.wait_ready()
+        st = c.request("status")
+        assert st["endpoint"] == endpoint and st["window"] is None
+        assert st["map"] == {"shape": [64, 96], "resolution": RES, "origin": [0.0, 0.0]}
+        c.close()
+    finally:
+        p.stop()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -271,19 +316,19 @@ def test_signals_exit_0_with_the_final_status(sig):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--bind", "tcp://0.0.0.0:{port}", "--map", str(OFFICE)], "not a loopback"),
-    (["--bind", "tcp://*:{port}", "--map", str(OFFICE)], "--curve-dir"),
+    (["--bind", "tcp://0.0.0.0:0", "--map", str(OFFICE)], "not a loopback"),
+    (["--bind", "tcp://*:0", "--map", str(OFFICE)], "--curve-dir"),
     (["--map", "/nonexistent.map"], "not found"),
     (["--map", str(OFFICE), "--resolution", "-1"], "--resolution"),
     (["--map", str(OFFICE), "--solver", "sor"], "needs mpiexec"),
     (["--map", str(OFFICE), "--solver", "jacobi"], "invalid choice"),
     (["--map", str(OFFICE), "--curve-dir", "/nonexistent"], "server.key_secret"),
     (["--map", str(OFFICE), "--bind", "tcp://127.0.0.1:notaport"], "--bind"),
+    (["--map", str(OFFICE), "--grace-ms", "100.5"], "between 0 and 100"),
 ])
 def test_bad_arguments_exit_1_with_one_line(args, words):
-    args = [a.format(port=free_port()) for a in args]
     if "--bind" not in args:
-        args += ["--bind", f"tcp://127.0.0.1:{free_port()}"]
+        args = args + ["--bind", "tcp://127.0.0.1:0"]
     r = subprocess.run(COMMAND + args, capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and r.stdout == ""
     lines = r.stderr.strip().splitlines()

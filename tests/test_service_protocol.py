@@ -2,7 +2,6 @@
 request type, the reason of every kind of bad message, the world-frame answers of
 ``Service.handle`` on a small map, and fuzzing of the decoder."""
 import math
-import socket
 import threading
 
 import msgpack
@@ -56,6 +55,8 @@ BAD = [
     (P.encode({"v": 1}) + b"\x00", "not_msgpack"),            # trailing data
     (b"\xa3\xff\xfe\xfd", "not_msgpack"),                      # a str that is not UTF-8
     (P.encode({1: 2}), "not_msgpack"),                          # a non-string key
+    (P.encode({b"v": 1, "type": "status", "id": 1}), "not_msgpack"),    # a bin key
+    (msg("add_obstacles", cells={b"x": 1}), "not_msgpack"),       # a bin key, nested
     (P.encode([1, 2]), "not_map"),
     (P.encode("set_goal"), "not_map"),
     (P.encode({"type": "status", "id": 1}), "missing_field"),
@@ -102,6 +103,14 @@ def test_the_id_is_echoed_when_it_can_be_read():
     with pytest.raises(P.ProtocolError) as e:
         P.decode(P.encode([1]))
     assert e.value.id is None
+
+
+@pytest.mark.parametrize("rid", [0, -2 ** 63, 2 ** 64 - 1])
+def test_any_msgpack_integer_is_an_id_and_is_echoed(rid):
+    assert P.decode(msg("status", id=rid))["id"] == rid
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(msg("set_goal", id=rid, x="far", y=0))
+    assert msgpack.unpackb(P.encode(P.error(e.value)))["id"] == rid
 
 
 def test_size_is_checked_before_unpacking():
@@ -216,6 +225,119 @@ def test_direction_is_in_the_world_frame(service):
     converge(service)
     dx, dy = ask(service, "get_command")["direction"]
     assert dy < -0.5                          # down the map is -y in the world
+
+
+def test_no_direction_on_a_blocked_robot_cell(service):
+    grid = service.state.grid
+    ask(service, "set_robot", theta=0.0, **centre(grid, 12, 5))     # on the a-priori wall
+    ask(service, "set_goal", **centre(grid, 16, 5))
+    converge(service)
+    assert service.engine.vector().direction is not None   # a coarse level holds one here
+    cmd = ask(service, "get_command")
+    assert cmd["converged"] and cmd["direction"] is None and cmd["level"] is None
+    assert cmd["note"] == "the robot's cell (12, 5) is blocked" and not cmd["focus"]
+    ask(service, "set_robot", theta=0.0, **centre(grid, 5, 16))     # free: a direction
+    assert ask(service, "get_command")["direction"] is not None
+    ask(service, "add_obstacles", cells=[[*grid.cell_to_world(5, 16)]])   # now under an obstacle
+    for _ in range(3):
+        service.tick()
+    assert service.engine.vector().direction is not None
+    cmd = ask(service, "get_command")
+    assert cmd["direction"] is None and cmd["note"] == "the robot's cell (5, 16) is blocked"
+
+
+def test_the_worked_example_of_coordinates(service):
+    """docs/protocol.md: on this map (origin (-1, 2) m, 0.5 m cells, 20 rows) the point
+    (1.3, 9.1) m lies in cell [4, 5]: column floor((1.3 + 1) / 0.5), row counted from
+    the top 19 - floor((9.1 - 2) / 0.5)."""
+    assert ask(service, "set_robot", x=1.3, y=9.1, theta=0.0)["cell"] == [4, 5]
+    assert service.state.grid.cell_to_world(4, 5) == (1.25, 9.25)        # the cell's centre
+
+
+def test_status_has_the_map_before_any_field_and_window_nil_without_one(service):
+    st = ask(service, "status")
+    assert st["levels"] == [] and ask(service, "get_field")["reason"] == "no_field"
+    assert st["map"] == {"shape": [20, 24], "resolution": RES, "origin": [-1.0, 2.0]}
+    ask(service, "set_robot", theta=0.0, **centre(service.state.grid, 3, 16))
+    ask(service, "set_goal", **centre(service.state.grid, 20, 16))
+    st = ask(service, "status")
+    assert len(st["levels"]) == 2 and st["window"] is None and st["endpoint"] is None
+    grid = room()
+    windowed = Service(grid, FieldEngine(grid.blocked, window=8, levels=2))
+    ask(windowed, "set_robot", theta=0.0, **centre(grid, 3, 16))
+    ask(windowed, "set_goal", **centre(grid, 5, 14))
+    assert ask(windowed, "status")["window"] == [0, 12]        # 8 x 8 around (3, 16), clamped
+
+
+def test_requests_counts_what_was_served_and_errors_every_refusal(service):
+    grid = service.state.grid
+    refusals = [("set_goal", {"x": "1", "y": 2}, "wrong_type"),
+                ("set_goal", {"x": 1.0}, "missing_field"),
+                ("status", {"loud": 1}, "unknown_field"),
+                ("set_goal", {"x": float("nan"), "y": 2}, "non_finite"),
+                ("set_intermediate", {"name": "", "x": 1, "y": 2}, "bad_value"),
+                ("set_goal", {"x": -50.0, "y": 3.0}, "outside_map"),
+                ("set_goal", centre(grid, 12, 3), "blocked_cell"),
+                ("get_field", {}, "no_field")]
+    for kind, fields, reason in refusals:
+        assert ask(service, kind, **fields)["reason"] == reason
+    st = ask(service, "status")
+    assert st["requests"] == {"status": 1}                    # a status reply counts itself
+    assert st["errors"] == {reason: 1 for _, _, reason in refusals}
+    ask(service, "set_goal", **centre(grid, 20, 16))
+    assert ask(service, "status")["requests"] == {"status": 2, "set_goal": 1}
+
+
+def test_a_field_that_fits_no_frame_is_field_too_large():
+    grid = room()
+    svc = Service(grid, FieldEngine(grid.blocked, levels=1), max_frame=P.FIELD_OVERHEAD + 4)
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 3, 16))
+    ask(svc, "set_goal", **centre(grid, 20, 16))
+    r = ask(svc, "get_field", id=11)
+    assert (r["type"], r["reason"], r["id"]) == ("error", "field_too_large", 11)
+    assert "24x20" in r["error"] and svc.errors == {"field_too_large": 1}
+    assert "get_field" not in ask(svc, "status")["requests"]
+
+
+WARM_PROBE = """
+import sys, numba, numpy as np
+sys.path.insert(0, "tests")
+from test_service_protocol import Service, FieldEngine, ask, centre, room
+def loaded():
+    mods = {m for m in sys.modules if not m.startswith(("numba", "llvmlite"))}
+    kernels = {(m, k): len(v.signatures) for m in list(sys.modules) if m.startswith("harmonic_mpi")
+               for k, v in vars(sys.modules[m]).items() if isinstance(v, numba.core.dispatcher.Dispatcher)}
+    return mods, kernels
+grid = room(40, 48)
+svc = Service(grid, FieldEngine(grid.blocked, window=WINDOW, levels=3, solver=SOLVER))
+svc.engine.warm_up()
+before = loaded()
+ask(svc, "set_robot", theta=0.0, **centre(grid, 3, 30))
+ask(svc, "set_goal", **centre(grid, 44, 30))
+for _ in range(20000):
+    if not svc.engine.iterating:
+        break
+    svc.tick()
+    ask(svc, "get_command")
+ask(svc, "get_field")
+after = loaded()
+print(sorted(after[0] - before[0]), {k: v for k, v in after[1].items() if before[1].get(k) != v})
+"""
+
+
+@pytest.mark.parametrize("window, solver", [(None, "rbgs"), (16, "rbgs"), (None, "direct")])
+def test_warm_up_leaves_nothing_to_load_on_the_request_path(window, solver):
+    """After ``warm_up`` a first goal, its field's convergence and the field itself
+    import no module and compile or load no numba kernel (the first set_goal of a
+    fresh service blocked the socket for 290-340 ms on that)."""
+    import subprocess
+    import sys
+    from conftest import ROOT
+    code = WARM_PROBE.replace("WINDOW", repr(window)).replace("SOLVER", repr(solver))
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[] {}"
 
 
 def test_intermediate_goals_come_first_in_the_order_set(service):
@@ -384,18 +506,12 @@ def test_unhandled_exceptions_become_internal_errors(service, monkeypatch, capsy
 
 # -- the client's Lazy Pirate retry ---------------------------------------------------
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_client_retries_then_gives_up():
-    endpoint = f"tcp://127.0.0.1:{_free_port()}"
     ctx = zmq.Context.instance()
     router = ctx.socket(zmq.ROUTER)
     router.linger = 0
-    router.bind(endpoint)
+    router.bind("tcp://127.0.0.1:0")
+    endpoint = router.getsockopt_string(zmq.LAST_ENDPOINT)
     seen = []
 
     def serve():              # drops the first try, answers the second with an error
