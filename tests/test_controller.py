@@ -209,7 +209,7 @@ def _wait_line(proc, pattern, timeout=30.0):
 
 
 def _planner(procs, port):
-    p = procs.start([sys.executable, "-m", "harmonic_mpi.service.server", "--map", MAP,
+    p = procs.start([sys.executable, "-m", "harmonic_mpi.cli.serve", "--map", MAP,
                      "--bind", f"tcp://127.0.0.1:{port}", "--radius", "0.25", "--levels", "3",
                      "--solver", "rbgs"])
     _wait_line(p, r"serving")

@@ -19,7 +19,7 @@ from test_service import RES, WINDOW, Planner, dealer, free_port, receive
 
 pytestmark = pytest.mark.skipif(shutil.which("mpiexec") is None, reason="no mpiexec on PATH")
 
-SERVER = [sys.executable, "-m", "harmonic_mpi.service.server"]
+SERVER = [sys.executable, "-m", "harmonic_mpi.cli.serve"]
 ROBOT, GOAL = (0.35, 6.05), (3.05, 4.05)          # metres on office.map at 0.1 m
 
 
