@@ -200,7 +200,8 @@ def _serve_main(args, master, distributed: bool) -> int:
         _check(args, distributed)
         keys = _curve_keys(args.curve_dir) if args.curve_dir else None
         service = _load(args, master)
-        service.engine.warm_up()                # before serving: no request waits for it
+        # before serving, so that no request waits for it; rank 0 under mpiexec never sweeps
+        service.engine.warm_up(sweep=master is None)
     except UserError as e:
         print(f"harmonic-planner: error: {e}", file=sys.stderr)
         if master is not None:

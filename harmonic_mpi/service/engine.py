@@ -224,13 +224,15 @@ class FieldEngine:
 
     # -- start-up -------------------------------------------------------------------
 
-    def warm_up(self):
+    def warm_up(self, sweep: bool = True):
         """Load now what the first goal would load on the request path (numba's
         cached kernels for the pyramid, the estimate and the sweep; scipy for the
         focus patch and direct solves; the room graph for a goal outside a window):
         a scratch field of two rooms and a door, with these options, built, stepped
-        until converged and asked for its vector and field.  Measured on the office
-        map under load: the first set_goal took 2.1-3.2 s without it, 10-21 ms with it."""
+        until converged and asked for its vector and field.  ``sweep=False`` (rank 0
+        under mpiexec, which never sweeps) builds it and asks it only.  Measured on
+        the office map under load: the first set_goal took 2.1-3.2 s without it,
+        10-21 ms with it."""
         b = np.zeros((16, 40), dtype=bool)
         b[0, :] = b[-1, :] = b[:, 0] = b[:, -1] = True
         b[:, 20] = True
@@ -238,7 +240,7 @@ class FieldEngine:
         scratch = FieldEngine(b, window=12 if self.windowed else None, **self.options)
         scratch.set_robot((3, 8))
         scratch.update_map(goal=(36, 8))            # outside a window: projected on its border
-        for _ in range(WARM_STEPS):
+        for _ in range(WARM_STEPS if sweep else 0):
             if not scratch.iterating:
                 break
             scratch.step()
