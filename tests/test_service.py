@@ -32,7 +32,7 @@ START_S = 30.0                  # numba loads its cache at start: generous, neve
 COMMAND = [sys.executable, "-m", "harmonic_mpi.cli.serve"]      # this tree's, not what is on PATH
 
 
-SERVING = re.compile(r"^harmonic-planner: serving \S+ on (\S+)", re.M)
+SERVING = re.compile(r"^harmonic-planner: serving \S+ on (\S+)[^\n]*\n", re.M)   # a whole line
 
 
 def free_port():
