@@ -1,49 +1,36 @@
-"""``harmonic-planner``: the planner service (docs/service.md).
+"""The planner service: ``Service`` (the requests) and ``serve`` (the socket loop);
+its command line is ``harmonic_mpi.cli.serve`` (docs/service.md).
 
 One thread: the ROUTER socket is polled between the engine's steps, with timeout 0
 while the field iterates (a request waits at most one step: one Gauss-Seidel sweep
 of each level with rbgs, about 1.3 ms on 512 x 512) and 50 ms once it has
-converged or has no goal.  Exit status 0 after shutdown, SIGTERM or SIGINT (one
-JSON line of the final status on stdout); 1 with one line on stderr for bad
-arguments, a bad map or key files, or an address that cannot be bound.
+converged or has no goal.
 """
 from __future__ import annotations
 
-import json
-import math
-import signal
 import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import zmq
 
-from ..errors import ArgumentParser as _Parser, UserError
 from ..mpi.guard import LostRank
-from ..mpi.config import LEVEL_RANKS      # loads no MPI: mpi4py only under mpiexec
 from . import protocol as P
 from .protocol import ProtocolError
-from .world import World
-
-DEMO_MAP = Path(__file__).resolve().parents[2] / "maps" / "spott_office.yaml"
-LOCAL_SOLVERS = ("rbgs", "direct")      # the first is the default
-MPI_SOLVERS = ("sor", "rbgs")
-SOLVERS = ("rbgs", "direct", "sor")
+from .state import ServiceState
 
 GRACE_S = 0.0003           # after a reply, wait this long for the same client's next one
 BURST_S = 0.002            # then sweep: serving never holds the field up for longer
-HARD_FRAME = 16            # peers sending frames over 16 x --max-frame are cut off by libzmq
-SHUTDOWN_LINGER_MS = 500   # after a shutdown request, time for its reply to leave
 
 
 class Service:
-    """The requests, answered from a ``World`` (what the clients said) and a
+    """The requests, answered from a ``ServiceState`` (what the clients said) and a
     ``FieldEngine`` (the field).  ``handle`` takes ROUTER frames and returns the
     reply frames, so tests drive it without a socket."""
 
     def __init__(self, grid, engine, max_frame: int = P.MAX_FRAME, radius_cells: float = 0.0):
-        self.world, self.engine, self.max_frame = World(grid, radius_cells), engine, max_frame
+        self.state, self.engine, self.max_frame = ServiceState(grid, radius_cells), engine, max_frame
+        self.endpoint = None                # the bound endpoint, once bound (status shows it)
         self.requests, self.errors = Counter(), Counter()
         self.started = time.monotonic()
         self.stopping = self.shutdown_asked = False
@@ -64,87 +51,99 @@ class Service:
             req = P.decode(payload, self.max_frame)
         except ProtocolError as e:
             return envelope + [self._fail(e)]
-        self.requests[req["type"]] += 1
+        kind = req["type"]
+        self.requests[kind] += 1        # now, so that a status reply counts itself
         try:
-            reply = P.ok(req, **self.handlers[req["type"]](req))
-        except ProtocolError as e:
+            return envelope + [self._reply(req)]
+        except ProtocolError as e:      # refused: counted in errors only, as a decoding error is
+            self.requests[kind] -= 1
+            if not self.requests[kind]:
+                del self.requests[kind]
             e.id = req["id"]
             return envelope + [self._fail(e)]
-        except LostRank:                # the MPI job is broken: end the service, named
+
+    def _reply(self, req) -> bytes:
+        try:
+            reply = P.ok(req, **self.handlers[req["type"]](req))
+        except (ProtocolError, LostRank):   # LostRank: the MPI job is broken, end the service
             raise
         except Exception as e:          # a bug: say so, keep serving
             print(f"harmonic-planner: internal error on {req['type']}: {type(e).__name__}: {e}",
                   file=sys.stderr)
-            return envelope + [self._fail(ProtocolError("internal", f"internal error: "
-                                                                    f"{type(e).__name__}", req["id"]))]
+            raise ProtocolError("internal", f"internal error: {type(e).__name__}") from None
         data = P.encode(reply)
         if len(data) > self.max_frame:
-            return envelope + [self._fail(ProtocolError(
-                "too_large", f"the reply of {len(data)} bytes exceeds --max-frame", req["id"]))]
-        return envelope + [data]
+            raise ProtocolError("too_large", f"the reply of {len(data)} bytes exceeds --max-frame")
+        return data
 
     def _fail(self, e: ProtocolError) -> bytes:
         self.errors[e.reason] += 1
         return P.encode(P.error(e))
 
-    # -- keeping the field in step with the world ---------------------------------
+    # -- keeping the field in step with the state ---------------------------------
 
     def _sync(self, map_changed: bool = False) -> dict:
-        """Give the engine the world's map and active goal where they changed; the
+        """Give the engine the state's map and active goal where they changed; the
         fields every changing request answers with."""
-        active = self.world.active_goal()
+        active = self.state.active_goal()
         eng = self.engine
         if active is None:
             if eng.goal is not None:
                 eng.clear_goal()
         elif map_changed or active[1] != eng.goal:
-            eng.update_map(blocked=self.world.blocked() if map_changed else None,
+            eng.update_map(blocked=self.state.blocked() if map_changed else None,
                            goal=active[1] if active[1] != eng.goal else None)
-        return {"map_version": self.world.version, "converged": eng.converged, "note": eng.note}
+        return {"map_version": self.state.version, "converged": eng.converged, "note": eng.note}
 
     # -- the requests ---------------------------------------------------------------
 
     def _set_goal(self, req):
-        return {"changed": self.world.set_goal(req["x"], req["y"]), **self._sync()}
+        return {"changed": self.state.set_goal(req["x"], req["y"]), **self._sync()}
 
     def _unset_goal(self, req):
-        return {"changed": self.world.unset_goal(), **self._sync()}
+        return {"changed": self.state.unset_goal(), **self._sync()}
 
     def _set_intermediate(self, req):
-        return {"changed": self.world.set_intermediate(req["name"], req["x"], req["y"]),
+        return {"changed": self.state.set_intermediate(req["name"], req["x"], req["y"]),
                 **self._sync()}
 
     def _unset_intermediate(self, req):
-        return {"changed": self.world.unset_intermediate(req["name"]), **self._sync()}
+        return {"changed": self.state.unset_intermediate(req["name"]), **self._sync()}
 
     def _add_obstacles(self, req):
-        changed = self.world.add_obstacles(self.world.mask(req.get("cells", ()), req.get("rects", ())))
+        changed = self.state.add_obstacles(self.state.mask(req.get("cells", ()), req.get("rects", ())))
         return {"changed": changed, **self._sync(map_changed=changed)}
 
     def _remove_obstacles(self, req):
-        changed = self.world.remove_obstacles(self.world.mask(req.get("cells", ()),
+        changed = self.state.remove_obstacles(self.state.mask(req.get("cells", ()),
                                                               req.get("rects", ())))
         return {"changed": changed, **self._sync(map_changed=changed)}
 
     def _set_robot(self, req):
-        cell = self.world.set_robot(req["x"], req["y"], req["theta"])
+        cell = self.state.set_robot(req["x"], req["y"], req["theta"])
         self.engine.set_robot(cell)
         return {"cell": list(cell), "converged": self.engine.converged}
 
     def _get_command(self, req):
-        eng = self.engine
-        level, vec = eng.vector()
+        eng, st = self.engine, self.state
+        # the levels may hold a vector on a blocked cell (a coarse block around a wall
+        # cell has free parts), and an engine reads only its own levels: say none here
+        blocked = st.robot_blocked()
+        level, vec = (None, None) if blocked else eng.vector()
         out = {"direction": None if vec is None else [vec[0], -vec[1]],   # rows grow down, y up
-               "level": level, "focus": eng.focus, "converged": eng.converged,
-               "map_version": self.world.version,
+               "level": level, "focus": eng.focus and not blocked, "converged": eng.converged,
+               "map_version": st.version,
                "age": None if eng.planner is None else time.monotonic() - eng.restarted_at,
-               "at_goal": eng.robot is not None and eng.robot == eng.goal}
-        active = self.world.active_goal()
-        out["goal"] = None if active is None else {"name": active[0], "x": active[2][0],
-                                                   "y": active[2][1]}
+               "at_goal": eng.robot is not None and eng.robot == eng.goal,
+               "goal": self._goal()}
         if vec is None:
-            out["note"] = eng.why_none()
+            out["note"] = f"the robot's cell {st.robot[0]} is blocked" if blocked else eng.why_none()
         return out
+
+    def _goal(self):
+        """The steering goal as it was given: {"name": None for the task goal, "x", "y"}."""
+        active = self.state.active_goal()
+        return None if active is None else {"name": active[0], "x": active[2][0], "y": active[2][1]}
 
     def _get_field(self, req):
         log_v, blocked, origin = self.engine.field()
@@ -156,22 +155,23 @@ class Service:
                                                    f"does not fit --max-frame {self.max_frame}")
         lv, bl = P.downsample(log_v, blocked, factor)
         return {**P.pack_field(lv, bl), "origin": list(origin), "factor": factor,
-                "resolution": self.world.grid.resolution * factor,
-                "map_version": self.world.version, "converged": self.engine.converged}
+                "resolution": self.state.grid.resolution * factor,
+                "map_version": self.state.version, "converged": self.engine.converged}
 
     def _status(self, req=None):
-        eng, w = self.engine, self.world
-        now = time.monotonic()
-        active = w.active_goal()
+        eng, st = self.engine, self.state
+        g, window = st.grid, eng.window_origin()
         return {"requests": dict(self.requests), "errors": dict(self.errors),
                 "sweeps": eng.steps, "sweeps_per_second": eng.sweeps_per_second(),
-                "levels": eng.levels(), "converged": eng.converged, "restarts": eng.restarts,
-                "map_version": w.version, "uptime": now - self.started,
-                "robot": None if w.robot is None else list(w.robot[1]),
-                "goal": None if active is None else {"name": active[0], "x": active[2][0],
-                                                     "y": active[2][1]},
-                "intermediates": list(w.intermediates), "note": eng.note, "hosts": eng.hosts(),
-                "window": None if eng.planner is None else list(eng.planner.window.origin)}
+                "levels": [lev.as_dict() for lev in eng.levels()], "converged": eng.converged,
+                "restarts": eng.restarts, "map_version": st.version,
+                "uptime": time.monotonic() - self.started,
+                "map": {"shape": [g.height, g.width], "resolution": g.resolution,
+                        "origin": [float(g.origin[0]), float(g.origin[1])]},
+                "robot": None if st.robot is None else list(st.robot[1]),
+                "goal": self._goal(), "intermediates": list(st.intermediates), "note": eng.note,
+                "hosts": eng.hosts(), "window": None if window is None else list(window),
+                "endpoint": self.endpoint}
 
     def _shutdown(self, req):
         self.stopping = self.shutdown_asked = True
@@ -224,202 +224,6 @@ def _burst(service, sock, grace):
             return
 
 
-# -- the command line ---------------------------------------------------------------
-
-
-
-def build_parser():
-    p = _Parser(prog="harmonic-planner",
-                description="The planner service: a ZeroMQ ROUTER that keeps the anytime field "
-                            "iterating and answers msgpack requests (docs/service.md).")
-    p.add_argument("--bind", default="tcp://127.0.0.1:5555",
-                   help="endpoint (default tcp://127.0.0.1:5555); an address other than "
-                        "loopback or ipc needs --curve-dir or --insecure")
-    p.add_argument("--map", help="map file: .map, .yaml, .png/.pgm or .npy (default: the "
-                                 "bundled demo floor, maps/spott_office.yaml)")
-    p.add_argument("--resolution", type=float, metavar="R",
-                   help="metres per cell (default: the map file's own; 1 for .map)")
-    p.add_argument("--window", type=int, metavar="W",
-                   help="the field covers W x W cells around the robot (default: the whole map)")
-    p.add_argument("--radius", type=float, default=0.0, metavar="R",
-                   help="robot radius in metres: obstacles (a priori and added) are grown by it, "
-                        "so the field lives in configuration space (default 0)")
-    p.add_argument("--levels", type=int, default=3, metavar="L", help="anytime levels (default 3)")
-    p.add_argument("--solver", choices=SOLVERS,
-                   help="one process: rbgs (default; a step is one sweep per level, ~1 ms) or "
-                        "direct (a step is one LU solve, ~200 ms at 512^2, and requests wait "
-                        "for it); under mpiexec: sor (default) or rbgs, relaxed by the slaves")
-    p.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
-                   help="under mpiexec: every slave holds a part of every level (shared, the "
-                        "default) or each level has its own slaves (split)")
-    p.add_argument("--mpi-timeout", type=float, default=30.0, metavar="S",
-                   help="under mpiexec: a rank silent this long ends the job (default 30)")
-    p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance (default 1e-6)")
-    p.add_argument("--unknown-free", action="store_true",
-                   help="unknown cells of ROS and image maps are free (default blocked)")
-    p.add_argument("--curve-dir", metavar="DIR",
-                   help="CURVE keys: DIR/server.key_secret and the authorised clients' public "
-                        "keys in DIR/clients/*.key")
-    p.add_argument("--insecure", action="store_true",
-                   help="allow a non-loopback address without CURVE")
-    p.add_argument("--max-frame", type=int, default=P.MAX_FRAME, metavar="BYTES",
-                   help=f"largest request or reply payload (default {P.MAX_FRAME})")
-    p.add_argument("--grace-ms", type=float, default=GRACE_S * 1e3, metavar="MS",
-                   help="while iterating, wait this long after a reply for the next request "
-                        f"before sweeping (default {GRACE_S * 1e3:g}; 0: sweep at once)")
-    return p
-
-
-def _check(args, distributed: bool):
-    if args.resolution is not None and not (math.isfinite(args.resolution) and args.resolution > 0):
-        raise UserError(f"--resolution {args.resolution:g}: must be a positive number of metres")
-    if args.window is not None and args.window < 3:
-        raise UserError(f"--window {args.window}: must be at least 3 cells")
-    if not (math.isfinite(args.radius) and args.radius >= 0):
-        raise UserError(f"--radius {args.radius:g}: must be a number of metres >= 0")
-    if args.levels < 1:
-        raise UserError(f"--levels {args.levels}: must be at least 1")
-    if not (math.isfinite(args.tol) and args.tol > 0):
-        raise UserError(f"--tol {args.tol:g}: must be positive")
-    if args.max_frame < 1024:
-        raise UserError(f"--max-frame {args.max_frame}: must be at least 1024 bytes")
-    if not (math.isfinite(args.grace_ms) and 0 <= args.grace_ms <= 100):
-        raise UserError(f"--grace-ms {args.grace_ms:g}: must be between 0 and 100")
-    if not (math.isfinite(args.mpi_timeout) and args.mpi_timeout > 0):
-        raise UserError(f"--mpi-timeout {args.mpi_timeout:g}: must be a positive number of seconds")
-    allowed = MPI_SOLVERS if distributed else LOCAL_SOLVERS
-    args.solver = args.solver or allowed[0]
-    if args.solver not in allowed:
-        raise UserError(f"--solver {args.solver}: " + (
-            f"under mpiexec choose {' or '.join(MPI_SOLVERS)}" if distributed else
-            f"{args.solver} needs mpiexec -n P (P >= 2); in one process choose "
-            f"{' or '.join(LOCAL_SOLVERS)}"))
-    if not P.is_local_endpoint(args.bind) and not (args.curve_dir or args.insecure):
-        raise UserError(f"--bind {args.bind} is not a loopback or ipc address: give --curve-dir "
-                        "DIR (server.key_secret, clients/*.key) or --insecure")
-
-
-def _curve_keys(directory):
-    """(public, secret) of the server and the clients' folder, checked."""
-    import zmq.auth
-    d = Path(directory)
-    secret_file, clients = d / "server.key_secret", d / "clients"
-    if not secret_file.is_file():
-        raise UserError(f"--curve-dir {d}: no server.key_secret (make one with "
-                        "zmq.auth.create_certificates(DIR, 'server'))")
-    if not clients.is_dir() or not any(clients.glob("*.key")):
-        raise UserError(f"--curve-dir {d}: no client public keys in {clients}/*.key")
-    try:
-        public, secret = zmq.auth.load_certificate(secret_file)
-    except (OSError, ValueError) as e:
-        raise UserError(f"{secret_file}: not a CURVE certificate: {e}") from None
-    if not secret:
-        raise UserError(f"{secret_file}: holds no secret key")
-    return public, secret, clients
-
-
-def _load(args, master=None):
-    from ..maps import OccupancyGrid, load_map
-    from .engine import FieldEngine
-    if args.map is None:
-        if not DEMO_MAP.is_file():
-            raise UserError(f"no --map given and no bundled map at {DEMO_MAP}")
-        args.map = str(DEMO_MAP)
-    grid = load_map(args.map, unknown_blocked=not args.unknown_free)
-    if args.resolution is not None:
-        grid = OccupancyGrid(grid.blocked, args.resolution, grid.origin, grid.name, grid.meta)
-    radius_cells = args.radius / grid.resolution
-    if radius_cells > 0:
-        from ..maps.padding import inflate
-        grid = inflate(grid, radius_cells)
-    if master is None:
-        engine = FieldEngine(grid.blocked, window=args.window, levels=args.levels,
-                             solver=args.solver, tol=args.tol)
-    else:
-        from .mpi_engine import MpiEngine
-        engine = MpiEngine(master, grid.blocked, window=args.window, levels=args.levels,
-                           solver=args.solver, tol=args.tol, sharing=args.level_ranks)
-    return Service(grid, engine, args.max_frame, radius_cells)
-
-
-class _Stop:
-    """SIGTERM/SIGINT: stop the loop (or, before it runs, stop it at once)."""
-
-    def __init__(self):
-        self.service, self.early = None, False
-
-    def __call__(self, *_):
-        if self.service is None:
-            self.early = True
-        else:
-            self.service.stopping = True
-
-
-def main(argv=None) -> int:
-    """One process, or under ``mpiexec -n P`` rank 0 serving while the others relax."""
-    from ..mpi.roles import dispatch
-    return dispatch("harmonic-planner", lambda: build_parser().parse_args(argv),
-                    lambda args: _serve_main(args, None, False), _serve_master, persistent=True)
-
-
-def _serve_master(args, master) -> int:
-    if master.slaves < 1:
-        print("harmonic-planner: error: under mpiexec give at least 2 ranks (rank 0 serves, "
-              "the others relax)", file=sys.stderr)
-        return 1
-    return _serve_main(args, master, True)
-
-
-def _serve_main(args, master, distributed: bool) -> int:
-    stop = _Stop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, stop)
-    service = None
-    try:
-        _check(args, distributed)
-        keys = _curve_keys(args.curve_dir) if args.curve_dir else None
-        service = _load(args, master)
-    except UserError as e:
-        print(f"harmonic-planner: error: {e}", file=sys.stderr)
-        if master is not None:
-            master.fail(str(e), exit_code=1)
-        return 1
-    ctx = zmq.Context()
-    auth = sock = None
-    try:
-        sock = ctx.socket(zmq.ROUTER)
-        sock.linger = 0
-        sock.setsockopt(zmq.MAXMSGSIZE, HARD_FRAME * args.max_frame)
-        if keys:
-            from zmq.auth.thread import ThreadAuthenticator
-            auth = ThreadAuthenticator(ctx)
-            auth.start()
-            auth.configure_curve(domain="*", location=str(keys[2]))
-            sock.curve_publickey, sock.curve_secretkey = keys[0], keys[1]
-            sock.curve_server = True
-        try:
-            sock.bind(args.bind)
-        except zmq.ZMQError as e:
-            print(f"harmonic-planner: error: --bind {args.bind}: {e}", file=sys.stderr)
-            if master is not None:
-                master.fail(None, exit_code=1)
-            return 1
-        stop.service = service
-        service.stopping |= stop.early
-        ranks = "" if master is None else f" with {master.slaves} relaxing ranks"
-        print(f"harmonic-planner: serving {args.map} on {args.bind}{ranks}"
-              f"{' with CURVE' if keys else ''}", file=sys.stderr, flush=True)
-        serve(service, sock, args.grace_ms / 1e3)
-        service.engine.close()
-        print(json.dumps(service._status()), flush=True)
-        return 0
-    finally:
-        if sock is not None:
-            sock.close(linger=SHUTDOWN_LINGER_MS if service.shutdown_asked else 0)
-        if auth is not None:
-            auth.stop()
-        ctx.term()
-
-
-if __name__ == "__main__":
+if __name__ == "__main__":     # the command's old module: launchers written before cli/serve
+    from ..cli.serve import main
     sys.exit(main())
