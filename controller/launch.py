@@ -30,7 +30,7 @@ class LaunchError(Exception):
 class Child:
     """One process in its own session (process group), with its output collected."""
 
-    def __init__(self, name: str, argv: list[str], prog: str = "spott-demo"):
+    def __init__(self, name: str, argv: list[str], prog: str = "spott-demo", env: dict | None = None):
         self.name, self.prog = name, prog
         self.argv = argv
         self.stderr: collections.deque[str] = collections.deque(maxlen=200)
@@ -39,7 +39,8 @@ class Child:
         try:
             self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                          stderr=subprocess.PIPE, text=True, bufsize=1,
-                                         start_new_session=True)
+                                         start_new_session=True,
+                                         env={**os.environ, **env} if env else None)
         except OSError as e:
             raise LaunchError(f"{name}: cannot start {argv[0]}: {e.strerror or e}") from None
         self.pid = self.proc.pid
@@ -96,6 +97,10 @@ class Child:
             _ALIVE.remove(self)
         return self.proc.returncode
 
+    def output(self) -> tuple[str, str]:
+        """What it wrote so far: all of stdout, the last 200 lines of stderr."""
+        return "\n".join(self.stdout), "\n".join(self.stderr)
+
     def last_json(self) -> dict | None:
         for line in reversed(self.stdout):
             try:
@@ -140,3 +145,54 @@ def tool(name: str) -> str:
         return found
     here = Path(sys.executable).parent / name
     return str(here) if here.exists() else name
+
+
+class PlannerProcess(Child):
+    """``harmonic-planner --bind ENDPOINT OPTIONS`` (``mpiexec -n RANKS`` before it for
+    ranks > 1) on a free loopback port unless ``endpoint`` is given."""
+
+    def __init__(self, options, *, endpoint: str | None = None, ranks: int = 1,
+                 env: dict | None = None, prog: str = "spott-demo"):
+        self.endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
+        argv = [tool("harmonic-planner"), "--bind", self.endpoint, *map(str, options)]
+        if ranks > 1:
+            argv = [tool("mpiexec"), "-n", str(ranks), *argv]
+        super().__init__("harmonic-planner", argv, prog=prog, env=env)
+
+    def client(self, **kw):
+        """A PlannerClient of this planner (1 s, 2 tries unless ``kw`` says otherwise)."""
+        from harmonic_mpi.service.client import PlannerClient
+        return PlannerClient(self.endpoint, **{"timeout": 1.0, "retries": 2, **kw})
+
+    def wait_serving(self, timeout: float) -> None:
+        """Until it answers ``status``; LaunchError if it exits first or does not
+        answer within ``timeout`` seconds (numba loads its cache at start)."""
+        from harmonic_mpi.service.client import PlannerTimeout
+        end = time.monotonic() + timeout
+        with self.client(timeout=0.25, retries=1) as c:
+            while True:
+                try:
+                    c.request("status")
+                    return
+                except PlannerTimeout:
+                    pass
+                if self.proc.poll() is not None:
+                    for t in self._threads:      # its last words, for the message
+                        t.join(1.0)
+                    raise LaunchError(f"{self.name} exited with status {self.proc.returncode} "
+                                      f"before it served{self.tail()}")
+                if time.monotonic() > end:
+                    raise LaunchError(f"{self.name} did not answer status within {timeout:g} s"
+                                      f"{self.tail()}")
+
+
+def start_planner(options, *, timeout: float = 60.0, **kw) -> PlannerProcess:
+    """A PlannerProcess (``kw``: its endpoint, ranks, env, prog) once it serves; stopped
+    again and LaunchError if it does not within ``timeout`` seconds."""
+    planner = PlannerProcess(options, **kw)
+    try:
+        planner.wait_serving(timeout)
+    except BaseException:
+        planner.stop()
+        raise
+    return planner

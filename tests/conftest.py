@@ -1,13 +1,93 @@
-"""Shared fixtures: where the real benchmark maps are, and small maps made here."""
+"""Shared fixtures and helpers: where the real benchmark maps are, small maps made
+here, the project's commands, free ports, planner processes; and, under CI=true, a
+skip that is not listed in EXPECTED_SKIPS fails the run."""
+import os
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from controller import launch
+
 ROOT = Path(__file__).resolve().parents[1]
 MOVINGAI_DIR = ROOT.parent / "shared" / "maps" / "movingai"
 NO_REAL_MAPS = f"real Moving AI maps not found at {MOVINGAI_DIR} (shared/ beside the repo is absent)"
 OFFICE = ROOT / "maps" / "office.map"
+PLANNER_START_S = 60.0      # numba loads its cache at start: generous, never waited out
+
+# The skips CI accepts (CI=true): a pattern of the skip's reason -> why it is expected.
+# Any other skip fails the run there: a test that CI cannot run is a test that is lost.
+EXPECTED_SKIPS = {
+    r"^real Moving AI maps not found": "the benchmark maps are not in the repository: "
+                                       "shared/ beside the checkout is optional",
+    r"^neither `docker compose` nor docker-compose works": "docker is not part of the test "
+                                                           "environment; the file is parsed",
+    r"^needs root to make network namespaces": "network namespaces need root",
+    r"^ip netns add failed": "the container does not allow network namespaces",
+}
+
+
+def tool(name: str) -> str | None:
+    """The command ``name`` (mpiexec, harmonic-plan, ...): on PATH or beside
+    sys.executable, so that ``.venv/bin/python -m pytest`` finds the venv's own
+    without activating it; None if neither has it."""
+    found = launch.tool(name)
+    return found if os.path.isfile(found) else None
+
+
+def _under_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+def unexpected_skip(reason: str) -> bool:
+    return not any(re.search(pattern, reason) for pattern in EXPECTED_SKIPS)
+
+
+def _fail_unexpected_skip(report) -> None:
+    """Under CI=true, turn a skip whose reason EXPECTED_SKIPS does not list into a failure."""
+    if not (_under_ci() and report.skipped) or hasattr(report, "wasxfail"):
+        return
+    longrepr = report.longrepr
+    reason = (longrepr[2] if isinstance(longrepr, tuple) else str(longrepr)).removeprefix("Skipped: ")
+    if unexpected_skip(reason):
+        report.outcome = "failed"
+        report.longrepr = (f"unexpected skip under CI=true: {reason}\n(make it run, or list "
+                           f"its reason in EXPECTED_SKIPS of tests/conftest.py with why)")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    _fail_unexpected_skip(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield
+    _fail_unexpected_skip(outcome.get_result())
+
+
+@pytest.fixture
+def free_port():
+    """``free_port()`` (TCP) or ``free_port(socket.SOCK_DGRAM)``: a free loopback port."""
+    return launch.free_port
+
+
+@pytest.fixture
+def planner():
+    """``planner(*options, ranks=1, env=None, endpoint=None)``: harmonic-planner with
+    these options, once it answers status (within PLANNER_START_S); each is stopped
+    at teardown.  A controller.launch.PlannerProcess: .endpoint, .client(), .proc."""
+    started = []
+
+    def start(*options, **kw):
+        started.append(launch.start_planner(options, timeout=PLANNER_START_S, prog="pytest", **kw))
+        return started[-1]
+
+    yield start
+    for p in started:
+        p.stop()
 
 
 def movingai(name: str) -> Path:
