@@ -149,11 +149,13 @@ def tool(name: str) -> str:
 
 class PlannerProcess(Child):
     """``harmonic-planner --bind ENDPOINT OPTIONS`` (``mpiexec -n RANKS`` before it for
-    ranks > 1) on a free loopback port unless ``endpoint`` is given."""
+    ranks > 1) on a free loopback port unless ``endpoint`` is given; ``curve`` (a
+    service.client.Curve) for one started with --curve-dir."""
 
     def __init__(self, options, *, endpoint: str | None = None, ranks: int = 1,
-                 env: dict | None = None, prog: str = "spott-demo"):
+                 env: dict | None = None, prog: str = "spott-demo", curve=None):
         self.endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
+        self.curve = curve
         argv = [tool("harmonic-planner"), "--bind", self.endpoint, *map(str, options)]
         if ranks > 1:
             argv = [tool("mpiexec"), "-n", str(ranks), *argv]
@@ -162,7 +164,7 @@ class PlannerProcess(Child):
     def client(self, **kw):
         """A PlannerClient of this planner (1 s, 2 tries unless ``kw`` says otherwise)."""
         from harmonic_mpi.service.client import PlannerClient
-        return PlannerClient(self.endpoint, **{"timeout": 1.0, "retries": 2, **kw})
+        return PlannerClient(self.endpoint, **{"timeout": 1.0, "retries": 2, "curve": self.curve, **kw})
 
     def wait_serving(self, timeout: float) -> None:
         """Until it answers ``status``; LaunchError if it exits first or does not
@@ -187,7 +189,7 @@ class PlannerProcess(Child):
 
 
 def start_planner(options, *, timeout: float = 60.0, **kw) -> PlannerProcess:
-    """A PlannerProcess (``kw``: its endpoint, ranks, env, prog) once it serves; stopped
+    """A PlannerProcess (``kw``: its endpoint, ranks, env, prog, curve) once it serves; stopped
     again and LaunchError if it does not within ``timeout`` seconds."""
     planner = PlannerProcess(options, **kw)
     try:

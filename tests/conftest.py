@@ -74,15 +74,20 @@ def free_port():
     return launch.free_port
 
 
+def start_planner(*options, **kw) -> launch.PlannerProcess:
+    """harmonic-planner with these options once it answers status (within
+    PLANNER_START_S); ``kw``: ranks, env, endpoint, curve.  The caller stops it."""
+    return launch.start_planner(options, timeout=PLANNER_START_S, prog="pytest", **kw)
+
+
 @pytest.fixture
 def planner():
-    """``planner(*options, ranks=1, env=None, endpoint=None)``: harmonic-planner with
-    these options, once it answers status (within PLANNER_START_S); each is stopped
-    at teardown.  A controller.launch.PlannerProcess: .endpoint, .client(), .proc."""
+    """``planner(*options, **kw)``: start_planner's, each stopped at teardown.  A
+    controller.launch.PlannerProcess: .endpoint, .client(), .proc, .stop(), .output()."""
     started = []
 
     def start(*options, **kw):
-        started.append(launch.start_planner(options, timeout=PLANNER_START_S, prog="pytest", **kw))
+        started.append(start_planner(*options, **kw))
         return started[-1]
 
     yield start

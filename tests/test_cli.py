@@ -1,7 +1,6 @@
 """``harmonic-plan`` as a user runs it: exit codes, JSON shape, files, bad input."""
 import json
 import math
-import shutil
 import subprocess
 import sys
 
@@ -10,9 +9,9 @@ import pytest
 import yaml
 from PIL import Image
 
-from conftest import OFFICE
+from conftest import OFFICE, tool
 
-CMD = [shutil.which("harmonic-plan")] if shutil.which("harmonic-plan") else \
+CMD = [tool("harmonic-plan")] if tool("harmonic-plan") else \
     [sys.executable, "-m", "harmonic_mpi.cli.plan"]
 
 

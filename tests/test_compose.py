@@ -13,8 +13,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
-
-yaml = pytest.importorskip("yaml", reason="pyyaml is not installed (it is a dependency)")
+import yaml
 
 from controller import node  # noqa: E402
 

@@ -2,7 +2,6 @@
 field at any P (bit for bit), strips and blocks, faults that end the job naming the
 lost rank, bad input that every rank leaves cleanly."""
 import json
-import shutil
 import socket
 import subprocess
 import time
@@ -10,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from conftest import OFFICE, movingai
+from conftest import OFFICE, movingai, tool
 
-MPIEXEC = shutil.which("mpiexec")
-PLAN = shutil.which("harmonic-plan")
+MPIEXEC = tool("mpiexec")
+PLAN = tool("harmonic-plan")
 pytestmark = pytest.mark.skipif(not (MPIEXEC and PLAN),
                                 reason="mpiexec or the installed harmonic-plan is missing")
 

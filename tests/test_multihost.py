@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from conftest import OFFICE, ROOT
+from conftest import OFFICE, ROOT, tool
 
 LAUNCHER = ROOT / "scripts" / "netns_launcher.sh"
-MPIEXEC, PLAN = shutil.which("mpiexec"), shutil.which("harmonic-plan")
+MPIEXEC, PLAN = tool("mpiexec"), tool("harmonic-plan")
 
 
 def _sh(*cmd, check=True):

@@ -8,10 +8,11 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, tool
 
 SCRIPT = ROOT / "scripts" / "netns_demo.sh"
 
@@ -19,9 +20,12 @@ SCRIPT = ROOT / "scripts" / "netns_demo.sh"
 def _why_not() -> str:
     if os.geteuid() != 0:
         return "needs root to make network namespaces"
-    for tool in ("ip", "unshare", "mpiexec", "spott-node"):
-        if not shutil.which(tool):
-            return f"needs {tool} on PATH"
+    for name in ("ip", "unshare"):
+        if not shutil.which(name):
+            return f"needs {name} on PATH"
+    for name in ("mpiexec", "spott-node"):
+        if not tool(name):
+            return f"needs {name} on PATH or beside {sys.executable}"
     probe = f"sdprobe{os.getpid()}"
     if subprocess.run(["ip", "netns", "add", probe], capture_output=True).returncode:
         return "ip netns add failed here"
@@ -42,7 +46,9 @@ def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
     before = _namespaces()
     log = tmp_path / "controller.json"
     r = subprocess.run([str(SCRIPT), str(log)], cwd=ROOT, capture_output=True, text=True,
-                       timeout=400, env={**os.environ, "SPOTT_TIMEOUT": "240"})
+                       timeout=400, env={**os.environ, "SPOTT_TIMEOUT": "240",   # the script's
+                                         "PATH": f"{os.path.dirname(tool('spott-node'))}{os.pathsep}"
+                                                 f"{os.environ.get('PATH', '')}"})
     assert r.returncode == 0, r.stderr[-3000:]
     lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
     summary = next(x for x in lines if "reached" in x)          # the controller's

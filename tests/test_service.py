@@ -5,7 +5,6 @@ import json
 import math
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,49 +20,13 @@ from harmonic_mpi.maps import load_map
 from harmonic_mpi.service import protocol as P
 from harmonic_mpi.service.client import Curve, PlannerClient, PlannerError, PlannerTimeout
 from harmonic_mpi.window import SlidingWindow
-from conftest import OFFICE
+from conftest import OFFICE, PLANNER_START_S as START_S, start_planner, tool
 
 RES, WINDOW = 0.1, 48
-START_S = 30.0                  # numba loads its cache at start: generous, never waited out
-COMMAND = [shutil.which("harmonic-planner")] if shutil.which("harmonic-planner") else \
+COMMAND = [tool("harmonic-planner")] if tool("harmonic-planner") else \
     [sys.executable, "-m", "harmonic_mpi.service.server"]
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Planner:
-    """A harmonic-planner subprocess; ``stop`` kills it if it is still running."""
-
-    def __init__(self, *extra, window=True):
-        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
-        args = ["--bind", self.endpoint, "--map", str(OFFICE), "--resolution", str(RES)]
-        args += ["--window", str(WINDOW)] if window else []
-        self.proc = subprocess.Popen(COMMAND + args + list(extra), stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
-
-    def client(self, **kw):
-        return PlannerClient(self.endpoint, **{"timeout": 1.0, "retries": 2, **kw})
-
-    def wait_ready(self, **kw):
-        """A client, once the service answers status."""
-        c = self.client(**kw)
-        deadline = time.monotonic() + START_S
-        while True:
-            try:
-                c.request("status")
-                return c
-            except PlannerTimeout:
-                assert self.proc.poll() is None, self.proc.communicate()
-                assert time.monotonic() < deadline, "the service did not answer"
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.kill()
-        return self.proc.communicate(timeout=10)
+OPTIONS = ["--map", str(OFFICE), "--resolution", str(RES)]      # for the planner fixture
+WINDOWED = OPTIONS + ["--window", str(WINDOW)]
 
 
 @pytest.fixture(scope="module")
@@ -74,10 +37,11 @@ def grid():
 
 
 @pytest.fixture(scope="module")
-def planner():
-    p = Planner()
+def served():
+    """One planner on the windowed office map for the module, and a client of it."""
+    p = start_planner(*WINDOWED)
     try:
-        c = p.wait_ready()
+        c = p.client()
         yield p, c
         c.close()
     finally:
@@ -123,8 +87,8 @@ def angle(a, b):
 START, GOAL = (10, 24), (30, 29)          # a room, then down through its door to the hallway
 
 
-def test_command_before_and_after_convergence_follows_the_route(planner, grid, capsys):
-    p, c = planner
+def test_command_before_and_after_convergence_follows_the_route(served, grid, capsys):
+    p, c = served
     s = dealer(p.endpoint)
     try:   # pipelined: the get_command is queued behind set_goal, answered before sweeping
         for i, (kind, fields) in enumerate([("set_robot", {**at(grid, *START), "theta": 0.0}),
@@ -152,8 +116,8 @@ def test_command_before_and_after_convergence_follows_the_route(planner, grid, c
     assert cmd["direction"][1] < -0.1                      # down the map, to the door
 
 
-def test_obstacles_bump_the_version_and_restart_the_field(planner, grid):
-    p, c = planner
+def test_obstacles_bump_the_version_and_restart_the_field(served, grid):
+    p, c = served
     c.request("set_robot", theta=0.0, **at(grid, *START))
     c.request("set_goal", **at(grid, *GOAL))
     version = converge(c)["map_version"]
@@ -188,8 +152,8 @@ def bad_messages(grid):
     return [kinds[i % len(kinds)] for i in range(500)]
 
 
-def test_a_flood_of_bad_messages_is_answered_and_counted(planner, grid):
-    p, c = planner
+def test_a_flood_of_bad_messages_is_answered_and_counted(served, grid):
+    p, c = served
     before = c.request("status")["errors"]
     flood = bad_messages(grid)
     s = dealer(p.endpoint)
@@ -209,8 +173,8 @@ def test_a_flood_of_bad_messages_is_answered_and_counted(planner, grid):
     assert cmd["type"] == "get_command_ok" and cmd["direction"] is not None
 
 
-def test_get_field_is_the_window_around_the_robot(planner, grid):
-    p, c = planner
+def test_get_field_is_the_window_around_the_robot(served, grid):
+    p, c = served
     robot = (70, 40)
     c.request("set_robot", theta=1.0, **at(grid, *robot))
     c.request("set_goal", **at(grid, 88, 58))
@@ -226,21 +190,19 @@ def test_get_field_is_the_window_around_the_robot(planner, grid):
     assert c.request("status")["window"] == list(origin)
 
 
-def test_shutdown_replies_then_exits_0():
-    p = Planner(window=False)
-    try:
-        c = p.wait_ready()
-        assert c.request("shutdown")["type"] == "shutdown_ok"
-        c.close()
-        assert p.proc.wait(timeout=10) == 0
-        out, err = p.stop()
-    finally:
-        p.stop()
+def test_shutdown_replies_then_exits_0(planner):
+    p = planner(*OPTIONS)
+    c = p.client()
+    assert c.request("shutdown")["type"] == "shutdown_ok"
+    c.close()
+    assert p.proc.wait(timeout=10) == 0
+    p.stop()
+    out, err = p.output()
     status = json.loads(out.strip().splitlines()[-1])
     assert status["requests"]["shutdown"] == 1 and "Traceback" not in err
 
 
-def test_without_map_the_bundled_demo_floor_is_served():
+def test_without_map_the_bundled_demo_floor_is_served(free_port):
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     proc = subprocess.Popen(COMMAND + ["--bind", endpoint], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -257,15 +219,12 @@ def test_without_map_the_bundled_demo_floor_is_served():
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signals_exit_0_with_the_final_status(sig):
-    p = Planner()
-    try:
-        p.wait_ready().close()
-        p.proc.send_signal(sig)
-        assert p.proc.wait(timeout=10) == 0
-        out, err = p.stop()
-    finally:
-        p.stop()
+def test_signals_exit_0_with_the_final_status(sig, planner):
+    p = planner(*WINDOWED)                      # served: it answered a status
+    p.proc.send_signal(sig)
+    assert p.proc.wait(timeout=10) == 0
+    p.stop()
+    out, err = p.output()
     lines = out.strip().splitlines()
     assert len(lines) == 1 and json.loads(lines[0])["requests"]["status"] >= 1
     assert "Traceback" not in err
@@ -281,7 +240,7 @@ def test_signals_exit_0_with_the_final_status(sig):
     (["--map", str(OFFICE), "--curve-dir", "/nonexistent"], "server.key_secret"),
     (["--map", str(OFFICE), "--bind", "tcp://127.0.0.1:notaport"], "--bind"),
 ])
-def test_bad_arguments_exit_1_with_one_line(args, words):
+def test_bad_arguments_exit_1_with_one_line(args, words, free_port):
     args = [a.format(port=free_port()) for a in args]
     if "--bind" not in args:
         args += ["--bind", f"tcp://127.0.0.1:{free_port()}"]
@@ -291,7 +250,7 @@ def test_bad_arguments_exit_1_with_one_line(args, words):
     assert len(lines) == 1 and lines[0].startswith("harmonic-planner: error:") and words in lines[0]
 
 
-def test_curve_admits_only_authorised_clients(tmp_path):
+def test_curve_admits_only_authorised_clients(tmp_path, planner):
     keys, clients = tmp_path / "keys", tmp_path / "keys" / "clients"
     clients.mkdir(parents=True)
     zmq.auth.create_certificates(keys, "server")
@@ -299,10 +258,10 @@ def test_curve_admits_only_authorised_clients(tmp_path):
         (tmp_path / who).mkdir()
         zmq.auth.create_certificates(tmp_path / who, who)
     shutil.copy(tmp_path / "alice" / "alice.key", clients / "alice.key")
-    p = Planner("--curve-dir", str(keys))
+    alice = Curve.from_files(keys / "server.key", tmp_path / "alice" / "alice.key_secret")
+    p = planner(*WINDOWED, "--curve-dir", str(keys), curve=alice)
     try:
-        alice = Curve.from_files(keys / "server.key", tmp_path / "alice" / "alice.key_secret")
-        c = p.wait_ready(curve=alice)
+        c = p.client(curve=alice)
         seen = c.request("status")["requests"]["status"]
         mallory = Curve.from_files(keys / "server.key", tmp_path / "mallory" / "mallory.key_secret")
         for curve in (mallory, None):            # an unknown key, and no CURVE at all

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import time
@@ -14,42 +12,36 @@ import numpy as np
 import pytest
 
 from harmonic_mpi.service import protocol as P
-from conftest import OFFICE
-from test_service import RES, WINDOW, Planner, dealer, free_port, receive
+from conftest import OFFICE, tool
+from test_service import WINDOWED, dealer, receive
 
-pytestmark = pytest.mark.skipif(shutil.which("mpiexec") is None, reason="no mpiexec on PATH")
+pytestmark = pytest.mark.skipif(tool("mpiexec") is None, reason="no mpiexec on PATH or beside Python")
 
 SERVER = [sys.executable, "-m", "harmonic_mpi.service.server"]
 ROBOT, GOAL = (0.35, 6.05), (3.05, 4.05)          # metres on office.map at 0.1 m
 
 
-class MpiPlanner(Planner):
-    def __init__(self, ranks=3, *extra, env=None):
-        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
-        args = ["--bind", self.endpoint, "--map", str(OFFICE), "--resolution", str(RES),
-                "--window", str(WINDOW), *extra]
-        self.proc = subprocess.Popen(["mpiexec", "-n", str(ranks)] + SERVER + args,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env={**os.environ, **(env or {})})
-
-    def finish(self, timeout=30):
-        """(stdout, stderr) once the job ends by itself."""
-        return self.proc.communicate(timeout=timeout)
-
-    def shutdown(self, c):
-        """Ask for shutdown; (stdout, stderr) and the exit status must be 0."""
-        c.request("shutdown")
-        c.close()
-        out, err = self.finish()
-        assert self.proc.returncode == 0, err
-        return out, err
+def finish(p, timeout=30):
+    """(stdout, stderr) of the planner ``p`` once the job ends by itself."""
+    p.proc.wait(timeout=timeout)
+    p.stop()
+    return p.output()
 
 
-def one_process_field():
+def shutdown(p, c):
+    """Ask for shutdown; (stdout, stderr) and the exit status must be 0."""
+    c.request("shutdown")
+    c.close()
+    out, err = finish(p)
+    assert p.proc.returncode == 0, err
+    return out, err
+
+
+def one_process_field(planner):
     """The converged finest field of the same scene from the one-process service."""
-    p = Planner()                       # the same map, resolution and window
+    p = planner(*WINDOWED)              # the same map, resolution and window
     try:
-        c = p.wait_ready(timeout=5.0, retries=3)
+        c = p.client(timeout=5.0, retries=3)
         c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
         c.request("set_goal", x=GOAL[0], y=GOAL[1])
         until_converged(c)
@@ -71,10 +63,10 @@ def until_converged(c, limit=60.0):
 
 
 @pytest.mark.slow
-def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process():
-    p = MpiPlanner(3, "--solver", "rbgs")
+def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process(planner):
+    p = planner(*WINDOWED, "--solver", "rbgs", ranks=3)
     try:
-        c = p.wait_ready()
+        c = p.client()
         assert c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)["converged"] is False
         c.request("set_goal", x=GOAL[0], y=GOAL[1])
         replies = until_converged(c)
@@ -88,7 +80,7 @@ def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process(
         assert all(lv["converged"] for lv in st["levels"])
         # the finest field is the one-process service's, to the tolerance
         log_v = P.unpack_field(c.request("get_field"))[0]
-        ref = one_process_field()
+        ref = one_process_field(planner)
         fin = np.isfinite(ref)
         assert (np.isfinite(log_v) == fin).all()
         assert np.abs(log_v[fin] - ref[fin]).max() < 1e-4
@@ -111,7 +103,7 @@ def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process(
         assert c.request("status")["errors"] == {"not_msgpack": 1, "outside_map": 1}
         s.close()
         assert c.request("get_command")["direction"] is not None
-        out, err = p.shutdown(c)
+        out, err = shutdown(p, c)
     finally:
         p.stop()
     final = json.loads(out.strip().splitlines()[-1])
@@ -120,13 +112,13 @@ def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process(
 
 
 @pytest.mark.slow
-def test_a_goal_change_mid_round_and_split_levels():
+def test_a_goal_change_mid_round_and_split_levels(planner):
     """A new goal while the slaves relax the old one ends that round at its next
     check; the new round's field steers.  With --level-ranks split the levels run
     on their own slaves."""
-    p = MpiPlanner(3, "--level-ranks", "split")
+    p = planner(*WINDOWED, "--level-ranks", "split", ranks=3)
     try:
-        c = p.wait_ready()
+        c = p.client()
         c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
         c.request("set_goal", x=GOAL[0], y=GOAL[1])
         c.request("get_command")
@@ -137,7 +129,7 @@ def test_a_goal_change_mid_round_and_split_levels():
         c.request("unset_goal")
         r = c.request("get_command")
         assert r["direction"] is None and r["goal"] is None
-        p.shutdown(c)
+        shutdown(p, c)
     finally:
         p.stop()
 
@@ -146,7 +138,7 @@ def test_bad_arguments_under_mpiexec_end_every_rank_with_one_line():
     for extra, words in ((["--map", "/nonexistent.map"], "not found"),
                          (["--solver", "direct"], "under mpiexec"),
                          (["--levels", "0"], "--levels")):
-        r = subprocess.run(["mpiexec", "-n", "3"] + SERVER + extra
+        r = subprocess.run([tool("mpiexec"), "-n", "3"] + SERVER + extra
                            + (["--map", str(OFFICE)] if "--map" not in extra else []),
                            capture_output=True, text=True, timeout=60)
         assert r.returncode != 0
@@ -155,13 +147,13 @@ def test_bad_arguments_under_mpiexec_end_every_rank_with_one_line():
 
 
 @pytest.mark.slow
-def test_a_lost_slave_ends_the_service_naming_it():
-    p = MpiPlanner(3, env={"HARMONIC_MPI_FAULT": "die:2:40"})
+def test_a_lost_slave_ends_the_service_naming_it(planner):
+    p = planner(*WINDOWED, ranks=3, env={"HARMONIC_MPI_FAULT": "die:2:40"})
     try:
-        c = p.wait_ready()
+        c = p.client()
         c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
         c.request("set_goal", x=GOAL[0], y=GOAL[1])
-        out, err = p.finish(timeout=60)
+        out, err = finish(p, timeout=60)
     finally:
         p.stop()
     assert p.proc.returncode != 0

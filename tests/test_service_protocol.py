@@ -2,7 +2,6 @@
 request type, the reason of every kind of bad message, the world-frame answers of
 ``Service.handle`` on a small map, and fuzzing of the decoder."""
 import math
-import socket
 import threading
 
 import msgpack
@@ -384,14 +383,8 @@ def test_unhandled_exceptions_become_internal_errors(service, monkeypatch, capsy
 
 # -- the client's Lazy Pirate retry ---------------------------------------------------
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_client_retries_then_gives_up():
-    endpoint = f"tcp://127.0.0.1:{_free_port()}"
+def test_client_retries_then_gives_up(free_port):
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
     ctx = zmq.Context.instance()
     router = ctx.socket(zmq.ROUTER)
     router.linger = 0
