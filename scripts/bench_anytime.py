@@ -46,12 +46,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from benchlib import add_common_args, check_outputs, log, write_outputs  # noqa: E402
-from bench_solvers import DEFAULT_MAPS, machine_info, warm_up as warm_up_solvers  # noqa: E402
+from benchlib import DEFAULT_MAPS, add_common_args, check_outputs, log, machine_info, write_outputs
+from benchlib import warm_up as warm_up_solvers
 
 PROG = "bench_anytime"
 OFFICE = Path(__file__).resolve().parents[1] / "maps" / "office.map"

@@ -29,11 +29,9 @@ Non-finite floats are written as null.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
-import platform
 import resource
 import shutil
 import signal
@@ -43,11 +41,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from benchlib import check_writable, cpu_model, log, write_json, write_outputs  # noqa: E402
+from benchlib import DEFAULT_MAPS, check_writable, log, machine_info as base_machine_info, \
+    write_json, write_outputs
 
 PROG = "bench_scaling"
 CALL_TIMEOUT = 300.0                       # seconds, every mpiexec call
@@ -106,8 +103,8 @@ MASTER_CPU_MAX = 0.10
 # ---------------------------------------------------------------------------- machine
 
 def machine_info() -> dict:
+    """benchlib's machine record and the MPI library, mpiexec, the load at the start."""
     import mpi4py
-    model = cpu_model()
     mpi_lib = None
     try:
         r = subprocess.run([sys.executable, "-m", "mpi4py", "--mpi-lib-version"],
@@ -116,12 +113,9 @@ def machine_info() -> dict:
         mpi_lib = lines[0] if lines else (r.stderr.strip().splitlines() or [None])[0]
     except (OSError, subprocess.TimeoutExpired) as e:
         mpi_lib = f"unknown ({e})"
-    return {"cpu_model": model or platform.processor() or None, "cores": os.cpu_count(),
-            "platform": platform.platform(), "python": platform.python_version(),
-            "numpy": np.__version__, "mpi4py": mpi4py.__version__, "mpi_library": mpi_lib,
-            "mpiexec": shutil.which("mpiexec"),
-            "loadavg_at_start": list(os.getloadavg()),
-            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
+    return base_machine_info(mpi4py=mpi4py.__version__, mpi_library=mpi_lib,
+                             mpiexec=shutil.which("mpiexec"),
+                             loadavg_at_start=list(os.getloadavg()))
 
 
 # ---------------------------------------------------------------------------- subprocesses
@@ -668,7 +662,6 @@ LEVEL_MAPS = ["den520d", "AR0603SR"]
 LEVEL_MAPS_QUICK = ["den520d"]
 LEVEL_SLAVES = [2, 3]
 LEVEL_COUNT = 3
-DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 
 
 def level_endpoints(path: Path, seed: int = 7, min_dist: float = 150.0):

@@ -43,6 +43,7 @@ A benchmark, not a test: the numbers depend on the machine and on its load.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -56,15 +57,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
+from benchlib import DEFAULT_MAPS, check_writable, log, machine_info, write_json
+from controller.launch import LaunchError, start_planner
+from harmonic_mpi.errors import UserError
+from harmonic_mpi.service.client import PlannerTimeout
 
-from benchlib import check_writable, log, write_json  # noqa: E402
-from bench_solvers import DEFAULT_MAPS, machine_info  # noqa: E402
-from controller.launch import free_port  # noqa: E402
-from harmonic_mpi.errors import UserError  # noqa: E402
-from harmonic_mpi.service.client import PlannerClient, PlannerTimeout  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]      # the demo's drives run from the checkout
 
 PROG = "bench_service.py"
 MAP = DEFAULT_MAPS / "AR0603SR.map"
@@ -113,31 +111,16 @@ def world(grid, cell):
     return {"x": x, "y": y}
 
 
-class Service:
-    def __init__(self, map_path, extra=(), ranks=1):
-        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
-        cmd = [sys.executable, "-m", "harmonic_mpi.service.server", "--bind", self.endpoint,
-               "--map", str(map_path), "--resolution", str(RESOLUTION), "--window", str(WINDOW),
-               *extra]
-        if ranks > 1:
-            cmd = ["mpiexec", "-n", str(ranks)] + cmd
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.client = PlannerClient(self.endpoint, timeout=1.0, retries=1)
-        deadline = time.monotonic() + START_TIMEOUT
-        while True:
-            try:
-                self.client.request("status")
-                return
-            except PlannerTimeout:
-                if self.proc.poll() is not None or time.monotonic() > deadline:
-                    self.close()
-                    raise UserError(f"the service did not start: {self.proc.stderr.read().strip()}")
-
-    def close(self):
-        self.client.close()
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
+@contextlib.contextmanager
+def service(map_path, extra=(), ranks=1):
+    """A client of harmonic-planner on the map's window, serving; stopped at the end."""
+    planner = start_planner(["--map", map_path, "--resolution", RESOLUTION, "--window", WINDOW,
+                             *extra], ranks=ranks, timeout=START_TIMEOUT, prog=PROG)
+    try:
+        with planner.client(timeout=1.0, retries=1) as client:
+            yield client
+    finally:
+        planner.stop()
 
 
 def stats(lat) -> dict:
@@ -147,10 +130,10 @@ def stats(lat) -> dict:
             "mean_ms": float(ms.mean())}
 
 
-def run_requests(svc, n, pause=None, event=None):
-    """n get_command requests, ``pause()`` seconds apart (None: back to back); the
-    ``event`` request (kind, fields) halfway.  Latencies, steps and the last replies."""
-    c = svc.client
+def run_requests(c, n, pause=None, event=None):
+    """n get_command requests from client ``c``, ``pause()`` seconds apart (None: back
+    to back); the ``event`` request (kind, fields) halfway.  Latencies, steps and the
+    last replies."""
     before = c.request("status")
     lat, nulls, event_out, unconverged = [], 0, None, []
     t0 = time.perf_counter()
@@ -182,8 +165,7 @@ def run_requests(svc, n, pause=None, event=None):
     return out
 
 
-def setup(svc, grid, start, goal):
-    c = svc.client
+def setup(c, grid, start, goal):
     c.request("set_robot", theta=0.0, **world(grid, start))
     c.request("set_goal", **world(grid, goal))
 
@@ -282,35 +264,26 @@ def service_benchmark(args, result) -> None:
                             robot_cell=start, goal_cell=goal, obstacle_cell=spot,
                             solver="rbgs", levels=3)
     log(f"service on {Path(args.map).name}, robot {start}, goal {goal} ...")
-    svc = Service(args.map)
-    try:
-        setup(svc, grid, start, goal)
+    with service(args.map) as c:
+        setup(c, grid, start, goal)
         log(f"back to back: {n} get_command ...")
-        result["back_to_back"] = run_requests(svc, n, event=event)
+        result["back_to_back"] = run_requests(c, n, event=event)
         log("paced: 300 get_command 2-8 ms apart ...")
         rng = random.Random(0)
-        result["paced"] = run_requests(svc, 300, pause=lambda: rng.uniform(0.002, 0.008))
-    finally:
-        svc.close()
+        result["paced"] = run_requests(c, 300, pause=lambda: rng.uniform(0.002, 0.008))
     log("no grace: a second service with --grace-ms 0 ...")
-    svc = Service(args.map, ["--grace-ms", "0"])
-    try:
-        setup(svc, grid, start, goal)
+    with service(args.map, ["--grace-ms", "0"]) as c:
+        setup(c, grid, start, goal)
         # fewer: a step per request would let the field converge within 10,000
-        result["no_grace"] = run_requests(svc, min(n, 2000), event=event)
-    finally:
-        svc.close()
+        result["no_grace"] = run_requests(c, min(n, 2000), event=event)
     if args.ranks > 1:
         log(f"under mpiexec -n {args.ranks} (rbgs on the slaves): {n} get_command ...")
-        svc = Service(args.map, ["--solver", "rbgs"], ranks=args.ranks)
-        try:
-            setup(svc, grid, start, goal)
-            result["mpi_back_to_back"] = run_requests(svc, n, event=event)
+        with service(args.map, ["--solver", "rbgs"], ranks=args.ranks) as c:
+            setup(c, grid, start, goal)
+            result["mpi_back_to_back"] = run_requests(c, n, event=event)
             result["mpi_back_to_back"]["ranks"] = args.ranks
             rng = random.Random(0)
-            result["mpi_paced"] = run_requests(svc, 300, pause=lambda: rng.uniform(0.002, 0.008))
-        finally:
-            svc.close()
+            result["mpi_paced"] = run_requests(c, 300, pause=lambda: rng.uniform(0.002, 0.008))
 
 
 def main(argv=None) -> int:
@@ -358,7 +331,7 @@ def main(argv=None) -> int:
             result["config"].update(loop_seconds=args.loop_seconds, ranks=args.ranks,
                                     drive_timeout=DRIVE_TIMEOUT)
             result["control_loop"] = run_loop(args.loop_seconds, args.ranks)
-    except (UserError, PlannerTimeout) as e:
+    except (UserError, LaunchError, PlannerTimeout) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
     targets = {}

@@ -22,24 +22,18 @@ Non-finite floats are written as null.
 from __future__ import annotations
 
 import argparse
-import datetime
 import math
-import os
-import platform
 import statistics
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from benchlib import (DEFAULT_MAPS, add_common_args, check_outputs, log, machine_info, warm_up,
+                      write_outputs)
 
 PROG = "bench_solvers"
-
-from benchlib import add_common_args, check_outputs, clean, cpu_model, log, write_outputs  # noqa: E402
-
-DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 
 KERNEL_SIZES = [35, 64, 128, 256, 512, 1024, 2048, 4096]
 KERNEL_TARGET_N = 2048
@@ -70,26 +64,6 @@ PAPER_FIG5 = [
 
 
 # ---------------------------------------------------------------------------- machine
-
-def machine_info() -> dict:
-    import numba
-    import scipy
-    model = cpu_model()
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
-    l3 = None
-    try:
-        l3 = Path("/sys/devices/system/cpu/cpu0/cache/index3/size").read_text().strip()
-    except OSError:
-        pass
-    return {"cpu_model": model or platform.processor() or None, "cores": os.cpu_count(),
-            "cores_usable": usable, "l3_cache": l3, "platform": platform.platform(),
-            "python": platform.python_version(), "numpy": np.__version__,
-            "numba": numba.__version__, "scipy": scipy.__version__,
-            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
-
 
 def _copy_gbps(n: int, repeats: int) -> dict:
     src = np.ones(n)            # written, so no shared zero pages
@@ -259,22 +233,6 @@ def pick_goal(blocked: np.ndarray):
     ys, xs = np.nonzero(comp)
     i = int(np.random.default_rng(1).integers(len(ys)))
     return (int(xs[i]), int(ys[i])), int(len(ys))
-
-
-def warm_up():
-    """Compile / load every numba function outside the timings."""
-    from harmonic_mpi.estimate import _weighted_geodesic
-    from harmonic_mpi.paths import plan, stuck_cells
-    from harmonic_mpi.problem import Problem
-    from harmonic_mpi.solvers import solve
-    b = np.zeros((24, 24), dtype=bool)
-    b[8:16, 10] = True
-    p = Problem.build(b, [(20, 12)])
-    for s in MAP_SOLVERS:
-        r = solve(p, s, tol=TOL, max_sweeps=300)
-        stuck_cells(p, r.log_v)
-        plan(p, r.log_v, (2, 12))
-    _weighted_geodesic(np.ones(b.shape), p.moves_p, p.goal)
 
 
 def bench_maps(maps_dir: Path, quick: bool, time_cap: float) -> dict:

@@ -1,12 +1,21 @@
-"""What the benchmark scripts share: logging, JSON cleaning, output checks, the CPU."""
+"""What the benchmark scripts share: the shared maps folder, logging, JSON cleaning,
+output checks, the machine record and the numba warm-up.  The scripts import it as
+their sibling (``python scripts/bench_x.py`` puts scripts/ first on sys.path) and
+the project as the installed package."""
 from __future__ import annotations
 
+import datetime
 import json
 import math
+import os
+import platform
 import sys
 from pathlib import Path
 
 import numpy as np
+
+# the Moving AI benchmark maps: shared/ beside the checkout, not in the repository
+DEFAULT_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
 
 
 def log(msg: str) -> None:
@@ -80,6 +89,45 @@ def cpu_model():
     except OSError:
         pass
     return None
+
+
+def machine_info(**extra) -> dict:
+    """The CPU, caches and library versions and the date, for a benchmark's JSON;
+    ``extra``: what one benchmark adds (the MPI library, say)."""
+    import numba
+    import scipy
+    model = cpu_model()
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    l3 = None
+    try:
+        l3 = Path("/sys/devices/system/cpu/cpu0/cache/index3/size").read_text().strip()
+    except OSError:
+        pass
+    return {"cpu_model": model or platform.processor() or None, "cores": os.cpu_count(),
+            "cores_usable": usable, "l3_cache": l3, "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "numba": numba.__version__, "scipy": scipy.__version__,
+            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), **extra}
+
+
+def warm_up(solvers=("direct", "sor", "rbgs", "jacobi"), tol: float = 1e-6) -> None:
+    """Compile / load every numba function outside the timings (the solvers that
+    bench_solvers times on maps, at its tolerance)."""
+    from harmonic_mpi.estimate import _weighted_geodesic
+    from harmonic_mpi.paths import plan, stuck_cells
+    from harmonic_mpi.problem import Problem
+    from harmonic_mpi.solvers import solve
+    b = np.zeros((24, 24), dtype=bool)
+    b[8:16, 10] = True
+    p = Problem.build(b, [(20, 12)])
+    for s in solvers:
+        r = solve(p, s, tol=tol, max_sweeps=300)
+        stuck_cells(p, r.log_v)
+        plan(p, r.log_v, (2, 12))
+    _weighted_geodesic(np.ones(b.shape), p.moves_p, p.goal)
 
 
 def write_json(prog: str, result: dict, path: str) -> bool:
