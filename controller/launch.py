@@ -150,13 +150,16 @@ def tool(name: str) -> str:
 class PlannerProcess(Child):
     """``harmonic-planner --bind ENDPOINT OPTIONS`` (``mpiexec -n RANKS`` before it for
     ranks > 1) on a free loopback port unless ``endpoint`` is given; ``curve`` (a
-    service.client.Curve) for one started with --curve-dir."""
+    service.client.Curve) for one started with --curve-dir; ``command`` in place of
+    the harmonic-planner found by ``tool`` (``[python, "-m", module]``, say)."""
 
     def __init__(self, options, *, endpoint: str | None = None, ranks: int = 1,
-                 env: dict | None = None, prog: str = "spott-demo", curve=None):
+                 env: dict | None = None, prog: str = "spott-demo", curve=None,
+                 command: list[str] | None = None):
         self.endpoint = endpoint or f"tcp://127.0.0.1:{free_port()}"
         self.curve = curve
-        argv = [tool("harmonic-planner"), "--bind", self.endpoint, *map(str, options)]
+        argv = [*(command or [tool("harmonic-planner")]), "--bind", self.endpoint,
+                *map(str, options)]
         if ranks > 1:
             argv = [tool("mpiexec"), "-n", str(ranks), *argv]
         super().__init__("harmonic-planner", argv, prog=prog, env=env)
@@ -189,7 +192,7 @@ class PlannerProcess(Child):
 
 
 def start_planner(options, *, timeout: float = 60.0, **kw) -> PlannerProcess:
-    """A PlannerProcess (``kw``: its endpoint, ranks, env, prog, curve) once it serves; stopped
+    """A PlannerProcess (``kw``: endpoint, ranks, env, prog, curve, command) once it serves; stopped
     again and LaunchError if it does not within ``timeout`` seconds."""
     planner = PlannerProcess(options, **kw)
     try:

@@ -15,6 +15,7 @@ MOVINGAI_DIR = ROOT.parent / "shared" / "maps" / "movingai"
 NO_REAL_MAPS = f"real Moving AI maps not found at {MOVINGAI_DIR} (shared/ beside the repo is absent)"
 OFFICE = ROOT / "maps" / "office.map"
 PLANNER_START_S = 60.0      # numba loads its cache at start: generous, never waited out
+PLANNER_COMMAND = None      # what the planner fixtures start; None: harmonic-planner, by tool()
 
 # The skips CI accepts (CI=true): a pattern of the skip's reason -> why it is expected.
 # Any other skip fails the run there: a test that CI cannot run is a test that is lost.
@@ -76,7 +77,8 @@ def free_port():
 
 def start_planner(*options, **kw) -> launch.PlannerProcess:
     """harmonic-planner with these options once it answers status (within
-    PLANNER_START_S); ``kw``: ranks, env, endpoint, curve.  The caller stops it."""
+    PLANNER_START_S); ``kw``: ranks, env, endpoint, curve, command.  The caller stops it."""
+    kw.setdefault("command", PLANNER_COMMAND)
     return launch.start_planner(options, timeout=PLANNER_START_S, prog="pytest", **kw)
 
 
