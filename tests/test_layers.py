@@ -10,6 +10,6 @@ from conftest import ROOT, tool
 def test_the_import_contracts_are_kept():
     lint = tool("lint-imports")
     assert lint, f"lint-imports is neither beside {sys.executable} nor on PATH (pip install -e '.[test]')"
-    r = subprocess.run([lint, "--config", str(ROOT / "pyproject.toml"), "--no-cache"], cwd=ROOT,
+    r = subprocess.run([lint, "--no-cache"], cwd=ROOT,        # reads ROOT/pyproject.toml
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
