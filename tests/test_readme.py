@@ -6,6 +6,7 @@ the README's two-second plan command must run as written.
 """
 import re
 import shlex
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -96,6 +97,27 @@ def test_every_relative_link_resolves(doc):
         elif frag and target.suffix == ".md" and frag not in anchors(target):
             broken.append(f"{target.relative_to(ROOT)}#{frag}: no such heading")
     assert not broken, f"{doc.name}: " + "; ".join(broken)
+
+
+def test_commands_table_names_every_console_script():
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    text = README.read_text(encoding="utf-8")
+    table = text[text.index("## Commands"):text.index("## Architecture")]
+    rows = [l for l in table.splitlines() if l.startswith("| `")]
+    named = {re.match(r"\| `([\w-]+)", l).group(1) for l in rows}
+    assert set(scripts) <= named, f"missing from the README's Commands table: {sorted(set(scripts) - named)}"
+
+
+def test_readme_links_every_doc():
+    linked = {target for target, _ in links(README)}
+    assert not [d.name for d in DOCS if d.resolve() not in linked]
+
+
+def test_cli_md_describes_every_harmonic_plan_option():
+    from harmonic_mpi.cli.plan import build_parser
+    options = set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", build_parser().format_help())) - {"--help"}
+    cli = (ROOT / "docs" / "cli.md").read_text(encoding="utf-8")
+    assert not sorted(o for o in options if not re.search(f"`{o}[` ]", cli))
 
 
 def test_readme_plan_command_runs(tmp_path, capsys):
