@@ -6,7 +6,6 @@ the README's two-second plan command must run as written.
 """
 import re
 import shlex
-import tomllib
 from pathlib import Path
 
 import pytest
@@ -100,7 +99,10 @@ def test_every_relative_link_resolves(doc):
 
 
 def test_commands_table_names_every_console_script():
-    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    toml = (ROOT / "pyproject.toml").read_text(encoding="utf-8")       # tomllib is 3.11+; this is 3.10+
+    section = re.search(r"^\[project\.scripts\]\n(.*?)(?=^\[|\Z)", toml, re.M | re.S).group(1)
+    scripts = re.findall(r"^([\w-]+)\s*=", section, re.M)
+    assert "harmonic-plan" in scripts
     text = README.read_text(encoding="utf-8")
     table = text[text.index("## Commands"):text.index("## Architecture")]
     rows = [l for l in table.splitlines() if l.startswith("| `")]
