@@ -1,7 +1,12 @@
-"""Convergence: how a relaxation measures its residual and tunes its over-relaxation.
+"""Convergence: how a relaxation measures its residual, decides that it is done,
+and tunes its over-relaxation.
 
 The residual is the largest change of log V a sweep makes, ``log(1 + gap)`` of the
-kernels' relative gap, so that it means the same at every dynamic range.
+kernels' relative gap, so that it means the same at every dynamic range.  The stop
+rule (``StopRule``): sweep, log the gap, and once it is under tol confirm with the
+true residual of the discrete equation (a sweep's change can be small while the
+field is still far from the solution only if the sweep moves little, so the cheap
+gap decides when the dearer check runs).
 """
 from __future__ import annotations
 
@@ -11,6 +16,39 @@ import math
 def log_gap(gap: float) -> float:
     """The kernels' largest relative change ``gap`` as a change of log V."""
     return math.log1p(gap) if math.isfinite(gap) else math.inf
+
+
+def true_residual(kb, fld, problem) -> float:
+    """The largest residual of the discrete equation, as a change of log V, of the
+    field ``fld`` on ``problem`` with the kernel backend ``kb``."""
+    we, wd = problem.weights
+    return log_gap(kb.residual(fld.m, fld.lev, problem.links_p, we, wd))
+
+
+class StopRule:
+    """Sweep, log the gap, confirm with the true residual.
+
+    ``check(gap)`` takes the kernels' gap of the last sweep (in the MPI job: already
+    reduced across the ranks) and returns whether the field has converged: the
+    logged gap is under ``tol`` and so is ``true_residual()`` (a callable, asked only
+    then; in the MPI job an allreduce that every rank calls alike, which holds since
+    every rank sees the same reduced gap).  ``monitored`` is the last logged gap,
+    ``residual`` the best-known residual (the true one once it was asked), and
+    ``history`` the (sweep, logged gap) pairs when ``check`` is given the sweep."""
+
+    def __init__(self, tol: float, true_residual):
+        self.tol, self.true_residual = tol, true_residual
+        self.monitored = self.residual = math.inf
+        self.history = []
+
+    def check(self, gap: float, sweep=None) -> bool:
+        r = self.monitored = log_gap(gap)
+        if sweep is not None:
+            self.history.append((sweep, r))
+        if r < self.tol:
+            r = self.true_residual()
+        self.residual = r
+        return r < self.tol
 
 
 class AdaptiveOmega:

@@ -11,13 +11,13 @@ from __future__ import annotations
 import heapq
 
 import numpy as np
-from numba import njit
+from .jit import njit
 
 _SQ2 = np.sqrt(2.0)
 
 
 @njit(cache=True)
-def _chamfer(blocked):
+def chamfer(blocked):
     """Octile distance (cells) from each cell centre to the nearest blocked or outside cell."""
     h, w = blocked.shape
     big = 1e18
@@ -75,7 +75,7 @@ def _weighted_geodesic(rate, moves_p, goal):
 
 def corridor(problem) -> np.ndarray:
     """log V estimate from the clearance-weighted geodesic distance to the goal."""
-    clearance = _chamfer(problem.blocked)
+    clearance = chamfer(problem.blocked)
     rate = np.pi / (2.0 * np.maximum(clearance, 1.0))
     est = -_weighted_geodesic(rate, problem.moves_p, problem.goal)
     est[~problem.reach] = -np.inf

@@ -10,24 +10,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from .kernels.layout import DI, DJ, STEP
-
-
-@njit(cache=True)
-def _best_step(log_v, moves_p, y, x):
-    """Index k of the steepest strictly improving legal step from (x, y), or -1."""
-    b = moves_p[y + 1, x + 1]
-    here = log_v[y, x]
-    best, best_k = 0.0, -1
-    for k in range(8):
-        if (b >> k) & 1:
-            ny, nx = y + DI[k], x + DJ[k]
-            slope = (log_v[ny, nx] - here) / STEP[k]
-            if slope > best:
-                best, best_k = slope, k
-    return best_k
+from .descent import best_step, bilinear_gradient
+from .jit import njit
+from .kernels.layout import DI, DJ
 
 
 @njit(cache=True)
@@ -37,7 +23,7 @@ def _descend(log_v, moves_p, goal, x, y, max_steps):
     for _ in range(max_steps):
         if goal[y, x]:
             break
-        k = _best_step(log_v, moves_p, y, x)
+        k = best_step(log_v, moves_p[y + 1, x + 1], y, x)
         if k < 0:
             break
         y, x = y + DI[k], x + DJ[k]
@@ -52,7 +38,7 @@ def _stuck(log_v, moves_p, active_p):
     out = np.zeros((h, w), dtype=np.bool_)
     for y in range(h):
         for x in range(w):
-            if active_p[y + 1, x + 1] and _best_step(log_v, moves_p, y, x) < 0:
+            if active_p[y + 1, x + 1] and best_step(log_v, moves_p[y + 1, x + 1], y, x) < 0:
                 out[y, x] = True
     return out
 
@@ -86,22 +72,6 @@ def descend(problem, log_v, start) -> list:
     return [[int(a), int(b)] for a, b in zip(xs, ys)]
 
 
-def _bilinear_gradient(log_v, px, py):
-    """Gradient of the bilinear interpolant of log V at (px, py), or None where a
-    corner of the interpolation square is blocked or unreachable."""
-    x0, y0 = int(math.floor(px)), int(math.floor(py))
-    h, w = log_v.shape
-    if x0 < 0 or y0 < 0 or x0 + 1 >= w or y0 + 1 >= h:
-        return None
-    q = log_v[y0:y0 + 2, x0:x0 + 2]
-    if not np.isfinite(q).all():
-        return None
-    fx, fy = px - x0, py - y0
-    gx = (1 - fy) * (q[0, 1] - q[0, 0]) + fy * (q[1, 1] - q[1, 0])
-    gy = (1 - fx) * (q[1, 0] - q[0, 0]) + fx * (q[1, 1] - q[0, 1])
-    return gx, gy
-
-
 def _segment_free(blocked, a, b, step=0.1) -> bool:
     n = max(1, int(math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / step)))
     t = np.linspace(0.0, 1.0, n + 1)
@@ -126,7 +96,7 @@ def smooth_path(problem, log_v, start, h=0.3, max_points=None) -> list:
         if goal[cy, cx]:
             break
         nxt = None
-        g = _bilinear_gradient(log_v, px, py)
+        g = bilinear_gradient(log_v, px, py)
         if g is not None and (g[0] or g[1]):
             norm = math.hypot(*g)
             cand = (px + h * g[0] / norm, py + h * g[1] / norm)
@@ -136,7 +106,7 @@ def smooth_path(problem, log_v, start, h=0.3, max_points=None) -> list:
                     and log_v[ccy, ccx] >= log_v[cy, cx]):
                 nxt = cand
         if nxt is None:
-            k = _best_step(log_v, problem.moves_p, cy, cx)
+            k = best_step(log_v, problem.moves_p[cy + 1, cx + 1], cy, cx)
             if k < 0:
                 break
             target = (float(cx + DJ[k]), float(cy + DI[k]))

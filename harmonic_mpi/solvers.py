@@ -6,14 +6,12 @@ representation, max |log V_i - log sum_j w_ij V_j| over relaxing cells, below ``
 from __future__ import annotations
 
 import functools
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import direct
-from .convergence import AdaptiveOmega, log_gap
+from .convergence import AdaptiveOmega, StopRule, true_residual
 from .estimate import ESTIMATES
 from .field import ExtField
 from .kernels import backend as get_backend
@@ -48,33 +46,16 @@ def initial_field(problem: Problem, estimate) -> ExtField:
     return ExtField.from_log(log_v)
 
 
-class _Stopper:
-    """Tracks the monitored residual; confirms convergence with a true residual pass."""
-
-    def __init__(self, problem, fld, kb, tol):
-        self.problem, self.fld, self.kb, self.tol = problem, fld, kb, tol
-        self.history = []
-
-    def true_residual(self) -> float:
-        we, wd = self.problem.weights
-        return log_gap(self.kb.residual(self.fld.m, self.fld.lev, self.problem.links_p, we, wd))
-
-    def done(self, sweep: int, gap: float) -> bool:
-        r = log_gap(gap)
-        self.history.append((sweep, r))
-        return r < self.tol and self.true_residual() < self.tol
-
-
 def _run(name, problem, fld, kb, tol, max_sweeps, step, first_check=False):
     """Drive ``step(sweep) -> gap`` until converged or out of sweeps."""
-    stop = _Stopper(problem, fld, kb, tol)
+    stop = StopRule(tol, lambda: true_residual(kb, fld, problem))
     sweeps = 0
     # nothing relaxes (the goal alone), or a direct solve already converged
     converged = not problem.links_p.any() or (first_check and stop.true_residual() < tol)
     while not converged and sweeps < max_sweeps:
         gap = step(sweeps)
         sweeps += 1
-        converged = stop.done(sweeps, gap)
+        converged = stop.check(gap, sweeps)
     res = stop.true_residual() if problem.links_p.any() else 0.0
     return SolveResult(fld.to_log(), name, sweeps, 0.0, res, converged, stop.history)
 
@@ -154,6 +135,7 @@ def _outward_order(problem, fld) -> np.ndarray:
 def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backend="numba"):
     """Sparse LU in the estimate-scaled frame (see ``direct``); Gauss-Seidel polishes
     only if the residual is still above ``tol``.  ``sweeps`` counts the polish."""
+    from . import direct                    # scipy: only for this solver
     kb = get_backend(backend)
     fld = initial_field(problem, estimate)
     log_v, factorisations = direct.solve_scaled(problem, fld.to_log())

@@ -4,7 +4,7 @@ The field covers W x W cells around the robot (``window.SlidingWindow``).  When 
 robot leaves the window's central region, the window re-centres and the levels are
 rebuilt; the finest starts from the old field where the windows overlap.  A goal
 outside the window is projected onto its border along the room graph's route
-(``controller.global_planner.project_goal``), and projected again after every slide.
+(``rooms.project_goal``), and projected again after every slide.
 Coordinates in and out are the global map's cells.
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ def window_goals(window, blocked, graph, start, goal) -> list:
     the goal lies outside."""
     if window.contains(*goal):
         return [tuple(goal)]
-    from controller.global_planner import project_goal
+    from .rooms import project_goal
     (x0, y0), (w, h) = window.origin, window.extent
     return [tuple(c) for c in project_goal(graph(), blocked, (x0, y0, w, h), start, goal)]
 
@@ -46,7 +46,7 @@ class WindowedPlanner:
     @property
     def graph(self):
         if self._graph is None:                     # extracted only once a goal lies outside
-            from controller.global_planner import extract_graph
+            from .rooms import extract_graph
             self._graph = extract_graph(self.blocked)
         return self._graph
 

@@ -183,14 +183,20 @@ def test_window_with_the_goal_inside_is_the_plain_plan():
 
 
 def test_window_room_graph_from_a_file(tmp_path):
-    """A hand-written graph that routes through the top-left room's door: the local goal
-    follows the file, not the extracted graph."""
-    from controller.global_planner import extract_graph
-    from harmonic_mpi.maps import load_map
-    g = extract_graph(load_map(OFFICE).blocked)
+    """A hand-written graph whose route leaves the window through the lower middle
+    room's door (the extracted graph's leaves it along the hallway, to the right):
+    the local goal follows the file."""
+    graph = {"rooms": [{"id": 0, "name": "top and hallway", "rects": [[0, 0, 96, 36]]},
+                       {"id": 1, "name": "lower middle room", "rects": [[17, 36, 32, 64]]},
+                       {"id": 2, "name": "the rest below", "rects": [[0, 36, 17, 64], [32, 36, 96, 64]]}],
+             "doors": [{"between": [0, 1], "cells": [[27, 35], [27, 36]]},
+                       {"between": [1, 2], "cells": [[32, 60], [33, 60]]}]}
     path = tmp_path / "rooms.json"
-    g.save(path)
+    path.write_text(json.dumps(graph))
     a = json.loads(run(OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40).stdout)
-    b = json.loads(run(OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40,
-                       "--rooms", path).stdout)
-    assert a["window"]["local_goal"] == b["window"]["local_goal"]
+    proc = run(OFFICE, "--start", 5, 31, "--goal", 90, 60, "--window", 40, "--rooms", path)
+    assert proc.returncode == 0, proc.stderr
+    b = json.loads(proc.stdout)
+    assert all(x == 39 for x, _ in a["window"]["local_goal"])        # right border, hallway
+    assert b["window"]["local_goal"] == [[28, 50], [29, 50], [30, 50], [31, 50]]   # bottom border
+    assert b["arrived"] and b["path"][-1] in b["window"]["local_goal"]

@@ -157,7 +157,7 @@ def _place_window(args, scene):
     scene.local_start = win.to_local(*scene.start)
 
     def graph():
-        from controller.global_planner import extract_graph, load_graph
+        from ..rooms import extract_graph, load_graph
         return load_graph(args.rooms, grid.blocked.shape) if args.rooms else extract_graph(grid.blocked)
 
     cells = window_goals(win, grid.blocked, graph, scene.start, scene.goal)

@@ -1,16 +1,19 @@
 """Relaxation kernels.  Two backends with one signature each: ``numba`` (used) and
-``numpy`` (the reference in tests).  Pick one with ``backend(name)``."""
-from . import numba_kernels, numpy_kernels
+``numpy`` (the reference in tests).  Pick one with ``backend(name)``; a backend is
+imported when first asked for (numba's import alone costs about 0.3 s)."""
+import importlib
+
 from .layout import DI, DJ, KERNELS, LEVEL_BITS, LN2, STEP, colour_of, kernel_weights
 
-BACKENDS = {"numba": numba_kernels, "numpy": numpy_kernels}
+BACKENDS = {"numba": "numba_kernels", "numpy": "numpy_kernels"}     # name -> module
 
 
 def backend(name: str = "numba"):
     try:
-        return BACKENDS[name]
+        module = BACKENDS[name]
     except KeyError:
         raise ValueError(f"unknown kernel backend {name!r}: choose {', '.join(BACKENDS)}") from None
+    return importlib.import_module(f"{__name__}.{module}")
 
 
 __all__ = ["BACKENDS", "DI", "DJ", "KERNELS", "LEVEL_BITS", "LN2", "STEP", "backend",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from controller.global_planner import extract_graph, load_graph, project_goal
+from harmonic_mpi.rooms import extract_graph, load_graph, project_goal
 from harmonic_mpi.errors import MapError, UserError
 from harmonic_mpi.maps import load_map
 from harmonic_mpi.problem import Problem

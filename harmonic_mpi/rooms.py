@@ -1,4 +1,4 @@
-"""The global planner: a graph of rooms and hallway portions joined by doorways.
+"""The room graph (the global planner): a graph of rooms and hallway portions joined by doorways.
 
 Nodes are regions of free cells (rooms, pieces of hallway); arcs are access ways,
 each with its doorway cells.  The graph is loaded from a JSON/YAML file or
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from harmonic_mpi.errors import MapError, UserError
-from harmonic_mpi.estimate import _chamfer
-from harmonic_mpi.problem import components
+from .errors import MapError, UserError
+from .estimate import chamfer
+from .problem import Problem, components
 
 
 @dataclass
@@ -150,7 +150,7 @@ def extract_graph(blocked: np.ndarray, door_width: float = 3.0, min_room: int = 
     joins the nearest core by a flood over free space; a doorway is where two
     regions touch."""
     free = ~np.asarray(blocked, dtype=bool)
-    clearance = _chamfer(~free)
+    clearance = chamfer(~free)
     cores = free & (clearance > (door_width + 1.0) / 2.0)   # a doorway centre sits at (w+1)/2
     labels = np.full(free.shape, -1, dtype=np.int64)
     rid = 0
@@ -195,7 +195,6 @@ def _doors(labels):
 
 def _reach_in_window(blocked, window, start):
     """Free cells of the window connected to ``start`` by paths inside the window."""
-    from harmonic_mpi.problem import Problem
     x0, y0, ww, wh = window
     sub = blocked[y0:y0 + wh, x0:x0 + ww]
     sx, sy = start[0] - x0, start[1] - y0

@@ -1,272 +1,23 @@
-"""Anytime planning (single process): fields at several resolutions iterate together,
-and a trajectory vector is always available from the finest level that can be
-trusted.
-
-Level 0 is the planning grid; level k merges 2^k x 2^k cells, built from level
-k-1 so that walls and passages keep their topology (``coarse_level``: a one-cell
-wall becomes a cut coupling instead of vanishing).  Every ``step`` gives each
-unconverged level one sweep of four-colour Gauss-Seidel, so coarse levels, being small, converge first.  With
-``seed``, a level that converges restarts the next finer one from its field,
-interpolated.  Measured on the office map, that costs sweeps rather than saving
-them (a 2x2 goal block holds far more potential than the one goal cell, so the
-coarse field is no close estimate of the fine one); it is off by default.
-Control climbs from coarse to fine by one of the paper's rules, and an update of
-the map or the goal drops it back to the coarsest level.
-
-``solver="direct"`` solves one level exactly per ``step`` instead, coarsest first,
-each starting from the next coarser solution (the scaled LU needs only a fair
-estimate of log V, and interpolating a solved coarse level is cheaper than the
-corridor estimate on large windows).  With ``warm`` (default), a map update with the
-same goal starts every level from its previous field where the cell is still
-reachable; a new goal starts cold.
-"""
+"""``AnytimePlanner``: the levels iterate together, and a trajectory vector is always
+available from the finest level that can be trusted (see the package's docstring)."""
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from .estimate import ESTIMATES
-from .field import ExtField
-from .kernels import backend
-from .kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
-from .paths import _bilinear_gradient
-from .direct import solve_scaled
-from .problem import Problem
-from .convergence import log_gap
+from ..convergence import StopRule, true_residual
+from ..estimate import ESTIMATES
+from ..field import ExtField
+from ..kernels import backend
+from ..problem import Problem
+from .level import Focus, Level
+from .pyramid import pyramid, refine
+from .switching import RULES, switch_level
 
-RULES = ("residual", "agreement")
 LEVEL_SOLVERS = ("rbgs", "direct")
 DIRECT_POLISH = 1000         # Gauss-Seidel sweeps at most after a direct solve above tol
-
-
-def refine(log_v_coarse: np.ndarray, factor: int, shape, origin=(0, 0)) -> np.ndarray:
-    """A coarse log V over the fine grid (or the ``shape`` window of it whose top-left
-    fine cell is ``origin`` = (x0, y0)): bilinear between coarse cell centres where
-    all four are finite, else the value of the coarse cell the fine cell lies in."""
-    hc, wc = log_v_coarse.shape
-    fy_idx = np.arange(shape[0]) + origin[1]
-    fx_idx = np.arange(shape[1]) + origin[0]
-    ys = (fy_idx + 0.5) / factor - 0.5
-    xs = (fx_idx + 0.5) / factor - 0.5
-    y0 = np.clip(np.floor(ys).astype(int), 0, hc - 1)
-    x0 = np.clip(np.floor(xs).astype(int), 0, wc - 1)
-    y1, x1 = np.minimum(y0 + 1, hc - 1), np.minimum(x0 + 1, wc - 1)
-    fy = np.clip(ys - y0, 0.0, 1.0)[:, None]
-    fx = np.clip(xs - x0, 0.0, 1.0)[None, :]
-    q = log_v_coarse
-    a, b = q[np.ix_(y0, x0)], q[np.ix_(y0, x1)]
-    c, d = q[np.ix_(y1, x0)], q[np.ix_(y1, x1)]
-    with np.errstate(invalid="ignore"):
-        bil = (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
-    own = q[np.ix_(np.minimum(fy_idx // factor, hc - 1), np.minimum(fx_idx // factor, wc - 1))]
-    ok = np.isfinite(a) & np.isfinite(b) & np.isfinite(c) & np.isfinite(d)
-    return np.where(ok, bil, own)
-
-
-@njit(cache=True)
-def _coarse_moves(moves_p, free, keep):
-    """One factor-2 coarsening that keeps the topology.  Each 2 x 2 block becomes one
-    coarse cell holding one connected part of the block's free cells (the part with
-    a ``keep`` cell, else the largest; none: blocked).  Two coarse cells are coupled
-    where a legal fine step joins their parts, so a one-cell wall, which a share rule
-    erases, stays a wall: the coupling across it is cut."""
-    h, w = free.shape
-    hc, wc = (h + 1) // 2, (w + 1) // 2
-    kept = np.zeros((h, w), dtype=np.bool_)
-    cfree = np.zeros((hc, wc), dtype=np.bool_)
-    label = np.full(4, -1, dtype=np.int64)
-    for ci in range(hc):
-        for cj in range(wc):
-            # the block's cells 0..3 = (0,0) (0,1) (1,0) (1,1); label its components
-            label[:] = -1
-            n = 0
-            for c in range(4):
-                i, j = 2 * ci + c // 2, 2 * cj + c % 2
-                if i >= h or j >= w or not free[i, j] or label[c] >= 0:
-                    continue
-                label[c] = n
-                changed = True
-                while changed:               # grow over the block (4 cells: a few passes)
-                    changed = False
-                    for a in range(4):
-                        if label[a] != n:
-                            continue
-                        ia, ja = 2 * ci + a // 2, 2 * cj + a % 2
-                        for k in range(8):
-                            if (moves_p[ia + 1, ja + 1] >> k) & 1:
-                                ib, jb = ia + DI[k], ja + DJ[k]
-                                if ib // 2 == ci and jb // 2 == cj:
-                                    b = (ib - 2 * ci) * 2 + (jb - 2 * cj)
-                                    if label[b] < 0:
-                                        label[b] = n
-                                        changed = True
-                n += 1
-            if n == 0:
-                continue
-            best, best_size, best_keep = 0, -1, False
-            for comp in range(n):
-                size, has_keep = 0, False
-                for c in range(4):
-                    if label[c] == comp:
-                        size += 1
-                        i, j = 2 * ci + c // 2, 2 * cj + c % 2
-                        has_keep = has_keep or keep[i, j]
-                if (has_keep and not best_keep) or (has_keep == best_keep and size > best_size):
-                    best, best_size, best_keep = comp, size, has_keep
-            cfree[ci, cj] = True
-            for c in range(4):
-                if label[c] == best:
-                    kept[2 * ci + c // 2, 2 * cj + c % 2] = True
-    cmoves = np.zeros((hc + 2, wc + 2), dtype=np.uint8)
-    for i in range(h):
-        for j in range(w):
-            if not kept[i, j]:
-                continue
-            for k in range(8):
-                if (moves_p[i + 1, j + 1] >> k) & 1:
-                    a, b = i + DI[k], j + DJ[k]
-                    if kept[a, b] and (a // 2 != i // 2 or b // 2 != j // 2):
-                        di, dj = a // 2 - i // 2, b // 2 - j // 2
-                        for kk in range(8):
-                            if DI[kk] == di and DJ[kk] == dj:
-                                cmoves[i // 2 + 1, j // 2 + 1] |= np.uint8(1 << kk)
-    return ~cfree, cmoves
-
-
-def coarse_level(fine: Problem, goals, keep=(), kernel: int = 9) -> Problem:
-    """The next coarser level of ``fine`` (factor 2); ``goals`` are coarse cells and
-    the fine cells in ``keep`` (goal, robot) choose their blocks' parts."""
-    mask = np.zeros(fine.shape, dtype=bool)
-    for x, y in keep:
-        mask[y, x] = True
-    blocked, moves = _coarse_moves(fine.moves_p, ~fine.blocked, mask)
-    for x, y in goals:                          # a goal block with no free part is kept
-        blocked[y, x] = False
-    return Problem.build(blocked, goals, kernel=kernel, moves_p=moves)
-
-
-def pyramid(blocked, goals, robot, levels: int, kernel: int = 9) -> list:
-    """(factor, Problem) for each level: level k merges 2^k x 2^k cells, built from
-    level k-1 by ``coarse_level``, so walls and passages keep their topology."""
-    goals = [tuple(g) for g in goals]
-    keep = goals + [tuple(robot)]
-    p = Problem.build(blocked, goals, kernel=kernel)
-    out = [(1, p)]
-    for k in range(1, levels):
-        f = 2 ** k
-        coarse_goals = sorted({(x // f, y // f) for x, y in goals})
-        p = coarse_level(p, coarse_goals, [(x // (f // 2), y // (f // 2)) for x, y in keep], kernel)
-        out.append((f, p))
-    return out
-
-
-@dataclass
-class Level:
-    factor: int
-    problem: Problem
-    field: ExtField
-    sweeps: int = 0
-    residual: float = math.inf
-    converged: bool = False
-    seeded: bool = False
-    seconds: float = 0.0            # time spent solving this level since the last reset
-    version: int = 0                # bumped whenever the field changes
-    start: np.ndarray = None        # log V to start a direct solve from (no field yet)
-    _log: tuple = (-1, None)        # (version, log V) cached between changes
-
-    def known_log(self):
-        """log V of the field, or of the start it waits to be solved from, or None."""
-        return self.log_v() if self.field is not None else self.start
-
-    def changed(self):
-        self.version += 1
-
-    def log_v(self) -> np.ndarray:
-        if self._log[0] != self.version:
-            self._log = (self.version, self.field.to_log())
-        return self._log[1]
-
-    def vector(self, x: int, y: int):
-        """Unit steepest-descent direction (of U) at fine cell (x, y), or None.  Reads
-        only the cells around (x, y), so asking costs nothing next to a sweep."""
-        cx, cy = x // self.factor, y // self.factor
-        p = self.problem
-        if self.field is None:                   # a direct level not yet solved
-            return None
-        if not (0 <= cy < p.shape[0] and 0 <= cx < p.shape[1]) or not p.reach[cy, cx] \
-                or p.goal[cy, cx]:
-            return None
-        # a 5x5 patch of log V around the cell (padded arrays: the ghost ring is V=0)
-        lo_i, lo_j = max(cy - 1, 0), max(cx - 1, 0)
-        m = self.field.m[lo_i:cy + 4, lo_j:cx + 4]
-        lev = self.field.lev[lo_i:cy + 4, lo_j:cx + 4]
-        with np.errstate(divide="ignore"):
-            patch = np.log(m) + lev * (LEVEL_BITS * LN2)
-        oy, ox = cy + 1 - lo_i, cx + 1 - lo_j    # the cell in the patch
-        mv = p.moves_p
-        # interpolate only over a square whose four sides are couplings: across a cut
-        # coupling (a wall between coarse cells) the values on both sides are finite
-        square = mv[cy + 1, cx + 1] & 0b1001 == 0b1001 and mv[cy + 2, cx + 1] & 1 \
-            and mv[cy + 1, cx + 2] & 0b1000
-        g = _bilinear_gradient(patch, ox, oy) if square else None
-        if g is None or not (g[0] or g[1]):
-            k = _best_step_local(patch, p.moves_p[cy + 1, cx + 1], oy, ox)
-            if k < 0:
-                return None
-            g = (float(DJ[k]), float(DI[k]))
-        n = math.hypot(*g)
-        return g[0] / n, g[1] / n
-
-
-def _best_step_local(log_v, bits, y, x):
-    """``paths._best_step`` on a patch, with the cell's move bits given."""
-    here, best, best_k = log_v[y, x], 0.0, -1
-    for k in range(8):
-        if (bits >> k) & 1:
-            slope = (log_v[y + DI[k], x + DJ[k]] - here) / STEP[k]
-            if slope > best:
-                best, best_k = slope, k
-    return best_k
-
-
-@dataclass
-class Focus:
-    """A fine patch around the robot, solved exactly with its border held at a
-    converged coarse level's field (refined): the coarse level's far field with the
-    fine geometry near the robot.  Its vector is the coarse level's answer at fine
-    resolution (measured on 512 x 512 windows: within 10 degrees of the converged
-    finest field at 94-99% of the path's cells, against 14-62% for the coarsest
-    level's own vector)."""
-    source: int                 # the level whose field holds the border
-    version: int                # that level's field version
-    origin: tuple               # fine (x0, y0) of the patch's top-left cell
-    level: Level                # the patch as a level of factor 1
-    centre: tuple               # the robot cell it was solved for
-    seconds: float = 0.0
-
-
-def angle(a, b) -> float:
-    """Degrees between two unit vectors."""
-    return math.degrees(math.acos(max(-1.0, min(1.0, a[0] * b[0] + a[1] * b[1]))))
-
-
-def switch_level(rule: str, converged, vecs, control: int, agree: float = 10.0) -> int:
-    """The paper's switching rules: the level that steers next, given the one that
-    steers now (``control``; control only climbs towards level 0) and each level's
-    converged flag and unit vector at the robot (None: no direction).
-    ``residual``: the finest converged level with a direction.  ``agreement``:
-    climb while the next finer level's vector is within ``agree`` degrees."""
-    if rule == "residual":
-        return next((k for k in range(control) if converged[k] and vecs[k] is not None), control)
-    k = control
-    while k > 0 and vecs[k] is not None and vecs[k - 1] is not None \
-            and angle(vecs[k], vecs[k - 1]) <= agree:
-        k -= 1
-    return k
 
 
 def _goal_list(goal):
@@ -384,11 +135,10 @@ class AnytimePlanner:
                 gap = self.kb.sweep(lev.field.m, lev.field.lev, p.links_p, we, wd, 1.0, 0, 0)
                 lev.sweeps += 1
                 lev.changed()
-                r = log_gap(gap)
-                if r < self.tol:
-                    r = log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
-                lev.residual = r
-                if r < self.tol or not p.links_p.any():
+                stop = self._stop_rule(lev)
+                done = stop.check(gap)
+                lev.residual = stop.residual
+                if done or not p.links_p.any():
                     lev.converged = True
                     if self.seed:
                         self._seed_finer(k)
@@ -436,12 +186,12 @@ class AnytimePlanner:
         lev._log = (lev.version, log_v)
         we, wd = p.weights
         polish = 0
+        stop = self._stop_rule(lev)
         while not r < self.tol and polish < DIRECT_POLISH:   # Gauss-Seidel polish, as solve_direct
             gap = self.kb.sweep(lev.field.m, lev.field.lev, p.links_p, we, wd, 1.0, 0, 0)
             polish += 1
-            r = log_gap(gap)
-            if r < self.tol:
-                r = log_gap(self.kb.residual(lev.field.m, lev.field.lev, p.links_p, we, wd))
+            stop.check(gap)
+            r = stop.residual
         if polish:
             lev.changed()
         lev.residual = r
@@ -450,9 +200,14 @@ class AnytimePlanner:
         lev.sweeps += rounds + polish             # direct: LU solves (+ polish sweeps)
         lev.seconds += time.perf_counter() - t0
 
+    def _stop_rule(self, lev):
+        """The stop rule on a level's field (read when asked: a direct solve replaces it)."""
+        return StopRule(self.tol, lambda: true_residual(self.kb, lev.field, lev.problem))
+
     def _lu(self, p, phi, fixed=None):
         """(field, log V, LU solves, residual) of the scaled direct solve from ``phi``;
         field and log V are None where the factorisation failed."""
+        from ..direct import solve_scaled       # scipy: only for direct solves
         try:
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 log_v, rounds = solve_scaled(p, phi, fixed=fixed)
@@ -461,8 +216,7 @@ class AnytimePlanner:
         f = ExtField.from_log(log_v)
         if not p.links_p.any():
             return f, log_v, rounds, 0.0
-        we, wd = p.weights
-        return f, log_v, rounds, log_gap(self.kb.residual(f.m, f.lev, p.links_p, we, wd))
+        return f, log_v, rounds, true_residual(self.kb, f, p)
 
     def _seed_finer(self, k: int):
         """Start the next finer level, if unconverged and unseeded, from this level's
@@ -552,4 +306,3 @@ class AnytimePlanner:
             return None
         return Focus(k, src.version, (x0, y0), Level(1, p, fld), (x, y),
                      seconds=time.perf_counter() - t0)
-
