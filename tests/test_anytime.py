@@ -104,7 +104,8 @@ def test_vector_from_the_first_sweep_and_control_climbs(office, rule):
     ref = solve(p).log_v
     fine = ap.levels[0]
     assert np.abs(fine.log_v()[p.reach] - ref[p.reach]).max() < 1e-3
-    assert angle(fine.vector(*START), ap.levels[0].vector(*START)) == 0.0
+    want = field_vector(p, 1, ref, *START)                 # from the reference field
+    assert want is not None and angle(fine.vector(*START), want) < 1.0
     assert v is not None
 
 
@@ -123,8 +124,11 @@ def test_map_update_drops_to_the_coarsest_level(office):
 
 def test_coarse_seed_restarts_the_next_finer_level(office):
     ap = AnytimePlanner(office, GOAL, START, levels=3, seed=False, estimate="flat")
-    while not ap.levels[2].converged:
+    for _ in range(20000):                                 # bounded: the coarsest level converges
+        if ap.levels[2].converged:
+            break
         ap.step()
+    assert ap.levels[2].converged
     ap._seed_finer(2)
     assert ap.levels[1].seeded and not ap.levels[0].seeded       # a cascade, one level at a time
     want = refine(ap.levels[2].log_v(), 2, ap.levels[1].problem.shape)
@@ -260,22 +264,27 @@ def test_several_goal_cells(office):
 
 def whole_field_vector(lev, x, y):
     """The vector from the whole log V field with the paths helpers."""
+    return field_vector(lev.problem, lev.factor, lev.log_v(), x, y)
+
+
+def field_vector(p, f, log_v, x, y):
+    """The vector at fine cell (x, y) of a level of factor ``f`` with problem ``p``
+    and field ``log_v``, computed on the whole field."""
     from harmonic_mpi.kernels.layout import DI, DJ
-    from harmonic_mpi.paths import _best_step, _bilinear_gradient
-    p, f = lev.problem, lev.factor
+    from harmonic_mpi.descent import best_step, bilinear_gradient
+
     cx, cy = x // f, y // f
     if not p.reach[cy, cx] or p.goal[cy, cx]:
         return None
-    log_v = lev.log_v()
     # the interpolation square must be coupled on all four sides (cut couplings are
     # walls on coarse levels): the cells' own move bits say so
     mv = p.moves_p[1:-1, 1:-1]
     h, w = p.shape
     square = cx + 1 < w and cy + 1 < h and mv[cy, cx] & 1 and mv[cy, cx] & 8 \
         and mv[cy + 1, cx] & 1 and mv[cy, cx + 1] & 8
-    g = _bilinear_gradient(log_v, cx, cy) if square else None
+    g = bilinear_gradient(log_v, cx, cy) if square else None
     if g is None or not (g[0] or g[1]):
-        k = _best_step(log_v, p.moves_p, cy, cx)
+        k = best_step(log_v, p.moves_p[cy + 1, cx + 1], cy, cx)
         if k < 0:
             return None
         g = (float(DJ[k]), float(DI[k]))
@@ -345,21 +354,12 @@ def test_bad_solver_and_estimate(office):
 
 @pytest.fixture(scope="module")
 def bench():
-    import importlib.util
-    import sys
-    scripts = OFFICE.parents[1] / "scripts"
-    if str(scripts) not in sys.path:
-        sys.path.insert(0, str(scripts))                   # its siblings: benchlib, bench_solvers
-    path = scripts / "bench_anytime.py"
-    spec = importlib.util.spec_from_file_location("bench_anytime", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from harmonic_mpi import scenarios
+    return scenarios
 
 
 def test_bench_event_replay_on_office(office, bench):
     import json
-    from benchlib import clean
     robot, goal, comp = bench.pick_pair(office, 40, seed=3)
     assert comp[robot[1], robot[0]] and comp[goal[1], goal[0]]
     states, notes = bench.make_scenario(office, robot, goal, 2, 1, goal_distance=30, robot_distance=10)
@@ -369,7 +369,7 @@ def test_bench_event_replay_on_office(office, bench):
     assert ob["blocked"][cy, cx] and not states[0]["blocked"][cy - 3:cy + 4, cx - 3:cx + 4].all()
     assert ob["problem"].reach[ob["robot"][1], ob["robot"][0]]      # the robot still gets there
     for solver in ("direct", "rbgs"):
-        recs = bench.replay(states, solver, 20.0, window="office")
+        recs = bench.replay(states, solver, None, window="office", max_steps=50_000)
         assert len(recs) == len(states)
         for r in recs:
             for key in ("kind", "solver", "window", "first_correct_s", "stays_correct_s",
@@ -385,7 +385,7 @@ def test_bench_event_replay_on_office(office, bench):
             assert all(lev["converged"] for lev in r["levels"])
         s = bench.summarise_events(recs)
         assert s["changes"] == 3 and s["first_correct_max_s"] >= s["first_correct_median_s"]
-        json.dumps(clean({"r": recs, "s": s}))             # JSON-ready
+        json.dumps({"r": recs, "s": s})                    # JSON-ready
 
 
 def test_bench_path_vectors_are_the_level_vectors(office, bench):
@@ -414,7 +414,7 @@ def test_bench_estimate_agreement_on_office(office, bench):
     path = np.array(plan(p, ref, START).path[:-1])
     refv = bench.path_vectors(ExtField.from_log(ref), p, path[:, 0], path[:, 1])
     row = bench.gauss_seidel_agreement(office, GOAL, START, corridor(p), refv, path[:, 0], path[:, 1],
-                                       20_000, 30.0)
+                                       20_000, None)
     assert row["converged"] and row["sweeps_to_converge"] > 0
     assert row["sweeps_to_agree"] is not None and row["sweeps_to_agree"] <= row["sweeps_to_converge"]
     assert row["sweeps_to_agree"] <= row["sweeps_agreed_for_good"] <= row["sweeps_to_converge"] + 4
@@ -422,24 +422,26 @@ def test_bench_estimate_agreement_on_office(office, bench):
     assert d["ok"] and d["residual"] < 1e-6
 
 
-def test_bench_bad_arguments_one_line_exit_1(bench, capsys, tmp_path):
-    with pytest.raises(SystemExit) as e:
-        bench.main(["--quick"])
-    assert e.value.code == 1
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("bench_anytime: ") and "--json" in err and len(err.splitlines()) == 1
-    with pytest.raises(SystemExit) as e:
-        bench.main(["--json", str(tmp_path)])             # a directory
-    assert e.value.code == 1
-    err = capsys.readouterr().err.strip()
-    assert "cannot write --json" in err and len(err.splitlines()) == 1
+def test_bench_bad_arguments_one_line_exit_1(tmp_path):
+    import subprocess
+    import sys
+    script = OFFICE.parents[1] / "scripts" / "bench_anytime.py"
+    for args, want in ((["--quick"], "--json"), (["--json", str(tmp_path)], "cannot write --json")):
+        proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 1
+        err = proc.stderr.strip()
+        assert err.startswith("bench_anytime: ") and want in err and len(err.splitlines()) == 1, err
 
 
 def test_levels_png(office, tmp_path):
     from harmonic_mpi.render import levels_png
     ap = AnytimePlanner(office, GOAL, START, levels=3)
-    while not ap.levels[2].converged:
+    for _ in range(20000):                                 # bounded: the coarsest level converges
+        if ap.levels[2].converged:
+            break
         ap.step()
+    assert ap.levels[2].converged
     ap.vector()
     out = tmp_path / "levels.png"
     levels_png(out, ap, START, title="office")

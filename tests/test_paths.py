@@ -1,7 +1,6 @@
 """Paths: descent from every connected cell on every shared map, path validity,
 smooth paths collision-free, unreachable goals answered promptly."""
 import math
-import time
 
 import numpy as np
 import pytest
@@ -73,15 +72,14 @@ def test_padding_keeps_smooth_path_clear():
     assert_smooth_path_free(p, pl.smooth_path)
 
 
-def test_unreachable_is_reported_promptly():
+def test_unreachable_is_reported_without_a_path():
+    """(How fast: ``scripts/bench_solvers.py``, section ``startup``.)"""
     b = np.zeros((200, 200), dtype=bool)
     b[:, 100] = True                                   # a wall splits the map
     p = Problem.build(b, [(150, 100)])
-    t = time.perf_counter()
     assert not p.reachable(10, 10)
     pl = plan(p, np.full(b.shape, -np.inf), (10, 10))
-    assert not pl.arrived and pl.path == []
-    assert time.perf_counter() - t < 1.0
+    assert not pl.arrived and pl.path == [] and pl.smooth_path == [] and pl.length == 0.0
 
 
 def test_harmonic_path_near_optimal_on_open_room():

@@ -5,7 +5,7 @@ import pytest
 
 from harmonic_mpi.kernels.layout import DI, DJ
 from harmonic_mpi.maps import load_map
-from harmonic_mpi.paths import _best_step
+from harmonic_mpi.descent import best_step
 from harmonic_mpi.windowed import WindowedPlanner
 from conftest import OFFICE
 
@@ -15,19 +15,27 @@ def office():
     return load_map(OFFICE).blocked
 
 
+def converge(wp, limit=20000) -> int:
+    """Step until the finest local level converges (at most ``limit`` steps); the steps."""
+    for n in range(limit):
+        if wp.converged:
+            return n
+        wp.step()
+    raise AssertionError(f"not converged after {limit} steps")
+
+
 def drive(wp, limit=400):
     """Converge, step down the finest local field, repeat; the cells visited."""
     visited = [wp.robot]
     for _ in range(limit):
         if wp.at_goal():
             return visited
-        while not wp.converged:
-            wp.step()
+        converge(wp)
         level, v = wp.vector()
         assert v is not None, wp.robot
         lev = wp.planner.levels[0]
         lx, ly = wp.window.to_local(*wp.robot)
-        k = _best_step(lev.log_v(), lev.problem.moves_p, ly, lx)
+        k = best_step(lev.log_v(), lev.problem.moves_p[ly + 1, lx + 1], ly, lx)
         assert k >= 0, ("descent stalled", wp.robot)
         # the vector that steers points the way the descent steps
         step = np.array([DJ[k], DI[k]], dtype=float)
@@ -56,19 +64,12 @@ def test_slide_carries_the_field_as_a_warm_start(office):
     goal = (44, 31)                                           # inside both windows
     warm = WindowedPlanner(office, goal, (20, 31), window=48, levels=1, solver="rbgs")
     assert warm.goal_inside
-    while not warm.converged:
-        warm.step()
+    converge(warm)
     assert warm.set_robot(40, 31)                             # leaves the central region
-    sweeps_warm = 0
-    while not warm.converged:
-        warm.step()
-        sweeps_warm += 1
+    sweeps_warm = converge(warm)
     cold = WindowedPlanner(office, goal, (40, 31), window=48, levels=1, solver="rbgs")
     assert cold.window.origin == warm.window.origin
-    sweeps_cold = 0
-    while not cold.converged:
-        cold.step()
-        sweeps_cold += 1
+    sweeps_cold = converge(cold)
     assert sweeps_warm < sweeps_cold
     a, b = warm.planner.levels[0].log_v(), cold.planner.levels[0].log_v()
     both = np.isfinite(a) & np.isfinite(b)
