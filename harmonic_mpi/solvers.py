@@ -6,6 +6,7 @@ representation, max |log V_i - log sum_j w_ij V_j| over relaxing cells, below ``
 from __future__ import annotations
 
 import functools
+import importlib
 import time
 from dataclasses import dataclass, field
 
@@ -60,18 +61,25 @@ def _run(name, problem, fld, kb, tol, max_sweeps, step, first_check=False):
     return SolveResult(fld.to_log(), name, sweeps, 0.0, res, converged, stop.history)
 
 
-def _timed(fn):
-    """``seconds`` is the whole solve: estimate, set-up, sweeps (or factorisation)."""
-    @functools.wraps(fn)
-    def wrapper(*args, **kw):
-        t0 = time.perf_counter()
-        res = fn(*args, **kw)
-        res.seconds = time.perf_counter() - t0
-        return res
-    return wrapper
+def _timed(*modules):
+    """``seconds`` is the whole solve: estimate, set-up, sweeps (or factorisation); not
+    the import of the kernel backend or of ``modules`` (numba's and scipy's imports
+    are deferred to the first solve that needs them)."""
+    def decorate(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kw):
+            get_backend(kw.get("backend", "numba"))
+            for name in modules:
+                importlib.import_module(name, __package__)
+            t0 = time.perf_counter()
+            res = fn(*args, **kw)
+            res.seconds = time.perf_counter() - t0
+            return res
+        return wrapper
+    return decorate
 
 
-@_timed
+@_timed()
 def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """The paper's iteration: every cell from its neighbours' previous values."""
     kb = get_backend(backend)
@@ -89,7 +97,7 @@ def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend
     return _run("jacobi", problem, fld, kb, tol, max_sweeps, step)
 
 
-@_timed
+@_timed()
 def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """Four-colour Gauss-Seidel (red-black generalised so that diagonal neighbours
     never share a colour, as the nine-point kernel needs)."""
@@ -103,7 +111,7 @@ def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", b
     return _run("rbgs", problem, fld, kb, tol, max_sweeps, step)
 
 
-@_timed
+@_timed()
 def solve_sor(problem, tol=1e-6, max_sweeps=200_000, estimate="corridor", backend="numba",
               omega=None):
     """SOR over the cells in order of their estimated distance from the goal (see
@@ -131,7 +139,7 @@ def _outward_order(problem, fld) -> np.ndarray:
     return (ii * problem.links_p.shape[1] + jj)[np.argsort(-log_v, kind="stable")].astype(np.int64)
 
 
-@_timed
+@_timed(".direct")
 def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backend="numba"):
     """Sparse LU in the estimate-scaled frame (see ``direct``); Gauss-Seidel polishes
     only if the residual is still above ``tol``.  ``sweeps`` counts the polish."""

@@ -122,3 +122,19 @@ def test_every_estimate_is_a_valid_start_and_converges_to_the_same_field(estimat
     assert r.converged
     fin = np.isfinite(ref)
     assert np.abs(r.log_v[fin] - ref[fin]).max() < 1e-4
+
+
+def test_direct_solves_a_maze_without_a_gauss_seidel_polish():
+    """maze-128-128-1: one-cell corridors, log V down to about -1400.  The scaled LU
+    alone meets tol (``sweeps`` counts the polish: none ran) and agrees with
+    Gauss-Seidel's field."""
+    p = _problem("maze-128-128-1")
+    d = solve(p, "direct")
+    assert d.converged and d.residual < 1e-6
+    assert d.sweeps == 0 and d.factorisations >= 1
+    g = solve(p, "rbgs")
+    assert g.converged and g.sweeps > 0
+    fin = np.isfinite(d.log_v)
+    assert np.array_equal(fin, p.reach) and np.array_equal(np.isfinite(g.log_v), fin)
+    assert d.log_v[fin].min() < -1000                      # the dynamic range that makes it hard
+    assert np.abs(g.log_v[fin] - d.log_v[fin]).max() < 1e-4

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from importlib import import_module
 
 import numpy as np
 
@@ -50,6 +51,8 @@ class AnytimePlanner:
         self.focus_radius = focus
         self.focus = None
         self.kb = backend("numba")
+        if solver == "direct" or focus:
+            import_module("..direct", __package__)     # scipy: imported before any timing
         self.robot = tuple(robot)
         self.levels = []
         self.reset(np.asarray(blocked, dtype=bool), goal, levels)

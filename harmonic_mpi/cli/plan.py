@@ -7,8 +7,10 @@ one-line message on stderr for invalid input, 3 when the field was left unconver
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,8 +25,82 @@ from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 from ..window import SlidingWindow
 from ..windowed import window_goals
 
+# numba, scipy and mpi4py are imported where a kernel, a direct solve or an MPI job
+# first runs, and matplotlib only for --png: the start-up of a small plan is mostly
+# imports (``scripts/bench_solvers.py``, section ``startup``).
 
 
+# -- what a plan run produces ------------------------------------------------------
+
+@dataclass
+class LevelReport:
+    """One level of the anytime pyramid at the end of the run."""
+    level: int
+    factor: int
+    shape: list                 # [width, height] in cells
+    sweeps: int                 # direct: LU solves (+ polish sweeps)
+    converged: bool
+    residual: float
+    seconds: float
+
+
+@dataclass
+class MpiLevelReport(LevelReport):
+    ranks: list = field(default_factory=list)    # the ranks that held the level
+    start_vector: dict = None                   # the master's gradient request at the start
+
+
+@dataclass
+class Steering:
+    """The level that steers at the end of the run and its unit vector at the start."""
+    level: int
+    rule: str
+    direction: list = None                      # [dx, dy], or None where the level has none
+    focus: bool = None                          # steered by a focus patch (one process only)
+
+
+@dataclass
+class MpiJob:
+    """How the MPI job ran (the decomposition and after are absent when nothing was solved)."""
+    ranks: int
+    decomposition: str = None
+    start_vector: dict = None
+    timing: dict = None
+    hosts: dict = None
+    level_ranks: str = None                     # --level-ranks, with --levels
+
+    def fields(self) -> dict:
+        if self.decomposition is None:            # start and goal not connected: no job ran
+            return {"ranks": self.ranks}
+        out = dataclasses.asdict(self)
+        if self.level_ranks is None:
+            del out["level_ranks"]
+        return out
+
+
+@dataclass
+class PlanRun:
+    """What a solve gives the report: the finest field's ``SolveResult`` (None when start
+    and goal are not connected), the levels and steering with --levels, how the MPI
+    job ran, and the live planner that --png draws (never written out)."""
+    result: SolveResult = None
+    levels: list = None                         # [LevelReport]
+    steering: Steering = None
+    mpi: MpiJob = None
+    planner: AnytimePlanner = None
+
+    def fields(self) -> dict:
+        """The run's part of the JSON answer (``_answer`` adds the plan's)."""
+        out = {}
+        if self.mpi is not None:
+            out.update(self.mpi.fields())
+        if self.levels is not None:
+            out["levels"] = [dataclasses.asdict(lv) for lv in self.levels]
+        if self.steering is not None:
+            out["steering"] = dataclasses.asdict(self.steering)
+            if self.steering.focus is None:
+                del out["steering"]["focus"]
+        return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,13 +259,13 @@ def run(args) -> int:
                             f"{' or '.join(LEVEL_SOLVERS)} (under mpiexec: jacobi, rbgs or sor)")
     args.solver = args.solver or DEFAULT_SOLVER
     scene = _setup(args)
-    res, extra = None, {}
+    run = PlanRun()
     if scene.problem.reachable(*scene.local_start):   # answered before any solve if not
         if args.levels > 1:
-            res, extra = _solve_levels(args, scene)
+            run = _solve_levels(args, scene)
         else:
-            res = solve(scene.problem, args.solver, **_solver_options(args))
-    return _report(args, scene, res, extra)
+            run = PlanRun(solve(scene.problem, args.solver, **_solver_options(args)))
+    return _report(args, scene, run)
 
 
 def _solve_levels(args, scene):
@@ -205,30 +281,25 @@ def _solve_levels(args, scene):
     level, vector = ap.vector()
     fine = ap.levels[0]
     res = SolveResult(fine.log_v(), args.solver, fine.sweeps, seconds, fine.residual, fine.converged)
-    levels = [{"level": k, "factor": lev.factor, "shape": [lev.problem.shape[1], lev.problem.shape[0]],
-               "sweeps": lev.sweeps, "converged": lev.converged, "residual": lev.residual,
-               "seconds": lev.seconds} for k, lev in enumerate(ap.levels)]
-    steer = {"level": level, "rule": args.rule, "focus": ap.steered_by_focus,
-             "direction": None if vector is None else [round(vector[0], 6), round(vector[1], 6)]}
-    return res, {"levels": levels, "steering": steer, "_planner": ap}
+    levels = [LevelReport(k, lev.factor, [lev.problem.shape[1], lev.problem.shape[0]], lev.sweeps,
+                          lev.converged, lev.residual, lev.seconds) for k, lev in enumerate(ap.levels)]
+    steer = Steering(level, args.rule, None if vector is None else [round(vector[0], 6), round(vector[1], 6)],
+                     focus=ap.steered_by_focus)
+    return PlanRun(res, levels, steer, planner=ap)
 
 
-def _report(args, scene, res, extra) -> int:
-    """Plan on the solved field, write the files, print the answer; the exit status."""
-    grid, problem, start = scene.grid, scene.problem, scene.local_start
-    planner = extra.pop("_planner", None)
-    connected = bool(problem.reachable(*start))
-    out = {"reachable": connected, "arrived": False, "path": [], "length": 0.0, "smooth_path": [],
-           "solver": args.solver, "sweeps": 0, "solve_seconds": 0.0,
-           "grid": [grid.width, grid.height], "start": list(scene.start), "goal": list(scene.goal),
-           "kernel": args.kernel, **extra}
+def _answer(args, scene, run: PlanRun, plan) -> dict:
+    """The JSON answer: the one place a run and its plan become JSON."""
+    grid, res = scene.grid, run.result
+    out = {"reachable": bool(scene.problem.reachable(*scene.local_start)), "arrived": False,
+           "path": [], "length": 0.0, "smooth_path": [], "solver": args.solver, "sweeps": 0,
+           "solve_seconds": 0.0, "grid": [grid.width, grid.height], "start": list(scene.start),
+           "goal": list(scene.goal), "kernel": args.kernel, **run.fields()}
     if args.window:
         out["window"] = {"origin": list(scene.origin), "size": [scene.local.width, scene.local.height],
                          "goal_inside": scene.goal_in_window,
                          "local_goal": [list(scene.to_global(x, y)) for x, y in scene.goals]}
     if res is not None:
-        log_v = res.log_v
-        plan = make_plan(problem, log_v, start)
         ox, oy = scene.origin
         out.update(arrived=plan.arrived, path=[[x + ox, y + oy] for x, y in plan.path],
                    length=plan.length,
@@ -238,9 +309,17 @@ def _report(args, scene, res, extra) -> int:
         if args.world:
             out["world"] = {"path": [grid.cell_to_world(x, y) for x, y in out["path"]],
                             "smooth_path": [grid.cell_to_world(x, y) for x, y in out["smooth_path"]]}
-    else:
-        log_v = np.where(problem.goal, 0.0, -np.inf)
-        plan = make_plan(problem, log_v, start)
+    return out
+
+
+def _report(args, scene, run: PlanRun) -> int:
+    """Plan on the solved field, write the files, print the answer; the exit status."""
+    grid, problem, start, res = scene.grid, scene.problem, scene.local_start, run.result
+    connected = bool(problem.reachable(*start))
+    log_v = res.log_v if res is not None else np.where(problem.goal, 0.0, -np.inf)
+    plan = make_plan(problem, log_v, start)
+    out = _answer(args, scene, run, plan)
+    planner = run.planner
     if args.save_field:
         _write(lambda: np.save(args.save_field, log_v), args.save_field)
     if args.png:
@@ -283,7 +362,7 @@ def run_mpi(args) -> int:
     start = scene.local_start
     if not scene.problem.reachable(*start):
         master.fail(None, exit_code=2)
-        return _report(args, scene, None, {"ranks": comm.Get_size()})
+        return _report(args, scene, PlanRun(mpi=MpiJob(comm.Get_size())))
     estimate = args.estimate or ("corridor" if args.solver == "sor" or args.levels > 1 else "flat")
     levels = [(1, scene.problem)] if args.levels == 1 else \
         pyramid(scene.local.blocked, scene.goals, start, args.levels, args.kernel)
@@ -304,28 +383,25 @@ def run_mpi(args) -> int:
     fine = result["levels"][0]
     res = SolveResult(fine["field"].to_log(), args.solver, fine["sweeps"], result["seconds"],
                       fine["residual"], fine["converged"], omega=fine["omega"])
-    extra = {"ranks": comm.Get_size(), "decomposition": fine["decomposition"].describe(),
-             "start_vector": vectors[0], "timing": result["timing"], "hosts": result["hosts"]}
+    run = PlanRun(res, mpi=MpiJob(comm.Get_size(), fine["decomposition"].describe(), vectors[0],
+                                  result["timing"], result["hosts"]))
     if args.levels > 1:
-        extra["level_ranks"] = args.level_ranks
-        extra["levels"] = [{"level": k, "factor": f, "shape": [p.shape[1], p.shape[0]],
-                            "sweeps": lv["sweeps"], "converged": lv["converged"],
-                            "residual": lv["residual"], "seconds": lv["done_seconds"],
-                            "ranks": lv["ranks"], "start_vector": vec}
-                           for k, ((f, p), lv, vec) in enumerate(zip(levels, result["levels"], vectors))]
-        extra["steering"] = _steering(args.rule, extra["levels"])
-    return _report(args, scene, res, extra)
+        run.mpi.level_ranks = args.level_ranks
+        run.levels = [MpiLevelReport(k, f, [p.shape[1], p.shape[0]], lv["sweeps"], lv["converged"],
+                                     lv["residual"], lv["done_seconds"], lv["ranks"], vec)
+                      for k, ((f, p), lv, vec) in enumerate(zip(levels, result["levels"], vectors))]
+        run.steering = _steering(args.rule, run.levels)
+    return _report(args, scene, run)
 
 
-def _steering(rule, levels):
+def _steering(rule, levels) -> Steering:
     """The level that steers at the end of the run, by the chosen rule."""
     from ..anytime import switch_level
-    vec = [lv["start_vector"]["direction"] if lv["start_vector"] else None for lv in levels]
+    vec = [lv.start_vector["direction"] if lv.start_vector else None for lv in levels]
     vec = [v if v and any(v) else None for v in vec]
     unit = [None if v is None else (v[0] / np.hypot(*v), v[1] / np.hypot(*v)) for v in vec]
-    k = switch_level(rule, [lv["converged"] for lv in levels], unit, len(levels) - 1)
-    return {"level": k, "rule": rule,
-            "direction": None if unit[k] is None else [round(unit[k][0], 6), round(unit[k][1], 6)]}
+    k = switch_level(rule, [lv.converged for lv in levels], unit, len(levels) - 1)
+    return Steering(k, rule, None if unit[k] is None else [round(unit[k][0], 6), round(unit[k][1], 6)])
 
 
 def _write(fn, path):
