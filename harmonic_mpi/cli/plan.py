@@ -63,10 +63,10 @@ class Steering:
 class MpiJob:
     """How the MPI job ran (the decomposition and after are absent when nothing was solved)."""
     ranks: int
-    decomposition: str = None
+    decomposition: dict = None                  # Decomposition.describe()
     start_vector: dict = None
     timing: dict = None
-    hosts: dict = None
+    hosts: list = None                          # host name per rank
     level_ranks: str = None                     # --level-ranks, with --levels
 
     def fields(self) -> dict:
