@@ -28,8 +28,8 @@ class LazyJit:
             self._compiled = numba.njit(**self.options)(self.py_func)
         return self._compiled
 
-    def __call__(self, *args):
-        return self.compiled()(*args)
+    def __call__(self, *args, **kw):
+        return self.compiled()(*args, **kw)
 
 
 def njit(fn=None, **options):
