@@ -200,3 +200,19 @@ def test_window_room_graph_from_a_file(tmp_path):
     assert all(x == 39 for x, _ in a["window"]["local_goal"])        # right border, hallway
     assert b["window"]["local_goal"] == [[28, 50], [29, 50], [30, 50], [31, 50]]   # bottom border
     assert b["arrived"] and b["path"][-1] in b["window"]["local_goal"]
+
+
+def test_startup_imports_only_what_the_command_uses():
+    """Importing harmonic-plan loads none of numba, scipy, matplotlib, mpi4py (their
+    imports are most of a small plan's wall time); a plain plan then loads numba and
+    scipy (the direct solver) but not matplotlib or mpi4py."""
+    heavy = ("numba", "scipy", "matplotlib", "mpi4py")
+    probe = "import sys; print(sorted(m for m in {!r} if m in sys.modules))".format(heavy)
+    code = "import harmonic_mpi.cli.plan; " + probe
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+    code = ("from harmonic_mpi.cli.plan import main\n"
+            f"main([{str(OFFICE)!r}, '--start', '3', '3', '--goal', '90', '60'])\n" + probe)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "['numba', 'scipy']", out.stdout

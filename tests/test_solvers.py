@@ -138,3 +138,31 @@ def test_direct_solves_a_maze_without_a_gauss_seidel_polish():
     assert np.array_equal(fin, p.reach) and np.array_equal(np.isfinite(g.log_v), fin)
     assert d.log_v[fin].min() < -1000                      # the dynamic range that makes it hard
     assert np.abs(g.log_v[fin] - d.log_v[fin]).max() < 1e-4
+
+
+def test_stop_rule_confirms_a_small_gap_with_the_true_residual():
+    from harmonic_mpi.convergence import StopRule
+    asked = []
+
+    def true_residual():
+        asked.append(1)
+        return 5e-7 if len(asked) > 1 else 2e-6        # the first small gap is not yet the solution
+
+    rule = StopRule(1e-6, true_residual)
+    assert not rule.check(1e-3, 1) and not asked             # a large gap: no true residual asked
+    assert rule.residual == rule.monitored == pytest.approx(np.log1p(1e-3))
+    assert not rule.check(1e-7, 2) and len(asked) == 1 and rule.residual == 2e-6
+    assert rule.check(1e-8, 3) and len(asked) == 2 and rule.residual == 5e-7
+    assert [s for s, _ in rule.history] == [1, 2, 3]
+    assert not StopRule(1e-6, true_residual).check(float("inf"))   # a diverged sweep
+
+
+def test_best_step_takes_the_steepest_legal_step():
+    from harmonic_mpi.descent import best_step
+    from harmonic_mpi.kernels.layout import DI, DJ
+    log_v = np.array([[-3.0, -2.0, -3.0], [-3.0, -2.5, -3.0], [-3.0, -2.9, -0.5]])
+    diag = next(k for k in range(8) if (DI[k], DJ[k]) == (1, 1))
+    up = next(k for k in range(8) if (DI[k], DJ[k]) == (-1, 0))
+    assert best_step(log_v, 0xFF, 1, 1) == diag           # (-0.5 + 2.5) / sqrt 2 beats 0.5 / 1
+    assert best_step(log_v, 0xFF & ~(1 << diag), 1, 1) == up   # that step not legal: the next best
+    assert best_step(log_v, 0, 1, 1) == -1                 # no legal step
