@@ -6,14 +6,13 @@ representation, max |log V_i - log sum_j w_ij V_j| over relaxing cells, below ``
 from __future__ import annotations
 
 import functools
-import math
+import importlib
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import direct
-from .convergence import AdaptiveOmega, log_gap
+from .convergence import AdaptiveOmega, StopRule, true_residual
 from .estimate import ESTIMATES
 from .field import ExtField
 from .kernels import backend as get_backend
@@ -48,49 +47,39 @@ def initial_field(problem: Problem, estimate) -> ExtField:
     return ExtField.from_log(log_v)
 
 
-class _Stopper:
-    """Tracks the monitored residual; confirms convergence with a true residual pass."""
-
-    def __init__(self, problem, fld, kb, tol):
-        self.problem, self.fld, self.kb, self.tol = problem, fld, kb, tol
-        self.history = []
-
-    def true_residual(self) -> float:
-        we, wd = self.problem.weights
-        return log_gap(self.kb.residual(self.fld.m, self.fld.lev, self.problem.links_p, we, wd))
-
-    def done(self, sweep: int, gap: float) -> bool:
-        r = log_gap(gap)
-        self.history.append((sweep, r))
-        return r < self.tol and self.true_residual() < self.tol
-
-
 def _run(name, problem, fld, kb, tol, max_sweeps, step, first_check=False):
     """Drive ``step(sweep) -> gap`` until converged or out of sweeps."""
-    stop = _Stopper(problem, fld, kb, tol)
+    stop = StopRule(tol, lambda: true_residual(kb, fld, problem))
     sweeps = 0
     # nothing relaxes (the goal alone), or a direct solve already converged
     converged = not problem.links_p.any() or (first_check and stop.true_residual() < tol)
     while not converged and sweeps < max_sweeps:
         gap = step(sweeps)
         sweeps += 1
-        converged = stop.done(sweeps, gap)
+        converged = stop.check(gap, sweeps)
     res = stop.true_residual() if problem.links_p.any() else 0.0
     return SolveResult(fld.to_log(), name, sweeps, 0.0, res, converged, stop.history)
 
 
-def _timed(fn):
-    """``seconds`` is the whole solve: estimate, set-up, sweeps (or factorisation)."""
-    @functools.wraps(fn)
-    def wrapper(*args, **kw):
-        t0 = time.perf_counter()
-        res = fn(*args, **kw)
-        res.seconds = time.perf_counter() - t0
-        return res
-    return wrapper
+def _timed(*modules):
+    """``seconds`` is the whole solve: estimate, set-up, sweeps (or factorisation); not
+    the import of the kernel backend or of ``modules`` (numba's and scipy's imports
+    are deferred to the first solve that needs them)."""
+    def decorate(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kw):
+            get_backend(kw.get("backend", "numba"))
+            for name in modules:
+                importlib.import_module(name, __package__)
+            t0 = time.perf_counter()
+            res = fn(*args, **kw)
+            res.seconds = time.perf_counter() - t0
+            return res
+        return wrapper
+    return decorate
 
 
-@_timed
+@_timed()
 def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """The paper's iteration: every cell from its neighbours' previous values."""
     kb = get_backend(backend)
@@ -108,7 +97,7 @@ def solve_jacobi(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend
     return _run("jacobi", problem, fld, kb, tol, max_sweeps, step)
 
 
-@_timed
+@_timed()
 def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", backend="numba"):
     """Four-colour Gauss-Seidel (red-black generalised so that diagonal neighbours
     never share a colour, as the nine-point kernel needs)."""
@@ -122,7 +111,7 @@ def solve_gauss_seidel(problem, tol=1e-6, max_sweeps=200_000, estimate="flat", b
     return _run("rbgs", problem, fld, kb, tol, max_sweeps, step)
 
 
-@_timed
+@_timed()
 def solve_sor(problem, tol=1e-6, max_sweeps=200_000, estimate="corridor", backend="numba",
               omega=None):
     """SOR over the cells in order of their estimated distance from the goal (see
@@ -150,10 +139,11 @@ def _outward_order(problem, fld) -> np.ndarray:
     return (ii * problem.links_p.shape[1] + jj)[np.argsort(-log_v, kind="stable")].astype(np.int64)
 
 
-@_timed
+@_timed(".direct")
 def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backend="numba"):
     """Sparse LU in the estimate-scaled frame (see ``direct``); Gauss-Seidel polishes
     only if the residual is still above ``tol``.  ``sweeps`` counts the polish."""
+    from . import direct                    # scipy: only for this solver
     kb = get_backend(backend)
     fld = initial_field(problem, estimate)
     log_v, factorisations = direct.solve_scaled(problem, fld.to_log())
