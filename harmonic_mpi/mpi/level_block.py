@@ -9,9 +9,10 @@ import time
 
 import numpy as np
 
-from ..convergence import AdaptiveOmega, log_gap
+from ..convergence import AdaptiveOmega, StopRule, log_gap
+from ..descent import best_step, log_patch
 from ..field import ExtField
-from ..kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
+from ..kernels.layout import DI, DJ, STEP
 from .config import JobConfig, LevelConfig
 from .guard import wait
 from .halo import Halo
@@ -196,12 +197,11 @@ class LevelBlock:
         Every part of the level takes the same decision (the values are reduced); a
         stop asked of any part (the service's new round) ends the level on all."""
         raw, stop_any = self._allmax(gap, float(stop))
-        g = log_gap(float(raw))
+        rule = StopRule(cfg.tol, self.true_residual)     # the one-process rule, on reduced values
+        self.converged = rule.check(float(raw))
+        g = rule.monitored
         self.adapt.observe(math.expm1(g) if math.isfinite(g) else math.inf, sweeps=every)
-        self.residual = g
-        if g < cfg.tol:
-            self.residual = self.true_residual()
-            self.converged = self.residual < cfg.tol
+        self.residual = rule.residual
         if self.converged or self.sweeps >= cfg.max_sweeps or stop_any:
             self.done, self.done_seconds = True, time.perf_counter() - since
         return g
@@ -240,17 +240,11 @@ class LevelBlock:
         return out
 
     def gradient(self, x, y):
+        """log V at cell (x, y) and the unit step of steepest descent there (zeros
+        where no legal step improves): ``descent.best_step`` on the 3x3 cells around."""
         i, j = y + 1 - self.origin[0], x + 1 - self.origin[1]
-        m, lev = self.fld.m, self.fld.lev
-
-        def logv(a, b):
-            return math.log(m[a, b]) + lev[a, b] * LEVEL_BITS * LN2 if m[a, b] > 0 else -math.inf
-
-        here = logv(i, j)
-        best, step = 0.0, (0.0, 0.0)
-        for k in range(8):
-            if (self.links[i, j] >> k) & 1:
-                slope = (logv(i + DI[k], j + DJ[k]) - here) / STEP[k]
-                if slope > best:
-                    best, step = slope, (DJ[k] / STEP[k], DI[k] / STEP[k])
-        return np.array([here, step[0], step[1]])
+        around = (slice(i - 1, i + 2), slice(j - 1, j + 2))
+        patch = log_patch(self.fld.m[around], self.fld.lev[around])
+        k = best_step(patch, int(self.links[i, j]), 1, 1)
+        step = (0.0, 0.0) if k < 0 else (DJ[k] / STEP[k], DI[k] / STEP[k])
+        return np.array([patch[1, 1], step[0], step[1]])
