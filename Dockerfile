@@ -20,7 +20,7 @@ COPY . /app
 RUN python3 -m pip install -e ".[test]"
 # Compile numba's kernels into the image once (cache=True writes beside the
 # sources), so that no container waits for them at start-up.
-RUN harmonic-plan maps/office.map --start 3 3 --goal 90 60 --levels 3 --format json > /dev/null \
+RUN harmonic-plan harmonic_mpi/data/office.map --start 3 3 --goal 90 60 --levels 3 --format json > /dev/null \
  && python3 -c "from harmonic_mpi.mpi.job import warm_kernels; warm_kernels()"
 
 # controller.node.PORTS: planner, ssh, robot, link.

@@ -15,6 +15,8 @@
 # `docker compose down -v` also removes the keys; without -v the next run reuses them.
 #
 # tests/test_compose.py checks this file against controller/node.py.
+# SPOTT_MAP and SPOTT_WORLD left empty: the bundled demo floor and world
+# (harmonic_mpi/data/); a file of your own goes in with a volume and its path here.
 
 x-health: &health
   interval: 3s
@@ -33,7 +35,7 @@ services:
       - keys:/keys
     environment:
       SPOTT_KEYS: "/keys"
-      SPOTT_MAP: "maps/spott_office.yaml"
+      SPOTT_MAP: ""
       SPOTT_WORKERS: "planner-worker"
       SPOTT_MIN_WORKERS: "1"
       SPOTT_WAIT: "120"
@@ -76,7 +78,7 @@ services:
     environment:
       SPOTT_KEYS: "/keys"
       SPOTT_WAIT: "120"
-      SPOTT_WORLD: "maps/spott_office_world.yaml"
+      SPOTT_WORLD: ""
       SPOTT_START: "1 6 0"
     expose:
       - "7000/udp"
@@ -115,7 +117,7 @@ services:
     environment:
       SPOTT_KEYS: "/keys"
       SPOTT_WAIT: "120"
-      SPOTT_MAP: "maps/spott_office.yaml"
+      SPOTT_MAP: ""
       SPOTT_GOAL: "18 3"
       SPOTT_PLANNER: "planner-head"
       SPOTT_LINK: "radio-link"

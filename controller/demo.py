@@ -17,8 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from .launch import _ALIVE, PLANNER_OPTIONS, Child, LaunchError as DemoError, \
-    free_port, reap_all as _reap_all, signal_group as _signal_group, tool as _tool
+from harmonic_mpi import data
+
+from .launch import PLANNER_OPTIONS, Child, LaunchError, free_port, kill_all, reap_all, tool
 
 PROG = "spott-demo"
 READY_TIMEOUT = 30.0        # seconds to wait for each ready line
@@ -57,8 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Run the SPOTT loop: planner, robot, radio link "
                 "and controller as separate processes (docs/demo.md).")
     num = _finite(float)
-    p.add_argument("--map", default="maps/spott_office.yaml", help="the a-priori map")
-    p.add_argument("--world", default="maps/spott_office_world.yaml", help="the robot's world")
+    p.add_argument("--map", default=str(data.path(data.DEMO_FLOOR)),
+                   help="the a-priori map (default: the bundled demo floor)")
+    p.add_argument("--world", default=str(data.path(data.DEMO_WORLD)),
+                   help="the robot's world (default: the bundled one)")
     p.add_argument("--start", nargs=3, type=num, default=[1.0, 6.0, 0.0],
                    metavar=("X", "Y", "THETA"), help="start pose, world metres and radians")
     p.add_argument("--goal", nargs=2, type=num, default=[18.0, 3.0], metavar=("X", "Y"))
@@ -204,6 +207,8 @@ class Live:
             self.plt = plt
             self.ok = True
         except Exception as e:
+            # the window is optional: whatever stops it (a GUI backend raises its own
+            # errors, e.g. tkinter's TclError) is reported and the demo runs on without it
             print(f"{PROG}: note: --live is off: {type(e).__name__}: {e}", file=sys.stderr)
 
     def update(self) -> None:
@@ -212,14 +217,16 @@ class Live:
         try:
             self.sock.sendto(self.codec.pack("status", {}), self.addr)
             packet = self.codec.try_unpack(self.sock.recv(65536))
-            if packet is not None and packet.kind == "status":
-                x, y = packet.body["true_pose"][:2]
-                self.xs.append(x)
-                self.ys.append(y)
-                self.line.set_data(self.xs, self.ys)
-            self.plt.pause(0.01)
-        except Exception:
-            pass
+        except OSError:
+            # no answer within the socket's 0.05 s (a lost datagram, a busy robot):
+            # the window keeps its last pose and the next tick asks again
+            packet = None
+        if packet is not None and packet.kind == "status":
+            x, y = packet.body["true_pose"][:2]     # signed by the robot: its own format
+            self.xs.append(x)
+            self.ys.append(y)
+            self.line.set_data(self.xs, self.ys)
+        self.plt.pause(0.01)
 
 
 # -- the run -----------------------------------------------------------------------------
@@ -235,17 +242,17 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     """Start the planner, robot, link and controller, each once the one it needs is
     ready; every Child goes into ``children`` as soon as it exists."""
     planner_ep = f"tcp://127.0.0.1:{free_port()}"
-    planner_argv = [_tool("harmonic-planner"), "--bind", planner_ep, "--map", args.map,
+    planner_argv = [tool("harmonic-planner"), "--bind", planner_ep, "--map", args.map,
                     *PLANNER_OPTIONS]
     if args.window:
         planner_argv += ["--window", str(args.window)]
     if args.ranks > 1:                          # rank 0 serves, the other ranks relax
-        planner_argv = [_tool("mpiexec"), "-n", str(args.ranks)] + planner_argv
+        planner_argv = [tool("mpiexec"), "-n", str(args.ranks)] + planner_argv
     planner = Child("harmonic-planner", planner_argv)
     children.append(planner)
 
     def start_robot(bind, peer=None):
-        argv = [_tool("sim-robot"), "--world", args.world, "--bind", bind,
+        argv = [tool("sim-robot"), "--world", args.world, "--bind", bind,
                 "--start", *map(repr, args.start), "--key-file", str(key),
                 "--seed", str(args.seed)] + (["--peer", peer] if peer else [])
         children.append(Child("sim-robot", argv))
@@ -253,7 +260,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
 
     def start_link(robot_addr):
         children.append(Child("radio-link", [
-            _tool("radio-link"), "--listen", "127.0.0.1:0", "--robot", robot_addr,
+            tool("radio-link"), "--listen", "127.0.0.1:0", "--robot", robot_addr,
             "--loss", repr(args.loss), "--latency", repr(args.latency),
             "--seed", str(args.seed)]))
         return children[-1]
@@ -279,7 +286,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
         planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
         robot_ready(robot)
     ctrl = Child("spott-controller", [
-        _tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
+        tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),
         "--timeout", repr(args.timeout), "--json", str(detail_file)])
     children.append(ctrl)
@@ -304,17 +311,17 @@ def run(args) -> int:
         while ctrl.proc.poll() is None:
             for c in (planner, robot, link):
                 if c.proc.poll() is not None:
-                    raise DemoError(f"{c.name} died unexpectedly with status "
+                    raise LaunchError(f"{c.name} died unexpectedly with status "
                                     f"{c.proc.returncode}{c.tail()}")
             if time.monotonic() > deadline:
-                raise DemoError(f"spott-controller did not finish within {args.timeout + 30:g} s")
+                raise LaunchError(f"spott-controller did not finish within {args.timeout + 30:g} s")
             if live is not None:
                 live.update()
             time.sleep(0.1)
         ctrl.stop()
         ctrl_summary = ctrl.last_json()
         if ctrl.proc.returncode not in (0, 3) or ctrl_summary is None:
-            raise DemoError(f"spott-controller exited with status {ctrl.proc.returncode}"
+            raise LaunchError(f"spott-controller exited with status {ctrl.proc.returncode}"
                             f"{ctrl.tail()}")
         field = _get_field(planner_ep) if args.png else None
         # shutdown order: link, robot, planner (controller is already gone)
@@ -334,10 +341,10 @@ def run(args) -> int:
             if args.png:
                 draw_png(args.png, args.map, detail, field, args.start, args.goal)
         except OSError as e:
-            raise DemoError(f"cannot write {e.filename}: {e.strerror}") from None
+            raise LaunchError(f"cannot write {e.filename}: {e.strerror}") from None
         print(summary_line(result), flush=True)
         return EXIT_REACHED if result["reached"] else EXIT_NOT_REACHED
-    except DemoError as e:
+    except LaunchError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr, flush=True)
         return EXIT_FAILED
     except Interrupted as e:
@@ -345,26 +352,26 @@ def run(args) -> int:
         return 130
     finally:
         def kill_now(signum, frame):            # a second Ctrl-C: SIGKILL at once
-            for c in list(_ALIVE):
-                _signal_group(c.pid, signal.SIGKILL)
+            kill_all()
         for s in old_handlers:
             signal.signal(s, kill_now)
         try:
             for c in reversed(children):        # controller, link, robot, planner
                 c.stop()
         finally:
-            _reap_all()
+            reap_all()
             for s, h in old_handlers.items():
                 signal.signal(s, h)
             shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _get_field(endpoint: str) -> dict | None:
+    """The planner's field for --png; None, with a note, when it gives none."""
+    from harmonic_mpi.service.client import ClientError, PlannerClient
     try:
-        from harmonic_mpi.service.client import PlannerClient
         with PlannerClient(endpoint, timeout=2.0, retries=2) as planner:
             return planner.request("get_field")
-    except Exception as e:
+    except ClientError as e:        # no field yet (no_field), or no reply in time
         print(f"{PROG}: note: no field for the picture: {type(e).__name__}: {e}",
               file=sys.stderr)
         return None

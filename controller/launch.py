@@ -114,6 +114,12 @@ def signal_group(pid: int, sig: int) -> None:
         pass
 
 
+def kill_all() -> None:
+    """SIGKILL every child's group at once, without waiting (safe in a signal handler)."""
+    for child in list(_ALIVE):
+        signal_group(child.pid, signal.SIGKILL)
+
+
 @atexit.register
 def reap_all() -> None:
     """The last guard: nothing this process started outlives it."""

@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from harmonic_mpi import data
+
 from .launch import PLANNER_OPTIONS     # the same planner as spott-demo's
 
 PROG = "spott-node"
@@ -33,8 +35,10 @@ ROLE_PORTS = {"planner-head": ["planner"], "planner-worker": ["ssh"], "robot": [
               "radio-link": ["link"], "controller": []}
 ENV = {
     "SPOTT_KEYS": ("/keys", "folder shared by every host; planner-head makes the keys in it"),
-    "SPOTT_MAP": ("maps/spott_office.yaml", "the a-priori map (planner and controller)"),
-    "SPOTT_WORLD": ("maps/spott_office_world.yaml", "the robot's world"),
+    "SPOTT_MAP": ("", "the a-priori map (planner and controller); empty: the bundled demo "
+                      "floor, harmonic_mpi/data/spott_office.yaml"),
+    "SPOTT_WORLD": ("", "the robot's world; empty: the bundled "
+                        "harmonic_mpi/data/spott_office_world.yaml"),
     "SPOTT_START": ("1 6 0", "the robot's start pose: x y theta (m, m, rad)"),
     "SPOTT_GOAL": ("18 3", "the goal: x y (m)"),
     "SPOTT_WORKERS": ("planner-worker", "a DNS name resolving to every worker, or a comma "
@@ -52,6 +56,7 @@ ENV = {
     "SPOTT_IFACE": ("", "network interface for MPI traffic (empty: mpiexec's choice)"),
     "SPOTT_JSON": ("", "the controller's JSON log (empty: none)"),
 }
+BUNDLED = {"SPOTT_MAP": data.DEMO_FLOOR, "SPOTT_WORLD": data.DEMO_WORLD}
 CLIENT = "controller"                  # the CURVE client certificate's name
 
 
@@ -61,6 +66,12 @@ class NodeError(Exception):
 
 def env(name: str) -> str:
     return os.environ.get(name, ENV[name][0])
+
+
+def map_file(name: str) -> str:
+    """SPOTT_MAP or SPOTT_WORLD: the file it names, else the bundled one, so that a
+    role runs from any folder."""
+    return env(name) or str(data.path(BUNDLED[name]))
 
 
 def _numbers(name: str, count: int) -> list:
@@ -222,7 +233,7 @@ def planner_argv(workers: list) -> list:
     port = PORTS["planner"][0]
     return ["mpiexec", *launcher, "-hosts", ",".join([socket.gethostname()] + workers), *iface,
             "-n", str(1 + len(workers)), "harmonic-planner", "--bind", f"tcp://*:{port}",
-            "--curve-dir", str(keys() / "curve"), "--map", env("SPOTT_MAP"), *PLANNER_OPTIONS]
+            "--curve-dir", str(keys() / "curve"), "--map", map_file("SPOTT_MAP"), *PLANNER_OPTIONS]
 
 
 def planner_head():
@@ -260,7 +271,7 @@ def _addr(host_var: str, port_name: str) -> str:
 def robot():
     wait_keys()
     x, y, theta = _numbers("SPOTT_START", 3)
-    _exec(["sim-robot", "--world", env("SPOTT_WORLD"), "--bind", f"0.0.0.0:{PORTS['robot'][0]}",
+    _exec(["sim-robot", "--world", map_file("SPOTT_WORLD"), "--bind", f"0.0.0.0:{PORTS['robot'][0]}",
            "--start", repr(x), repr(y), repr(theta), "--key-file", str(keys() / "radio.key")])
 
 
@@ -276,7 +287,7 @@ def controller():
     gx, gy = _numbers("SPOTT_GOAL", 2)
     curve = keys() / "curve"
     argv = ["spott-controller", "--planner", f"tcp://{_addr('SPOTT_PLANNER', 'planner')}",
-            "--robot", _addr("SPOTT_LINK", "link"), "--map", env("SPOTT_MAP"),
+            "--robot", _addr("SPOTT_LINK", "link"), "--map", map_file("SPOTT_MAP"),
             "--goal", repr(gx), repr(gy), "--key-file", str(keys() / "radio.key"),
             "--curve-server-key", str(curve / "server.key"),
             "--curve-client-key", str(curve / f"{CLIENT}.key_secret"),
@@ -324,8 +335,9 @@ def healthy(role: str) -> bool:
     return True                                  # the controller serves nothing
 
 
-ACTIONS = {"planner-head": planner_head, "planner-worker": planner_worker, "robot": robot,
-           "radio-link": radio_link, "controller": controller}
+# what each role runs (behaviours.ACTIONS are the controller's actions)
+ROLE_RUNNERS = {"planner-head": planner_head, "planner-worker": planner_worker, "robot": robot,
+                "radio-link": radio_link, "controller": controller}
 
 
 def main(argv=None) -> int:
@@ -343,7 +355,7 @@ def main(argv=None) -> int:
     if check:
         return 0 if healthy(role[0]) else 1
     try:
-        ACTIONS[role[0]]()
+        ROLE_RUNNERS[role[0]]()
     except NodeError as e:
         print(f"{PROG}: error: {role[0]}: {e}", file=sys.stderr)
         return 1

@@ -94,8 +94,8 @@ class PlannerLink:
                 break
             try:
                 reply = msgpack.unpackb(frames[-1], raw=False)
-            except Exception:
-                continue
+            except ValueError:   # msgpack's errors (FormatError, ExtraData, bad UTF-8) are
+                continue         # ValueErrors: a garbled reply is dropped, its request resent
             if not isinstance(reply, dict):
                 continue
             entry = self.pending.pop(reply.get("id"), None)

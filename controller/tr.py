@@ -165,13 +165,10 @@ def load(path, actions, names) -> Program:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise UserError(f"{path}: cannot read the TR program: {e.strerror or e}") from None
+    import yaml
     try:
-        if p.suffix.lower() == ".json":
-            spec = json.loads(text)
-        else:
-            import yaml
-            spec = yaml.safe_load(text)
-    except (ValueError, Exception) as e:       # yaml.YAMLError and json errors alike
+        spec = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+    except (ValueError, yaml.YAMLError) as e:  # json's errors are ValueErrors
         first = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise UserError(f"{path}: not a valid TR program file: {first}") from None
     return build(spec, actions, names, origin=str(path))

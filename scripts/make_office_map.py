@@ -1,7 +1,8 @@
-"""Write the bundled maps: ``maps/office.map`` (96 x 64 cells, the planner's test map)
-and the demo's floor at robot scale, ``maps/spott_office.yaml`` (ROS map_server,
+"""Write the bundled maps (package data, harmonic_mpi/data/): ``office.map`` (96 x 64
+cells, the planner's test map) and the demo's floor at robot scale,
+``spott_office.yaml`` (ROS map_server,
 0.1 m cells, 20 m x 12 m: rooms off a 2 m hallway, 1 m doors, 0.2 m walls,
-furniture) with ``maps/spott_office_world.yaml``, the same floor with obstacles the
+furniture) with ``spott_office_world.yaml``, the same floor with obstacles the
 a-priori map lacks (the simulated robot's world).  Deterministic; run it to
 regenerate the files."""
 import sys
@@ -82,7 +83,7 @@ def save_ros(blocked: np.ndarray, yaml_path: Path, name: str):
 
 
 if __name__ == "__main__":
-    maps = Path(__file__).resolve().parents[1] / "maps"
+    maps = Path(__file__).resolve().parents[1] / "harmonic_mpi" / "data"
     out = maps / "office.map"
     save_movingai(OccupancyGrid(office(), name="office"), out)
     print(f"wrote {out}")

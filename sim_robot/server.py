@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the true world: any map harmonic-plan reads (may hold obstacles the "
                         "controller's map lacks)")
     p.add_argument("--resolution", type=float, metavar="R",
-                   help="metres per cell, replacing the map file's (e.g. 0.1 for maps/office.map)")
+                   help="metres per cell, replacing the map file's (e.g. 0.1 for the bundled office.map)")
     p.add_argument("--bind", required=True, metavar="HOST:PORT", help="UDP address (port 0: any free)")
     p.add_argument("--start", nargs=3, type=float, required=True, metavar=("X", "Y", "THETA"),
                    help="start pose: metres in the world frame, radians counter-clockwise from x")

@@ -7,7 +7,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 MOVINGAI_DIR = ROOT.parent / "shared" / "maps" / "movingai"
 NO_REAL_MAPS = f"real Moving AI maps not found at {MOVINGAI_DIR} (shared/ beside the repo is absent)"
-OFFICE = ROOT / "maps" / "office.map"
+OFFICE = ROOT / "harmonic_mpi" / "data" / "office.map"
 
 
 def movingai(name: str) -> Path:

@@ -39,7 +39,8 @@ DEPENDS = {
 # The variables that name another host, and the role that host has.
 HOST_VARS = {"SPOTT_PLANNER": "planner-head", "SPOTT_ROBOT": "robot",
              "SPOTT_LINK": "radio-link", "SPOTT_WORKERS": "planner-worker"}
-# Variables that name a file of the project (relative to WORKDIR, the project's copy).
+# Variables that name a file of the project (relative to WORKDIR, the project's copy);
+# empty: the bundled map of controller.node.BUNDLED.
 FILE_VARS = ("SPOTT_MAP", "SPOTT_WORLD")
 # Values in docker-compose.yml that differ from ENV's defaults, with the reason.
 OVERRIDES = {}
@@ -249,7 +250,7 @@ def role_reads() -> dict:
                 found |= reads(sub.func.id, seen)
         return found
 
-    return {role: reads(node.ACTIONS[role].__name__, set()) for role in node.ROLES}
+    return {role: reads(node.ROLE_RUNNERS[role].__name__, set()) for role in node.ROLES}
 
 
 # -- the compose file --------------------------------------------------------------------
@@ -269,7 +270,9 @@ def test_command_is_an_entry_point_with_its_role(name):
     assert getattr(importlib.import_module(module), func) is node.main, \
         f"{name}: {cmd[0]} = {entry[cmd[0]]!r} is not controller.node:main"
     assert cmd[1:] == [name], f"{name}: runs {cmd[1:]}, not its own role"
-    assert name in node.ROLES
+    runner = node.ROLE_RUNNERS[name]
+    assert runner.__name__ == name.replace("-", "_"), \
+        f"{name}: spott-node {name} runs {runner.__name__}(), not the role's own function"
 
 
 @pytest.mark.parametrize("name", node.ROLES)
@@ -312,6 +315,8 @@ def test_host_variables_name_the_services(name):
 def test_file_variables_name_files_in_the_image(name):
     for var in FILE_VARS:
         path = effective(services()[name], var)
+        if not path:
+            path = str(node.data.path(node.BUNDLED[var]).relative_to(ROOT))
         assert not path.startswith("/") and (ROOT / path).is_file(), \
             f"{name}: {var}={path!r} is not a file of the project (WORKDIR {APP})"
         assert not ignored(path), f"{name}: {var}={path!r} is left out by .dockerignore"
@@ -459,7 +464,8 @@ def test_dockerignore_keeps_the_project_and_drops_the_rest():
                  ".pytest_cache/README.md"):
         assert ignored(path), f".dockerignore keeps {path}"
     for path in ("pyproject.toml", "README.md", "controller/node.py", "harmonic_mpi/__init__.py",
-                 "sim_robot/__init__.py", "maps/spott_office.yaml", "scripts", "Dockerfile"):
+                 "sim_robot/__init__.py", "harmonic_mpi/data/spott_office.yaml",
+                 "harmonic_mpi/data/spott_office.pgm", "scripts", "Dockerfile"):
         assert not ignored(path), f".dockerignore drops {path}"
 
 

@@ -15,11 +15,13 @@ import msgpack
 import pytest
 import zmq
 
+from controller.launch import free_port
 from controller.planner_link import PlannerLink
+from harmonic_mpi import data
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MAP = os.path.join(ROOT, "maps", "spott_office.yaml")
-WORLD = os.path.join(ROOT, "maps", "spott_office_world.yaml")
+MAP = str(data.path(data.DEMO_FLOOR))
+WORLD = str(data.path(data.DEMO_WORLD))
 
 
 # -- the planner link ---------------------------------------------------------------

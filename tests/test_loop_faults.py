@@ -23,11 +23,14 @@ import msgpack
 import pytest
 import zmq
 
+from controller.launch import free_port
+from harmonic_mpi import data
+
 from sim_robot.radio import Codec, load_key, new_key
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MAP = os.path.join(ROOT, "maps", "spott_office.yaml")
-WORLD = os.path.join(ROOT, "maps", "spott_office_world.yaml")
+MAP = str(data.path(data.DEMO_FLOOR))
+WORLD = str(data.path(data.DEMO_WORLD))
 GOAL = (18.0, 3.0)
 ROBOT_ID = 2                   # sim_robot.server.ROBOT_ID; the controller is 1
 MAX_FRAME = 64 * 1024          # harmonic-planner's default --max-frame

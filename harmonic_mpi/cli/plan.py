@@ -185,10 +185,14 @@ def run(args) -> int:
     scene = _setup(args)
     res, extra = None, {}
     if scene.problem.reachable(*scene.local_start):   # answered before any solve if not
-        if args.levels > 1:
-            res, extra = _solve_levels(args, scene)
-        else:
-            res = solve(scene.problem, args.solver, **_solver_options(args))
+        from ..kernels.compile_clock import compile_clock
+        with compile_clock() as compiling:            # first use in a fresh install
+            if args.levels > 1:
+                res, extra = _solve_levels(args, scene)
+            else:
+                res = solve(scene.problem, args.solver, **_solver_options(args))
+        res.seconds = max(0.0, res.seconds - compiling.seconds)
+        extra["compile_seconds"] = round(compiling.seconds, 3)
     return _report(args, scene, res, extra)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import zmq
 
+from .. import data
 from ..errors import ArgumentParser as _Parser, UserError
 from ..mpi.guard import LostRank
 from ..mpi.job import LEVEL_RANKS, rank   # job.py loads mpi4py only when it runs
@@ -26,7 +27,7 @@ from . import protocol as P
 from .protocol import ProtocolError
 from .world import World
 
-DEMO_MAP = Path(__file__).resolve().parents[2] / "maps" / "spott_office.yaml"
+DEMO_MAP = data.path(data.DEMO_FLOOR)
 LOCAL_SOLVERS = ("rbgs", "direct")      # the first is the default
 MPI_SOLVERS = ("sor", "rbgs")
 SOLVERS = ("rbgs", "direct", "sor")
@@ -236,7 +237,7 @@ def build_parser():
                    help="endpoint (default tcp://127.0.0.1:5555); an address other than "
                         "loopback or ipc needs --curve-dir or --insecure")
     p.add_argument("--map", help="map file: .map, .yaml, .png/.pgm or .npy (default: the "
-                                 "bundled demo floor, maps/spott_office.yaml)")
+                                 "bundled demo floor, harmonic_mpi/data/spott_office.yaml)")
     p.add_argument("--resolution", type=float, metavar="R",
                    help="metres per cell (default: the map file's own; 1 for .map)")
     p.add_argument("--window", type=int, metavar="W",
