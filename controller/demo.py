@@ -19,10 +19,12 @@ from pathlib import Path
 
 from harmonic_mpi import data
 
-from .launch import PLANNER_OPTIONS, Child, LaunchError, free_port, kill_all, reap_all, tool
+from .launch import (PLANNER_OPTIONS, Child, LaunchError, free_port, held_port, kill_all,
+                     reap_all, tool)
 
 PROG = "spott-demo"
 READY_TIMEOUT = 30.0        # seconds to wait for each ready line
+BIND_TRIES = 3              # --live: starts of the robot on a port picked for it
 EXIT_REACHED, EXIT_FAILED, EXIT_NOT_REACHED = 0, 1, 3
 
 
@@ -278,13 +280,24 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     else:
         # the live window asks the robot for its status directly; the robot answers
         # the asker but must keep sending telemetry to the link: a fixed --peer, so
-        # the link starts first, on a free port picked for the robot
-        robot_addr = f"127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
-        link = start_link(robot_addr)
-        ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
-        robot = start_robot(robot_addr, peer=ready["radio"])
+        # the link starts first and needs the robot's port before the robot binds it
+        for attempt in range(BIND_TRIES):
+            with held_port(socket.SOCK_DGRAM) as port:  # nobody takes it while the link starts
+                robot_addr = f"127.0.0.1:{port}"
+                link = start_link(robot_addr)
+                ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
+            robot = start_robot(robot_addr, peer=ready["radio"])
+            try:
+                robot_ready(robot)
+                break
+            except LaunchError:
+                # another process took the port in the moment between: start both again
+                if attempt == BIND_TRIES - 1 or "cannot bind" not in robot.tail():
+                    raise
+                for c in (robot, link):
+                    c.stop()
+                    children.remove(c)
         planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
-        robot_ready(robot)
     ctrl = Child("spott-controller", [
         tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),

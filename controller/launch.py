@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import atexit
 import collections
+import contextlib
 import json
 import os
 import shutil
@@ -133,10 +134,19 @@ def reap_all() -> None:
 
 
 def free_port(kind=socket.SOCK_STREAM) -> int:
-    """A free loopback port (TCP, or UDP with ``socket.SOCK_DGRAM``)."""
+    """A free loopback port (TCP, or UDP with ``socket.SOCK_DGRAM``). Free now: another
+    process may take it before the one it is meant for binds it. Prefer port 0 and
+    reading the port back from the process; else ``held_port``."""
+    with held_port(kind) as port:
+        return port
+
+
+@contextlib.contextmanager
+def held_port(kind=socket.SOCK_STREAM):
+    """A loopback port, bound here (so nobody else takes it) until the block ends."""
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        yield s.getsockname()[1]
 
 
 def tool(name: str) -> str:

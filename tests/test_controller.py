@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import msgpack
@@ -18,6 +20,7 @@ import zmq
 from controller.launch import free_port
 from controller.planner_link import PlannerLink
 from harmonic_mpi import data
+from sim_robot.radio import Codec, load_key
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAP = str(data.path(data.DEMO_FLOOR))
@@ -124,14 +127,6 @@ def test_link_down_then_probe_and_reconnect(router):
 
 # -- the CLI ------------------------------------------------------------------------
 
-def _free_port(kind=socket.SOCK_STREAM):
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 @pytest.fixture
 def key_file(tmp_path):
     p = tmp_path / "radio.key"
@@ -173,12 +168,22 @@ def test_bad_key_exits_1(tmp_path):
 # -- end to end ---------------------------------------------------------------------
 
 class Procs:
+    """Processes whose stderr a thread reads into ``p.lines`` (a queue), so that every
+    wait for a line has a bound and no pipe fills up."""
+
     def __init__(self):
         self.procs = []
 
     def start(self, cmd, **kw):
         p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              cwd=ROOT, **kw)
+        p.lines = queue.Queue()
+
+        def read():
+            for line in p.stderr:
+                p.lines.put(line)
+            p.lines.put(None)                    # end of the stream: the process exited
+        threading.Thread(target=read, daemon=True).start()
         self.procs.append(p)
         return p
 
@@ -198,16 +203,18 @@ def procs():
 
 def _wait_line(proc, pattern, timeout=30.0):
     end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        line = proc.stderr.readline()
-        if not line:
-            if proc.poll() is not None:
-                raise AssertionError(f"{proc.args[:3]} exited {proc.returncode}")
-            continue
+    while (left := end - time.monotonic()) > 0:
+        try:
+            line = proc.lines.get(timeout=left)
+        except queue.Empty:
+            break
+        if line is None:
+            proc.wait(timeout=10)
+            raise AssertionError(f"{proc.args[:3]} exited {proc.returncode}")
         m = re.search(pattern, line)
         if m:
             return m
-    raise AssertionError(f"no {pattern!r} from {proc.args[:3]}")
+    raise AssertionError(f"no {pattern!r} from {proc.args[:3]} within {timeout} s")
 
 
 def _planner(procs, port):
@@ -224,6 +231,30 @@ def _robot(procs, world, key_file):
     return _wait_line(p, r"listening on ([\d.]+:\d+)").group(1)
 
 
+def _robot_x(robot, key_file, past, timeout=40.0):
+    """Poll the robot's status (signed ``status`` requests, every 0.5 s) until its
+    true x is past ``past``; each request makes this test the telemetry peer until
+    the controller's next command, at most 0.1 s later."""
+    codec = Codec(load_key(key_file), sender=3)
+    host, port = robot.rsplit(":", 1)
+    end = time.monotonic() + timeout
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(0.5)
+        while time.monotonic() < end:
+            sock.sendto(codec.pack("status", {}), (host, int(port)))
+            try:
+                while (pkt := codec.try_unpack(sock.recv(65536))) is None \
+                        or pkt.kind != "status":
+                    pass                        # telemetry sent here meanwhile
+            except OSError:                     # no answer within 0.5 s: ask again
+                continue
+            if pkt.body["true_pose"][0] > past:
+                return pkt.body
+            time.sleep(0.5)
+    raise AssertionError(f"the robot did not pass x = {past} within {timeout} s")
+
+
 def _controller(procs, port, robot, key_file, goal, json_file, timeout):
     return procs.start(_controller_cmd("--planner", f"tcp://127.0.0.1:{port}", "--robot", robot,
                                        "--map", MAP, "--goal", *map(str, goal), "--key-file",
@@ -231,14 +262,15 @@ def _controller(procs, port, robot, key_file, goal, json_file, timeout):
 
 
 def _finish(proc, timeout):
-    out, err = proc.communicate(timeout=timeout)
+    proc.wait(timeout=timeout)
+    out = proc.stdout.read()                    # the summary line; stderr has its thread
     summary = json.loads(out.strip().splitlines()[-1])
     return proc.returncode, summary
 
 
 def _run_to_goal(procs, key_file, tmp_path, world, timeout):
     """Planner, robot in ``world`` and controller to (18, 3): (summary, full JSON)."""
-    port = _free_port()
+    port = free_port()
     _planner(procs, port)
     robot = _robot(procs, world, key_file)
     out = tmp_path / "run.json"
@@ -270,12 +302,12 @@ def test_an_obstacle_missing_from_the_map_is_found_and_avoided(procs, key_file, 
 
 @pytest.mark.slow
 def test_planner_killed_robot_stops_then_state_resent(procs, key_file, tmp_path):
-    port = _free_port()
+    port = free_port()
     planner = _planner(procs, port)
     robot = _robot(procs, WORLD, key_file)
     out = tmp_path / "run.json"
     ctl = _controller(procs, port, robot, key_file, (8.0, 6.0), str(out), 60)
-    time.sleep(5.0)                                   # moving along the hallway by now
+    _robot_x(robot, key_file, past=2.5)               # moving along the hallway
     killed = time.time()
     planner.kill()
     planner.wait(timeout=10)

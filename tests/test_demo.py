@@ -1,11 +1,13 @@
 """spott-demo: the launcher, with real processes on loopback (docs/demo.md)."""
 import json
 import os
+import queue
 import re
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -16,11 +18,12 @@ DEMO = [sys.executable, "-m", "controller.demo"]
 SUMMARY_KEYS = {"reached", "seconds", "distance_m", "collisions", "commands", "levels_used",
                 "link", "replans", "deadline_misses", "ticks"}
 
-# A stand-in for spott-controller: checks its CLI, then either sleeps (for SIGINT) or
-# writes a canned summary and --json detail at once.
+# A stand-in for spott-controller in the tests of the launcher's process handling
+# (signals, a child that dies): it checks its CLI and sleeps. The summary is tested
+# with the real controller.
 FAKE = textwrap.dedent("""\
     #!{python}
-    import argparse, json, os, sys, time
+    import argparse, time
     p = argparse.ArgumentParser()
     p.add_argument("--planner", required=True); p.add_argument("--robot", required=True)
     p.add_argument("--map", required=True); p.add_argument("--goal", nargs=2, type=float)
@@ -28,16 +31,7 @@ FAKE = textwrap.dedent("""\
     p.add_argument("--json")
     a = p.parse_args()
     assert len(open(a.key_file).read().strip()) == 64
-    mode = os.environ.get("FAKE_MODE", "sleep")
-    if mode == "sleep":
-        time.sleep(600)
-    s = {{"reached": True, "seconds": 12.5, "distance_m": 17.25, "collisions": 0,
-         "commands": 125, "levels_used": {{"0": 100, "1": 25}}, "replans": 2, "rules": 0,
-         "planner_reconnects": 0, "telemetry": {{}}, "deadline_misses": 0}}
-    with open(a.json, "w") as f:
-        json.dump(dict(s, trajectory=[[0, 1.0, 6.0, 0], [1, 5.0, 5.0, 0], [2, 18.0, 3.0, 0]],
-                       discovered=[[10.0, 4.0], [10.1, 4.0]]), f)
-    print(json.dumps(s))
+    time.sleep(600)
 """)
 
 
@@ -118,15 +112,29 @@ def test_start_failure_names_the_process_and_leaves_no_orphans(tmp_path, fake_di
     _no_orphans(pids)
 
 
-def _start_demo(env):
-    """spott-demo running the whole loop (fake controller), and the PIDs it started."""
-    p = subprocess.Popen(DEMO, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
-    err = []
-    for line in p.stderr:                       # until the whole loop runs
-        err.append(line)
-        if "running to" in line:
-            break
+def _start_demo(env, timeout=60.0):
+    """spott-demo running the whole loop (fake controller), and the PIDs it started.
+    A thread reads its stderr into ``p.lines``, so that the wait has a bound."""
+    p = subprocess.Popen(DEMO, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    p.lines = queue.Queue()
+
+    def read():
+        for line in p.stderr:
+            p.lines.put(line)
+        p.lines.put(None)
+    threading.Thread(target=read, daemon=True).start()
+    err, end = [], time.monotonic() + timeout
+    try:
+        while not err or "running to" not in err[-1]:    # until the whole loop runs
+            line = p.lines.get(timeout=max(0.0, end - time.monotonic()))
+            assert line is not None, f"spott-demo exited before the loop ran: {''.join(err)}"
+            err.append(line)
+    except (queue.Empty, AssertionError):
+        p.kill()
+        p.wait(10)
+        _no_orphans(_pids("".join(err)))
+        raise AssertionError(f"spott-demo: no 'running to' within {timeout} s: {''.join(err)}")
     return p, _pids("".join(err))
 
 
@@ -135,12 +143,15 @@ def _stop_demo(p, sig, timeout):
     t0 = time.monotonic()
     try:
         p.send_signal(sig)
-        _, rest = p.communicate(timeout=timeout)
+        p.wait(timeout)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    return rest, time.monotonic() - t0
+    rest = []
+    while (line := p.lines.get(timeout=10)) is not None:     # the stream ends at exit
+        rest.append(line)
+    return "".join(rest), time.monotonic() - t0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -164,22 +175,29 @@ def test_a_process_that_dies_is_named(fake_dir):
     _no_orphans(pids)
 
 
-def test_summary_json_and_png_from_a_stand_in_controller(tmp_path, fake_dir):
-    env = _env(fake_dir)
-    env["FAKE_MODE"] = "done"
+@pytest.mark.slow
+def test_summary_json_and_png_of_a_short_run(tmp_path):
+    """The real controller, 2 m down the hallway, started as --live starts it (the robot
+    on a port picked for it; no display here, so no window): the printed line and the
+    --json summary say the same, from the processes' own counts."""
     out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
-    r = _run(["--json", str(out_json), "--png", str(png), "--live"], env=env, timeout=60)
-    assert r.returncode == 0, r.stderr
+    r = _run(["--goal", "3", "6", "--json", str(out_json), "--png", str(png), "--live",
+              "--timeout", "60"], timeout=150)
+    assert r.returncode == 0, r.stderr[-2000:]
     assert "--live needs a display" in r.stderr
-    lines = r.stdout.strip().splitlines()
-    assert lines == ["reached the goal in 12.5 s, 17.2 m, 0 collisions, 2 replans, "
-                     "link: 0 sent, 0 lost, 0 rejected"], r.stdout
+    _no_orphans(_pids(r.stderr))
     s = json.loads(out_json.read_text())
     assert set(s) == SUMMARY_KEYS
-    assert s["link"] == {"sent": 0, "lost": 0, "rejected": 0}
-    assert s["levels_used"] == {"0": 100, "1": 25}
+    from controller.demo import summary_line
+    assert r.stdout.strip().splitlines() == [summary_line(s)]
+    assert s["reached"] is True and s["collisions"] == 0
+    assert 1.5 <= s["distance_m"] < 4.0, s                # 2 m to go, 0.3 m tolerance
+    assert s["commands"] > 0 and s["ticks"] > 0, s
+    # the link's count of what the controller sent is the controller's own count
+    assert s["link"]["sent"] == s["commands"] and s["link"]["lost"] == 0, s
+    assert s["link"]["rejected"] == 0
+    assert s["levels_used"] and sum(s["levels_used"].values()) > 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    _no_orphans(_pids(r.stderr))
 
 
 def test_link_summary_counts():

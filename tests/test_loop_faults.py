@@ -23,7 +23,7 @@ import msgpack
 import pytest
 import zmq
 
-from controller.launch import free_port
+from controller.launch import free_port, held_port
 from harmonic_mpi import data
 
 from sim_robot.radio import Codec, load_key, new_key
@@ -39,14 +39,6 @@ HOSTILE = {"v": -0.6, "w": 1.0}  # full speed backwards, turning: plain to see i
 
 
 # -- the processes --------------------------------------------------------------------
-
-def _free_port(kind=socket.SOCK_STREAM) -> int:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
 
 class Loop:
     """planner, radio link, robot and controller, each ``python -m module`` in its own
@@ -90,18 +82,29 @@ class Loop:
         raise AssertionError(f"no {pattern!r} from {name} within {timeout} s")
 
     def start(self, world=WORLD, timeout=80, robot_args=()):
-        self.planner_ep = f"tcp://127.0.0.1:{_free_port()}"
+        self.planner_ep = f"tcp://127.0.0.1:{free_port()}"
         self._start("planner", "harmonic_mpi.service.server", "--map", MAP, "--bind",
                     self.planner_ep, "--radius", "0.25", "--levels", "3", "--solver", "rbgs")
-        port = _free_port(socket.SOCK_DGRAM)
-        self.robot_addr = ("127.0.0.1", port)
-        self._start("link", "sim_robot.link", "--listen", "127.0.0.1:0", "--robot",
-                    f"127.0.0.1:{port}")
-        ready = json.loads(self._wait("link", r'\{"ready".*\}').group(0))["ready"]
-        self._start("robot", "sim_robot.server", "--world", world, "--bind", f"127.0.0.1:{port}",
-                    "--start", "1.0", "6.0", "0", "--key-file", self.key_file,
-                    "--peer", ready["radio"], *robot_args)
-        self._wait("robot", r"listening on")
+        # the link needs the robot's port before the robot starts (the robot's --peer is
+        # the link's radio address): the port is held here while the link starts, and
+        # should another process take it before the robot binds it, both start again
+        for attempt in range(3):
+            with held_port(socket.SOCK_DGRAM) as port:
+                self.robot_addr = ("127.0.0.1", port)
+                self._start("link", "sim_robot.link", "--listen", "127.0.0.1:0", "--robot",
+                            f"127.0.0.1:{port}")
+                ready = json.loads(self._wait("link", r'\{"ready".*\}').group(0))["ready"]
+            self._start("robot", "sim_robot.server", "--world", world, "--bind",
+                        f"127.0.0.1:{port}", "--start", "1.0", "6.0", "0", "--key-file",
+                        self.key_file, "--peer", ready["radio"], *robot_args)
+            try:
+                self._wait("robot", r"listening on")
+                break
+            except AssertionError:
+                if attempt == 2 or "cannot bind" not in self.stderr("robot"):
+                    raise
+                self.procs["link"].kill()
+                self.procs["link"].wait(timeout=10)
         self._wait("planner", r"serving")
         self.json_file = self.dir / "controller.json"
         self._start("controller", "controller.main", "--planner", self.planner_ep, "--robot",
