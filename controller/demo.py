@@ -19,12 +19,13 @@ from pathlib import Path
 
 from harmonic_mpi import data
 
+from .demo_png import draw_png
 from .launch import (PLANNER_OPTIONS, Child, LaunchError, free_port, held_port, kill_all,
                      reap_all, tool)
 
 PROG = "spott-demo"
 READY_TIMEOUT = 30.0        # seconds to wait for each ready line
-BIND_TRIES = 3              # --live: starts of the robot on a port picked for it
+BIND_TRIES = 3              # starts of a process on a port picked for it
 EXIT_REACHED, EXIT_FAILED, EXIT_NOT_REACHED = 0, 1, 3
 
 
@@ -133,51 +134,6 @@ def summary_line(s: dict) -> str:
             f"{link['lost']} lost, {link['rejected']} rejected")
 
 
-def draw_png(path: str, map_file: str, detail: dict | None, field: dict | None,
-             start, goal) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from harmonic_mpi.maps import load_map
-    grid = load_map(map_file)
-    res, (ox, oy) = grid.resolution, grid.origin
-    h, w = grid.blocked.shape
-    extent = (ox, ox + w * res, oy, oy + h * res)
-    fig, ax = plt.subplots(figsize=(10, 10 * h / max(w, 1) + 0.8))
-    if field is not None:
-        from harmonic_mpi.service.protocol import unpack_field
-        log_v, fblocked = unpack_field(field)
-        fres = float(field["resolution"])
-        fx0, fy0 = field["origin"]          # top-left cell of the window, in map cells
-        fh, fw = log_v.shape
-        cres = fres / int(field.get("factor", 1))
-        left, top = ox + fx0 * cres, oy + (h - fy0) * cres
-        shown = np.where(np.isfinite(log_v), log_v, np.nan)
-        ax.imshow(shown, extent=(left, left + fw * fres, top - fh * fres, top),
-                  cmap="viridis", alpha=0.8, interpolation="nearest")
-    ax.imshow(np.ma.masked_where(~grid.blocked, grid.blocked), extent=extent,
-              cmap="gray_r", vmin=0, vmax=1, interpolation="nearest")
-    detail = detail or {}
-    cells = detail.get("discovered") or detail.get("obstacles") or []
-    if cells:
-        xy = np.asarray(cells, dtype=float)
-        ax.scatter(xy[:, 0], xy[:, 1], s=6, c="red", marker="s", label="discovered")
-    traj = detail.get("trajectory") or []
-    if traj:
-        t = np.asarray(traj, dtype=float)
-        ax.plot(t[:, 1], t[:, 2], "-", color="orange", lw=1.5, label="trajectory")
-    ax.plot(*start[:2], "go", label="start")
-    ax.plot(*goal, "r*", ms=12, label="goal")
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title("SPOTT demo")
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
 class Live:
     """A matplotlib window with the robot's pose, polled over the radio (status packets
     straight to the robot, as another sender). A no-op, with a note, without a display."""
@@ -243,15 +199,33 @@ def _install_signals():
 def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     """Start the planner, robot, link and controller, each once the one it needs is
     ready; every Child goes into ``children`` as soon as it exists."""
-    planner_ep = f"tcp://127.0.0.1:{free_port()}"
-    planner_argv = [tool("harmonic-planner"), "--bind", planner_ep, "--map", args.map,
-                    *PLANNER_OPTIONS]
-    if args.window:
-        planner_argv += ["--window", str(args.window)]
-    if args.ranks > 1:                          # rank 0 serves, the other ranks relax
-        planner_argv = [tool("mpiexec"), "-n", str(args.ranks)] + planner_argv
-    planner = Child("harmonic-planner", planner_argv)
-    children.append(planner)
+    def start_planner():
+        endpoint = f"tcp://127.0.0.1:{free_port()}"
+        argv = [tool("harmonic-planner"), "--bind", endpoint, "--map", args.map,
+                *PLANNER_OPTIONS]
+        if args.window:
+            argv += ["--window", str(args.window)]
+        if args.ranks > 1:                      # rank 0 serves, the other ranks relax
+            argv = [tool("mpiexec"), "-n", str(args.ranks)] + argv
+        children.append(Child("harmonic-planner", argv))
+        return children[-1], endpoint
+
+    def planner_ready(planner, endpoint):
+        # the port was free when picked; another process may have taken it before the
+        # planner bound it: then a fresh port, at most BIND_TRIES starts in all
+        for attempt in range(BIND_TRIES):
+            try:
+                planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"),
+                                  READY_TIMEOUT)
+                return endpoint
+            except LaunchError:
+                if attempt == BIND_TRIES - 1 or not planner.said("Address already in use"):
+                    raise
+                planner.stop()
+                children.remove(planner)
+                planner, endpoint = start_planner()
+
+    planner, planner_ep = start_planner()
 
     def start_robot(bind, peer=None):
         argv = [tool("sim-robot"), "--world", args.world, "--bind", bind,
@@ -273,7 +247,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
 
     if not args.live:
         robot = start_robot("127.0.0.1:0")
-        planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
+        planner_ep = planner_ready(planner, planner_ep)
         robot_addr = robot_ready(robot)
         link = start_link(robot_addr)
         ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
@@ -292,12 +266,12 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                 break
             except LaunchError:
                 # another process took the port in the moment between: start both again
-                if attempt == BIND_TRIES - 1 or "cannot bind" not in robot.tail():
+                if attempt == BIND_TRIES - 1 or not robot.said("cannot bind"):
                     raise
                 for c in (robot, link):
                     c.stop()
                     children.remove(c)
-        planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
+        planner_ep = planner_ready(planner, planner_ep)
     ctrl = Child("spott-controller", [
         tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),

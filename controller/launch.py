@@ -77,6 +77,10 @@ class Child:
                     raise LaunchError(f"{self.name} was not ready within {timeout:g} s{self.tail()}")
                 self._cond.wait(min(left, 0.1))
 
+    def said(self, text: str) -> bool:
+        """Whether ``text`` is in any stderr line kept so far."""
+        return any(text in line for line in list(self.stderr))
+
     def tail(self, n: int = 3) -> str:
         lines = [s.strip() for s in list(self.stderr)[-n:] if s.strip()]
         return (": " + " | ".join(lines)) if lines else ""
