@@ -54,7 +54,7 @@ from benchlib import add_common_args, check_outputs, log, write_outputs  # noqa:
 from bench_solvers import DEFAULT_MAPS, machine_info, warm_up as warm_up_solvers  # noqa: E402
 
 PROG = "bench_anytime"
-OFFICE = Path(__file__).resolve().parents[1] / "maps" / "office.map"
+OFFICE = Path(__file__).resolve().parents[1] / "harmonic_mpi" / "data" / "office.map"
 
 TOL = 1e-6
 LEVELS = 3
