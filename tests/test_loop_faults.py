@@ -25,8 +25,7 @@ import zmq
 
 from controller.launch import free_port, held_port
 from harmonic_mpi import data
-
-from sim_robot.radio import Codec, load_key, new_key
+from harmonic_mpi.radio import Codec, load_key, new_key
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAP = str(data.path(data.DEMO_FLOOR))
