@@ -17,11 +17,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from .launch import _ALIVE, PLANNER_OPTIONS, Child, LaunchError as DemoError, \
-    free_port, reap_all as _reap_all, signal_group as _signal_group, tool as _tool
+from harmonic_mpi import data
+
+from .demo_png import draw_png
+from .launch import (PLANNER_OPTIONS, Child, LaunchError, free_port, held_port, kill_all,
+                     reap_all, tool)
 
 PROG = "spott-demo"
 READY_TIMEOUT = 30.0        # seconds to wait for each ready line
+BIND_TRIES = 3              # starts of a process on a port picked for it
 EXIT_REACHED, EXIT_FAILED, EXIT_NOT_REACHED = 0, 1, 3
 
 
@@ -57,8 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Run the SPOTT loop: planner, robot, radio link "
                 "and controller as separate processes (docs/demo.md).")
     num = _finite(float)
-    p.add_argument("--map", default="maps/spott_office.yaml", help="the a-priori map")
-    p.add_argument("--world", default="maps/spott_office_world.yaml", help="the robot's world")
+    p.add_argument("--map", default=str(data.path(data.DEMO_FLOOR)),
+                   help="the a-priori map (default: the bundled demo floor)")
+    p.add_argument("--world", default=str(data.path(data.DEMO_WORLD)),
+                   help="the robot's world (default: the bundled one)")
     p.add_argument("--start", nargs=3, type=num, default=[1.0, 6.0, 0.0],
                    metavar=("X", "Y", "THETA"), help="start pose, world metres and radians")
     p.add_argument("--goal", nargs=2, type=num, default=[18.0, 3.0], metavar=("X", "Y"))
@@ -128,51 +134,6 @@ def summary_line(s: dict) -> str:
             f"{link['lost']} lost, {link['rejected']} rejected")
 
 
-def draw_png(path: str, map_file: str, detail: dict | None, field: dict | None,
-             start, goal) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from harmonic_mpi.maps import load_map
-    grid = load_map(map_file)
-    res, (ox, oy) = grid.resolution, grid.origin
-    h, w = grid.blocked.shape
-    extent = (ox, ox + w * res, oy, oy + h * res)
-    fig, ax = plt.subplots(figsize=(10, 10 * h / max(w, 1) + 0.8))
-    if field is not None:
-        from harmonic_mpi.service.protocol import unpack_field
-        log_v, fblocked = unpack_field(field)
-        fres = float(field["resolution"])
-        fx0, fy0 = field["origin"]          # top-left cell of the window, in map cells
-        fh, fw = log_v.shape
-        cres = fres / int(field.get("factor", 1))
-        left, top = ox + fx0 * cres, oy + (h - fy0) * cres
-        shown = np.where(np.isfinite(log_v), log_v, np.nan)
-        ax.imshow(shown, extent=(left, left + fw * fres, top - fh * fres, top),
-                  cmap="viridis", alpha=0.8, interpolation="nearest")
-    ax.imshow(np.ma.masked_where(~grid.blocked, grid.blocked), extent=extent,
-              cmap="gray_r", vmin=0, vmax=1, interpolation="nearest")
-    detail = detail or {}
-    cells = detail.get("discovered") or detail.get("obstacles") or []
-    if cells:
-        xy = np.asarray(cells, dtype=float)
-        ax.scatter(xy[:, 0], xy[:, 1], s=6, c="red", marker="s", label="discovered")
-    traj = detail.get("trajectory") or []
-    if traj:
-        t = np.asarray(traj, dtype=float)
-        ax.plot(t[:, 1], t[:, 2], "-", color="orange", lw=1.5, label="trajectory")
-    ax.plot(*start[:2], "go", label="start")
-    ax.plot(*goal, "r*", ms=12, label="goal")
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title("SPOTT demo")
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
 class Live:
     """A matplotlib window with the robot's pose, polled over the radio (status packets
     straight to the robot, as another sender). A no-op, with a note, without a display."""
@@ -204,6 +165,8 @@ class Live:
             self.plt = plt
             self.ok = True
         except Exception as e:
+            # the window is optional: whatever stops it (a GUI backend raises its own
+            # errors, e.g. tkinter's TclError) is reported and the demo runs on without it
             print(f"{PROG}: note: --live is off: {type(e).__name__}: {e}", file=sys.stderr)
 
     def update(self) -> None:
@@ -212,14 +175,16 @@ class Live:
         try:
             self.sock.sendto(self.codec.pack("status", {}), self.addr)
             packet = self.codec.try_unpack(self.sock.recv(65536))
-            if packet is not None and packet.kind == "status":
-                x, y = packet.body["true_pose"][:2]
-                self.xs.append(x)
-                self.ys.append(y)
-                self.line.set_data(self.xs, self.ys)
-            self.plt.pause(0.01)
-        except Exception:
-            pass
+        except OSError:
+            # no answer within the socket's 0.05 s (a lost datagram, a busy robot):
+            # the window keeps its last pose and the next tick asks again
+            packet = None
+        if packet is not None and packet.kind == "status":
+            x, y = packet.body["true_pose"][:2]     # signed by the robot: its own format
+            self.xs.append(x)
+            self.ys.append(y)
+            self.line.set_data(self.xs, self.ys)
+        self.plt.pause(0.01)
 
 
 # -- the run -----------------------------------------------------------------------------
@@ -234,18 +199,36 @@ def _install_signals():
 def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     """Start the planner, robot, link and controller, each once the one it needs is
     ready; every Child goes into ``children`` as soon as it exists."""
-    planner_ep = f"tcp://127.0.0.1:{free_port()}"
-    planner_argv = [_tool("harmonic-planner"), "--bind", planner_ep, "--map", args.map,
-                    *PLANNER_OPTIONS]
-    if args.window:
-        planner_argv += ["--window", str(args.window)]
-    if args.ranks > 1:                          # rank 0 serves, the other ranks relax
-        planner_argv = [_tool("mpiexec"), "-n", str(args.ranks)] + planner_argv
-    planner = Child("harmonic-planner", planner_argv)
-    children.append(planner)
+    def start_planner():
+        endpoint = f"tcp://127.0.0.1:{free_port()}"
+        argv = [tool("harmonic-planner"), "--bind", endpoint, "--map", args.map,
+                *PLANNER_OPTIONS]
+        if args.window:
+            argv += ["--window", str(args.window)]
+        if args.ranks > 1:                      # rank 0 serves, the other ranks relax
+            argv = [tool("mpiexec"), "-n", str(args.ranks)] + argv
+        children.append(Child("harmonic-planner", argv))
+        return children[-1], endpoint
+
+    def planner_ready(planner, endpoint):
+        # the port was free when picked; another process may have taken it before the
+        # planner bound it: then a fresh port, at most BIND_TRIES starts in all
+        for attempt in range(BIND_TRIES):
+            try:
+                planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"),
+                                  READY_TIMEOUT)
+                return endpoint
+            except LaunchError:
+                if attempt == BIND_TRIES - 1 or not planner.said("Address already in use"):
+                    raise
+                planner.stop()
+                children.remove(planner)
+                planner, endpoint = start_planner()
+
+    planner, planner_ep = start_planner()
 
     def start_robot(bind, peer=None):
-        argv = [_tool("sim-robot"), "--world", args.world, "--bind", bind,
+        argv = [tool("sim-robot"), "--world", args.world, "--bind", bind,
                 "--start", *map(repr, args.start), "--key-file", str(key),
                 "--seed", str(args.seed)] + (["--peer", peer] if peer else [])
         children.append(Child("sim-robot", argv))
@@ -253,7 +236,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
 
     def start_link(robot_addr):
         children.append(Child("radio-link", [
-            _tool("radio-link"), "--listen", "127.0.0.1:0", "--robot", robot_addr,
+            tool("radio-link"), "--listen", "127.0.0.1:0", "--robot", robot_addr,
             "--loss", repr(args.loss), "--latency", repr(args.latency),
             "--seed", str(args.seed)]))
         return children[-1]
@@ -264,22 +247,33 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
 
     if not args.live:
         robot = start_robot("127.0.0.1:0")
-        planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
+        planner_ep = planner_ready(planner, planner_ep)
         robot_addr = robot_ready(robot)
         link = start_link(robot_addr)
         ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
     else:
         # the live window asks the robot for its status directly; the robot answers
         # the asker but must keep sending telemetry to the link: a fixed --peer, so
-        # the link starts first, on a free port picked for the robot
-        robot_addr = f"127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
-        link = start_link(robot_addr)
-        ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
-        robot = start_robot(robot_addr, peer=ready["radio"])
-        planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"), READY_TIMEOUT)
-        robot_ready(robot)
+        # the link starts first and needs the robot's port before the robot binds it
+        for attempt in range(BIND_TRIES):
+            with held_port(socket.SOCK_DGRAM) as port:  # nobody takes it while the link starts
+                robot_addr = f"127.0.0.1:{port}"
+                link = start_link(robot_addr)
+                ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
+            robot = start_robot(robot_addr, peer=ready["radio"])
+            try:
+                robot_ready(robot)
+                break
+            except LaunchError:
+                # another process took the port in the moment between: start both again
+                if attempt == BIND_TRIES - 1 or not robot.said("cannot bind"):
+                    raise
+                for c in (robot, link):
+                    c.stop()
+                    children.remove(c)
+        planner_ep = planner_ready(planner, planner_ep)
     ctrl = Child("spott-controller", [
-        _tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
+        tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),
         "--timeout", repr(args.timeout), "--json", str(detail_file)])
     children.append(ctrl)
@@ -304,17 +298,17 @@ def run(args) -> int:
         while ctrl.proc.poll() is None:
             for c in (planner, robot, link):
                 if c.proc.poll() is not None:
-                    raise DemoError(f"{c.name} died unexpectedly with status "
+                    raise LaunchError(f"{c.name} died unexpectedly with status "
                                     f"{c.proc.returncode}{c.tail()}")
             if time.monotonic() > deadline:
-                raise DemoError(f"spott-controller did not finish within {args.timeout + 30:g} s")
+                raise LaunchError(f"spott-controller did not finish within {args.timeout + 30:g} s")
             if live is not None:
                 live.update()
             time.sleep(0.1)
         ctrl.stop()
         ctrl_summary = ctrl.last_json()
         if ctrl.proc.returncode not in (0, 3) or ctrl_summary is None:
-            raise DemoError(f"spott-controller exited with status {ctrl.proc.returncode}"
+            raise LaunchError(f"spott-controller exited with status {ctrl.proc.returncode}"
                             f"{ctrl.tail()}")
         field = _get_field(planner_ep) if args.png else None
         # shutdown order: link, robot, planner (controller is already gone)
@@ -334,10 +328,10 @@ def run(args) -> int:
             if args.png:
                 draw_png(args.png, args.map, detail, field, args.start, args.goal)
         except OSError as e:
-            raise DemoError(f"cannot write {e.filename}: {e.strerror}") from None
+            raise LaunchError(f"cannot write {e.filename}: {e.strerror}") from None
         print(summary_line(result), flush=True)
         return EXIT_REACHED if result["reached"] else EXIT_NOT_REACHED
-    except DemoError as e:
+    except LaunchError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr, flush=True)
         return EXIT_FAILED
     except Interrupted as e:
@@ -345,26 +339,26 @@ def run(args) -> int:
         return 130
     finally:
         def kill_now(signum, frame):            # a second Ctrl-C: SIGKILL at once
-            for c in list(_ALIVE):
-                _signal_group(c.pid, signal.SIGKILL)
+            kill_all()
         for s in old_handlers:
             signal.signal(s, kill_now)
         try:
             for c in reversed(children):        # controller, link, robot, planner
                 c.stop()
         finally:
-            _reap_all()
+            reap_all()
             for s, h in old_handlers.items():
                 signal.signal(s, h)
             shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _get_field(endpoint: str) -> dict | None:
+    """The planner's field for --png; None, with a note, when it gives none."""
+    from harmonic_mpi.service.client import ClientError, PlannerClient
     try:
-        from harmonic_mpi.service.client import PlannerClient
         with PlannerClient(endpoint, timeout=2.0, retries=2) as planner:
             return planner.request("get_field")
-    except Exception as e:
+    except ClientError as e:        # no field yet (no_field), or no reply in time
         print(f"{PROG}: note: no field for the picture: {type(e).__name__}: {e}",
               file=sys.stderr)
         return None

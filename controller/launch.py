@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import atexit
 import collections
+import contextlib
 import json
 import os
 import re
@@ -78,6 +79,10 @@ class Child:
                     raise LaunchError(f"{self.name} was not ready within {timeout:g} s{self.tail()}")
                 self._cond.wait(min(left, 0.1))
 
+    def said(self, text: str) -> bool:
+        """Whether ``text`` is in any stderr line kept so far."""
+        return any(text in line for line in list(self.stderr))
+
     def tail(self, n: int = 3) -> str:
         lines = [s.strip() for s in list(self.stderr)[-n:] if s.strip()]
         return (": " + " | ".join(lines)) if lines else ""
@@ -120,6 +125,12 @@ def signal_group(pid: int, sig: int) -> None:
         pass
 
 
+def kill_all() -> None:
+    """SIGKILL every child's group at once, without waiting (safe in a signal handler)."""
+    for child in list(_ALIVE):
+        signal_group(child.pid, signal.SIGKILL)
+
+
 @atexit.register
 def reap_all() -> None:
     """The last guard: nothing this process started outlives it."""
@@ -133,10 +144,19 @@ def reap_all() -> None:
 
 
 def free_port(kind=socket.SOCK_STREAM) -> int:
-    """A free loopback port (TCP, or UDP with ``socket.SOCK_DGRAM``)."""
+    """A free loopback port (TCP, or UDP with ``socket.SOCK_DGRAM``). Free now: another
+    process may take it before the one it is meant for binds it. Prefer port 0 and
+    reading the port back from the process; else ``held_port``."""
+    with held_port(kind) as port:
+        return port
+
+
+@contextlib.contextmanager
+def held_port(kind=socket.SOCK_STREAM):
+    """A loopback port, bound here (so nobody else takes it) until the block ends."""
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        yield s.getsockname()[1]
 
 
 def tool(name: str) -> str:

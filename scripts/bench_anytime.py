@@ -55,7 +55,7 @@ from harmonic_mpi.scenarios import (  # the scenarios and their replay, as the t
     summarise_events)
 
 PROG = "bench_anytime"
-OFFICE = Path(__file__).resolve().parents[1] / "maps" / "office.map"
+OFFICE = Path(__file__).resolve().parents[1] / "harmonic_mpi" / "data" / "office.map"
 
 SOLVERS = ("direct", "rbgs")
 

@@ -13,7 +13,7 @@ from controller import launch
 ROOT = Path(__file__).resolve().parents[1]
 MOVINGAI_DIR = ROOT.parent / "shared" / "maps" / "movingai"
 NO_REAL_MAPS = f"real Moving AI maps not found at {MOVINGAI_DIR} (shared/ beside the repo is absent)"
-OFFICE = ROOT / "maps" / "office.map"
+OFFICE = ROOT / "harmonic_mpi" / "data" / "office.map"
 PLANNER_START_S = 60.0      # numba loads its cache at start: generous, never waited out
 PLANNER_COMMAND = None      # what the planner fixtures start; None: harmonic-planner, by tool()
 

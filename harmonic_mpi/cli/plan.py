@@ -88,10 +88,11 @@ class PlanRun:
     steering: Steering = None
     mpi: MpiJob = None
     planner: AnytimePlanner = None
+    compile_seconds: float = 0.0                # numba's, on a fresh cache: not solve time
 
     def fields(self) -> dict:
         """The run's part of the JSON answer (``_answer`` adds the plan's)."""
-        out = {}
+        out = {"compile_seconds": round(self.compile_seconds, 3)}
         if self.mpi is not None:
             out.update(self.mpi.fields())
         if self.levels is not None:
@@ -261,10 +262,15 @@ def run(args) -> int:
     scene = _setup(args)
     run = PlanRun()
     if scene.problem.reachable(*scene.local_start):   # answered before any solve if not
-        if args.levels > 1:
-            run = _solve_levels(args, scene)
-        else:
-            run = PlanRun(solve(scene.problem, args.solver, **_solver_options(args)))
+        from ..kernels.compile_clock import compile_clock
+        with compile_clock() as compiling:            # first use in a fresh install
+            if args.levels > 1:
+                run = _solve_levels(args, scene)
+            else:
+                run = PlanRun(solve(scene.problem, args.solver, **_solver_options(args)))
+        run.compile_seconds = compiling.seconds
+        if run.result is not None:                  # compiling is not solving
+            run.result.seconds = max(0.0, run.result.seconds - compiling.seconds)
     return _report(args, scene, run)
 
 

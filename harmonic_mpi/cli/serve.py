@@ -16,12 +16,13 @@ from pathlib import Path
 
 import zmq
 
+from .. import data
 from ..errors import ArgumentParser as _Parser, UserError
 from ..mpi.config import LEVEL_RANKS      # loads no MPI: mpi4py only under mpiexec
 from ..service import protocol as P
 from ..service.server import GRACE_S, Service, serve
 
-DEMO_MAP = Path(__file__).resolve().parents[2] / "maps" / "spott_office.yaml"
+DEMO_MAP = data.path(data.DEMO_FLOOR)
 LOCAL_SOLVERS = ("rbgs", "direct")      # the first is the default
 MPI_SOLVERS = ("sor", "rbgs")
 SOLVERS = ("rbgs", "direct", "sor")
@@ -39,7 +40,7 @@ def build_parser():
                         "printed when serving); an address other than loopback or ipc needs "
                         "--curve-dir or --insecure")
     p.add_argument("--map", help="map file: .map, .yaml, .png/.pgm or .npy (default: the "
-                                 "bundled demo floor, maps/spott_office.yaml)")
+                                 "bundled demo floor, harmonic_mpi/data/spott_office.yaml)")
     p.add_argument("--resolution", type=float, metavar="R",
                    help="metres per cell (default: the map file's own; 1 for .map)")
     p.add_argument("--window", type=int, metavar="W",

@@ -222,8 +222,3 @@ def _burst(service, sock, grace):
         last = time.perf_counter()
         if service.engine.iterating and last - start >= BURST_S:
             return
-
-
-if __name__ == "__main__":     # the command's old module: launchers written before cli/serve
-    from ..cli.serve import main
-    sys.exit(main())
