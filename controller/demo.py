@@ -20,12 +20,12 @@ from pathlib import Path
 from harmonic_mpi import data
 
 from .demo_png import draw_png
-from .launch import (PLANNER_OPTIONS, Child, LaunchError, free_port, held_port, kill_all,
+from .launch import (PLANNER_OPTIONS, Child, LaunchError, PlannerProcess, held_port, kill_all,
                      reap_all, tool)
 
 PROG = "spott-demo"
 READY_TIMEOUT = 30.0        # seconds to wait for each ready line
-BIND_TRIES = 3              # starts of a process on a port picked for it
+BIND_TRIES = 3              # starts of the --live robot on a port picked for it
 EXIT_REACHED, EXIT_FAILED, EXIT_NOT_REACHED = 0, 1, 3
 
 
@@ -199,33 +199,11 @@ def _install_signals():
 def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     """Start the planner, robot, link and controller, each once the one it needs is
     ready; every Child goes into ``children`` as soon as it exists."""
-    def start_planner():
-        endpoint = f"tcp://127.0.0.1:{free_port()}"
-        argv = [tool("harmonic-planner"), "--bind", endpoint, "--map", args.map,
-                *PLANNER_OPTIONS]
-        if args.window:
-            argv += ["--window", str(args.window)]
-        if args.ranks > 1:                      # rank 0 serves, the other ranks relax
-            argv = [tool("mpiexec"), "-n", str(args.ranks)] + argv
-        children.append(Child("harmonic-planner", argv))
-        return children[-1], endpoint
-
-    def planner_ready(planner, endpoint):
-        # the port was free when picked; another process may have taken it before the
-        # planner bound it: then a fresh port, at most BIND_TRIES starts in all
-        for attempt in range(BIND_TRIES):
-            try:
-                planner.wait_line(lambda s: s.startswith("harmonic-planner: serving"),
-                                  READY_TIMEOUT)
-                return endpoint
-            except LaunchError:
-                if attempt == BIND_TRIES - 1 or not planner.said("Address already in use"):
-                    raise
-                planner.stop()
-                children.remove(planner)
-                planner, endpoint = start_planner()
-
-    planner, planner_ep = start_planner()
+    options = ["--map", args.map, *PLANNER_OPTIONS]
+    options += ["--window", str(args.window)] if args.window else []
+    # port 0: the planner binds a port of its own choosing and names it when serving
+    planner = PlannerProcess(options, ranks=args.ranks, prog=PROG)
+    children.append(planner)
 
     def start_robot(bind, peer=None):
         argv = [tool("sim-robot"), "--world", args.world, "--bind", bind,
@@ -247,7 +225,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
 
     if not args.live:
         robot = start_robot("127.0.0.1:0")
-        planner_ep = planner_ready(planner, planner_ep)
+        planner_ep = planner.wait_endpoint(READY_TIMEOUT)
         robot_addr = robot_ready(robot)
         link = start_link(robot_addr)
         ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
@@ -271,7 +249,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                 for c in (robot, link):
                     c.stop()
                     children.remove(c)
-        planner_ep = planner_ready(planner, planner_ep)
+        planner_ep = planner.wait_endpoint(READY_TIMEOUT)
     ctrl = Child("spott-controller", [
         tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),

@@ -2,6 +2,7 @@
 sweep, control climbs coarse to fine and drops back on a map change, coarse fields
 seed the fine ones."""
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -425,7 +426,7 @@ def test_bench_estimate_agreement_on_office(office, bench):
 def test_bench_bad_arguments_one_line_exit_1(tmp_path):
     import subprocess
     import sys
-    script = OFFICE.parents[1] / "scripts" / "bench_anytime.py"
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_anytime.py"
     for args, want in ((["--quick"], "--json"), (["--json", str(tmp_path)], "cannot write --json")):
         proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True,
                               timeout=120)

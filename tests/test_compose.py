@@ -493,9 +493,9 @@ def test_docker_compose_config_accepts_the_file():
     assert r.returncode == 0, r.stderr
 
 
-def test_readme_documents_every_variable():
-    """The README's table beside the Quick start lists every variable a role reads."""
+def test_cli_doc_documents_every_variable():
+    """docs/cli.md's table of spott-node's variables lists every variable a role reads."""
     from controller.node import ENV
-    readme = (ROOT / "README.md").read_text()
-    missing = [k for k in ENV if f"| `{k}` |" not in readme]
-    assert not missing, f"README.md does not document {missing}"
+    doc = (ROOT / "docs" / "cli.md").read_text()
+    missing = [k for k in ENV if f"| `{k}` |" not in doc]
+    assert not missing, f"docs/cli.md does not document {missing}"

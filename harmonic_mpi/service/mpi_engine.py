@@ -122,7 +122,7 @@ class MpiEngine(FieldEngine):
 
     def _levels(self) -> list:
         """The anytime levels rank 0 mirrors (the windowed planner's)."""
-        return self.planner.planner.levels
+        return self.planner.levels
 
     def _start(self):
         levels = self._levels()
