@@ -20,12 +20,10 @@ PLANNER_COMMAND = None      # what the planner fixtures start; None: harmonic-pl
 # The skips CI accepts (CI=true): a pattern of the skip's reason -> why it is expected.
 # Any other skip fails the run there: a test that CI cannot run is a test that is lost.
 EXPECTED_SKIPS = {
-    r"^real Moving AI maps not found": "the benchmark maps are not in the repository: "
-                                       "shared/ beside the checkout is optional",
+    # CI has shared/ beside the checkout, root and network namespaces: a skip for any of
+    # those there means a test was lost, so only the engine CI lacks is expected
     r"^neither `docker compose` nor docker-compose works": "docker is not part of the test "
                                                            "environment; the file is parsed",
-    r"^needs root to make network namespaces": "network namespaces need root",
-    r"^ip netns add failed": "the container does not allow network namespaces",
 }
 
 

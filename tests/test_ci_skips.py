@@ -14,12 +14,12 @@ TINY = '''
 import pytest
 
 def test_expected_call():
-    pytest.skip("real Moving AI maps not found at /nowhere")
+    pytest.skip("neither `docker compose` nor docker-compose works here")
 
 def test_unexpected_call():
     pytest.skip("no mpiexec on PATH")
 
-@pytest.mark.skipif(True, reason="needs root to make network namespaces")
+@pytest.mark.skipif(True, reason="neither `docker compose` nor docker-compose works (mark)")
 def test_expected_mark():
     pass
 
