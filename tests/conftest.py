@@ -2,7 +2,9 @@
 here, the project's commands, free ports, planner processes; and, under CI=true, a
 skip that is not listed in EXPECTED_SKIPS fails the run."""
 import os
+import queue
 import re
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +68,19 @@ def pytest_make_collect_report(collector):
     outcome = yield
     _fail_unexpected_skip(outcome.get_result())
 
+
+
+def read_lines(proc):
+    """A thread reads ``proc``'s stderr into ``proc.lines`` (a queue; None once the
+    stream ends), so that every wait for a line has a bound and no pipe fills up."""
+    proc.lines = queue.Queue()
+
+    def read():
+        for line in proc.stderr:
+            proc.lines.put(line)
+        proc.lines.put(None)                     # end of the stream: the process exited
+    threading.Thread(target=read, daemon=True).start()
+    return proc
 
 @pytest.fixture
 def free_port():

@@ -9,13 +9,13 @@ import re
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import msgpack
 import pytest
 import zmq
 
+from conftest import read_lines
 from controller.launch import free_port
 from controller.planner_link import PlannerLink
 from harmonic_mpi import data
@@ -174,15 +174,8 @@ class Procs:
         self.procs = []
 
     def start(self, cmd, **kw):
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             cwd=ROOT, **kw)
-        p.lines = queue.Queue()
-
-        def read():
-            for line in p.stderr:
-                p.lines.put(line)
-            p.lines.put(None)                    # end of the stream: the process exited
-        threading.Thread(target=read, daemon=True).start()
+        p = read_lines(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                        text=True, cwd=ROOT, **kw))
         self.procs.append(p)
         return p
 

@@ -7,11 +7,12 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
 import pytest
+
+from conftest import read_lines
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = [sys.executable, "-m", "controller.demo"]
@@ -115,15 +116,8 @@ def test_start_failure_names_the_process_and_leaves_no_orphans(tmp_path, fake_di
 def _start_demo(env, timeout=60.0):
     """spott-demo running the whole loop (fake controller), and the PIDs it started.
     A thread reads its stderr into ``p.lines``, so that the wait has a bound."""
-    p = subprocess.Popen(DEMO, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
-    p.lines = queue.Queue()
-
-    def read():
-        for line in p.stderr:
-            p.lines.put(line)
-        p.lines.put(None)
-    threading.Thread(target=read, daemon=True).start()
+    p = read_lines(subprocess.Popen(DEMO, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.PIPE, text=True))
     err, end = [], time.monotonic() + timeout
     try:
         while not err or "running to" not in err[-1]:    # until the whole loop runs
