@@ -134,8 +134,8 @@ def kill_all() -> None:
 @atexit.register
 def reap_all() -> None:
     """The last guard: nothing this process started outlives it."""
+    kill_all()
     for child in list(_ALIVE):
-        signal_group(child.pid, signal.SIGKILL)
         try:
             child.proc.wait(2.0)
         except subprocess.TimeoutExpired:
