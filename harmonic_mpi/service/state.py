@@ -8,10 +8,10 @@ standing for the cell that contains it; a point outside the map is an error.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
+from ..geometry import wrap_angle
 from .protocol import ProtocolError
 
 MAX_INTERMEDIATE = 64           # status lists their names: at most 16 KiB
@@ -135,5 +135,5 @@ class ServiceState:
 
     def set_robot(self, x, y, theta) -> tuple:
         c = self.cell(x, y, "robot")
-        self.robot = (c, (x, y, math.remainder(theta, 2 * math.pi)))
+        self.robot = (c, (x, y, wrap_angle(theta)))
         return c
