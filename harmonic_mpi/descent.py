@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from .jit import njit
-from .kernels.layout import DI, DJ, LEVEL_BITS, LN2, STEP
+from .kernels.layout import DI, DJ, STEP
 
 
 @njit
@@ -28,12 +28,6 @@ def best_step(log_v, bits, y, x):
             if slope > best:
                 best, best_k = slope, k
     return best_k
-
-
-def log_patch(m, lev) -> np.ndarray:
-    """log V of extended-exponent slices (``field.ExtField``): -inf where m is 0."""
-    with np.errstate(divide="ignore"):
-        return np.log(m) + lev * (LEVEL_BITS * LN2)
 
 
 def bilinear_gradient(log_v, px, py):

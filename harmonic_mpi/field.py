@@ -13,6 +13,12 @@ from .kernels.layout import LEVEL_BITS, LN2
 _LEVEL_LOG = LEVEL_BITS * LN2
 
 
+def log_of(m: np.ndarray, lev: np.ndarray) -> np.ndarray:
+    """log V of mantissas and levels (any slice of a field): -inf where m is 0."""
+    with np.errstate(divide="ignore"):
+        return np.log(m) + lev.astype(np.float64) * _LEVEL_LOG
+
+
 class ExtField:
     """Mantissa and level arrays of a block with one ghost layer (Dirichlet ghosts: V=0)."""
 
@@ -35,9 +41,7 @@ class ExtField:
         return cls(m, lev)
 
     def to_log(self) -> np.ndarray:
-        m = self.m[1:-1, 1:-1]
-        with np.errstate(divide="ignore"):
-            return np.log(m) + self.lev[1:-1, 1:-1].astype(np.float64) * _LEVEL_LOG
+        return log_of(self.m[1:-1, 1:-1], self.lev[1:-1, 1:-1])
 
     def copy(self) -> "ExtField":
         return ExtField(self.m.copy(), self.lev.copy())

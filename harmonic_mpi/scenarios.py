@@ -19,7 +19,7 @@ import numpy as np
 
 from .anytime import AnytimePlanner, Level, angle
 from .convergence import true_residual
-from .descent import log_patch
+from .field import log_of
 from .direct import solve_scaled
 from .field import ExtField
 from .kernels import backend
@@ -65,7 +65,7 @@ def path_vectors(field, problem, xs, ys) -> np.ndarray:
     i, j = ys + 1, xs + 1                                  # padded indices
 
     def lg(a, b):
-        return log_patch(field.m[a, b], field.lev[a, b])
+        return log_of(field.m[a, b], field.lev[a, b])
 
     q00, q01, q10, q11 = lg(i, j), lg(i, j + 1), lg(i + 1, j), lg(i + 1, j + 1)
     with np.errstate(invalid="ignore"):

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..descent import best_step, bilinear_gradient, log_patch
-from ..field import ExtField
+from ..descent import best_step, bilinear_gradient
+from ..field import ExtField, log_of
 from ..kernels.layout import DI, DJ
 from ..problem import Problem
 
@@ -53,7 +53,7 @@ class Level:
         lo_i, lo_j = max(cy - 1, 0), max(cx - 1, 0)
         m = self.field.m[lo_i:cy + 4, lo_j:cx + 4]
         lev = self.field.lev[lo_i:cy + 4, lo_j:cx + 4]
-        patch = log_patch(m, lev)
+        patch = log_of(m, lev)
         oy, ox = cy + 1 - lo_i, cx + 1 - lo_j    # the cell in the patch
         mv = p.moves_p
         # interpolate only over a square whose four sides are couplings: across a cut

@@ -10,7 +10,8 @@ import time
 import numpy as np
 
 from ..convergence import AdaptiveOmega, StopRule, log_gap
-from ..descent import best_step, log_patch
+from ..descent import best_step
+from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
 from .config import JobConfig, LevelConfig
@@ -244,7 +245,7 @@ class LevelBlock:
         where no legal step improves): ``descent.best_step`` on the 3x3 cells around."""
         i, j = y + 1 - self.origin[0], x + 1 - self.origin[1]
         around = (slice(i - 1, i + 2), slice(j - 1, j + 2))
-        patch = log_patch(self.fld.m[around], self.fld.lev[around])
+        patch = log_of(self.fld.m[around], self.fld.lev[around])
         k = best_step(patch, int(self.links[i, j]), 1, 1)
         step = (0.0, 0.0) if k < 0 else (DJ[k] / STEP[k], DI[k] / STEP[k])
         return np.array([patch[1, 1], step[0], step[1]])
