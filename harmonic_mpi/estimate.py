@@ -8,10 +8,9 @@ weighted by pi / (w + 1), w taken from the clearance to the nearest obstacle.
 """
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 from .jit import njit
+from .kernels.layout import DI, DJ
 
 _SQ2 = np.sqrt(2.0)
 
@@ -42,34 +41,86 @@ def chamfer(blocked):
 
 @njit(cache=True)
 def _weighted_geodesic(rate, moves_p, goal):
-    """Dijkstra over the legal moves with cost = step length * mean rate of its ends."""
+    """Dijkstra over the legal moves, cost = step length * mean rate of its ends.
+
+    The queue is a ring of buckets as wide as the cheapest step (Dial's): a cell taken
+    from the lowest bucket cannot be improved by another cell of that bucket, so
+    this is exact, and costs O(cells + range / width) instead of a heap's log."""
     h, w = goal.shape
+    n = h * w
     dist = np.full((h, w), np.inf)
-    heap = [(0.0, 0)]
-    heap.pop()
+    dflat = dist.reshape(-1)
+    width = np.inf
+    top = 0.0
     for i in range(h):
         for j in range(w):
-            if goal[i, j]:
-                dist[i, j] = 0.0
-                heap.append((0.0, i * w + j))
-    heapq.heapify(heap)
-    di = (0, -1, 0, 1, -1, -1, 1, 1)
-    dj = (1, 0, -1, 0, 1, -1, -1, 1)
+            if moves_p[i + 1, j + 1]:
+                width = min(width, rate[i, j])
+                top = max(top, rate[i, j])
+    if width == np.inf:
+        for i in range(h):
+            for j in range(w):
+                if goal[i, j]:
+                    dist[i, j] = 0.0
+        return dist
+    ring = int(np.sqrt(2.0) * top / width) + 2
+    head = np.full(ring, -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    prv = np.full(n, -1, dtype=np.int64)
+    slot = np.full(n, -1, dtype=np.int64)          # ring slot of a queued cell
+    queued = 0
+    gflat = goal.reshape(-1)
+    for c in range(n):
+        if gflat[c]:
+            dflat[c] = 0.0
+            nxt[c] = head[0]
+            if head[0] >= 0:
+                prv[head[0]] = c
+            head[0] = c
+            slot[c] = 0
+            queued += 1
     s2 = np.sqrt(2.0)
-    while len(heap) > 0:
-        t, c = heapq.heappop(heap)
-        i, j = divmod(c, w)
-        if t > dist[i, j]:
+    k = 0                                           # bucket index now (not modulo)
+    while queued > 0:
+        r = k % ring
+        c = head[r]
+        if c < 0:
+            k += 1
             continue
+        head[r] = nxt[c]                            # pop c
+        if nxt[c] >= 0:
+            prv[nxt[c]] = -1
+        nxt[c] = prv[c] = -1
+        slot[c] = -1
+        queued -= 1
+        i = c // w
+        j = c - i * w
+        t = dflat[c]
         b = moves_p[i + 1, j + 1]
-        for k in range(8):
-            if (b >> k) & 1:
-                a, e = i + di[k], j + dj[k]
-                step = 1.0 if k < 4 else s2
+        for q in range(8):
+            if (b >> q) & 1:
+                a, e = i + DI[q], j + DJ[q]
+                step = 1.0 if q < 4 else s2
                 nt = t + step * 0.5 * (rate[i, j] + rate[a, e])
-                if nt < dist[a, e]:
-                    dist[a, e] = nt
-                    heapq.heappush(heap, (nt, a * w + e))
+                d = a * w + e
+                if nt < dflat[d]:
+                    dflat[d] = nt
+                    if slot[d] >= 0:                # unlink from its old bucket
+                        if prv[d] >= 0:
+                            nxt[prv[d]] = nxt[d]
+                        else:
+                            head[slot[d]] = nxt[d]
+                        if nxt[d] >= 0:
+                            prv[nxt[d]] = prv[d]
+                        queued -= 1
+                    nb = max(int(nt / width), k) % ring
+                    prv[d] = -1
+                    nxt[d] = head[nb]
+                    if head[nb] >= 0:
+                        prv[head[nb]] = d
+                    head[nb] = d
+                    slot[d] = nb
+                    queued += 1
     return dist
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -30,6 +31,7 @@ class SolveResult:
     history: list = field(default_factory=list)   # (sweep, monitored residual)
     omega: float = 1.0
     factorisations: int = 0
+    notes: list = field(default_factory=list)     # fallbacks taken, in order
 
 
 def initial_field(problem: Problem, estimate) -> ExtField:
@@ -158,14 +160,87 @@ def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backe
     return res
 
 
+@_timed(".multigrid")
+def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", backend="numba"):
+    """Multiplicative aggregation multigrid (see ``multigrid``): O(cells) a cycle and
+    a rate that does not degrade with the grid.  ``sweeps`` counts cycles."""
+    from .multigrid import Multigrid, Options
+    from .multigrid.hierarchy import HierarchyError
+    kb = get_backend(backend)
+    fld = initial_field(problem, estimate)
+    try:
+        mg = Multigrid(problem, kb, Options(power=OVER_CORRECTION))
+    except HierarchyError as exc:
+        raise SolverFailed(f"multigrid: {exc}") from None
+    mg.set_order(fld)
+    best = [np.inf]
+
+    def step(k):
+        gap = mg.cycle(fld)
+        r = math.log1p(gap) if math.isfinite(gap) else math.inf
+        # over-correction speeds a cycle 2 to 4 times, but from a poor start it can
+        # overshoot without bound: then go on without it
+        if r > max(100 * best[0], 10.0):
+            mg.opt.power = 1.0
+        best[0] = min(best[0], r)
+        return gap
+
+    res = _run("multigrid", problem, fld, kb, tol, max_sweeps, step)
+    if not res.converged:
+        raise SolverFailed(f"multigrid: residual {res.residual:.1e} after {res.sweeps} cycles",
+                           res)
+    return res
+
+
+OVER_CORRECTION = 1.7
+
+
+class SolverFailed(RuntimeError):
+    """A solver gave up (a singular factor, an iteration out of cycles); ``partial`` is
+    its last result, if it has one."""
+
+    def __init__(self, message, partial=None):
+        super().__init__(message)
+        self.partial = partial
+
+
 SOLVERS = {"jacobi": solve_jacobi, "rbgs": solve_gauss_seidel, "sor": solve_sor,
-           "direct": solve_direct}
-DEFAULT_SOLVER = "direct"
+           "direct": solve_direct, "multigrid": solve_multigrid}
+DEFAULT_SOLVER = "multigrid"
+# where a solver fails, the next of its chain runs (each solver at most once)
+FALLBACKS = {"multigrid": ("direct", "sor"), "direct": ("multigrid", "sor"),
+             "sor": ("multigrid",), "rbgs": ("multigrid",), "jacobi": ("multigrid",)}
+DIRECT_LIMIT = 1 << 21      # cells: above this an LU is no fallback (time and memory)
 
 
 def solve(problem: Problem, solver: str = DEFAULT_SOLVER, **kw) -> SolveResult:
-    try:
-        fn = SOLVERS[solver]
-    except KeyError:
-        raise ValueError(f"unknown solver {solver!r}: choose {', '.join(SOLVERS)}") from None
-    return fn(problem, **kw)
+    """Solve with ``solver``; if it fails, with the next of its fallbacks, noting why in
+    ``notes``.  Only when every one fails is ``SolverFailed`` raised."""
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}: choose {', '.join(SOLVERS)}")
+    notes, last = [], None
+    for name in (solver, *FALLBACKS[solver]):
+        if name == "direct" and name != solver and problem.blocked.size > DIRECT_LIMIT:
+            continue
+        opts = dict(kw)
+        if name != solver:                  # a fallback runs with its own defaults
+            opts = {k: v for k, v in kw.items() if k in ("tol", "backend")}
+        try:
+            res = SOLVERS[name](problem, **opts)
+        except SolverFailed as exc:
+            notes.append(str(exc))
+            last = exc.partial or last
+            continue
+        except RuntimeError as exc:         # SuperLU: "Factor is exactly singular"
+            notes.append(f"{name}: {exc}")
+            continue
+        if not res.converged and name != solver:
+            notes.append(f"{name}: residual {res.residual:.1e} after {res.sweeps} sweeps")
+            last = res
+            continue
+        res.notes = notes + res.notes
+        return res
+    if last is not None:
+        last.notes = notes
+        return last
+    raise SolverFailed("; ".join(notes))

@@ -1,0 +1,302 @@
+"""The aggregates of every level: which cells (then which coarse nodes) merge.
+
+Level 0 is the grid's relaxing cells.  A node of level l+1 is a part of a 2x2 block
+of level-l nodes (blocks in global coordinates, so a strip's blocks are the grid's):
+the nodes of the block that couplings inside the block join.  A one-cell wall
+through a block therefore leaves two nodes, and a maze's corridors never merge
+with the corridor on the other side of a wall, whose potential may be e^300 apart.
+
+Only the structure lives here (who is whose parent, the sparsity of each coarse
+operator, where each fine coupling lands in it); the values depend on the current
+field and are rebuilt every cycle (``galerkin``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..jit import njit
+from ..kernels.layout import DI, DJ
+
+INTERNAL = 255      # slot of a coupling inside one aggregate
+DIRICHLET = 254     # slot of a coupling to a held cell (goal, patch border)
+MAX_ROW = 253       # couplings of one coarse node, at most
+
+
+@njit(cache=True)
+def _find(lab, a):
+    while lab[a] != a:
+        lab[a] = lab[lab[a]]
+        a = lab[a]
+    return a
+
+
+@njit(cache=True)
+def fine_aggregates(links, row0, col0):
+    """Parts of the 2x2 blocks of relaxing cells.  Returns ``agg`` (coarse node of
+    each padded cell, -1 for held cells), the members (flat padded indices) listed by
+    node with ``mptr``, and each node's block position (global block row, column)."""
+    hp, wp = links.shape
+    h, w = hp - 2, wp - 2
+    agg = np.full(hp * wp, -1, dtype=np.int32)
+    members = np.empty(hp * wp, dtype=np.int64)
+    nmax = ((h + 3) // 2) * ((w + 3) // 2) * 2 + 1
+    mptr = np.zeros(nmax + 1, dtype=np.int64)
+    posi = np.empty(nmax, dtype=np.int64)
+    posj = np.empty(nmax, dtype=np.int64)
+    ci = np.empty(4, dtype=np.int64)
+    cj = np.empty(4, dtype=np.int64)
+    lab = np.empty(4, dtype=np.int64)
+    ids = np.empty(4, dtype=np.int64)
+    nid = 0
+    nm = 0
+    for gb in range(row0 >> 1, ((row0 + h - 1) >> 1) + 1):
+        for gc in range(col0 >> 1, ((col0 + w - 1) >> 1) + 1):
+            cnt = 0
+            for g in range(2 * gb, 2 * gb + 2):
+                if g < row0 or g >= row0 + h:
+                    continue
+                for q in range(2 * gc, 2 * gc + 2):
+                    if q < col0 or q >= col0 + w:
+                        continue
+                    i, j = g - row0 + 1, q - col0 + 1
+                    if links[i, j]:
+                        ci[cnt], cj[cnt] = i, j
+                        cnt += 1
+            if cnt == 0:
+                continue
+            for a in range(cnt):
+                lab[a] = a
+                ids[a] = -1
+            for a in range(cnt):
+                for b in range(a + 1, cnt):
+                    for k in range(8):
+                        if ci[a] + DI[k] == ci[b] and cj[a] + DJ[k] == cj[b]:
+                            if (links[ci[a], cj[a]] >> k) & 1:
+                                ra, rb = _find(lab, a), _find(lab, b)
+                                lab[max(ra, rb)] = min(ra, rb)
+            for a in range(cnt):
+                r = _find(lab, a)
+                if ids[r] < 0:
+                    ids[r] = nid
+                    posi[nid], posj[nid] = gb, gc
+                    nid += 1
+            # emit members grouped by node id (ids of this block are consecutive)
+            lo = nid
+            for a in range(cnt):
+                r = ids[_find(lab, a)]
+                if r < lo:
+                    lo = r
+            for node in range(lo, nid):
+                for a in range(cnt):
+                    if ids[_find(lab, a)] == node:
+                        members[nm] = ci[a] * wp + cj[a]
+                        agg[ci[a] * wp + cj[a]] = node
+                        nm += 1
+                mptr[node + 1] = nm
+    return agg, members[:nm], mptr[:nid + 1], posi[:nid], posj[:nid]
+
+
+@njit(cache=True)
+def coarse_aggregates(n, posi, posj, indptr, indices):
+    """Parts of the 2x2 blocks of level-l nodes (positions ``posi, posj``, couplings
+    in CSR ``indptr, indices``): the same outputs as ``fine_aggregates``."""
+    pi0, pj0 = posi.min() >> 1, posj.min() >> 1
+    nbj = (posj.max() >> 1) - pj0 + 1
+    nblk = ((posi.max() >> 1) - pi0 + 1) * nbj
+    key = ((posi >> 1) - pi0) * nbj + ((posj >> 1) - pj0)
+    start = np.zeros(nblk + 1, dtype=np.int64)      # counting sort of the nodes by block
+    for a in range(n):
+        start[key[a] + 1] += 1
+    for b in range(nblk):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for a in range(n):
+        order[fill[key[a]]] = a
+        fill[key[a]] += 1
+    lab = np.arange(n)
+    for a in range(n):
+        for t in range(indptr[a], indptr[a + 1]):
+            b = indices[t]
+            if key[b] == key[a]:
+                ra, rb = _find(lab, a), _find(lab, b)
+                lab[max(ra, rb)] = min(ra, rb)
+    agg = np.full(n, -1, dtype=np.int32)
+    members = np.empty(n, dtype=np.int64)
+    mptr = np.zeros(n + 1, dtype=np.int64)
+    qi = np.empty(n, dtype=np.int64)
+    qj = np.empty(n, dtype=np.int64)
+    nid = 0
+    nm = 0
+    for blk in range(nblk):
+        lo = nid
+        for t in range(start[blk], start[blk + 1]):
+            r = _find(lab, order[t])
+            if agg[r] < 0:
+                agg[r] = nid
+                qi[nid], qj[nid] = posi[order[t]] >> 1, posj[order[t]] >> 1
+                nid += 1
+        for node in range(lo, nid):
+            for t in range(start[blk], start[blk + 1]):
+                a = order[t]
+                if agg[_find(lab, a)] == node:
+                    members[nm] = a
+                    nm += 1
+            mptr[node + 1] = nm
+    for a in range(n):
+        agg[a] = agg[_find(lab, a)]
+    return agg, members[:nm], mptr[:nid + 1], qi[:nid], qj[:nid]
+
+
+@njit(cache=True)
+def fine_pattern(links, agg, members, mptr):
+    """CSR sparsity of level 1 and each fine coupling's slot in its node's row."""
+    hp, wp = links.shape
+    n = mptr.shape[0] - 1
+    off = DI * wp + DJ
+    marker = np.full(n, -1, dtype=np.int64)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    for node in range(n):                       # count
+        c = 0
+        for t in range(mptr[node], mptr[node + 1]):
+            cell = members[t]
+            b = links.flat[cell]
+            for k in range(8):
+                if (b >> k) & 1:
+                    q = agg[cell + off[k]]
+                    if q >= 0 and q != node and marker[q] != node:
+                        marker[q] = node
+                        c += 1
+        indptr[node + 1] = indptr[node] + c
+    indices = np.empty(indptr[n], dtype=np.int64)
+    slots = np.full((hp * wp, 8), DIRICHLET, dtype=np.uint8)
+    marker[:] = -1
+    where = np.zeros(n, dtype=np.int64)
+    bad = False
+    for node in range(n):                       # fill
+        c = 0
+        for t in range(mptr[node], mptr[node + 1]):
+            cell = members[t]
+            b = links.flat[cell]
+            for k in range(8):
+                if not (b >> k) & 1:
+                    continue
+                q = agg[cell + off[k]]
+                if q < 0:
+                    continue
+                if q == node:
+                    slots[cell, k] = INTERNAL
+                    continue
+                if marker[q] != node:
+                    marker[q] = node
+                    where[q] = c
+                    indices[indptr[node] + c] = q
+                    c += 1
+                if where[q] > MAX_ROW - 1:
+                    bad = True
+                slots[cell, k] = min(where[q], MAX_ROW)
+    return indptr, indices, slots, bad
+
+
+@njit(cache=True)
+def coarse_pattern(indptr, indices, agg, members, mptr):
+    """CSR sparsity of level l+1 from level l's, and each level-l entry's slot."""
+    n = mptr.shape[0] - 1
+    marker = np.full(n, -1, dtype=np.int64)
+    where = np.zeros(n, dtype=np.int64)
+    cptr = np.zeros(n + 1, dtype=np.int64)
+    for node in range(n):
+        c = 0
+        for t in range(mptr[node], mptr[node + 1]):
+            a = members[t]
+            for e in range(indptr[a], indptr[a + 1]):
+                q = agg[indices[e]]
+                if q != node and marker[q] != node:
+                    marker[q] = node
+                    c += 1
+        cptr[node + 1] = cptr[node] + c
+    cind = np.empty(cptr[n], dtype=np.int64)
+    slots = np.full(indices.shape[0], INTERNAL, dtype=np.uint8)
+    marker[:] = -1
+    bad = False
+    for node in range(n):
+        c = 0
+        for t in range(mptr[node], mptr[node + 1]):
+            a = members[t]
+            for e in range(indptr[a], indptr[a + 1]):
+                q = agg[indices[e]]
+                if q == node:
+                    continue
+                if marker[q] != node:
+                    marker[q] = node
+                    where[q] = c
+                    cind[cptr[node] + c] = q
+                    c += 1
+                if where[q] > MAX_ROW - 1:
+                    bad = True
+                slots[e] = min(where[q], MAX_ROW)
+    return cptr, cind, slots, bad
+
+
+@njit(cache=True)
+def transpose_positions(indptr, indices):
+    """For each entry (a, b), the position of (b, a): the pattern is symmetric."""
+    tpos = np.empty(indices.shape[0], dtype=np.int64)
+    for a in range(indptr.shape[0] - 1):
+        for e in range(indptr[a], indptr[a + 1]):
+            b = indices[e]
+            tpos[e] = -1
+            for f in range(indptr[b], indptr[b + 1]):
+                if indices[f] == a:
+                    tpos[e] = f
+                    break
+    return tpos
+
+
+@dataclass
+class Level:
+    """A coarse level: its nodes' parents one level up are in the next Level."""
+    n: int
+    indptr: np.ndarray          # CSR sparsity of the off-diagonal couplings
+    indices: np.ndarray
+    members: np.ndarray         # the finer level's nodes (level 1: padded cells), by node
+    mptr: np.ndarray
+    slots: np.ndarray           # each finer coupling's slot in this level's rows
+    posi: np.ndarray
+    posj: np.ndarray
+    agg: np.ndarray = None      # each finer node's node here (level 1: each padded cell's)
+    tpos: np.ndarray = None     # transpose positions of this level's entries
+
+
+class HierarchyError(RuntimeError):
+    """The aggregation met a shape it cannot hold (a node with too many neighbours)."""
+
+
+def build(links_p: np.ndarray, row0: int = 0, col0: int = 0, coarsest: int = 96,
+          min_ratio: float = 0.85) -> list[Level]:
+    """Coarse levels until at most ``coarsest`` nodes remain, or a level no longer
+    shrinks below ``min_ratio`` of the one before."""
+    agg, members, mptr, posi, posj = fine_aggregates(links_p, row0, col0)
+    n = len(mptr) - 1
+    if n == 0:
+        return []
+    indptr, indices, slots, bad = fine_pattern(links_p, agg, members, mptr)
+    if bad:
+        raise HierarchyError("a level-1 node has more than 253 neighbours")
+    levels = [Level(n, indptr, indices, members, mptr, slots, posi, posj, agg,
+                    transpose_positions(indptr, indices))]
+    while levels[-1].n > coarsest:
+        lv = levels[-1]
+        agg, members, mptr, posi, posj = coarse_aggregates(lv.n, lv.posi, lv.posj, lv.indptr,
+                                                           lv.indices)
+        n = len(mptr) - 1
+        if n > min_ratio * lv.n:
+            break
+        indptr, indices, slots, bad = coarse_pattern(lv.indptr, lv.indices, agg, members, mptr)
+        if bad:
+            raise HierarchyError(f"a level-{len(levels) + 1} node has more than 253 neighbours")
+        levels.append(Level(n, indptr, indices, members, mptr, slots, posi, posj, agg,
+                            transpose_positions(indptr, indices)))
+    return levels
