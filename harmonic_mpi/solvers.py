@@ -169,30 +169,34 @@ def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", back
     kb = get_backend(backend)
     fld = initial_field(problem, estimate)
     try:
-        mg = Multigrid(problem, kb, Options(power=OVER_CORRECTION))
+        mg = Multigrid(problem, kb, Options())
     except HierarchyError as exc:
         raise SolverFailed(f"multigrid: {exc}") from None
     mg.set_order(fld)
-    best = [np.inf]
+    best = [np.inf, 0]          # best residual, cycles since
 
     def step(k):
         gap = mg.cycle(fld)
         r = math.log1p(gap) if math.isfinite(gap) else math.inf
-        # over-correction speeds a cycle 2 to 4 times, but from a poor start it can
-        # overshoot without bound: then go on without it
-        if r > max(100 * best[0], 10.0):
-            mg.opt.power = 1.0
-        best[0] = min(best[0], r)
+        # over-correction speeds a cycle 2 to 4 times, but on some maps (diagonal
+        # corridors) it overshoots: whenever three cycles bring no progress, halve it
+        if r < 0.9 * best[0]:
+            best[:] = [r, 0]
+        else:
+            best[1] += 1
+            if best[1] >= 3:
+                mg.opt.power = 1.0 + 0.5 * (mg.opt.power - 1.0)
+                best[1] = 0
         return gap
 
-    res = _run("multigrid", problem, fld, kb, tol, max_sweeps, step)
+    res = _run("multigrid", problem, fld, kb, tol, min(max_sweeps, MAX_CYCLES), step)
     if not res.converged:
         raise SolverFailed(f"multigrid: residual {res.residual:.1e} after {res.sweeps} cycles",
                            res)
     return res
 
 
-OVER_CORRECTION = 1.7
+MAX_CYCLES = 500       # a cycle that has not converged by then never will
 
 
 class SolverFailed(RuntimeError):

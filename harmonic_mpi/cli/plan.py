@@ -311,7 +311,8 @@ def _answer(args, scene, run: PlanRun, plan) -> dict:
                    length=plan.length,
                    smooth_path=[[round(x + ox, 3), round(y + oy, 3)] for x, y in plan.smooth_path],
                    smooth_length=plan.smooth_length, sweeps=res.sweeps,
-                   solve_seconds=res.seconds, residual=res.residual, converged=res.converged)
+                   solve_seconds=res.seconds, residual=res.residual, converged=res.converged,
+                   solved_by=res.solver, notes=list(getattr(res, "notes", [])))
         if args.world:
             out["world"] = {"path": [grid.cell_to_world(x, y) for x, y in out["path"]],
                             "smooth_path": [grid.cell_to_world(x, y) for x, y in out["smooth_path"]]}

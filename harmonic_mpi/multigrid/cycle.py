@@ -23,17 +23,18 @@ from .hierarchy import build
 
 DENSE_LIMIT = 400        # the coarsest level is solved exactly up to this many nodes
 BAND = 0.1               # log V per band of the flow order
-NARROW = 2.5             # a cell nearer than this (octile cells) to a wall has a flow
+NARROW = 2.5            # a cell nearer than this (octile cells) to a wall has a flow
 
 
 @dataclass
 class Options:
     pre: int = 0             # fine smoothing steps before the coarse correction
     post: int = 1            # and after
-    coarse_sweeps: int = 2   # smoothing steps on a coarse level, each side
+    coarse_sweeps: int = 1   # smoothing steps on a coarse level, each side
     gamma: int = 1           # coarse cycles per visit from the fine level: 1 is a V-cycle
-    gamma_coarse: int = 1    # and from a coarse level (2: a W-cycle below level 1)
-    power: float = 1.7       # over-correction: factors raised to this power
+    gamma_coarse: int = 2    # and from a coarse level (2: a W-cycle below level 1)
+    power: float = 1.4       # over-correction of the fine level: factors raised to this power
+    adaptive: bool = False   # coarse levels: the power that minimises the residual
 
 
 class Buffers:
@@ -90,7 +91,7 @@ class Multigrid:
         if self.levels:
             lv, b = self.levels[0], self.bufs[0]
             galerkin.from_fine(fld.m, fld.lev, p.links_p, we, wd, lv.members, lv.mptr,
-                               lv.indptr, lv.slots, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl)
+                               lv.indptr, lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl)
             b.c[:] = 1.0
             for _ in range(o.gamma):
                 self._coarse(0)
@@ -129,5 +130,9 @@ class Multigrid:
         ub.c[:] = 1.0
         for _ in range(o.gamma_coarse):
             self._coarse(k + 1)
-        galerkin.correct_coarse(b.c, ub.c, up.members, up.mptr, o.power)
+        power = o.power
+        if o.adaptive:
+            power = galerkin.best_power(b.c, ub.c, b.data, b.diag, b.rhs, lv.indptr,
+                                        lv.indices, up.agg, 0.5, 3.0)
+        galerkin.correct_coarse(b.c, ub.c, up.members, up.mptr, power)
         self._gs(k, o.coarse_sweeps)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..jit import njit
 from ..kernels.layout import DI, DJ, LEVEL_BITS, MAX_LEVEL_STEP, RENORM_BITS, SCALE
-from .hierarchy import DIRICHLET, INTERNAL
+from .hierarchy import INTERNAL, MAX_ROW
 
 _HI = 2.0 ** RENORM_BITS
 _LO = 2.0 ** -RENORM_BITS
@@ -31,6 +31,8 @@ C_MIN = 2.0 ** -600
 
 @njit(inline="always")
 def _sc(d):
+    if d == 0:                    # the common case: one level (a predictable branch)
+        return 1.0
     return SCALE[min(max(d, -MAX_LEVEL_STEP), MAX_LEVEL_STEP) + MAX_LEVEL_STEP]
 
 
@@ -44,51 +46,47 @@ def _norm(s, ref):
 
 
 @njit(cache=True)
-def from_fine(m, lev, links, w_edge, w_diag, members, mptr, indptr, slots,
+def from_fine(m, lev, links, w_edge, w_diag, members, mptr, indptr, slots, leaks,
               data, diag, rhs, lam, sm, sl):
-    """Level 1's coefficients from the fine field (mantissas ``m``, levels ``lev``)."""
+    """Level 1's coefficients from the fine field (mantissas ``m``, levels ``lev``).
+    ``slots``: ``hierarchy.fine_slots``, so every coupling is added without a branch;
+    ``leaks``: each cell's couplings to held cells (``hierarchy.fine_leaks``).  A node's
+    reference level is its first cell's: the levels of a node's cells differ by one
+    at most near the solution, and ``_sc`` clips the transients."""
     wp = m.shape[1]
     off = DI * wp + DJ
+    wk = np.array([w_edge] * 4 + [w_diag] * 4)
     n = mptr.shape[0] - 1
     mf = m.reshape(-1)
     lf = lev.reshape(-1)
     lk = links.reshape(-1)
-    data[:] = 0.0
+    loc = np.zeros(MAX_ROW + 2)
     for node in range(n):
-        ref = -32768
-        for t in range(mptr[node], mptr[node + 1]):
-            ref = max(ref, np.int64(lf[members[t]]))
-        s = 0.0
-        inner = 0.0
-        g = 0.0
-        leak = 0.0
+        ref = np.int64(lf[members[mptr[node]]])
         row = indptr[node]
+        ln = indptr[node + 1] - row
+        for q in range(ln + 2):
+            loc[q] = 0.0
+        s = 0.0
+        leak = 0.0
         for t in range(mptr[node], mptr[node + 1]):
             c = members[t]
             vc = mf[c] * _sc(lf[c] - ref)
             s += vc
-            b = lk[c]
+            b = np.int64(lk[c])
             for k in range(8):
-                if not (b >> k) & 1 or lk[c + off[k]] == 0:     # what leaks out of the cell
-                    leak += vc * (w_edge if k < 4 else w_diag)
-                if not (b >> k) & 1:
-                    continue
-                nb = c + off[k]
-                v = (w_edge if k < 4 else w_diag) * mf[nb] * _sc(lf[nb] - ref)
-                slot = slots[c, k]
-                if slot == INTERNAL:
-                    inner += v
-                elif slot == DIRICHLET:
-                    g += v
-                else:
-                    data[row + slot] += v
+                loc[slots[c * 8 + k]] += ((b >> k) & 1) * wk[k] * mf[c + off[k]] * _sc(lf[c + off[k]] - ref)
+            leak += vc * ((leaks[c] & 15) * w_edge + (leaks[c] >> 4) * w_diag)
         if s > 0.0:
-            for e in range(row, indptr[node + 1]):
-                data[e] /= s
-            diag[node] = 1.0 - inner / s
-            rhs[node] = g / s
-            lam[node] = leak / s
+            inv = 1.0 / s
+            for q in range(ln):
+                data[row + q] = loc[q] * inv
+            diag[node] = 1.0 - loc[ln] * inv
+            rhs[node] = loc[ln + 1] * inv
+            lam[node] = leak * inv
         else:                     # a node of cells at V = 0: hold it
+            for q in range(ln):
+                data[row + q] = 0.0
             diag[node] = 1.0
             rhs[node] = 1.0
             lam[node] = 1.0
@@ -228,6 +226,27 @@ def _clip(e, power):
     if power != 1.0:
         e = e ** power
     return min(max(e, 1.0 / E_MAX), E_MAX)
+
+
+@njit(cache=True)
+def best_power(c, e, data, diag, rhs, indptr, indices, agg, lo, hi):
+    """The power of the factors ``e`` (a node's factor: e[agg[node]]) that minimises
+    the level's residual to first order: c_I e_I^p ~ c_I (1 + p log e_I), so the
+    residual is r - p q and p = <r, q> / <q, q>.  Clipped to [lo, hi]."""
+    rq = 0.0
+    qq = 0.0
+    for a in range(c.shape[0]):
+        r = rhs[a] - diag[a] * c[a]
+        q = diag[a] * c[a] * math.log(max(e[agg[a]], 1e-300))
+        for t in range(indptr[a], indptr[a + 1]):
+            b = indices[t]
+            r += data[t] * c[b]
+            q -= data[t] * c[b] * math.log(max(e[agg[b]], 1e-300))
+        rq += r * q
+        qq += q * q
+    if qq == 0.0:
+        return 1.0
+    return min(max(rq / qq, lo), hi)
 
 
 @njit(cache=True)

@@ -201,6 +201,55 @@ def fine_pattern(links, agg, members, mptr):
 
 
 @njit(cache=True)
+def fine_slots(links, agg, mptr, members, indptr, slots):
+    """Each fine coupling's slot as an index into its node's row extended by two:
+    [0, len) the off-diagonal entries, len what stays inside the node (and the
+    uncoupled directions, which add 0), len + 1 what goes to a held cell.  Lets
+    ``galerkin.from_fine`` add every coupling without a branch."""
+    hp, wp = links.shape
+    off = DI * wp + DJ
+    xs = np.zeros(hp * wp * 8, dtype=np.uint8)
+    for node in range(mptr.shape[0] - 1):
+        ln = indptr[node + 1] - indptr[node]
+        for t in range(mptr[node], mptr[node + 1]):
+            c = members[t]
+            b = links.flat[c]
+            for k in range(8):
+                if not (b >> k) & 1:
+                    xs[c * 8 + k] = ln
+                elif slots[c, k] == INTERNAL:
+                    xs[c * 8 + k] = ln
+                elif slots[c, k] == DIRICHLET or agg[c + off[k]] < 0:
+                    xs[c * 8 + k] = ln + 1
+                else:
+                    xs[c * 8 + k] = slots[c, k]
+    return xs
+
+
+@njit(cache=True)
+def fine_leaks(links):
+    """Per cell, how many of its edge (low 4 bits) and corner (high 4 bits)
+    neighbours take nothing back: blocked, held (a goal) or outside."""
+    hp, wp = links.shape
+    off = DI * wp + DJ
+    out = np.zeros(hp * wp, dtype=np.uint8)
+    lk = links.reshape(-1)
+    for c in range(wp, hp * wp - wp):
+        if lk[c] == 0:
+            continue
+        e = 0
+        d = 0
+        for k in range(8):
+            if not ((lk[c] >> k) & 1 and lk[c + off[k]] != 0):
+                if k < 4:
+                    e += 1
+                else:
+                    d += 1
+        out[c] = e | (d << 4)
+    return out
+
+
+@njit(cache=True)
 def coarse_pattern(indptr, indices, agg, members, mptr):
     """CSR sparsity of level l+1 from level l's, and each level-l entry's slot."""
     n = mptr.shape[0] - 1
@@ -267,6 +316,7 @@ class Level:
     posi: np.ndarray
     posj: np.ndarray
     agg: np.ndarray = None      # each finer node's node here (level 1: each padded cell's)
+    leaks: np.ndarray = None    # level 1: each cell's couplings to held cells (fine_leaks)
     tpos: np.ndarray = None     # transpose positions of this level's entries
 
 
@@ -285,8 +335,10 @@ def build(links_p: np.ndarray, row0: int = 0, col0: int = 0, coarsest: int = 96,
     indptr, indices, slots, bad = fine_pattern(links_p, agg, members, mptr)
     if bad:
         raise HierarchyError("a level-1 node has more than 253 neighbours")
+    slots = fine_slots(links_p, agg, mptr, members, indptr, slots)
+    indices = indices.astype(np.int32)
     levels = [Level(n, indptr, indices, members, mptr, slots, posi, posj, agg,
-                    transpose_positions(indptr, indices))]
+                    tpos=transpose_positions(indptr, indices), leaks=fine_leaks(links_p))]
     while levels[-1].n > coarsest:
         lv = levels[-1]
         agg, members, mptr, posi, posj = coarse_aggregates(lv.n, lv.posi, lv.posj, lv.indptr,
@@ -297,6 +349,7 @@ def build(links_p: np.ndarray, row0: int = 0, col0: int = 0, coarsest: int = 96,
         indptr, indices, slots, bad = coarse_pattern(lv.indptr, lv.indices, agg, members, mptr)
         if bad:
             raise HierarchyError(f"a level-{len(levels) + 1} node has more than 253 neighbours")
+        indices = indices.astype(np.int32)
         levels.append(Level(n, indptr, indices, members, mptr, slots, posi, posj, agg,
-                            transpose_positions(indptr, indices)))
+                            tpos=transpose_positions(indptr, indices)))
     return levels

@@ -1,0 +1,160 @@
+"""The multigrid solver: exact where a closed form exists, descent from every cell on
+every map it is given, the same field as the direct solve, and fallbacks that keep
+a solve alive when a solver gives up."""
+import math
+
+import numpy as np
+import pytest
+
+from harmonic_mpi.kernels import backend
+from harmonic_mpi.field import ExtField
+from harmonic_mpi.maps import load_map
+from harmonic_mpi.maps.synthetic import rooms, serpentine, serpentine_ends
+from harmonic_mpi.multigrid import Multigrid, Options
+from harmonic_mpi.multigrid import hierarchy
+from harmonic_mpi.paths import stuck_cells
+from harmonic_mpi.problem import Problem
+from harmonic_mpi.solvers import solve
+from conftest import MOVINGAI_DIR, NO_REAL_MAPS, largest_component_cell, pinch_map, real_maps
+
+ACOSH = math.acosh(2.5)      # the nine-point kernel's decay a cell in a one-cell corridor
+
+
+def _serpentine_problem(h, w, pitch):
+    b = serpentine(h, w, pitch)
+    _, end = serpentine_ends(h, w, pitch)
+    return Problem.build(b, [end])
+
+
+def _path_order(problem, start):
+    """The corridor's cells from ``start`` along its one path (a chain: no branches)."""
+    free = ~problem.blocked
+    order, seen = [start], {start}
+    while True:
+        x, y = order[-1]
+        nxt = [(x + dx, y + dy) for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1))
+               if 0 <= x + dx < free.shape[1] and 0 <= y + dy < free.shape[0]
+               and free[y + dy, x + dx] and (x + dx, y + dy) not in seen]
+        if not nxt:
+            return order
+        order.append(nxt[0])
+        seen.add(nxt[0])
+
+
+@pytest.mark.parametrize("h, w, pitch", [(61, 97, 2), (97, 61, 3), (129, 128, 4), (257, 256, 5),
+                                         (513, 512, 3)])
+def test_serpentine_matches_the_closed_form(h, w, pitch):
+    """A one-cell corridor of L cells from a goal to a dead end holds
+    V_i = sinh((L + 1 - i) a) / sinh((L + 1) a) exactly; the solver keeps every cell's
+    relative accuracy down to V = e^-60000 and below."""
+    p = _serpentine_problem(h, w, pitch)
+    r = solve(p, "multigrid", tol=1e-9)
+    assert r.solver == "multigrid" and r.converged and not r.notes
+    goal = tuple(int(v) for v in serpentine_ends(h, w, pitch)[1])
+    cells = _path_order(p, goal)[1:]
+    n = len(cells)
+    i = np.arange(1, n + 1)
+    # log sinh(x) = x + log1p(-e^-2x) - log 2, exact for the large x met here
+    lsinh = lambda x: x + np.log1p(-np.exp(-2 * x)) - math.log(2)   # noqa: E731
+    exact = lsinh((n + 1 - i) * ACOSH) - lsinh((n + 1) * ACOSH)
+    got = np.array([r.log_v[y, x] for x, y in cells])
+    # a residual of 1e-9 a cell accumulates along the chain: bound it relative to log V
+    assert np.abs(got - exact).max() <= 1e-7 * n + 1e-9
+    assert not stuck_cells(p, r.log_v).any()
+    if h >= 257:
+        assert got.min() < -10_000
+
+
+def test_big_serpentine_descends_far_below_float_range():
+    p = _serpentine_problem(513, 512, 2)
+    r = solve(p, "multigrid")
+    assert r.converged and r.residual < 1e-6
+    assert r.log_v[np.isfinite(r.log_v)].min() < -100_000
+    assert not stuck_cells(p, r.log_v).any()
+    assert np.array_equal(np.isfinite(r.log_v), p.reach)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("kernel", [9, 5])
+def test_random_pinch_maps(seed, kernel):
+    b = pinch_map(64, seed=seed)
+    p = Problem.build(b, [largest_component_cell(b, seed)], kernel=kernel)
+    r = solve(p, "multigrid", tol=1e-9)
+    assert r.solver == "multigrid" and r.converged
+    assert not stuck_cells(p, r.log_v).any()
+    assert np.array_equal(np.isfinite(r.log_v), p.reach)
+    ref = solve(p, "direct", tol=1e-12).log_v
+    fin = p.reach
+    assert np.abs(r.log_v[fin] - ref[fin]).max() < 1e-5
+
+
+@pytest.mark.skipif(not MOVINGAI_DIR.is_dir(), reason=NO_REAL_MAPS)
+@pytest.mark.parametrize("path", real_maps(), ids=lambda p: p.stem)
+def test_every_shared_map_descends_everywhere(path):
+    b = load_map(path).blocked
+    p = Problem.build(b, [largest_component_cell(b)])
+    r = solve(p, "multigrid")
+    assert r.solver == "multigrid" and r.converged and r.residual < 1e-6
+    assert not stuck_cells(p, r.log_v).any()
+    assert np.array_equal(np.isfinite(r.log_v), p.reach)
+
+
+def test_rooms_agree_with_the_direct_solve():
+    b = rooms(256, seed=3)
+    p = Problem.build(b, [largest_component_cell(b)])
+    a = solve(p, "multigrid", tol=1e-10)
+    d = solve(p, "direct", tol=1e-12)
+    fin = p.reach
+    assert a.converged and a.sweeps < 40
+    assert np.abs(a.log_v[fin] - d.log_v[fin]).max() < 1e-6
+
+
+def test_numpy_and_numba_fine_kernels_give_one_field():
+    b = pinch_map(40, seed=1)
+    p = Problem.build(b, [largest_component_cell(b)])
+    a = solve(p, "multigrid", backend="numba")
+    c = solve(p, "multigrid", backend="numpy")
+    assert a.sweeps == c.sweeps
+    fin = p.reach
+    assert np.abs(a.log_v[fin] - c.log_v[fin]).max() < 1e-12
+
+
+def test_an_exact_field_is_a_fixed_point():
+    """At the solution every coarse equation holds with factor 1: a cycle leaves the
+    field where it is."""
+    b = rooms(128, seed=1)
+    p = Problem.build(b, [largest_component_cell(b)])
+    exact = solve(p, "direct", tol=1e-13).log_v
+    fld = ExtField.from_log(exact)
+    mg = Multigrid(p, backend("numba"), Options())
+    mg.set_order(fld)
+    mg.cycle(fld)
+    fin = p.reach
+    assert np.abs(fld.to_log()[fin] - exact[fin]).max() < 1e-11
+
+
+def test_a_wall_through_a_block_splits_its_node():
+    """Two corridors one wall apart share 2x2 blocks but not nodes: their potentials
+    may be e^300 apart, and one factor for both would be wrong for one of them."""
+    b = np.ones((4, 8), dtype=bool)
+    b[0, :] = False                       # corridor on row 0
+    b[2, :] = False                       # corridor on row 2 ...
+    b[0:3, 7] = False                     # ... joined at the east end
+    b[1, 7] = False
+    p = Problem.build(b, [(0, 0)])
+    levels = hierarchy.build(p.links_p, coarsest=1)
+    agg = levels[0].agg.reshape(p.links_p.shape)[1:-1, 1:-1]
+    # rows 0 and 1 form block row 0, rows 2 and 3 block row 1: row 0 alone
+    assert set(agg[0, 1:6]).isdisjoint(agg[2, 1:6])
+    # a coarse level's nodes are parts joined inside their block
+    for lv in levels:
+        assert (np.diff(lv.mptr) > 0).all()
+
+
+def test_a_solver_that_gives_up_falls_back_with_a_note():
+    b = rooms(128, seed=2)
+    p = Problem.build(b, [largest_component_cell(b)])
+    r = solve(p, "multigrid", max_sweeps=1)
+    assert r.converged and r.solver == "direct"
+    assert len(r.notes) == 1 and r.notes[0].startswith("multigrid: residual")
+    assert "after 1 cycles" in r.notes[0]
