@@ -101,7 +101,8 @@ def levels_png(path, planner, robot, title=""):
             ax.annotate("", xy=(rx + arrow * v[0], ry + arrow * v[1]), xytext=(rx, ry),
                         arrowprops=dict(arrowstyle="->", color="red", lw=2))
         state = "converged" if lev.converged else "not converged"
-        unit = "LU solves" if getattr(planner, "solver", "rbgs") == "direct" else "sweeps"
+        unit = {"direct": "LU solves", "multigrid": "cycles"}.get(getattr(planner, "solver", "rbgs"),
+                                                                "sweeps")
         ax.set_title(f"level {k}: factor {f} ({pw}x{ph}), {lev.sweeps} {unit}, {state}", fontsize=8)
         ax.set_xlim(-0.5, w - 0.5)
         ax.set_ylim(h - 0.5, -0.5)

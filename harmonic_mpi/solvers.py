@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -173,23 +172,8 @@ def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", back
     except HierarchyError as exc:
         raise SolverFailed(f"multigrid: {exc}") from None
     mg.set_order(fld)
-    best = [np.inf, 0]          # best residual, cycles since
-
-    def step(k):
-        gap = mg.cycle(fld)
-        r = math.log1p(gap) if math.isfinite(gap) else math.inf
-        # over-correction speeds a cycle 2 to 4 times, but on some maps (diagonal
-        # corridors) it overshoots: whenever three cycles bring no progress, halve it
-        if r < 0.9 * best[0]:
-            best[:] = [r, 0]
-        else:
-            best[1] += 1
-            if best[1] >= 3:
-                mg.opt.power = 1.0 + 0.5 * (mg.opt.power - 1.0)
-                best[1] = 0
-        return gap
-
-    res = _run("multigrid", problem, fld, kb, tol, min(max_sweeps, MAX_CYCLES), step)
+    res = _run("multigrid", problem, fld, kb, tol, min(max_sweeps, MAX_CYCLES),
+               lambda k: mg.step(fld))
     if not res.converged:
         raise SolverFailed(f"multigrid: residual {res.residual:.1e} after {res.sweeps} cycles",
                            res)

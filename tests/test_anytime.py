@@ -124,7 +124,7 @@ def test_map_update_drops_to_the_coarsest_level(office):
 
 
 def test_coarse_seed_restarts_the_next_finer_level(office):
-    ap = AnytimePlanner(office, GOAL, START, levels=3, seed=False, estimate="flat")
+    ap = AnytimePlanner(office, GOAL, START, levels=3, seed=False, estimate="flat", solver="rbgs")
     for _ in range(20000):                                 # bounded: the coarsest level converges
         if ap.levels[2].converged:
             break
@@ -137,7 +137,7 @@ def test_coarse_seed_restarts_the_next_finer_level(office):
     both = ap.levels[1].problem.reach & ~ap.levels[1].problem.goal & np.isfinite(want)
     assert both.sum() > 100 and np.abs(got[both] - want[both]).max() < 1e-9
     # seeding on: the levels still converge to the single-level field
-    ap = AnytimePlanner(office, GOAL, START, levels=3, seed=True)
+    ap = AnytimePlanner(office, GOAL, START, levels=3, seed=True, solver="rbgs")
     run_until_converged(ap)
     assert ap.levels[1].seeded and ap.levels[0].seeded
     p = Problem.build(office, [GOAL])

@@ -37,7 +37,7 @@ def test_json_shape_and_path(tmp_path):
     for key, typ in [("reachable", bool), ("path", list), ("length", float), ("smooth_path", list),
                      ("solver", str), ("sweeps", int), ("solve_seconds", float), ("grid", list)]:
         assert isinstance(out[key], typ), key
-    assert out["reachable"] and out["grid"] == [96, 64] and out["solver"] == "direct"
+    assert out["reachable"] and out["grid"] == [96, 64] and out["solver"] == "multigrid" and out["solved_by"] == "multigrid" and out["notes"] == []
     assert out["path"][0] == [3, 3] and out["path"][-1] == [90, 60]
     steps = np.abs(np.diff(np.array(out["path"]), axis=0)).sum(axis=1)
     assert out["length"] == pytest.approx(sum(math.sqrt(2) if s == 2 else 1 for s in steps))
@@ -47,7 +47,7 @@ def test_json_shape_and_path(tmp_path):
     assert f.shape == (64, 96) and f[60, 90] == 0.0 and np.isneginf(f[0, 0])
 
 
-@pytest.mark.parametrize("solver", ["jacobi", "rbgs", "sor", "direct"])
+@pytest.mark.parametrize("solver", ["jacobi", "rbgs", "sor", "direct", "multigrid"])
 def test_every_solver_gives_the_same_path(solver):
     proc = run(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", solver, "--tol", 1e-9)
     ref = run(OFFICE, "--start", 3, 3, "--goal", 90, 60)
@@ -70,7 +70,7 @@ def test_unreachable_exit_2_json(tmp_path):
 
 def test_text_format():
     proc = run(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--format", "text")
-    assert proc.returncode == 0 and "descent:" in proc.stdout and "solver direct" in proc.stdout
+    assert proc.returncode == 0 and "descent:" in proc.stdout and "solver multigrid" in proc.stdout and "cycles" in proc.stdout
 
 
 def test_world_coordinates(tmp_path):
@@ -137,7 +137,7 @@ def test_bad_map_files(tmp_path):
     one_line_error(run(bad_yaml, "--start", 0, 0, "--goal", 1, 0), "nothere.pgm")
 
 
-@pytest.mark.parametrize("solver", ["direct", "rbgs"])
+@pytest.mark.parametrize("solver", ["direct", "rbgs", "multigrid"])
 def test_levels_report_each_level(solver):
     proc = run(OFFICE, "--start", 5, 31, "--goal", 88, 58, "--levels", 3, "--solver", solver)
     assert proc.returncode == 0, proc.stderr

@@ -25,6 +25,9 @@ class Level:
     seconds: float = 0.0            # time spent solving this level since the last reset
     version: int = 0                # bumped whenever the field changes
     start: np.ndarray = None        # log V to start a direct solve from (no field yet)
+    mg: object = None               # multigrid: the level's hierarchy, once it iterates
+    cycles: int = 0                 # multigrid cycles since it (re)started
+    restarted: bool = False         # multigrid: started again from the estimate
     _log: tuple = (-1, None)        # (version, log V) cached between changes
 
     def known_log(self):

@@ -17,7 +17,9 @@ from .level import Focus, Level
 from .pyramid import pyramid, refine
 from .switching import RULES, switch_level
 
-LEVEL_SOLVERS = ("rbgs", "direct")
+LEVEL_SOLVERS = ("multigrid", "rbgs", "direct")
+EXACT = ("multigrid", "direct")   # one level at a time, coarsest first
+MAX_CYCLES = 200             # multigrid cycles of one level before it starts again
 DIRECT_POLISH = 1000         # Gauss-Seidel sweeps at most after a direct solve above tol
 
 
@@ -32,7 +34,7 @@ def _goal_list(goal):
 class AnytimePlanner:
     def __init__(self, blocked, goal, robot, levels: int = 3, tol: float = 1e-6,
                  rule: str = "residual", agree_degrees: float = 10.0, estimate: str = "corridor",
-                 seed: bool = False, solver: str = "rbgs", warm: bool = True, kernel: int = 9,
+                 seed: bool = False, solver: str = "multigrid", warm: bool = True, kernel: int = 9,
                  focus: int = 16):
         if rule not in RULES:
             raise ValueError(f"unknown switching rule {rule!r}: choose {', '.join(RULES)}")
@@ -53,6 +55,8 @@ class AnytimePlanner:
         self.kb = backend("numba")
         if solver == "direct" or focus:
             import_module("..direct", __package__)     # scipy: imported before any timing
+        if solver == "multigrid":
+            import_module("..multigrid", __package__)
         self.robot = tuple(robot)
         self.levels = []
         self.reset(np.asarray(blocked, dtype=bool), goal, levels)
@@ -73,12 +77,12 @@ class AnytimePlanner:
             if k == 0 and start_finest is not None:
                 prev = start_finest
             start = self._start_log(p, prev, direct_fine=k < n - 1)
-            if self.solver == "direct" and k < n - 1:
+            if self.solver in EXACT and k < n - 1:
                 # kept as log V until solved: no field conversions on the big levels
                 self.levels.append(Level(f, p, None, start=start))
             else:
                 self.levels.append(Level(f, p, None if start is None else ExtField.from_log(start),
-                                         start=start if self.solver == "direct" else None))
+                                         start=start if self.solver in EXACT else None))
         self.control = n - 1
         self.focus = None
         self.steered_by_focus = False
@@ -88,7 +92,7 @@ class AnytimePlanner:
         on newly reachable cells), else the estimate.  Direct solves of the finer
         levels start from the coarser solution instead (set in ``step``): None, and
         no estimate is computed for them."""
-        if prev is None and self.solver == "direct" and direct_fine:
+        if prev is None and self.solver in EXACT and direct_fine:
             return None
         if prev is None:
             log_v = ESTIMATES[self.estimate](p)
@@ -123,10 +127,13 @@ class AnytimePlanner:
 
     def step(self, sweeps: int = 1):
         """rbgs: ``sweeps`` sweeps of every unconverged level, coarse ones first.
-        direct: solve the coarsest unsolved level (``sweeps`` of them)."""
+        multigrid, direct: solve the coarsest unsolved level (``sweeps`` of them)."""
         for _ in range(sweeps):
             if self.solver == "direct":
                 self._direct_step()
+                continue
+            if self.solver == "multigrid":
+                self._multigrid_step()
                 continue
             for k in range(len(self.levels) - 1, -1, -1):
                 lev = self.levels[k]
@@ -146,6 +153,60 @@ class AnytimePlanner:
                     if self.seed:
                         self._seed_finer(k)
                 lev.seconds += time.perf_counter() - t0
+
+    def _multigrid_step(self):
+        """One multigrid cycle of the coarsest unconverged level.  A level starts from
+        the previous field (warm), else from the coarser solution refined (the estimate
+        where that has no value); a level that has not converged in MAX_CYCLES starts
+        again from the estimate, and after that is solved directly."""
+        todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
+        if not todo:
+            return
+        k = todo[-1]
+        lev = self.levels[k]
+        t0 = time.perf_counter()
+        p = lev.problem
+        if lev.mg is None:
+            self._mg_start(k, from_estimate=False)
+        gap = lev.mg.step(lev.field)
+        lev.sweeps += 1
+        lev.cycles += 1
+        lev.changed()
+        stop = self._stop_rule(lev)
+        done = stop.check(gap)
+        lev.residual = stop.residual
+        lev.converged = done or not p.links_p.any()
+        if not lev.converged and lev.cycles >= MAX_CYCLES:
+            if not lev.restarted:
+                self._mg_start(k, from_estimate=True)
+            else:                               # the last resort: the direct solve
+                lev.start, lev.mg = lev.log_v(), None
+                self._direct_step()
+        lev.seconds += time.perf_counter() - t0
+
+    def _mg_start(self, k, from_estimate):
+        from ..multigrid import Multigrid
+        lev = self.levels[k]
+        p = lev.problem
+        if from_estimate:
+            phi = ESTIMATES[self.estimate](p)
+        elif lev.start is not None:
+            phi = lev.start
+        elif lev.field is None:
+            coarse = self.levels[k + 1]
+            phi = refine(coarse.log_v(), coarse.factor // lev.factor, p.shape)
+            bad = p.reach & ~np.isfinite(phi)
+            if bad.any():
+                phi = np.where(bad, ESTIMATES[self.estimate](p), phi)
+        else:
+            phi = lev.field.to_log()
+        phi = np.where(p.reach, phi, -np.inf)
+        phi[p.goal] = 0.0
+        lev.field, lev.start = ExtField.from_log(phi), None
+        lev.mg = Multigrid(p, self.kb)
+        lev.mg.set_order(lev.field)
+        lev.cycles, lev.restarted = 0, lev.restarted or from_estimate
+        lev.changed()
 
     def _direct_step(self):
         todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
@@ -200,7 +261,7 @@ class AnytimePlanner:
         lev.residual = r
         # unconverged after the polish (never seen): the next step solves again from here
         lev.converged = r < self.tol or not p.links_p.any()
-        lev.sweeps += rounds + polish             # direct: LU solves (+ polish sweeps)
+        lev.sweeps += rounds + polish   # LU solves or cycles (+ polish sweeps)
         lev.seconds += time.perf_counter() - t0
 
     def _stop_rule(self, lev):

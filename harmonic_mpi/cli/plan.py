@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
+from ..anytime.planner import EXACT
 from ..errors import ArgumentParser as _Parser, UserError
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
@@ -245,6 +246,9 @@ def _place_window(args, scene):
     scene.goal_in_window = win.contains(*scene.goal)
 
 
+UNITS = {"direct": "LU solves", "multigrid": "cycles"}      # what a solver's "sweeps" count
+
+
 def _solver_options(args) -> dict:
     kw = {"tol": args.tol, "max_sweeps": args.max_sweeps}
     if args.estimate:
@@ -254,7 +258,7 @@ def _solver_options(args) -> dict:
 
 def run(args) -> int:
     if args.levels > 1:
-        args.solver = args.solver or "direct"
+        args.solver = args.solver or "multigrid"
         if args.solver not in LEVEL_SOLVERS:
             raise UserError(f"--levels {args.levels} in one process needs --solver "
                             f"{' or '.join(LEVEL_SOLVERS)} (under mpiexec: jacobi, rbgs or sor)")
@@ -281,7 +285,7 @@ def _solve_levels(args, scene):
                         tol=args.tol, rule=args.rule, estimate=args.estimate or "corridor",
                         solver=args.solver, kernel=args.kernel)
     t0 = time.perf_counter()
-    while not ap.converged and (args.solver == "direct" or ap.levels[0].sweeps < args.max_sweeps):
+    while not ap.converged and (args.solver in EXACT or ap.levels[0].sweeps < args.max_sweeps):
         ap.step()
     seconds = time.perf_counter() - t0
     level, vector = ap.vector()
@@ -422,11 +426,12 @@ def _print(out, fmt):
           f"{out['grid'][0]}x{out['grid'][1]} grid")
     print(f"  descent: {len(out['path'])} cells, length {out['length']:.2f}")
     print(f"  gradient path: {len(out['smooth_path'])} points, length {out['smooth_length']:.2f}")
-    print(f"  solver {out['solver']}: {out['sweeps']} sweeps, {out['solve_seconds']:.3f} s, "
+    unit = UNITS.get(out.get("solved_by", out["solver"]), "sweeps")
+    print(f"  solver {out['solver']}: {out['sweeps']} {unit}, {out['solve_seconds']:.3f} s, "
           f"residual {out['residual']:.1e}{'' if out['converged'] else ' (NOT converged)'}")
     for lv in out.get("levels", []):
         print(f"  level {lv['level']} (factor {lv['factor']}, {lv['shape'][0]}x{lv['shape'][1]}): "
-              f"{lv['sweeps']} {'LU solves' if out['solver'] == 'direct' else 'sweeps'}, "
+              f"{lv['sweeps']} {UNITS.get(out['solver'], 'sweeps')}, "
               f"{lv['seconds']:.3f} s, {'converged' if lv['converged'] else 'NOT converged'}")
     if "window" in out:
         win = out["window"]

@@ -23,9 +23,9 @@ from ..service import protocol as P
 from ..service.server import GRACE_S, Service, serve
 
 DEMO_MAP = data.path(data.DEMO_FLOOR)
-LOCAL_SOLVERS = ("rbgs", "direct")      # the first is the default
+LOCAL_SOLVERS = ("multigrid", "rbgs", "direct")      # the first is the default
 MPI_SOLVERS = ("sor", "rbgs")
-SOLVERS = ("rbgs", "direct", "sor")
+SOLVERS = ("multigrid", "rbgs", "direct", "sor")
 
 HARD_FRAME = 16            # peers sending frames over 16 x --max-frame are cut off by libzmq
 SHUTDOWN_LINGER_MS = 500   # after a shutdown request, time for its reply to leave
@@ -50,9 +50,11 @@ def build_parser():
                         "so the field lives in configuration space (default 0)")
     p.add_argument("--levels", type=int, default=3, metavar="L", help="anytime levels (default 3)")
     p.add_argument("--solver", choices=SOLVERS,
-                   help="one process: rbgs (default; a step is one sweep per level, ~1 ms) or "
-                        "direct (a step is one LU solve, ~200 ms at 512^2, and requests wait "
-                        "for it); under mpiexec: sor (default) or rbgs, relaxed by the slaves")
+                   help="one process: multigrid (default; a step is one cycle of the coarsest "
+                        "unconverged level, ~30 ms at 512^2), rbgs (a step is one sweep per "
+                        "level, ~1 ms) or direct (a step is one LU solve, ~200 ms at 512^2, and "
+                        "requests wait for it); under mpiexec: sor (default) or rbgs, relaxed "
+                        "by the slaves")
     p.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
                    help="under mpiexec: every slave holds a part of every level (shared, the "
                         "default) or each level has its own slaves (split)")

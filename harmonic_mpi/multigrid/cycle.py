@@ -58,6 +58,22 @@ class Multigrid:
         self.bufs = [Buffers(lv) for lv in self.levels]
         self.flow = np.flatnonzero(problem.links_p)
         self.links_open = problem.links_p
+        self._best, self._stale = np.inf, 0
+
+    def step(self, fld) -> float:
+        """One cycle, with the over-correction watched: it speeds a cycle 2 to 4 times,
+        but on some maps (diagonal corridors) it overshoots, so whenever three cycles
+        bring no progress it is halved.  Returns the last sweep's gap."""
+        gap = self.cycle(fld)
+        r = gap if np.isfinite(gap) else np.inf
+        if r < 0.9 * self._best:
+            self._best, self._stale = r, 0
+        else:
+            self._stale += 1
+            if self._stale >= 3:
+                self.opt.power = 1.0 + 0.5 * (self.opt.power - 1.0)
+                self._stale = 0
+        return gap
 
     @property
     def depth(self) -> int:

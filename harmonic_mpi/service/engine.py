@@ -58,7 +58,7 @@ class LevelState:
 
 
 class FieldEngine:
-    def __init__(self, blocked, window=None, levels: int = 3, solver: str = "rbgs",
+    def __init__(self, blocked, window=None, levels: int = 3, solver: str = "multigrid",
                  tol: float = 1e-6):
         self.blocked = np.asarray(blocked, dtype=bool)
         h, w = self.blocked.shape
