@@ -159,10 +159,9 @@ class AnytimePlanner:
         the previous field (warm), else from the coarser solution refined (the estimate
         where that has no value); a level that has not converged in MAX_CYCLES starts
         again from the estimate, and after that is solved directly."""
-        todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
-        if not todo:
+        k = self._coarsest_unconverged()
+        if k is None:
             return
-        k = todo[-1]
         lev = self.levels[k]
         t0 = time.perf_counter()
         p = lev.problem
@@ -208,11 +207,14 @@ class AnytimePlanner:
         lev.cycles, lev.restarted = 0, lev.restarted or from_estimate
         lev.changed()
 
-    def _direct_step(self):
+    def _coarsest_unconverged(self):
         todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
-        if not todo:
+        return todo[-1] if todo else None
+
+    def _direct_step(self):
+        k = self._coarsest_unconverged()
+        if k is None:
             return
-        k = todo[-1]
         lev = self.levels[k]
         t0 = time.perf_counter()
         p = lev.problem
