@@ -100,22 +100,35 @@ class Multigrid:
 
     def cycle(self, fld) -> float:
         """One cycle on the fine field ``fld`` (in place); the last sweep's gap."""
-        p, o = self.problem, self.opt
-        we, wd = p.weights
-        for _ in range(o.pre):
+        for _ in range(self.opt.pre):
             self._smooth(fld)
         if self.levels:
-            lv, b = self.levels[0], self.bufs[0]
-            galerkin.from_fine(fld.m, fld.lev, p.links_p, we, wd, lv.members, lv.mptr,
-                               lv.indptr, lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl)
-            b.c[:] = 1.0
-            for _ in range(o.gamma):
-                self._coarse(0)
-            galerkin.correct_fine(fld.m, fld.lev, b.c, lv.members, lv.mptr, o.power)
+            self.restrict(fld)
+            self.coarse()
+            self.prolong(fld)
         gap = 0.0
-        for _ in range(o.post):
+        for _ in range(self.opt.post):
             gap = self._smooth(fld)
         return gap
+
+    def restrict(self, fld) -> None:
+        """Level 1's equations from the fine field."""
+        p, lv, b = self.problem, self.levels[0], self.bufs[0]
+        we, wd = p.weights
+        galerkin.from_fine(fld.m, fld.lev, p.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
+                           lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl)
+
+    def coarse(self) -> np.ndarray:
+        """Solve level 1's equations (in ``bufs[0]``) by the coarse cycles: the factors."""
+        self.bufs[0].c[:] = 1.0
+        for _ in range(self.opt.gamma):
+            self._coarse(0)
+        return self.bufs[0].c
+
+    def prolong(self, fld) -> None:
+        """The fine field times its nodes' factors."""
+        lv = self.levels[0]
+        galerkin.correct_fine(fld.m, fld.lev, self.bufs[0].c, lv.members, lv.mptr, self.opt.power)
 
     def _smooth(self, fld) -> float:
         p, kb = self.problem, self.kb

@@ -47,22 +47,27 @@ def _norm(s, ref):
 
 @njit(cache=True)
 def from_fine(m, lev, links, w_edge, w_diag, members, mptr, indptr, slots, leaks,
-              data, diag, rhs, lam, sm, sl):
+              data, diag, rhs, lam, sm, sl, lo=0, hi=-1, offset=0):
     """Level 1's coefficients from the fine field (mantissas ``m``, levels ``lev``).
     ``slots``: ``hierarchy.fine_slots``, so every coupling is added without a branch;
     ``leaks``: each cell's couplings to held cells (``hierarchy.fine_leaks``).  A node's
     reference level is its first cell's: the levels of a node's cells differ by one
-    at most near the solution, and ``_sc`` clips the transients."""
+    at most near the solution, and ``_sc`` clips the transients.
+
+    Only nodes ``lo`` to ``hi`` (-1: the last) are built, and a member's flat index
+    ``c`` is ``c - offset`` in ``m``, ``lev``, ``links``, ``leaks`` (and ``slots``, 8 an
+    index): a slave passes its strip's arrays, ghost rows included, and its nodes."""
     wp = m.shape[1]
     off = DI * wp + DJ
     wk = np.array([w_edge] * 4 + [w_diag] * 4)
-    n = mptr.shape[0] - 1
+    if hi < 0:
+        hi = mptr.shape[0] - 1
     mf = m.reshape(-1)
     lf = lev.reshape(-1)
     lk = links.reshape(-1)
     loc = np.zeros(MAX_ROW + 2)
-    for node in range(n):
-        ref = np.int64(lf[members[mptr[node]]])
+    for node in range(lo, hi):
+        ref = np.int64(lf[members[mptr[node]] - offset])
         row = indptr[node]
         ln = indptr[node + 1] - row
         for q in range(ln + 2):
@@ -70,7 +75,7 @@ def from_fine(m, lev, links, w_edge, w_diag, members, mptr, indptr, slots, leaks
         s = 0.0
         leak = 0.0
         for t in range(mptr[node], mptr[node + 1]):
-            c = members[t]
+            c = members[t] - offset
             vc = mf[c] * _sc(lf[c] - ref)
             s += vc
             b = np.int64(lk[c])
@@ -260,15 +265,17 @@ def correct_coarse(c, e, agg_members, mptr, power):
 
 
 @njit(cache=True)
-def correct_fine(m, lev, e, members, mptr, power):
-    """The fine field's cells times their node's factor, renormalised."""
+def correct_fine(m, lev, e, members, mptr, power, lo=0, hi=-1, offset=0):
+    """The fine field's cells times their node's factor, renormalised (nodes ``lo``
+    to ``hi``, flat indices less ``offset``: as ``from_fine``)."""
     mf = m.reshape(-1)
     lf = lev.reshape(-1)
-    n = mptr.shape[0] - 1
-    for node in range(n):
+    if hi < 0:
+        hi = mptr.shape[0] - 1
+    for node in range(lo, hi):
         f = _clip(e[node], power)
         for t in range(mptr[node], mptr[node + 1]):
-            cell = members[t]
+            cell = members[t] - offset
             x = mf[cell] * f
             level = lf[cell]
             if x > _HI or (x < _LO and x > 0.0):
