@@ -160,11 +160,28 @@ def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backe
 
 
 @_timed(".multigrid")
-def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", backend="numba"):
+def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", backend="numba",
+                    direct_below=None):
     """Multiplicative aggregation multigrid (see ``multigrid``): O(cells) a cycle and
-    a rate that does not degrade with the grid.  ``sweeps`` counts cycles."""
+    a rate that does not degrade with the grid.  ``sweeps`` counts cycles.
+
+    A grid of at most ``direct_below`` (default ``DIRECT_BELOW``) relaxing cells is its
+    own coarsest level: it is solved directly, as every coarsest level is (faster
+    there; the result says so).  0 always cycles."""
     from .multigrid import Multigrid, Options
     from .multigrid.hierarchy import HierarchyError
+    relaxing = int(np.count_nonzero(problem.links_p))
+    below = DIRECT_BELOW if direct_below is None else direct_below
+    if relaxing <= below:
+        try:
+            res = solve_direct.__wrapped__(problem, tol=tol, estimate=estimate, backend=backend)
+        except RuntimeError:                # SuperLU: singular; the cycles will do
+            pass
+        else:
+            if res.converged:
+                res.notes = [f"multigrid: {relaxing} relaxing cells, solved directly "
+                             f"(at most {below})"]
+                return res
     kb = get_backend(backend)
     fld = initial_field(problem, estimate)
     try:
@@ -181,6 +198,7 @@ def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", back
 
 
 MAX_CYCLES = 500       # a cycle that has not converged by then never will
+DIRECT_BELOW = 60_000  # relaxing cells: below, the LU is faster than the cycles
 
 
 class SolverFailed(RuntimeError):

@@ -125,7 +125,7 @@ def test_one_rank_is_the_single_process_run():
     ref = single(OFFICE, "--start", 3, 3, "--goal", 90, 60)
     assert got.returncode == 0
     a, b = json.loads(got.stdout), json.loads(ref.stdout)
-    assert a["path"] == b["path"] and a["solver"] == b["solver"] == "direct"
+    assert a["path"] == b["path"] and a["solver"] == b["solver"] == "multigrid"
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -48,7 +48,7 @@ def test_serpentine_matches_the_closed_form(h, w, pitch):
     V_i = sinh((L + 1 - i) a) / sinh((L + 1) a) exactly; the solver keeps every cell's
     relative accuracy down to V = e^-60000 and below."""
     p = _serpentine_problem(h, w, pitch)
-    r = solve(p, "multigrid", tol=1e-9)
+    r = solve(p, "multigrid", tol=1e-9, direct_below=0)
     assert r.solver == "multigrid" and r.converged and not r.notes
     goal = tuple(int(v) for v in serpentine_ends(h, w, pitch)[1])
     cells = _path_order(p, goal)[1:]
@@ -67,7 +67,7 @@ def test_serpentine_matches_the_closed_form(h, w, pitch):
 
 def test_big_serpentine_descends_far_below_float_range():
     p = _serpentine_problem(513, 512, 2)
-    r = solve(p, "multigrid")
+    r = solve(p, "multigrid", direct_below=0)
     assert r.converged and r.residual < 1e-6
     assert r.log_v[np.isfinite(r.log_v)].min() < -100_000
     assert not stuck_cells(p, r.log_v).any()
@@ -79,7 +79,7 @@ def test_big_serpentine_descends_far_below_float_range():
 def test_random_pinch_maps(seed, kernel):
     b = pinch_map(64, seed=seed)
     p = Problem.build(b, [largest_component_cell(b, seed)], kernel=kernel)
-    r = solve(p, "multigrid", tol=1e-9)
+    r = solve(p, "multigrid", tol=1e-9, direct_below=0)
     assert r.solver == "multigrid" and r.converged
     assert not stuck_cells(p, r.log_v).any()
     assert np.array_equal(np.isfinite(r.log_v), p.reach)
@@ -93,7 +93,7 @@ def test_random_pinch_maps(seed, kernel):
 def test_every_shared_map_descends_everywhere(path):
     b = load_map(path).blocked
     p = Problem.build(b, [largest_component_cell(b)])
-    r = solve(p, "multigrid")
+    r = solve(p, "multigrid", direct_below=0)
     assert r.solver == "multigrid" and r.converged and r.residual < 1e-6
     assert not stuck_cells(p, r.log_v).any()
     assert np.array_equal(np.isfinite(r.log_v), p.reach)
@@ -102,7 +102,7 @@ def test_every_shared_map_descends_everywhere(path):
 def test_rooms_agree_with_the_direct_solve():
     b = rooms(256, seed=3)
     p = Problem.build(b, [largest_component_cell(b)])
-    a = solve(p, "multigrid", tol=1e-10)
+    a = solve(p, "multigrid", tol=1e-10, direct_below=0)
     d = solve(p, "direct", tol=1e-12)
     fin = p.reach
     assert a.converged and a.sweeps < 40
@@ -112,8 +112,8 @@ def test_rooms_agree_with_the_direct_solve():
 def test_numpy_and_numba_fine_kernels_give_one_field():
     b = pinch_map(40, seed=1)
     p = Problem.build(b, [largest_component_cell(b)])
-    a = solve(p, "multigrid", backend="numba")
-    c = solve(p, "multigrid", backend="numpy")
+    a = solve(p, "multigrid", backend="numba", direct_below=0)
+    c = solve(p, "multigrid", backend="numpy", direct_below=0)
     assert a.sweeps == c.sweeps
     fin = p.reach
     assert np.abs(a.log_v[fin] - c.log_v[fin]).max() < 1e-12
@@ -154,7 +154,18 @@ def test_a_wall_through_a_block_splits_its_node():
 def test_a_solver_that_gives_up_falls_back_with_a_note():
     b = rooms(128, seed=2)
     p = Problem.build(b, [largest_component_cell(b)])
-    r = solve(p, "multigrid", max_sweeps=1)
+    r = solve(p, "multigrid", max_sweeps=1, direct_below=0)
     assert r.converged and r.solver == "direct"
     assert len(r.notes) == 1 and r.notes[0].startswith("multigrid: residual")
     assert "after 1 cycles" in r.notes[0]
+
+
+def test_a_small_grid_is_its_own_coarsest_level():
+    b = rooms(128, seed=2)
+    p = Problem.build(b, [largest_component_cell(b)])
+    r = solve(p, "multigrid")
+    assert r.converged and r.solver == "direct"
+    assert r.notes and "solved directly" in r.notes[0]
+    cycled = solve(p, "multigrid", direct_below=0)
+    assert cycled.solver == "multigrid" and not cycled.notes
+    assert np.abs(r.log_v[p.reach] - cycled.log_v[p.reach]).max() < 1e-5

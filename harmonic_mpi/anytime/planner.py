@@ -13,6 +13,7 @@ from ..estimate import ESTIMATES
 from ..field import ExtField
 from ..kernels import backend
 from ..problem import Problem
+from ..solvers import DIRECT_BELOW
 from .level import Focus, Level
 from .pyramid import pyramid, refine
 from .switching import RULES, switch_level
@@ -53,7 +54,7 @@ class AnytimePlanner:
         self.focus_radius = focus
         self.focus = None
         self.kb = backend("numba")
-        if solver == "direct" or focus:
+        if solver in EXACT or focus:
             import_module("..direct", __package__)     # scipy: imported before any timing
         if solver == "multigrid":
             import_module("..multigrid", __package__)
@@ -163,8 +164,11 @@ class AnytimePlanner:
         if k is None:
             return
         lev = self.levels[k]
-        t0 = time.perf_counter()
         p = lev.problem
+        if lev.mg is None and np.count_nonzero(p.links_p) <= DIRECT_BELOW:
+            self._direct_step()              # a small level is its own coarsest level
+            return
+        t0 = time.perf_counter()
         if lev.mg is None:
             self._mg_start(k, from_estimate=False)
         gap = lev.mg.step(lev.field)

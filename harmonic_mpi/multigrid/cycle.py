@@ -127,8 +127,7 @@ class Multigrid:
 
     def prolong(self, fld) -> None:
         """The fine field times its nodes' factors."""
-        lv = self.levels[0]
-        galerkin.correct_fine(fld.m, fld.lev, self.bufs[0].c, lv.members, lv.mptr, self.opt.power)
+        galerkin.correct_cells(fld.m, fld.lev, self.bufs[0].c, self.levels[0].agg, self.opt.power)
 
     def _smooth(self, fld) -> float:
         p, kb = self.problem, self.kb

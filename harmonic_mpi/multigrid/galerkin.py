@@ -265,6 +265,29 @@ def correct_coarse(c, e, agg_members, mptr, power):
 
 
 @njit(cache=True)
+def correct_cells(m, lev, e, agg, power):
+    """The fine field times its nodes' factors, cell by cell in memory order (``agg``:
+    each padded cell's node, -1 for held cells)."""
+    mf = m.reshape(-1)
+    lf = lev.reshape(-1)
+    f = np.empty(e.shape[0])
+    for node in range(e.shape[0]):
+        f[node] = _clip(e[node], power)
+    for cell in range(mf.shape[0]):
+        node = agg[cell]
+        if node < 0:
+            continue
+        x = mf[cell] * f[node]
+        if x > _HI or (x < _LO and x > 0.0):
+            level = lf[cell]
+            ex = math.frexp(x)[1]
+            k = (ex + _HALF) // LEVEL_BITS
+            x = math.ldexp(x, -k * LEVEL_BITS)
+            lf[cell] = level + k
+        mf[cell] = x
+
+
+@njit(cache=True)
 def correct_fine(m, lev, e, members, mptr, power, lo=0, hi=-1, offset=0):
     """The fine field's cells times their node's factor, renormalised (nodes ``lo``
     to ``hi``, flat indices less ``offset``: as ``from_fine``)."""
