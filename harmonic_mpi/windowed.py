@@ -69,7 +69,7 @@ class WindowedPlanner:
         if not self.window.needs_slide(*self.robot):
             self.planner.robot = self.window.to_local(*self.robot)
             return False
-        old_goals, old_log = self.goals, self.planner.levels[0].known_log()
+        old_goals, old_log = self.goals, self.planner.known_log(0)
         dummy = np.full(self.window.extent[::-1], -np.inf)
         carried, _ = self.window.slide(*self.robot, old_log if old_log is not None else dummy, dummy)
         self.slides += 1
@@ -108,6 +108,10 @@ class WindowedPlanner:
     def vector(self):
         """(level, unit vector) at the robot, as ``AnytimePlanner.vector``."""
         return self.planner.vector(self.window.to_local(*self.robot))
+
+    def known_log(self, k: int = 0):
+        """The window's log V of level k as far as it is known (``AnytimePlanner.known_log``)."""
+        return self.planner.known_log(k)
 
     @property
     def levels(self) -> list:

@@ -13,7 +13,6 @@ from ..estimate import ESTIMATES
 from ..field import ExtField
 from ..kernels import backend
 from ..problem import Problem
-from ..solvers import DIRECT_BELOW
 from .level import Focus, Level
 from .pyramid import pyramid, refine
 from .switching import RULES, switch_level
@@ -21,6 +20,10 @@ from .switching import RULES, switch_level
 LEVEL_SOLVERS = ("multigrid", "rbgs", "direct")
 EXACT = ("multigrid", "direct")   # one level at a time, coarsest first
 MAX_CYCLES = 200             # multigrid cycles of one level before it starts again
+# multigrid: a level of at most this many relaxing cells is solved directly in one
+# step (smaller than solvers.DIRECT_BELOW: a step holds up the service's requests,
+# and an LU of 16000 cells takes about 20 ms, one cycle of 60000 about 15)
+DIRECT_BELOW = 16_000
 DIRECT_POLISH = 1000         # Gauss-Seidel sweeps at most after a direct solve above tol
 
 
@@ -116,6 +119,20 @@ class AnytimePlanner:
         self.reset(self.blocked if blocked is None else np.asarray(blocked, dtype=bool),
                    goals, warm_from=self.levels if self.warm and same else None)
 
+    def known_log(self, k: int = 0):
+        """log V of level k as far as it is known: its field or start, else the nearest
+        coarser level's refined onto it (a level that waits for the coarser ones to be
+        solved first), else None."""
+        log_v = self.levels[k].known_log()
+        if log_v is not None or k + 1 >= len(self.levels):
+            return log_v
+        coarse = self.known_log(k + 1)
+        if coarse is None:
+            return None
+        p = self.levels[k].problem
+        ratio = self.levels[k + 1].factor // self.levels[k].factor
+        return np.where(p.reach, refine(coarse, ratio, p.shape), -np.inf)
+
     @property
     def goal(self):
         return self.goals[0]
@@ -169,8 +186,10 @@ class AnytimePlanner:
             self._direct_step()              # a small level is its own coarsest level
             return
         t0 = time.perf_counter()
-        if lev.mg is None:
+        if lev.mg is None:                   # its own step: a request may come between
             self._mg_start(k, from_estimate=False)
+            lev.seconds += time.perf_counter() - t0
+            return
         gap = lev.mg.step(lev.field)
         lev.sweeps += 1
         lev.cycles += 1

@@ -212,7 +212,8 @@ class FieldEngine:
         if self.planner is None:
             return FieldView(None, None, None)
         lev = self.planner.levels[0]
-        return FieldView(lev.known_log(), lev.problem.blocked, tuple(self.planner.window.origin))
+        return FieldView(self.planner.known_log(0), lev.problem.blocked,
+                         tuple(self.planner.window.origin))
 
     def levels(self) -> list:
         """A ``LevelState`` for each level, finest first; [] without a field."""
