@@ -65,9 +65,9 @@ def _weighted_geodesic(rate, moves_p, goal):
         return dist
     ring = int(np.sqrt(2.0) * top / width) + 2
     head = np.full(ring, -1, dtype=np.int64)
-    nxt = np.full(n, -1, dtype=np.int64)
-    prv = np.full(n, -1, dtype=np.int64)
-    slot = np.full(n, -1, dtype=np.int64)          # ring slot of a queued cell
+    nxt = np.full(n, -1, dtype=np.int32)            # int32: 12 bytes a cell, not 24
+    prv = np.full(n, -1, dtype=np.int32)
+    slot = np.full(n, -1, dtype=np.int32)          # ring slot of a queued cell
     queued = 0
     gflat = goal.reshape(-1)
     for c in range(n):

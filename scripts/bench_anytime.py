@@ -7,7 +7,8 @@ Writes one JSON object with these sections:
 
 ``machine``    CPU model, cores, caches, library versions, date (as bench_solvers).
 ``events``     map changes replayed on 256 x 256 and 512 x 512 planning windows with
-               ``AnytimePlanner(levels=3)`` and each level solver (``direct``, ``rbgs``)
+               ``AnytimePlanner(levels=3)`` and each level solver (``multigrid``, the
+               default, ``direct``, ``rbgs``)
                side by side: the planner built from scratch, obstacles appearing on the
                path ahead of the moving robot, the goal moving.  Per event: the time
                from the change (``update_map`` included) to the first trajectory vector
@@ -17,8 +18,8 @@ Writes one JSON object with these sections:
                targets (0.020 s and 0.250 s).  Per window, ``coarse_agreement``: the
                share of the initial path's cells where each solved coarse level's
                vector lies within 10 degrees of the finest level's.
-``targets``    the 512 x 512 windows with the direct level solver: pass/fail of both
-               targets, the rbgs figures beside them.
+``targets``    the 512 x 512 windows with the default (multigrid) level solver:
+               pass/fail of both targets, the direct and rbgs figures beside them.
 ``estimates``  for each initial estimate of log V (``estimate.ESTIMATES``, the factor-2
                coarse level solved and refined, the previous map's converged field)
                on the shared maps: single-level Gauss-Seidel sweeps to convergence,
@@ -57,7 +58,7 @@ from harmonic_mpi.scenarios import (  # the scenarios and their replay, as the t
 PROG = "bench_anytime"
 OFFICE = Path(__file__).resolve().parents[1] / "harmonic_mpi" / "data" / "office.map"
 
-SOLVERS = ("direct", "rbgs")
+SOLVERS = ("multigrid", "direct", "rbgs")
 
 # planning windows: (name, map, size, rows, cols); cropped to rows x cols, then padded
 # with blocked cells to size x size
@@ -264,7 +265,8 @@ def figure_from_office(figure: dict) -> None:
 
 
 def event_targets(events: dict) -> dict:
-    """The 512 windows, direct level solver: overall pass/fail; rbgs beside."""
+    """The 512 windows, the default (multigrid) level solver: overall pass/fail; the
+    others beside."""
     big = [w for w in events["windows"] if w.get("available") and w["size"] == 512]
     out = {"windows": [w["window"] for w in big],
            "missing": [w["window"] for w in events["windows"] if w["size"] == 512 and not w.get("available")],
@@ -280,7 +282,7 @@ def event_targets(events: dict) -> dict:
             "finest_converged_median_s": s["finest_converged_median_s"],
             "first_correct_pass": s["first_correct_pass"],
             "finest_converged_pass": s["finest_converged_pass"]}
-    d = out["direct"]
+    d = out["multigrid"]
     out["measured"] = bool(big)
     out["pass"] = bool(d and d["first_correct_pass"] and d["finest_converged_pass"] and not out["missing"])
     return out

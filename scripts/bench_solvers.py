@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harmonic_mpi.solvers import DEFAULT_SOLVER
 from benchlib import (DEFAULT_MAPS, add_common_args, check_outputs, log, machine_info, warm_up,
                       write_outputs)
 
@@ -46,7 +47,7 @@ KERNEL_TARGET_N = 2048
 KERNEL_TARGET_FRACTION = 0.6
 KERNEL_TARGET_SPEEDUP = 10.0
 KERNEL_POINT_SECONDS = 0.3          # per timed kernel and grid size
-MAP_SOLVERS = ["direct", "sor", "rbgs", "jacobi"]
+MAP_SOLVERS = ["multigrid", "direct", "sor", "rbgs", "jacobi"]
 SLOW_SOLVERS = ("rbgs", "jacobi")
 TOL = 1e-6
 REFERENCE_CAP = 20_000
@@ -217,7 +218,7 @@ def capped_solve(problem, solver, max_sweeps, time_cap, estimate=None, probe=200
     kw = {"tol": TOL}
     if estimate is not None:
         kw["estimate"] = estimate
-    if solver == "direct":
+    if solver in ("direct", "multigrid"):
         return solve(problem, solver, **kw), None, "sweeps"
     first = min(probe, max_sweeps)
     res = solve(problem, solver, max_sweeps=first, **kw)
@@ -275,7 +276,7 @@ def bench_maps(maps_dir: Path, quick: bool, time_cap: float) -> dict:
         for s in MAP_SOLVERS:
             cap = slow_cap if s in SLOW_SOLVERS else 200_000
             res, used, why = capped_solve(p, s, cap, time_cap)
-            est = "corridor" if s in ("direct", "sor") else "flat"
+            est = "corridor" if s in ("multigrid", "direct", "sor") else "flat"
             entry["solvers"][s] = solver_entry(res, p, est, used, why)
             line.append(f"{s} {res.seconds:6.2f}s{'' if res.converged else '*'}")
         out["results"].append(entry)
@@ -348,9 +349,9 @@ def run_pairs(blocked, pairs, solver, estimate, time_cap):
         t0 = time.perf_counter()
         p = Problem.build(blocked, [goal])
         t_build = time.perf_counter() - t0
-        if solver == "direct":
+        if solver in ("direct", "multigrid"):
             t0 = time.perf_counter()
-            res = solve(p)                                   # the default: direct, tol 1e-6
+            res = solve(p, solver)                           # tol 1e-6
             pl = plan(p, res.log_v, start)
             secs = time.perf_counter() - t0
         else:
@@ -396,11 +397,11 @@ def bench_ost(maps_dir: Path, quick: bool, time_cap: float) -> dict:
     count = 15 if quick else 50
     pairs = draw_pairs(comp, count)
     warm_up()
-    rows = run_pairs(blocked, pairs, "direct", None, time_cap)
+    rows = run_pairs(blocked, pairs, DEFAULT_SOLVER, None, time_cap)
     summ = summarise_pairs(rows)
     ref_rows = run_pairs(blocked, pairs[:5] if quick else pairs, "rbgs", "flat", time_cap)
     ref = summarise_pairs(ref_rows)
-    log(f"  ost003d: direct {summ['mean_seconds_per_plan']:.3f} s/plan, ratio {summ['mean_ratio']}; "
+    log(f"  ost003d: {DEFAULT_SOLVER} {summ['mean_seconds_per_plan']:.3f} s/plan, ratio {summ['mean_ratio']}; "
         f"reference {ref['mean_seconds_per_plan']:.2f} s/plan, reached {ref['reached']}/{len(ref_rows)}")
     t_ok = summ["mean_seconds_per_plan"] is not None and summ["mean_seconds_per_plan"] <= PLAN_TARGET_SECONDS
     r_ok = summ["mean_ratio"] is not None and summ["mean_ratio"] <= PLAN_TARGET_RATIO
@@ -409,7 +410,7 @@ def bench_ost(maps_dir: Path, quick: bool, time_cap: float) -> dict:
                          f"kept when octile distance >= {MIN_PAIR_DISTANCE:g}",
             "timing": "Problem.build excluded (build_seconds beside); solve + plan timed together",
             "optimal": "_weighted_geodesic(ones, moves_p, goal): octile, no corner cutting",
-            "solver": "direct (default)", "summary": summ, "pairs": rows,
+            "solver": f"{DEFAULT_SOLVER} (default)", "summary": summ, "pairs": rows,
             "reference": {"solver": "rbgs", "estimate": "flat", "tol": TOL, "sweep_cap": REFERENCE_CAP,
                           "pairs_used": len(ref_rows), "summary": ref, "pairs": ref_rows,
                           "note": "seconds = the solve actually used + plan (a short probe that "

@@ -113,7 +113,7 @@ def machine_info(**extra) -> dict:
             "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"), **extra}
 
 
-def warm_up(solvers=("direct", "sor", "rbgs", "jacobi"), tol: float = 1e-6) -> None:
+def warm_up(solvers=("multigrid", "direct", "sor", "rbgs", "jacobi"), tol: float = 1e-6) -> None:
     """Compile / load every numba function outside the timings (the solvers that
     bench_solvers times on maps, at its tolerance)."""
     from harmonic_mpi.estimate import _weighted_geodesic
@@ -124,7 +124,7 @@ def warm_up(solvers=("direct", "sor", "rbgs", "jacobi"), tol: float = 1e-6) -> N
     b[8:16, 10] = True
     p = Problem.build(b, [(20, 12)])
     for s in solvers:
-        r = solve(p, s, tol=tol, max_sweeps=300)
+        r = solve(p, s, tol=tol, max_sweeps=300, **({"direct_below": 0} if s == "multigrid" else {}))
         stuck_cells(p, r.log_v)
         plan(p, r.log_v, (2, 12))
     _weighted_geodesic(np.ones(b.shape), p.moves_p, p.goal)
