@@ -44,6 +44,7 @@ DIRECT_RATIO = 15.0                 # multigrid at least this much faster at 102
 BYTES_PER_CELL = 200                # the whole process at 4096^2
 SMALL_LIMITS = {"den520d": 0.1, "maze-128-128-1": 0.01}
 OST_LIMIT = 0.05                    # seconds per plan
+SLOWER_LIMIT = 1.1                  # small maps: at most this over direct, timing noise included
 
 
 # ------------------------------------------------------------------- one process per size
@@ -214,10 +215,15 @@ def targets(result) -> list:
         if m.get("available"):
             rows.append((f"{name} seconds", m["multigrid"]["seconds"], limit,
                          m["multigrid"]["seconds"] <= limit))
+            r = m["multigrid"]["seconds"] / m["direct"]["seconds"]
+            rows.append((f"{name} multigrid / direct (today's default)", r, SLOWER_LIMIT,
+                         r <= SLOWER_LIMIT))
     ost = result["maps"].get("ost003d")
     if ost:
         s = ost["multigrid"]["mean_seconds_per_plan"]
         rows.append(("ost003d seconds per plan", s, OST_LIMIT, s is not None and s <= OST_LIMIT))
+        r = s / ost["direct"]["mean_seconds_per_plan"]
+        rows.append(("ost003d per plan, multigrid / direct", r, SLOWER_LIMIT, r <= SLOWER_LIMIT))
         rows.append(("ost003d path ratio, multigrid - direct",
                      ost["multigrid"]["mean_ratio"] - ost["direct"]["mean_ratio"], 1e-6,
                      abs(ost["multigrid"]["mean_ratio"] - ost["direct"]["mean_ratio"]) <= 1e-6))
