@@ -115,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("json", "text"), default="json")
     p.add_argument("--png", metavar="FILE", help="draw map, field, paths, start and goal")
     p.add_argument("--solver", choices=sorted(SOLVERS), default=None,
-                   help=f"default {DEFAULT_SOLVER}; under mpiexec sor")
+                   help=f"default {DEFAULT_SOLVER}; under mpiexec multigrid (sor with "
+                        "--decomposition blocks or --levels)")
     p.add_argument("--estimate", choices=sorted(ESTIMATES), default=None,
                    help="initial estimate (default: the solver's own)")
     p.add_argument("--kernel", type=int, choices=(9, 5), default=9,
@@ -355,14 +356,18 @@ def _report(args, scene, run: PlanRun) -> int:
 
 def run_mpi(args, master) -> int:
     """Under mpiexec, on rank 0 (the master): it answers; the other ranks relax."""
-    from ..mpi.config import DEFAULT_MPI_SOLVER, DISTRIBUTED_SOLVERS, JobConfig
+    from ..mpi.config import DISTRIBUTED_SOLVERS, JobConfig, mpi_default_solver
+    from ..solvers import MAX_CYCLES
     from ..solvers import initial_field
     comm = master.comm
     try:
-        args.solver = args.solver or DEFAULT_MPI_SOLVER
+        args.solver = args.solver or mpi_default_solver(args.decomposition, args.levels)
         if args.solver not in DISTRIBUTED_SOLVERS:
             raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
                             f"choose {', '.join(DISTRIBUTED_SOLVERS)}")
+        if args.solver == "multigrid" and (args.decomposition != "strips" or args.levels > 1):
+            raise UserError("--solver multigrid under mpiexec needs --decomposition strips and "
+                            "one level; choose --solver sor for --decomposition blocks or --levels")
         scene = _setup(args)
     except UserError as e:
         master.fail(str(e), exit_code=1)
@@ -371,11 +376,13 @@ def run_mpi(args, master) -> int:
     if not scene.problem.reachable(*start):
         master.fail(None, exit_code=2)
         return _report(args, scene, PlanRun(mpi=MpiJob(comm.Get_size())))
-    estimate = args.estimate or ("corridor" if args.solver == "sor" or args.levels > 1 else "flat")
+    estimate = args.estimate or ("corridor" if args.solver in ("sor", "multigrid") or args.levels > 1
+                                 else "flat")
     levels = [(1, scene.problem)] if args.levels == 1 else \
         pyramid(scene.local.blocked, scene.goals, start, args.levels, args.kernel)
     initials = [initial_field(p, estimate) for _, p in levels]
-    job = JobConfig(args.solver, args.tol, args.max_sweeps, args.check_every,
+    cycles = min(args.max_sweeps, MAX_CYCLES) if args.solver == "multigrid" else args.max_sweeps
+    job = JobConfig(args.solver, args.tol, cycles, args.check_every,
                     decomposition=args.decomposition, blocks=args.blocks, sharing=args.level_ranks)
     result, error = master.solve_levels([p for _, p in levels], initials, job)
     if error:

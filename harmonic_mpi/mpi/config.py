@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 from .decomposition import Decomposition
 
-DISTRIBUTED_SOLVERS = ("jacobi", "rbgs", "sor")
-DEFAULT_MPI_SOLVER = "sor"
+DISTRIBUTED_SOLVERS = ("jacobi", "rbgs", "sor", "multigrid")
+DEFAULT_MPI_SOLVER = "multigrid"
+FALLBACK_MPI_SOLVER = "sor"         # where multigrid cannot run yet: blocks, several levels
 LEVEL_RANKS = ("shared", "split")
 
 
@@ -58,6 +59,11 @@ class RoundSetup:
     job: JobConfig
     levels: tuple
     timeout: float
+
+
+def mpi_default_solver(decomposition: str, levels: int) -> str:
+    """The solver under mpiexec when none is named: multigrid runs on strips, one level."""
+    return DEFAULT_MPI_SOLVER if decomposition == "strips" and levels == 1 else FALLBACK_MPI_SOLVER
 
 
 def ghost_depth(solver: str, dec) -> int:

@@ -39,9 +39,18 @@ class Decomposition:
     col_ranges: list
 
     @classmethod
-    def strips(cls, active: np.ndarray, parts: int) -> "Decomposition":
+    def strips(cls, active: np.ndarray, parts: int, even: bool = False) -> "Decomposition":
+        """``even``: every boundary on an even row (multigrid: a strip then holds
+        whole 2x2 blocks, so its level-1 nodes are a contiguous range)."""
         h, w = active.shape
-        return cls((h, w), (parts, 1), balanced_split(active.sum(axis=1), parts), [(0, w)])
+        if not even:
+            return cls((h, w), (parts, 1), balanced_split(active.sum(axis=1), parts), [(0, w)])
+        rows = active.sum(axis=1)
+        pairs = np.add.reduceat(rows, np.arange(0, h, 2)) if h else rows
+        if parts > len(pairs):
+            raise ValueError(f"cannot split {h} rows into {parts} strips of whole row pairs")
+        ranges = [(2 * a, min(2 * b, h)) for a, b in balanced_split(pairs, parts)]
+        return cls((h, w), (parts, 1), ranges, [(0, w)])
 
     @classmethod
     def blocks(cls, active: np.ndarray, parts: int, dims=None) -> "Decomposition":

@@ -45,6 +45,8 @@ class LevelBlock:
         self.regions = self._strip_regions() if self.depth == 2 else self._regions()
         self.sweeps, self.converged, self.residual = 0, False, math.inf
         self.done, self.done_seconds, self.gap = False, 0.0, 0.0
+        self.raw = math.inf             # the last reduced gap
+        self.stepper = None             # multigrid: a StripMultigrid, whose cycle is a "sweep"
 
     def _rank(self, part):
         """The world rank of a part of this level (for messages naming a lost rank)."""
@@ -93,6 +95,7 @@ class LevelBlock:
     # -- one sweep of each solver --------------------------------------------------
 
     def begin(self, kb, solver: str, omega):
+        """Halos and omega; multigrid smooths as rbgs does (its cycle: ``stepper``)."""
         self.kb, self.solver = kb, solver
         if solver == "jacobi":
             self.spare = self.fld.copy()
@@ -103,7 +106,9 @@ class LevelBlock:
         else:
             self.halos = {0: Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev],
                                   self.timeout, self.depth)}
-        self.adapt = AdaptiveOmega(fixed=1.0 if solver == "rbgs" else omega)
+        self.adapt = AdaptiveOmega(fixed=1.0 if solver in ("rbgs", "multigrid") else omega)
+        if self.stepper is not None:
+            self.stepper.begin()
 
     def halo(self) -> Halo:
         return self.halos[id(self.fld)] if self.solver == "jacobi" else self.halos[0]
@@ -111,16 +116,23 @@ class LevelBlock:
     def sweep(self, between=_nothing) -> float:
         """One sweep; ``between()`` runs between its Gauss-Seidel passes (the slave
         answers the master there, so a request waits for a pass, not a sweep)."""
-        if self.solver == "jacobi":
+        if self.stepper is not None:
+            gap = self.stepper.cycle(between)
+        elif self.solver == "jacobi":
             src, dst = self.fld, self.spare
             gap = self._jacobi_sweep(src, dst, self.halos[id(src)])
             self.fld, self.spare = dst, src
-        elif self.depth == 2:
-            gap = self._strip_sweep(self.halos[0], self.adapt.omega, between)
         else:
-            gap = self._colour_sweep(self.halos[0], self.adapt.omega, between)
+            gap = self.relax(between)
         self.sweeps += 1
         return gap
+
+    def relax(self, between=_nothing) -> float:
+        """One Gauss-Seidel/SOR sweep of ``links`` (the strip's last exchange may be
+        left in flight)."""
+        if self.depth == 2:
+            return self._strip_sweep(self.halos[0], self.adapt.omega, between)
+        return self._colour_sweep(self.halos[0], self.adapt.omega, between)
 
     def _colour_sweep(self, halo, omega, between):
         """Gauss-Seidel/SOR in colour order.  Strips swap ghost rows after each
@@ -198,6 +210,7 @@ class LevelBlock:
         Every part of the level takes the same decision (the values are reduced); a
         stop asked of any part (the service's new round) ends the level on all."""
         raw, stop_any = self._allmax(gap, float(stop))
+        self.raw = float(raw)
         rule = StopRule(cfg.tol, self.true_residual)     # the one-process rule, on reduced values
         self.converged = rule.check(float(raw))
         g = rule.monitored

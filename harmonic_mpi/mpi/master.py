@@ -57,7 +57,11 @@ class Master:
         self.levels = []
         for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
             try:
-                if job.decomposition == "blocks":
+                if job.solver == "multigrid" and job.decomposition != "strips":
+                    raise ValueError("--solver multigrid under mpiexec needs --decomposition strips")
+                if job.solver == "multigrid":
+                    dec = Decomposition.strips(active, len(group), even=True)
+                elif job.decomposition == "blocks":
                     dims = job.blocks if len(group) == self.slaves else None
                     dec = Decomposition.blocks(active, len(group), dims)
                 else:
@@ -69,6 +73,17 @@ class Master:
                     self.fail(msg, exit_code=1)
                 return None, msg
             self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights))
+        parts = []
+        if job.solver == "multigrid":            # the level-1 slices (see multigrid.distributed)
+            from ..multigrid.distributed import master_parts
+            from ..multigrid.hierarchy import HierarchyError
+            try:
+                parts = [master_parts(p, lv.decomposition, lv.depth) for lv, p in zip(self.levels, problems)]
+            except HierarchyError as e:
+                msg = f"multigrid: {e}; choose another --solver"
+                if not job.persistent:
+                    self.fail(msg, exit_code=1)
+                return None, msg
         t0 = time.perf_counter()
         send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
         from mpi4py import MPI
@@ -79,7 +94,11 @@ class Master:
                 for arr in (p.links_p, init.m, init.lev):
                     sends.append(comm.Isend(lv.decomposition.block(arr, s, lv.depth),
                                             dest=slave + 1, tag=TAG_BLOCK))
+        for lv, part in zip(self.levels, parts):
+            from ..multigrid.distributed import master_sends
+            sends += master_sends(comm, part, lv.group)
         wait(sends, self.timeout, "sending the blocks", sleep=POLL)
+        del parts
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
         wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
              "set-up status of the slaves", sleep=POLL)

@@ -35,6 +35,7 @@ class Timing:
     """Where the time went (the CLI's ``timing``)."""
     sweep_seconds: float          # the slowest slave's loop time / steps
     halo_fraction: float          # the largest share of a slave's loop spent in the halo
+    coarse_fraction: float        # multigrid: the largest share in the coarse gather/solve/scatter
     master_cpu_fraction: float    # rank 0's CPU / wall time while the slaves iterate
     master_wall_seconds: float
 
@@ -178,6 +179,7 @@ class Round:
         """The gathered levels and the slaves' statistics (after ``poll`` said over)."""
         loop = self.finals[:, 1]
         halo = np.zeros(self.slaves)
+        coarse = np.zeros(self.slaves)
         levels = []
         for k, (lv, (m_flat, lev_flat, counts, displs)) in enumerate(zip(self.levels, self.bufs)):
             dec = lv.decomposition
@@ -190,11 +192,13 @@ class Round:
             rows = self.finals[lv.group, FINAL_HEAD + FINAL_LEVEL * k:FINAL_HEAD + FINAL_LEVEL * (k + 1)]
             sweeps, residual, converged, omega = rows[0, :4]
             halo[lv.group] += rows[:, 5]
+            coarse[lv.group] += rows[:, 6]
             levels.append(LevelResult(fld, int(sweeps), float(residual), bool(converged), float(omega),
                                       float(rows[:, 4].max()), dec, lv.ranks))
         steps = max(lv.sweeps for lv in levels)
         timing = Timing(float(loop.max() / max(steps, 1)),
                         float((halo / np.maximum(loop, 1e-12)).max()),
+                        float((coarse / np.maximum(loop, 1e-12)).max()),
                         self.cpu / max(self.wall, 1e-12), self.wall)
         return RoundResult(levels, time.perf_counter() - self.t0, timing, self.master.hosts)
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..kernels import backend as get_backend
 from .config import RoundSetup
-from .env import world
+from .env import local_ranks, world
 from .guard import LostRank, abort, wait
 from .level_block import LevelBlock
 from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, FINAL_HEAD, FINAL_LEVEL, HEART_INTERVAL,
@@ -68,6 +68,11 @@ class Slave:
                                    reorder=False)
             sub.Free()
             self.blocks[k] = LevelBlock(comm, cart, lv, lv.group.index(me), self.timeout)
+            if cfg.job.solver == "multigrid":
+                from ..multigrid.distributed import StripMultigrid
+                # oversubscribed, the slaves waiting for the coarse rank must yield its core
+                sleep = 1e-4 if local_ranks() > len(os.sched_getaffinity(0)) else 0.0
+                self.blocks[k].stepper = StripMultigrid(comm, self.blocks[k], wait, self.timeout, sleep)
         slaves.Free()
         self.heart = np.zeros((HEART_SLOTS, 3))        # steps, gap, done
         self.heart_reqs = [None] * HEART_SLOTS
@@ -143,7 +148,7 @@ class Slave:
         level checks its residual every ``check_every`` of its sweeps and stops when
         converged or out of sweeps."""
         job = self.job
-        every = max(1, job.check_every)
+        every = 1 if job.solver == "multigrid" else max(1, job.check_every)   # a cycle is costly
         order = [self.blocks[k] for k in sorted(self.blocks, reverse=True)]
         for b in order:
             b.begin(self.kb, job.solver, job.omega)
@@ -164,6 +169,8 @@ class Slave:
                 if b.done or (b.sweeps % every and b.sweeps < job.max_sweeps):
                     continue
                 gaps.append(b.check(b.gap, job, t0, every, stop=self.ending))
+                if b.stepper is not None:
+                    b.stepper.observe(b.raw)
                 checked = True
                 if b.done and self.persistent:
                     self._send_level(b)
@@ -200,8 +207,9 @@ class Slave:
         final[:FINAL_HEAD] = (self.beats, loop_seconds)
         for k, b in self.blocks.items():
             at = FINAL_HEAD + FINAL_LEVEL * k
+            coarse = b.stepper.coarse_seconds if b.stepper is not None else 0.0
             final[at:at + FINAL_LEVEL] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
-                                          b.done_seconds, b.halo_seconds())
+                                          b.done_seconds, b.halo_seconds(), coarse)
         self.world.Send(final, dest=0, tag=TAG_FINAL)
         self._serve(block=True)
         self.free()

@@ -21,8 +21,9 @@ STATUS_BYTES = 256              # a slave's set-up report: host name, then error
 HOST_BYTES = 64
 # a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
 # level: sweeps, residual, converged, omega, seconds until done, seconds in the halo
-# exchange (zeros for the levels it does not hold)
-FINAL_HEAD, FINAL_LEVEL = 2, 6
+# exchange, seconds in multigrid's coarse gather, solve and scatter (zeros for the
+# levels it does not hold)
+FINAL_HEAD, FINAL_LEVEL = 2, 7
 # waiting
 POLL = 0.002                    # the master's polling sleep (s)
 PATCH_POLL = 1e-4               # rank 0's sleep while a patch is on its way, if oversubscribed

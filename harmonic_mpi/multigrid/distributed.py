@@ -1,0 +1,274 @@
+"""Multigrid under mpiexec: "telescoped" at level 1, as PETSc's PCTELESCOPE does.
+
+Strips only, their boundaries on even rows, so a strip holds whole 2x2 blocks and
+its level-1 nodes are a contiguous range [lo, hi).  Rank 0 builds the hierarchy
+once (``master_parts``) and sends each slave the slices of its nodes; slave 0 of
+the level (the *coarse rank*) also gets levels >= 1 whole.  A cycle on every slave
+(``StripMultigrid.cycle``): level 1's rows of its nodes from its strip
+(``galerkin.from_fine``), a Gatherv of them to the coarse rank, which solves the
+global level 1 as one process does (``Multigrid.coarse``) and Scatterv's the
+factors back, the correction of the strip's cells, then the post-smoothing: the
+four-colour sweep over the open cells with the halo exchange (``LevelBlock``),
+and the flow-ordered pass over the strip's own narrow cells.
+"""
+from __future__ import annotations
+
+import pickle
+import time
+
+import numpy as np
+
+from ..estimate import chamfer
+from ..field import log_of
+from . import galerkin
+from .cycle import BAND, NARROW, Buffers, Multigrid, Options
+from .hierarchy import build
+
+TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
+HEAD = 5          # int64 [lo, hi, members, entries, level-1 nodes in all] of a part
+
+
+def narrow_links(problem) -> np.ndarray:
+    """The coupling bits with the narrow cells (those with a flow, see ``cycle``)
+    cleared: what the four-colour sweep relaxes; the ordered pass takes the rest.
+    The same mask as ``Multigrid.set_order``."""
+    narrow = np.zeros(problem.links_p.shape, dtype=bool)
+    narrow[1:-1, 1:-1] = chamfer(problem.blocked) < NARROW
+    narrow &= problem.links_p != 0
+    return np.where(narrow, 0, problem.links_p).astype(np.uint8)
+
+
+def _rows(flat, per_cell, wp, r0, r1, depth):
+    """Padded rows r0 + 1 - depth .. r1 + depth of a flat per-cell array (``per_cell``
+    entries a cell), zeros beyond the grid: a strip's slice, ghost rows included."""
+    grid = flat.reshape(-1, wp * per_cell)
+    out = np.zeros((r1 - r0 + 2 * depth, wp * per_cell), dtype=flat.dtype)
+    lo, hi = r0 + 1 - depth, r1 + 1 + depth
+    a, b = max(lo, 0), min(hi, grid.shape[0])
+    out[a - lo:b - lo] = grid[a:b]
+    return out.reshape(-1)
+
+
+def master_parts(problem, dec, depth):
+    """Rank 0's side of the set-up: per part the header and arrays to send (in this
+    order: open links, members, mptr, indptr, slots, leaks), and the pickled levels
+    >= 1 for the coarse rank.  Level 0's per-cell arrays are not sent whole."""
+    levels = build(problem.links_p)
+    open_links = narrow_links(problem)
+    wp = problem.links_p.shape[1]
+    parts = []
+    if levels:
+        lv = levels[0]
+    for s in range(dec.parts):
+        r0, r1, _, _ = dec.extent(s)
+        if levels:
+            lo = int(np.searchsorted(lv.posi, r0 // 2, "left"))
+            hi = int(np.searchsorted(lv.posi, (r1 - 1) // 2, "right"))
+            mptr = lv.mptr[lo:hi + 1]
+            indptr = lv.indptr[lo:hi + 1]
+            arrays = [lv.members[mptr[0]:mptr[-1]].copy(), mptr - mptr[0], indptr - indptr[0],
+                      _rows(lv.slots, 8, wp, r0, r1, depth), _rows(lv.leaks, 1, wp, r0, r1, depth)]
+            head = [lo, hi, int(mptr[-1] - mptr[0]), int(indptr[-1] - indptr[0]), lv.n]
+        else:
+            arrays, head = [], [0, 0, 0, 0, 0]
+        parts.append((np.array(head, dtype=np.int64), [dec.block(open_links, s, depth)] + arrays))
+    coarse = []
+    for k, lv in enumerate(levels):
+        if k == 0:      # the coarse solve reads level 1's rows and pattern only
+            lv = type(lv)(lv.n, lv.indptr, lv.indices, None, None, None, lv.posi, lv.posj,
+                          tpos=lv.tpos)
+        coarse.append(lv)
+    levels = np.frombuffer(pickle.dumps(coarse, protocol=5), dtype=np.uint8)
+    return parts, levels, np.array([levels.size], dtype=np.int64)
+
+
+def master_sends(comm, prepared, group):
+    """Send every slave of ``group`` (0-based, part s on ``group[s]``) its part of
+    ``master_parts``; returns the requests (the caller keeps ``prepared`` alive)."""
+    parts, levels, size = prepared
+    reqs = []
+    for s, (head, arrays) in enumerate(parts):
+        dest = group[s] + 1
+        reqs.append(comm.Isend(head, dest=dest, tag=TAG_MG_HEAD))
+        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_ARRAY) for a in arrays]
+    if parts[0][0][4]:                    # some level-1 node: the coarse rank solves
+        reqs += [comm.Isend(size, dest=group[0] + 1, tag=TAG_MG_LEVELS),
+                 comm.Isend(levels, dest=group[0] + 1, tag=TAG_MG_LEVELS)]
+    return reqs
+
+
+class StripMultigrid:
+    """A slave's part of the distributed cycle (its ``LevelBlock`` holds the field,
+    the links and the halo); on the coarse rank also levels >= 1 and their solve."""
+
+    def __init__(self, world, block, wait, timeout, sleep=0.0):
+        self.world, self.b, self.wait, self.timeout, self.sleep = world, block, wait, timeout, sleep
+        self.coarse_seconds = 0.0
+        head = np.zeros(HEAD, dtype=np.int64)
+        wait([world.Irecv(head, source=0, tag=TAG_MG_HEAD)], timeout, "lost rank 0 (multigrid set-up)")
+        self.lo, self.hi, nm, ne, total = (int(v) for v in head)
+        self.n = self.hi - self.lo
+        self.have_nodes = total > 0          # the same on every slave: all join the coarse solve
+        shape = block.links.shape
+        self.open_links = np.empty(shape, dtype=np.uint8)
+        arrays = [self.open_links]
+        if self.have_nodes:
+            cells = shape[0] * shape[1]
+            self.members = np.empty(nm, dtype=np.int64)
+            self.mptr = np.empty(self.n + 1, dtype=np.int64)
+            self.indptr = np.empty(self.n + 1, dtype=np.int64)
+            self.slots = np.empty(cells * 8, dtype=np.uint8)
+            self.leaks = np.empty(cells, dtype=np.uint8)
+            arrays += [self.members, self.mptr, self.indptr, self.slots, self.leaks]
+        wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout,
+             "lost rank 0 (multigrid set-up)")
+        self.mg = None
+        if block.part == 0 and self.have_nodes:
+            size = np.zeros(1, dtype=np.int64)
+            wait([world.Irecv(size, source=0, tag=TAG_MG_LEVELS)], timeout, "lost rank 0 (multigrid set-up)")
+            data = np.empty(int(size[0]), dtype=np.uint8)
+            wait([world.Irecv(data, source=0, tag=TAG_MG_LEVELS)], timeout, "lost rank 0 (multigrid set-up)")
+            self.mg = _coarse_solver(pickle.loads(data.tobytes()))
+        self.offset = block.origin[0] * shape[1]       # the strip's [0, 0] in the padded grid
+        self.bufs = [np.zeros(ne), np.ones(self.n), np.zeros(self.n), np.zeros(self.n),
+                     np.zeros(self.n), np.zeros(self.n, dtype=np.int64)]
+        self.e = np.ones(self.n)
+        self.power = Options().power
+        self._best, self._stale = np.inf, 0
+
+    @property
+    def comm(self):
+        return self.b.comm
+
+    def begin(self):
+        """After ``LevelBlock.begin``: fresh ghosts, the strip's flow order (its own
+        narrow cells by the potential) and, on the coarse rank, the coarse levels'."""
+        b = self.b
+        self._exchange()
+        d = b.depth
+        narrow = (self.open_links == 0) & (b.links != 0)
+        narrow[:d] = False
+        narrow[narrow.shape[0] - d:] = False
+        key = log_of(b.fld.m, b.fld.lev).reshape(-1)
+        self.flow = galerkin.band_order(np.flatnonzero(narrow), key, BAND)
+        if not self.have_nodes:
+            return
+        # each node's key and share of narrow cells, as ``Multigrid.set_order`` takes them
+        local = self.members - self.offset
+        nkey = np.zeros(self.n)
+        share = np.zeros(self.n)
+        if self.n:
+            nkey = np.maximum.reduceat(key[local], self.mptr[:-1])
+            share = np.add.reduceat(narrow.reshape(-1)[local].astype(np.float64),
+                                    self.mptr[:-1]) / np.diff(self.mptr)
+        self._counts()
+        full = [np.empty(self.mg.levels[0].n) if self.mg else None for _ in range(2)]
+        self._gather([nkey, share], full)
+        if self.mg is not None:
+            _coarse_order(self.mg, *full)
+
+    def _counts(self):
+        from mpi4py import MPI
+        mine = np.array([self.n, self.bufs[0].size], dtype=np.int64)
+        allc = np.zeros((self.comm.Get_size(), 2), dtype=np.int64)
+        self.wait([self.comm.Iallgather([mine, MPI.INT64_T], [allc, MPI.INT64_T])], self.timeout,
+                  "lost rank (multigrid counts)")
+        self.counts = [c.tolist() for c in allc.T]
+        self.displs = [np.concatenate([[0], np.cumsum(c)[:-1]]).tolist() for c in allc.T]
+
+    def _gather(self, mine, full, which=None):
+        """Gatherv of each local array into the coarse rank's global one."""
+        from mpi4py import MPI
+        which = which or [0] * len(mine)
+        reqs = []
+        for a, g, w in zip(mine, full, which):
+            t = MPI.INT64_T if a.dtype == np.int64 else MPI.DOUBLE
+            recv = [g, self.counts[w], self.displs[w], t] if self.mg is not None else None
+            reqs.append(self.comm.Igatherv([a, t], recv, root=0))
+        self.wait(reqs, self.timeout, "lost rank (multigrid gather)", sleep=self.sleep)
+
+    def _exchange(self):
+        halo = self.b.halo()
+        if halo.pending:
+            halo.finish(self.b._rank)
+        halo.exchange(self.b._rank)
+
+    def cycle(self, between) -> float:
+        """One cycle on the strip: restrict, coarse solve (on the coarse rank),
+        correct, smooth.  Returns this strip's gap of the smoothing."""
+        from mpi4py import MPI
+        b = self.b
+        m, lev = b.fld.m, b.fld.lev
+        if self.have_nodes:
+            we, wd = b.weights
+            galerkin.from_fine(m, lev, b.links, we, wd, self.members, self.mptr, self.indptr,
+                               self.slots, self.leaks, *self.bufs, 0, self.n, self.offset)
+            t0 = time.perf_counter()
+            mg = self.mg
+            full = None
+            if mg is not None:
+                g = mg.bufs[0]
+                full = [g.data, g.diag, g.rhs, g.lam, g.sm, g.sl]
+            self._gather(self.bufs, full or [None] * 6, which=[1, 0, 0, 0, 0, 0])
+            send = None
+            if mg is not None:
+                mg.opt.power = self.power
+                send = [mg.coarse(), self.counts[0], self.displs[0], MPI.DOUBLE]
+            self.wait([self.comm.Iscatterv(send, [self.e, MPI.DOUBLE], root=0)], self.timeout,
+                      "lost rank (multigrid scatter)", sleep=self.sleep)
+            self.coarse_seconds += time.perf_counter() - t0
+            galerkin.correct_fine(m, lev, self.e, self.members, self.mptr, self.power, 0, self.n,
+                                  self.offset)
+            self._exchange()
+        between()
+        return self.smooth(between)
+
+    def smooth(self, between) -> float:
+        """The four-colour sweep over the open cells (the halo as rbgs swaps it), the
+        ordered pass over the strip's narrow cells, then fresh ghosts."""
+        b = self.b
+        links, b.links = b.links, self.open_links
+        try:
+            gap = b.relax(between)
+        finally:
+            b.links = links
+        halo = b.halo()
+        if halo.pending:
+            halo.finish(b._rank)
+        if len(self.flow):
+            we, wd = b.weights
+            gap = max(gap, b.kb.ordered_pass(b.fld.m, b.fld.lev, b.links, self.flow, we, wd, 1.0))
+        self._exchange()
+        return gap
+
+    def observe(self, gap: float) -> None:
+        """The one-process back-off of the over-correction (``Multigrid.step``), on the
+        gap reduced over the slaves, so every slave keeps the same power."""
+        r = gap if np.isfinite(gap) else np.inf
+        if r < 0.9 * self._best:
+            self._best, self._stale = r, 0
+        else:
+            self._stale += 1
+            if self._stale >= 3:
+                self.power = 1.0 + 0.5 * (self.power - 1.0)
+                self._stale = 0
+
+
+def _coarse_solver(levels) -> Multigrid:
+    """A ``Multigrid`` that holds only levels >= 1 and their buffers: the coarse
+    rank's, which never touches the fine field."""
+    mg = object.__new__(Multigrid)
+    mg.opt, mg.levels = Options(), levels
+    mg.bufs = [Buffers(lv) for lv in levels]
+    return mg
+
+
+def _coarse_order(mg, key, share) -> None:
+    """The coarse levels' flow orders from level 1's node keys and narrow shares:
+    the loop of ``Multigrid.set_order`` above the fine level."""
+    for k, (lv, b) in enumerate(zip(mg.levels, mg.bufs)):
+        if k:
+            key = np.maximum.reduceat(key[lv.members], lv.mptr[:-1])
+            share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
+        b.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
+        b.rest = np.flatnonzero(share < 0.5)
