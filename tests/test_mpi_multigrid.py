@@ -1,0 +1,99 @@
+"""Multigrid under mpiexec (``multigrid/distributed.py``): at P = 2, 3, 4 the field
+of the one-process multigrid within the tolerance (not bit for bit: the flow pass
+runs per strip), descent from every connected cell, the default solver on strips,
+and one-line errors where it cannot run yet (blocks, several levels).
+
+The commands run as ``python -m harmonic_mpi.cli.plan`` with this tree first on the
+path, so that they test this tree whatever harmonic-plan is installed."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import OFFICE, ROOT, largest_component_cell, tool
+from harmonic_mpi.maps import load_map
+from harmonic_mpi.maps.synthetic import rooms, serpentine, serpentine_ends
+from harmonic_mpi.paths import stuck_cells
+from harmonic_mpi.problem import Problem
+
+MPIEXEC = tool("mpiexec")
+pytestmark = pytest.mark.skipif(not MPIEXEC, reason="mpiexec is missing")
+PLAN = [sys.executable, "-m", "harmonic_mpi.cli.plan"]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+
+
+def plan(*args, p=None, timeout=240):
+    cmd = ([MPIEXEC, "-n", str(p)] if p else []) + PLAN + [str(a) for a in args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=ENV)
+
+
+def _map(name, tmp_path):
+    """(map file, blocked, start, goal)."""
+    if name == "office":
+        return OFFICE, load_map(OFFICE).blocked, (3, 3), (90, 60)
+    if name == "rooms":
+        b = rooms(160, room=40, door=5, seed=3)
+        start, goal = largest_component_cell(b, 1), largest_component_cell(b, 2)
+    else:
+        b = serpentine(61, 80, 3)
+        start, goal = serpentine_ends(61, 80, 3)
+    path = tmp_path / f"{name}.npy"
+    np.save(path, b.astype(np.uint8))
+    return path, b, start, goal
+
+
+@pytest.mark.slow                      # seven MPI jobs, ~30 s on two busy cores
+@pytest.mark.parametrize("name", ["office", "rooms", "serpentine"])
+def test_same_field_as_one_process(tmp_path, name):
+    path, blocked, start, goal = _map(name, tmp_path)
+    tol = 1e-7
+    common = [path, "--start", *start, "--goal", *goal, "--tol", tol, "--format", "json"]
+    ref = plan(*common, "--solver", "multigrid", "--save-field", tmp_path / "ref.npy")
+    assert ref.returncode == 0, ref.stderr
+    want = np.load(tmp_path / "ref.npy")
+    problem = Problem.build(blocked, [goal])
+    for p in (2, 3, 4):
+        f = tmp_path / f"p{p}.npy"
+        got = plan(*common, "--save-field", f, p=p)          # multigrid: the default here
+        assert got.returncode == 0, got.stderr
+        out = json.loads(got.stdout)
+        assert out["solver"] == "multigrid" and out["converged"], out
+        rows = out["decomposition"]["rows"]
+        assert len(rows) == p - 1 and all(a % 2 == 0 for a, _ in rows), rows
+        assert 0.0 <= out["timing"]["coarse_fraction"] <= 1.0
+        field = np.load(f)
+        assert np.array_equal(np.isfinite(field), np.isfinite(want)), f"P={p}: reach differs"
+        fin = np.isfinite(want)
+        if p == 2:        # one slave holds the grid: the one-process cycle, bit for bit
+            assert np.array_equal(field, want), "P=2: field differs"
+        # measured: 1e-10 relative at P = 3 (a residual of tol allows more: a margin)
+        err = (np.abs(field[fin] - want[fin]) / np.maximum(1.0, np.abs(want[fin]))).max()
+        assert err < 10 * tol, f"P={p}: off by {err:.2e} (relative)"
+        assert not stuck_cells(problem, field).any(), f"P={p}: some cell does not descend"
+
+
+def test_blocks_are_refused_in_one_line():
+    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "multigrid",
+               "--decomposition", "blocks", p=3)
+    assert got.returncode == 1
+    lines = got.stderr.strip().splitlines()
+    assert len(lines) == 1 and "needs --decomposition strips" in lines[0], got.stderr
+    assert "Traceback" not in got.stderr
+
+
+def test_several_levels_are_refused_in_one_line():
+    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "multigrid",
+               "--levels", 2, p=2)
+    assert got.returncode == 1
+    lines = got.stderr.strip().splitlines()
+    assert len(lines) == 1 and "one level" in lines[0] and "Traceback" not in got.stderr
+
+
+def test_blocks_default_to_sor():
+    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--decomposition", "blocks",
+               "--format", "json", p=3)
+    assert got.returncode == 0, got.stderr
+    assert json.loads(got.stdout)["solver"] == "sor"
