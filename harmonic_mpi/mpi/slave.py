@@ -87,6 +87,9 @@ class Slave:
     def prepare(self):
         """The set-up that may fail on this host; reported to the master before any sweep."""
         self.kb = warm_kernels(*self.cfg.levels[0].weights)
+        if self.job.solver == "multigrid":
+            from ..multigrid.distributed import warm
+            warm(self.kb)
         self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
 
     def free(self):

@@ -272,3 +272,22 @@ def _coarse_order(mg, key, share) -> None:
             share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
         b.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
         b.rest = np.flatnonzero(share < 0.5)
+
+
+def warm(kb) -> None:
+    """Load (or compile) every multigrid kernel a slave calls, with the argument types
+    it calls them with, on a tiny grid: no rank stalls the others in its first cycle."""
+    from ..problem import Problem
+    from ..solvers import initial_field
+    problem = Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])     # three levels
+    fld = initial_field(problem, "flat")
+    mg = Multigrid(problem, kb)
+    lv, b = mg.levels[0], mg.bufs[0]
+    we, wd = problem.weights
+    galerkin.from_fine(fld.m, fld.lev, problem.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
+                       lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl, 0, lv.n, 0)
+    coarse = _coarse_solver(mg.levels)
+    _coarse_order(coarse, np.zeros(lv.n), np.zeros(lv.n))
+    galerkin.correct_fine(fld.m, fld.lev, coarse.coarse(), lv.members, lv.mptr, 1.4, 0, lv.n, 0)
+    kb.ordered_pass(fld.m, fld.lev, problem.links_p, galerkin.band_order(
+        np.flatnonzero(problem.links_p), log_of(fld.m, fld.lev).reshape(-1), BAND), we, wd, 1.0)
