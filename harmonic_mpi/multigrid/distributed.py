@@ -22,7 +22,7 @@ from ..estimate import chamfer
 from ..field import log_of
 from . import galerkin
 from .cycle import BAND, NARROW, Buffers, Multigrid, Options
-from .hierarchy import build
+from .hierarchy import Level, build
 
 TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
 HEAD = 5          # int64 [lo, hi, members, entries, level-1 nodes in all] of a part
@@ -38,63 +38,84 @@ def narrow_links(problem) -> np.ndarray:
     return np.where(narrow, 0, problem.links_p).astype(np.uint8)
 
 
-def _rows(flat, per_cell, wp, r0, r1, depth):
-    """Padded rows r0 + 1 - depth .. r1 + depth of a flat per-cell array (``per_cell``
-    entries a cell), zeros beyond the grid: a strip's slice, ghost rows included."""
-    grid = flat.reshape(-1, wp * per_cell)
-    out = np.zeros((r1 - r0 + 2 * depth, wp * per_cell), dtype=flat.dtype)
+def _span(dec, s, depth):
+    """Part s's padded rows with its ghost rows, lo..hi, and the ones inside the grid,
+    a..b: what rank 0 sends of a per-cell array (views, no copies)."""
+    r0, r1, _, _ = dec.extent(s)
     lo, hi = r0 + 1 - depth, r1 + 1 + depth
-    a, b = max(lo, 0), min(hi, grid.shape[0])
-    out[a - lo:b - lo] = grid[a:b]
-    return out.reshape(-1)
+    return lo, max(lo, 0), min(hi, dec.shape[0] + 2)
+
+
+# what the coarse rank needs of each level: level 1's rows and pattern, and above it
+# how the nodes merge (positions only served the build)
+FIRST = ("indptr", "indices", "tpos")
+ABOVE = ("indptr", "indices", "tpos", "members", "mptr", "slots", "agg")
 
 
 def master_parts(problem, dec, depth):
-    """Rank 0's side of the set-up: per part the header and arrays to send (in this
-    order: open links, members, mptr, indptr, slots, leaks), and the pickled levels
-    >= 1 for the coarse rank.  Level 0's per-cell arrays are not sent whole."""
+    """Rank 0's side of the set-up: per part the header and the arrays to send (open
+    links, members, mptr, indptr, and of slots and leaks the rows inside the grid),
+    and for the coarse rank a manifest (pickled: shapes and dtypes) of the arrays of
+    levels >= 1, which travel as raw buffers.  Level 1's per-cell arrays go only
+    in slices."""
+    open_links = narrow_links(problem)          # first: its distance map is gone before the build
     levels = build(problem.links_p)
-    open_links = narrow_links(problem)
     wp = problem.links_p.shape[1]
     parts = []
-    if levels:
-        lv = levels[0]
     for s in range(dec.parts):
         r0, r1, _, _ = dec.extent(s)
+        arrays = [dec.block(open_links, s, depth)]
+        head = [0, 0, 0, 0, 0]
         if levels:
+            lv = levels[0]
             lo = int(np.searchsorted(lv.posi, r0 // 2, "left"))
             hi = int(np.searchsorted(lv.posi, (r1 - 1) // 2, "right"))
             mptr = lv.mptr[lo:hi + 1]
             indptr = lv.indptr[lo:hi + 1]
-            arrays = [lv.members[mptr[0]:mptr[-1]].copy(), mptr - mptr[0], indptr - indptr[0],
-                      _rows(lv.slots, 8, wp, r0, r1, depth), _rows(lv.leaks, 1, wp, r0, r1, depth)]
+            _, a, b = _span(dec, s, depth)
+            arrays += [lv.members[mptr[0]:mptr[-1]], mptr - mptr[0], indptr - indptr[0],
+                       lv.slots[a * wp * 8:b * wp * 8], lv.leaks[a * wp:b * wp]]
             head = [lo, hi, int(mptr[-1] - mptr[0]), int(indptr[-1] - indptr[0]), lv.n]
-        else:
-            arrays, head = [], [0, 0, 0, 0, 0]
-        parts.append((np.array(head, dtype=np.int64), [dec.block(open_links, s, depth)] + arrays))
-    coarse = []
-    for k, lv in enumerate(levels):
-        if k == 0:      # the coarse solve reads level 1's rows and pattern only
-            lv = type(lv)(lv.n, lv.indptr, lv.indices, None, None, None, lv.posi, lv.posj,
-                          tpos=lv.tpos)
-        coarse.append(lv)
-    levels = np.frombuffer(pickle.dumps(coarse, protocol=5), dtype=np.uint8)
-    return parts, levels, np.array([levels.size], dtype=np.int64)
+        parts.append((np.array(head, dtype=np.int64), arrays))
+    coarse = [(lv.n, [getattr(lv, f) for f in (ABOVE if k else FIRST)]) for k, lv in enumerate(levels)]
+    manifest = pickle.dumps([(n, [(a.dtype.str, a.shape) for a in arrays]) for n, arrays in coarse])
+    manifest = np.frombuffer(manifest, dtype=np.uint8)
+    return parts, (coarse, manifest, np.array([manifest.size], dtype=np.int64))
 
 
 def master_sends(comm, prepared, group):
     """Send every slave of ``group`` (0-based, part s on ``group[s]``) its part of
     ``master_parts``; returns the requests (the caller keeps ``prepared`` alive)."""
-    parts, levels, size = prepared
+    parts, (coarse, manifest, size) = prepared
     reqs = []
     for s, (head, arrays) in enumerate(parts):
         dest = group[s] + 1
         reqs.append(comm.Isend(head, dest=dest, tag=TAG_MG_HEAD))
         reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_ARRAY) for a in arrays]
-    if parts[0][0][4]:                    # some level-1 node: the coarse rank solves
-        reqs += [comm.Isend(size, dest=group[0] + 1, tag=TAG_MG_LEVELS),
-                 comm.Isend(levels, dest=group[0] + 1, tag=TAG_MG_LEVELS)]
+    if coarse:                            # some level-1 node: the coarse rank solves
+        dest = group[0] + 1
+        reqs += [comm.Isend(size, dest=dest, tag=TAG_MG_LEVELS),
+                 comm.Isend(manifest, dest=dest, tag=TAG_MG_LEVELS)]
+        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_LEVELS) for _, arrays in coarse for a in arrays]
     return reqs
+
+
+def _receive_levels(world, wait, timeout) -> list:
+    """The coarse rank's side of ``master_sends``: levels >= 1 as ``Level``s."""
+    what = "lost rank 0 (multigrid set-up)"
+    size = np.zeros(1, dtype=np.int64)
+    wait([world.Irecv(size, source=0, tag=TAG_MG_LEVELS)], timeout, what)
+    data = np.empty(int(size[0]), dtype=np.uint8)
+    wait([world.Irecv(data, source=0, tag=TAG_MG_LEVELS)], timeout, what)
+    manifest = pickle.loads(data.tobytes())
+    got = [(n, [np.empty(shape, dtype=np.dtype(t)) for t, shape in specs]) for n, specs in manifest]
+    wait([world.Irecv(a, source=0, tag=TAG_MG_LEVELS) for _, arrays in got for a in arrays], timeout, what)
+    levels = []
+    for k, (n, arrays) in enumerate(got):
+        f = dict(zip(ABOVE if k else FIRST, arrays))
+        levels.append(Level(n, f["indptr"], f["indices"], f.get("members"), f.get("mptr"),
+                            f.get("slots"), None, None, f.get("agg"), tpos=f["tpos"]))
+    return levels
 
 
 class StripMultigrid:
@@ -117,18 +138,17 @@ class StripMultigrid:
             self.members = np.empty(nm, dtype=np.int64)
             self.mptr = np.empty(self.n + 1, dtype=np.int64)
             self.indptr = np.empty(self.n + 1, dtype=np.int64)
-            self.slots = np.empty(cells * 8, dtype=np.uint8)
-            self.leaks = np.empty(cells, dtype=np.uint8)
-            arrays += [self.members, self.mptr, self.indptr, self.slots, self.leaks]
+            self.slots = np.zeros(cells * 8, dtype=np.uint8)     # rows beyond the grid: 0
+            self.leaks = np.zeros(cells, dtype=np.uint8)
+            lo, a, b = _span(block.dec, block.part, block.depth)
+            wp = shape[1]
+            arrays += [self.members, self.mptr, self.indptr,
+                       self.slots[(a - lo) * wp * 8:(b - lo) * wp * 8], self.leaks[(a - lo) * wp:(b - lo) * wp]]
         wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout,
              "lost rank 0 (multigrid set-up)")
         self.mg = None
         if block.part == 0 and self.have_nodes:
-            size = np.zeros(1, dtype=np.int64)
-            wait([world.Irecv(size, source=0, tag=TAG_MG_LEVELS)], timeout, "lost rank 0 (multigrid set-up)")
-            data = np.empty(int(size[0]), dtype=np.uint8)
-            wait([world.Irecv(data, source=0, tag=TAG_MG_LEVELS)], timeout, "lost rank 0 (multigrid set-up)")
-            self.mg = _coarse_solver(pickle.loads(data.tobytes()))
+            self.mg = _coarse_solver(_receive_levels(world, wait, timeout))
         self.offset = block.origin[0] * shape[1]       # the strip's [0, 0] in the padded grid
         self.bufs = [np.zeros(ne), np.ones(self.n), np.zeros(self.n), np.zeros(self.n),
                      np.zeros(self.n), np.zeros(self.n, dtype=np.int64)]
