@@ -117,7 +117,7 @@ def test_default_distributed_solver_converges():
     got = mpirun(3, OFFICE, "--start", 3, 3, "--goal", 90, 60)
     assert got.returncode == 0, got.stderr
     out = json.loads(got.stdout)
-    assert out["solver"] == "sor" and out["converged"] and out["path"][-1] == [90, 60]
+    assert out["solver"] == "multigrid" and out["converged"] and out["path"][-1] == [90, 60]
 
 
 def test_one_rank_is_the_single_process_run():

@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -97,3 +98,17 @@ def test_blocks_default_to_sor():
                "--format", "json", p=3)
     assert got.returncode == 0, got.stderr
     assert json.loads(got.stdout)["solver"] == "sor"
+
+
+@pytest.mark.parametrize("kind", ["die", "hang"])
+def test_lost_slave_ends_the_job_naming_it(kind):
+    """Rank 2 (a strip between the coarse rank 1 and rank 3) is lost in cycle 3: the
+    coarse rank's gather, or a neighbour's halo, names it within the deadline."""
+    t = time.monotonic()
+    env = {**ENV, "HARMONIC_MPI_FAULT": f"{kind}:2:3"}
+    cmd = [MPIEXEC, "-n", "4"] + PLAN + [str(a) for a in (OFFICE, "--start", 3, 3, "--goal", 90, 60,
+                                                          "--tol", 0, "--mpi-timeout", 3)]
+    got = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert got.returncode != 0
+    assert "lost rank 2" in got.stderr, got.stderr
+    assert time.monotonic() - t < 60

@@ -17,8 +17,8 @@ from .decomposition import Decomposition
 from .env import local_ranks
 from .guard import wait
 from .round import Round
-from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, STATUS_BYTES, TAG_BLOCK,
-                   TAG_CMD, TAG_REPLY, Exit, Ping, send_config)
+from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_TIMEOUT, STATUS_BYTES,
+                   TAG_BLOCK, TAG_CMD, TAG_REPLY, Exit, Ping, send_config)
 
 
 class Master:
@@ -100,8 +100,9 @@ class Master:
         wait(sends, self.timeout, "sending the blocks", sleep=POLL)
         del parts
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
-        wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)], self.timeout,
-             "set-up status of the slaves", sleep=POLL)
+        # the slaves load (or, in a fresh tree, compile) their kernels first: set-up time
+        wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)],
+             max(self.timeout, SETUP_TIMEOUT), "set-up status of the slaves", sleep=POLL)
         self.hosts = [socket.gethostname()] + [bytes(row[:HOST_BYTES]).rstrip(b"\0").decode(errors="replace")
                                                for row in status[1:]]
         bad = [(r, bytes(status[r, HOST_BYTES:]).rstrip(b"\0").decode(errors="replace"))

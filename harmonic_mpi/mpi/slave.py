@@ -277,9 +277,10 @@ def _slave_round(comm, cfg: RoundSetup) -> int:
     except (ValueError, OSError, MemoryError) as e:
         msg = (str(e) or type(e).__name__).encode()[:STATUS_BYTES - HOST_BYTES]
         status[HOST_BYTES:HOST_BYTES + len(msg)] = np.frombuffer(msg, dtype=np.uint8)
-    wait([comm.Igather(status, None, root=0)], cfg.timeout, "lost rank 0 (set-up)")
+    setup = max(cfg.timeout, SETUP_TIMEOUT)        # the go waits for the slowest slave's set-up
+    wait([comm.Igather(status, None, root=0)], setup, "lost rank 0 (set-up)")
     go = np.zeros(1, dtype=np.int64)
-    wait([comm.Ibcast(go, root=0)], cfg.timeout, "lost rank 0 (go signal)", sleep=POLL)
+    wait([comm.Ibcast(go, root=0)], setup, "lost rank 0 (go signal)", sleep=POLL)
     if not go[0]:                                      # some slave could not start
         if slave.cmd_req is not None:
             slave.cmd_req.Cancel()

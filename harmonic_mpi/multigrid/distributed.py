@@ -25,6 +25,7 @@ from .cycle import BAND, NARROW, Buffers, Multigrid, Options
 from .hierarchy import Level, build
 
 TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
+TAG_GATHER, TAG_SCATTER = 200, 210     # on the level's communicator (the halo's: < 128)
 HEAD = 5          # int64 [lo, hi, members, entries, level-1 nodes in all] of a part
 
 
@@ -197,15 +198,41 @@ class StripMultigrid:
         self.displs = [np.concatenate([[0], np.cumsum(c)[:-1]]).tolist() for c in allc.T]
 
     def _gather(self, mine, full, which=None):
-        """Gatherv of each local array into the coarse rank's global one."""
-        from mpi4py import MPI
+        """Each local array into the coarse rank's global one (array i's counts:
+        ``counts[which[i]]``).  Point to point, not Igatherv, so that a lost slave is
+        named."""
         which = which or [0] * len(mine)
-        reqs = []
-        for a, g, w in zip(mine, full, which):
-            t = MPI.INT64_T if a.dtype == np.int64 else MPI.DOUBLE
-            recv = [g, self.counts[w], self.displs[w], t] if self.mg is not None else None
-            reqs.append(self.comm.Igatherv([a, t], recv, root=0))
-        self.wait(reqs, self.timeout, "lost rank (multigrid gather)", sleep=self.sleep)
+        if self.mg is None:
+            reqs = [self.comm.Isend(a, dest=0, tag=TAG_GATHER + i) for i, a in enumerate(mine)]
+            self.wait(reqs, self.timeout, f"lost rank {self.b._rank(0)} (multigrid gather)",
+                      sleep=self.sleep)
+            return
+        reqs, peers = [], []
+        for i, (a, g, w) in enumerate(zip(mine, full, which)):
+            g[:self.counts[w][0]] = a
+            for s in range(1, self.comm.Get_size()):
+                at = self.displs[w][s]
+                reqs.append(self.comm.Irecv(g[at:at + self.counts[w][s]], source=s, tag=TAG_GATHER + i))
+                peers.append(s)
+        self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "gather"),
+                  sleep=self.sleep)
+
+    def _scatter(self, c):
+        """The factors of each slave's nodes from the coarse rank (``c``: all of them)."""
+        if self.mg is None:
+            self.wait([self.comm.Irecv(self.e, source=0, tag=TAG_SCATTER)], self.timeout,
+                      f"lost rank {self.b._rank(0)} (multigrid coarse solve)", sleep=self.sleep)
+            return
+        self.e[:] = c[:self.n]
+        peers = list(range(1, self.comm.Get_size()))
+        n, at = self.counts[0], self.displs[0]
+        reqs = [self.comm.Isend(c[at[s]:at[s] + n[s]], dest=s, tag=TAG_SCATTER) for s in peers]
+        self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "scatter"),
+                  sleep=self.sleep)
+
+    def _lost(self, peers, pending, what):
+        lost = sorted({self.b._rank(peers[i]) for i in pending})
+        return f"lost rank {', '.join(map(str, lost))} (multigrid {what})"
 
     def _exchange(self):
         halo = self.b.halo()
@@ -216,7 +243,6 @@ class StripMultigrid:
     def cycle(self, between) -> float:
         """One cycle on the strip: restrict, coarse solve (on the coarse rank),
         correct, smooth.  Returns this strip's gap of the smoothing."""
-        from mpi4py import MPI
         b = self.b
         m, lev = b.fld.m, b.fld.lev
         if self.have_nodes:
@@ -230,12 +256,11 @@ class StripMultigrid:
                 g = mg.bufs[0]
                 full = [g.data, g.diag, g.rhs, g.lam, g.sm, g.sl]
             self._gather(self.bufs, full or [None] * 6, which=[1, 0, 0, 0, 0, 0])
-            send = None
+            c = None
             if mg is not None:
                 mg.opt.power = self.power
-                send = [mg.coarse(), self.counts[0], self.displs[0], MPI.DOUBLE]
-            self.wait([self.comm.Iscatterv(send, [self.e, MPI.DOUBLE], root=0)], self.timeout,
-                      "lost rank (multigrid scatter)", sleep=self.sleep)
+                c = mg.coarse()
+            self._scatter(c)
             self.coarse_seconds += time.perf_counter() - t0
             galerkin.correct_fine(m, lev, self.e, self.members, self.mptr, self.power, 0, self.n,
                                   self.offset)
