@@ -154,8 +154,8 @@ class StripMultigrid:
         self.bufs = [np.zeros(ne), np.ones(self.n), np.zeros(self.n), np.zeros(self.n),
                      np.zeros(self.n), np.zeros(self.n, dtype=np.int64)]
         self.e = np.ones(self.n)
-        self.power = Options().power
-        self._best, self._stale = np.inf, 0
+        self.backoff = _Backoff()
+        self.power = self.backoff.opt.power
 
     @property
     def comm(self):
@@ -287,16 +287,21 @@ class StripMultigrid:
         return gap
 
     def observe(self, gap: float) -> None:
-        """The one-process back-off of the over-correction (``Multigrid.step``), on the
-        gap reduced over the slaves, so every slave keeps the same power."""
-        r = gap if np.isfinite(gap) else np.inf
-        if r < 0.9 * self._best:
-            self._best, self._stale = r, 0
-        else:
-            self._stale += 1
-            if self._stale >= 3:
-                self.power = 1.0 + 0.5 * (self.power - 1.0)
-                self._stale = 0
+        """The one-process back-off of the over-correction, on the gap reduced over
+        the slaves, so every slave (and the coarse solve) keeps the same power."""
+        self.backoff.step(gap)
+        self.power = self.backoff.opt.power
+
+
+class _Backoff(Multigrid):
+    """``Multigrid.step``'s watch of the over-correction, fed the reduced gap of a
+    distributed cycle instead of running one."""
+
+    def __init__(self):             # noqa: the hierarchy lives elsewhere
+        self.opt, self._best, self._stale = Options(), np.inf, 0
+
+    def cycle(self, gap) -> float:
+        return gap
 
 
 def _coarse_solver(levels) -> Multigrid:
