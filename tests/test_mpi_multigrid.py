@@ -1,5 +1,5 @@
 """Multigrid under mpiexec (``multigrid/distributed.py``): at P = 2, 3, 4 the field
-of the one-process multigrid within the tolerance (not bit for bit: the flow pass
+of the one-process multigrid cycles within the tolerance (not bit for bit: the flow pass
 runs per strip), descent from every connected cell, the default solver on strips,
 and one-line errors where it cannot run yet (blocks, several levels).
 
@@ -19,6 +19,7 @@ from harmonic_mpi.maps import load_map
 from harmonic_mpi.maps.synthetic import rooms, serpentine, serpentine_ends
 from harmonic_mpi.paths import stuck_cells
 from harmonic_mpi.problem import Problem
+from harmonic_mpi.solvers import solve_multigrid
 
 MPIEXEC = tool("mpiexec")
 pytestmark = pytest.mark.skipif(not MPIEXEC, reason="mpiexec is missing")
@@ -52,10 +53,11 @@ def test_same_field_as_one_process(tmp_path, name):
     path, blocked, start, goal = _map(name, tmp_path)
     tol = 1e-7
     common = [path, "--start", *start, "--goal", *goal, "--tol", tol, "--format", "json"]
-    ref = plan(*common, "--solver", "multigrid", "--save-field", tmp_path / "ref.npy")
-    assert ref.returncode == 0, ref.stderr
-    want = np.load(tmp_path / "ref.npy")
     problem = Problem.build(blocked, [goal])
+    # the one-process cycles (harmonic-plan would solve these small grids directly)
+    ref = solve_multigrid(problem, tol=tol, direct_below=0)
+    assert ref.converged and ref.solver == "multigrid"
+    want = ref.log_v
     for p in (2, 3, 4):
         f = tmp_path / f"p{p}.npy"
         got = plan(*common, "--save-field", f, p=p)          # multigrid: the default here
@@ -68,7 +70,7 @@ def test_same_field_as_one_process(tmp_path, name):
         field = np.load(f)
         assert np.array_equal(np.isfinite(field), np.isfinite(want)), f"P={p}: reach differs"
         fin = np.isfinite(want)
-        if p == 2:        # one slave holds the grid: the one-process cycle, bit for bit
+        if p == 2:        # one slave holds the grid: the one-process cycles, bit for bit
             assert np.array_equal(field, want), "P=2: field differs"
         # measured: 1e-10 relative at P = 3 (a residual of tol allows more: a margin)
         err = (np.abs(field[fin] - want[fin]) / np.maximum(1.0, np.abs(want[fin]))).max()
