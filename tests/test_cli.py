@@ -37,7 +37,9 @@ def test_json_shape_and_path(tmp_path):
     for key, typ in [("reachable", bool), ("path", list), ("length", float), ("smooth_path", list),
                      ("solver", str), ("sweeps", int), ("solve_seconds", float), ("grid", list)]:
         assert isinstance(out[key], typ), key
-    assert out["reachable"] and out["grid"] == [96, 64] and out["solver"] == "multigrid" and out["solved_by"] == "multigrid" and out["notes"] == []
+    # multigrid solves a grid of at most 60000 relaxing cells directly, and says so
+    assert out["reachable"] and out["grid"] == [96, 64] and out["solver"] == "multigrid"
+    assert out["solved_by"] == "direct" and len(out["notes"]) == 1 and "solved directly" in out["notes"][0]
     assert out["path"][0] == [3, 3] and out["path"][-1] == [90, 60]
     steps = np.abs(np.diff(np.array(out["path"]), axis=0)).sum(axis=1)
     assert out["length"] == pytest.approx(sum(math.sqrt(2) if s == 2 else 1 for s in steps))
@@ -70,7 +72,8 @@ def test_unreachable_exit_2_json(tmp_path):
 
 def test_text_format():
     proc = run(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--format", "text")
-    assert proc.returncode == 0 and "descent:" in proc.stdout and "solver multigrid" in proc.stdout and "cycles" in proc.stdout
+    assert proc.returncode == 0 and "descent:" in proc.stdout and "solver multigrid" in proc.stdout
+    assert "LU solves" in proc.stdout         # the office is small enough to be solved directly
 
 
 def test_world_coordinates(tmp_path):
