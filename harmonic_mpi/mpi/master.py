@@ -73,6 +73,7 @@ class Master:
                     self.fail(msg, exit_code=1)
                 return None, msg
             self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights))
+        t0 = time.perf_counter()                 # multigrid's hierarchy is part of its solve
         parts = []
         if job.solver == "multigrid":            # the level-1 slices (see multigrid.distributed)
             from ..multigrid.distributed import master_parts
@@ -84,7 +85,6 @@ class Master:
                 if not job.persistent:
                     self.fail(msg, exit_code=1)
                 return None, msg
-        t0 = time.perf_counter()
         send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
         from mpi4py import MPI
         comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
@@ -94,9 +94,10 @@ class Master:
                 for arr in (p.links_p, init.m, init.lev):
                     sends.append(comm.Isend(lv.decomposition.block(arr, s, lv.depth),
                                             dest=slave + 1, tag=TAG_BLOCK))
-        for lv, part in zip(self.levels, parts):
+        if parts:
             from ..multigrid.distributed import master_sends
-            sends += master_sends(comm, part, lv.group)
+            for lv, part in zip(self.levels, parts):
+                sends += master_sends(comm, part, lv.group)
         wait(sends, self.timeout, "sending the blocks", sleep=POLL)
         del parts
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
