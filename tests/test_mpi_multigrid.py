@@ -78,6 +78,20 @@ def test_same_field_as_one_process(tmp_path, name):
         assert not stuck_cells(problem, field).any(), f"P={p}: some cell does not descend"
 
 
+def test_strips_on_even_rows():
+    from harmonic_mpi.mpi.decomposition import Decomposition
+    active = np.ones((61, 10), dtype=bool)
+    active[:20] = False                       # the work is in the lower rows
+    dec = Decomposition.strips(active, 3, even=True)
+    rows = dec.row_ranges
+    assert rows[0][0] == 0 and rows[-1][1] == 61 and all(a % 2 == 0 for a, _ in rows)
+    assert all(b == a2 for (_, b), (a2, _) in zip(rows, rows[1:]))
+    work = [active[a:b].sum() for a, b in rows]
+    assert max(work) - min(work) <= 2 * 10   # balanced to a row pair
+    with pytest.raises(ValueError, match="row pairs"):
+        Decomposition.strips(active, 32, even=True)
+
+
 def test_blocks_are_refused_in_one_line():
     got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "multigrid",
                "--decomposition", "blocks", p=3)

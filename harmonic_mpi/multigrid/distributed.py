@@ -297,7 +297,7 @@ class _Backoff(Multigrid):
     """``Multigrid.step``'s watch of the over-correction, fed the reduced gap of a
     distributed cycle instead of running one."""
 
-    def __init__(self):             # noqa: the hierarchy lives elsewhere
+    def __init__(self):             # no hierarchy: the cycle runs elsewhere
         self.opt, self._best, self._stale = Options(), np.inf, 0
 
     def cycle(self, gap) -> float:
