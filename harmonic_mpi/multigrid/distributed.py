@@ -1,0 +1,343 @@
+"""Multigrid under mpiexec: "telescoped" at level 1, as PETSc's PCTELESCOPE does.
+
+Strips only, their boundaries on even rows, so a strip holds whole 2x2 blocks and
+its level-1 nodes are a contiguous range [lo, hi).  Rank 0 builds the hierarchy
+once (``master_parts``) and sends each slave the slices of its nodes; slave 0 of
+the level (the *coarse rank*) also gets levels >= 1 whole.  A cycle on every slave
+(``StripMultigrid.cycle``): level 1's rows of its nodes from its strip
+(``galerkin.from_fine``), a Gatherv of them to the coarse rank, which solves the
+global level 1 as one process does (``Multigrid.coarse``) and Scatterv's the
+factors back, the correction of the strip's cells, then the post-smoothing: the
+four-colour sweep over the open cells with the halo exchange (``LevelBlock``),
+and the flow-ordered pass over the strip's own narrow cells.
+"""
+from __future__ import annotations
+
+import pickle
+import time
+
+import numpy as np
+
+from ..estimate import chamfer
+from ..field import log_of
+from . import galerkin
+from .cycle import BAND, NARROW, Buffers, Multigrid, Options
+from .hierarchy import Level, build
+
+TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
+TAG_GATHER, TAG_SCATTER = 200, 210     # on the level's communicator (the halo's: < 128)
+HEAD = 5          # int64 [lo, hi, members, entries, level-1 nodes in all] of a part
+
+
+def narrow_links(problem) -> np.ndarray:
+    """The coupling bits with the narrow cells (those with a flow, see ``cycle``)
+    cleared: what the four-colour sweep relaxes; the ordered pass takes the rest.
+    The same mask as ``Multigrid.set_order``."""
+    narrow = np.zeros(problem.links_p.shape, dtype=bool)
+    narrow[1:-1, 1:-1] = chamfer(problem.blocked) < NARROW
+    narrow &= problem.links_p != 0
+    return np.where(narrow, 0, problem.links_p).astype(np.uint8)
+
+
+def _span(dec, s, depth):
+    """Part s's padded rows with its ghost rows, lo..hi, and the ones inside the grid,
+    a..b: what rank 0 sends of a per-cell array (views, no copies)."""
+    r0, r1, _, _ = dec.extent(s)
+    lo, hi = r0 + 1 - depth, r1 + 1 + depth
+    return lo, max(lo, 0), min(hi, dec.shape[0] + 2)
+
+
+# what the coarse rank needs of each level: level 1's rows and pattern, and above it
+# how the nodes merge (positions only served the build)
+FIRST = ("indptr", "indices", "tpos")
+ABOVE = ("indptr", "indices", "tpos", "members", "mptr", "slots", "agg")
+
+
+def master_parts(problem, dec, depth):
+    """Rank 0's side of the set-up: per part the header and the arrays to send (open
+    links, members, mptr, indptr, and of slots and leaks the rows inside the grid),
+    and for the coarse rank a manifest (pickled: shapes and dtypes) of the arrays of
+    levels >= 1, which travel as raw buffers.  Level 1's per-cell arrays go only
+    in slices."""
+    open_links = narrow_links(problem)          # first: its distance map is gone before the build
+    levels = build(problem.links_p)
+    wp = problem.links_p.shape[1]
+    parts = []
+    for s in range(dec.parts):
+        r0, r1, _, _ = dec.extent(s)
+        arrays = [dec.block(open_links, s, depth)]
+        head = [0, 0, 0, 0, 0]
+        if levels:
+            lv = levels[0]
+            lo = int(np.searchsorted(lv.posi, r0 // 2, "left"))
+            hi = int(np.searchsorted(lv.posi, (r1 - 1) // 2, "right"))
+            mptr = lv.mptr[lo:hi + 1]
+            indptr = lv.indptr[lo:hi + 1]
+            _, a, b = _span(dec, s, depth)
+            arrays += [lv.members[mptr[0]:mptr[-1]], mptr - mptr[0], indptr - indptr[0],
+                       lv.slots[a * wp * 8:b * wp * 8], lv.leaks[a * wp:b * wp]]
+            head = [lo, hi, int(mptr[-1] - mptr[0]), int(indptr[-1] - indptr[0]), lv.n]
+        parts.append((np.array(head, dtype=np.int64), arrays))
+    coarse = [(lv.n, [getattr(lv, f) for f in (ABOVE if k else FIRST)]) for k, lv in enumerate(levels)]
+    manifest = pickle.dumps([(n, [(a.dtype.str, a.shape) for a in arrays]) for n, arrays in coarse])
+    manifest = np.frombuffer(manifest, dtype=np.uint8)
+    return parts, (coarse, manifest, np.array([manifest.size], dtype=np.int64))
+
+
+def master_sends(comm, prepared, group):
+    """Send every slave of ``group`` (0-based, part s on ``group[s]``) its part of
+    ``master_parts``; returns the requests (the caller keeps ``prepared`` alive)."""
+    parts, (coarse, manifest, size) = prepared
+    reqs = []
+    for s, (head, arrays) in enumerate(parts):
+        dest = group[s] + 1
+        reqs.append(comm.Isend(head, dest=dest, tag=TAG_MG_HEAD))
+        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_ARRAY) for a in arrays]
+    if coarse:                            # some level-1 node: the coarse rank solves
+        dest = group[0] + 1
+        reqs += [comm.Isend(size, dest=dest, tag=TAG_MG_LEVELS),
+                 comm.Isend(manifest, dest=dest, tag=TAG_MG_LEVELS)]
+        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_LEVELS) for _, arrays in coarse for a in arrays]
+    return reqs
+
+
+def _receive_levels(world, wait, timeout) -> list:
+    """The coarse rank's side of ``master_sends``: levels >= 1 as ``Level``s."""
+    what = "lost rank 0 (multigrid set-up)"
+    size = np.zeros(1, dtype=np.int64)
+    wait([world.Irecv(size, source=0, tag=TAG_MG_LEVELS)], timeout, what)
+    data = np.empty(int(size[0]), dtype=np.uint8)
+    wait([world.Irecv(data, source=0, tag=TAG_MG_LEVELS)], timeout, what)
+    manifest = pickle.loads(data.tobytes())
+    got = [(n, [np.empty(shape, dtype=np.dtype(t)) for t, shape in specs]) for n, specs in manifest]
+    wait([world.Irecv(a, source=0, tag=TAG_MG_LEVELS) for _, arrays in got for a in arrays], timeout, what)
+    levels = []
+    for k, (n, arrays) in enumerate(got):
+        f = dict(zip(ABOVE if k else FIRST, arrays))
+        levels.append(Level(n, f["indptr"], f["indices"], f.get("members"), f.get("mptr"),
+                            f.get("slots"), None, None, f.get("agg"), tpos=f["tpos"]))
+    return levels
+
+
+class StripMultigrid:
+    """A slave's part of the distributed cycle (its ``LevelBlock`` holds the field,
+    the links and the halo); on the coarse rank also levels >= 1 and their solve."""
+
+    def __init__(self, world, block, wait, timeout, sleep=0.0):
+        self.world, self.b, self.wait, self.timeout, self.sleep = world, block, wait, timeout, sleep
+        self.coarse_seconds = 0.0
+        head = np.zeros(HEAD, dtype=np.int64)
+        wait([world.Irecv(head, source=0, tag=TAG_MG_HEAD)], timeout, "lost rank 0 (multigrid set-up)")
+        self.lo, self.hi, nm, ne, total = (int(v) for v in head)
+        self.n = self.hi - self.lo
+        self.have_nodes = total > 0          # the same on every slave: all join the coarse solve
+        shape = block.links.shape
+        self.open_links = np.empty(shape, dtype=np.uint8)
+        arrays = [self.open_links]
+        if self.have_nodes:
+            cells = shape[0] * shape[1]
+            self.members = np.empty(nm, dtype=np.int64)
+            self.mptr = np.empty(self.n + 1, dtype=np.int64)
+            self.indptr = np.empty(self.n + 1, dtype=np.int64)
+            self.slots = np.zeros(cells * 8, dtype=np.uint8)     # rows beyond the grid: 0
+            self.leaks = np.zeros(cells, dtype=np.uint8)
+            lo, a, b = _span(block.dec, block.part, block.depth)
+            wp = shape[1]
+            arrays += [self.members, self.mptr, self.indptr,
+                       self.slots[(a - lo) * wp * 8:(b - lo) * wp * 8], self.leaks[(a - lo) * wp:(b - lo) * wp]]
+        wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout,
+             "lost rank 0 (multigrid set-up)")
+        self.mg = None
+        if block.part == 0 and self.have_nodes:
+            self.mg = _coarse_solver(_receive_levels(world, wait, timeout))
+        self.offset = block.origin[0] * shape[1]       # the strip's [0, 0] in the padded grid
+        self.bufs = [np.zeros(ne), np.ones(self.n), np.zeros(self.n), np.zeros(self.n),
+                     np.zeros(self.n), np.zeros(self.n, dtype=np.int64)]
+        self.e = np.ones(self.n)
+        self.backoff = _Backoff()
+        self.power = self.backoff.opt.power
+
+    @property
+    def comm(self):
+        return self.b.comm
+
+    def begin(self):
+        """After ``LevelBlock.begin``: fresh ghosts, the strip's flow order (its own
+        narrow cells by the potential) and, on the coarse rank, the coarse levels'."""
+        b = self.b
+        self._exchange()
+        d = b.depth
+        narrow = (self.open_links == 0) & (b.links != 0)
+        narrow[:d] = False
+        narrow[narrow.shape[0] - d:] = False
+        key = log_of(b.fld.m, b.fld.lev).reshape(-1)
+        self.flow = galerkin.band_order(np.flatnonzero(narrow), key, BAND)
+        if not self.have_nodes:
+            return
+        # each node's key and share of narrow cells, as ``Multigrid.set_order`` takes them
+        local = self.members - self.offset
+        nkey = np.zeros(self.n)
+        share = np.zeros(self.n)
+        if self.n:
+            nkey = np.maximum.reduceat(key[local], self.mptr[:-1])
+            share = np.add.reduceat(narrow.reshape(-1)[local].astype(np.float64),
+                                    self.mptr[:-1]) / np.diff(self.mptr)
+        self._counts()
+        full = [np.empty(self.mg.levels[0].n) if self.mg else None for _ in range(2)]
+        self._gather([nkey, share], full)
+        if self.mg is not None:
+            _coarse_order(self.mg, *full)
+
+    def _counts(self):
+        from mpi4py import MPI
+        mine = np.array([self.n, self.bufs[0].size], dtype=np.int64)
+        allc = np.zeros((self.comm.Get_size(), 2), dtype=np.int64)
+        self.wait([self.comm.Iallgather([mine, MPI.INT64_T], [allc, MPI.INT64_T])], self.timeout,
+                  "lost rank (multigrid counts)")
+        self.counts = [c.tolist() for c in allc.T]
+        self.displs = [np.concatenate([[0], np.cumsum(c)[:-1]]).tolist() for c in allc.T]
+
+    def _gather(self, mine, full, which=None):
+        """Each local array into the coarse rank's global one (array i's counts:
+        ``counts[which[i]]``).  Point to point, not Igatherv, so that a lost slave is
+        named."""
+        which = which or [0] * len(mine)
+        if self.mg is None:
+            reqs = [self.comm.Isend(a, dest=0, tag=TAG_GATHER + i) for i, a in enumerate(mine)]
+            self.wait(reqs, self.timeout, f"lost rank {self.b._rank(0)} (multigrid gather)",
+                      sleep=self.sleep)
+            return
+        reqs, peers = [], []
+        for i, (a, g, w) in enumerate(zip(mine, full, which)):
+            g[:self.counts[w][0]] = a
+            for s in range(1, self.comm.Get_size()):
+                at = self.displs[w][s]
+                reqs.append(self.comm.Irecv(g[at:at + self.counts[w][s]], source=s, tag=TAG_GATHER + i))
+                peers.append(s)
+        self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "gather"),
+                  sleep=self.sleep)
+
+    def _scatter(self, c):
+        """The factors of each slave's nodes from the coarse rank (``c``: all of them)."""
+        if self.mg is None:
+            self.wait([self.comm.Irecv(self.e, source=0, tag=TAG_SCATTER)], self.timeout,
+                      f"lost rank {self.b._rank(0)} (multigrid coarse solve)", sleep=self.sleep)
+            return
+        self.e[:] = c[:self.n]
+        peers = list(range(1, self.comm.Get_size()))
+        n, at = self.counts[0], self.displs[0]
+        reqs = [self.comm.Isend(c[at[s]:at[s] + n[s]], dest=s, tag=TAG_SCATTER) for s in peers]
+        self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "scatter"),
+                  sleep=self.sleep)
+
+    def _lost(self, peers, pending, what):
+        lost = sorted({self.b._rank(peers[i]) for i in pending})
+        return f"lost rank {', '.join(map(str, lost))} (multigrid {what})"
+
+    def _exchange(self):
+        halo = self.b.halo()
+        if halo.pending:
+            halo.finish(self.b._rank)
+        halo.exchange(self.b._rank)
+
+    def cycle(self, between) -> float:
+        """One cycle on the strip: restrict, coarse solve (on the coarse rank),
+        correct, smooth.  Returns this strip's gap of the smoothing."""
+        b = self.b
+        m, lev = b.fld.m, b.fld.lev
+        if self.have_nodes:
+            we, wd = b.weights
+            galerkin.from_fine(m, lev, b.links, we, wd, self.members, self.mptr, self.indptr,
+                               self.slots, self.leaks, *self.bufs, 0, self.n, self.offset)
+            t0 = time.perf_counter()
+            mg = self.mg
+            full = None
+            if mg is not None:
+                g = mg.bufs[0]
+                full = [g.data, g.diag, g.rhs, g.lam, g.sm, g.sl]
+            self._gather(self.bufs, full or [None] * 6, which=[1, 0, 0, 0, 0, 0])
+            c = None
+            if mg is not None:
+                mg.opt.power = self.power
+                c = mg.coarse()
+            self._scatter(c)
+            self.coarse_seconds += time.perf_counter() - t0
+            galerkin.correct_fine(m, lev, self.e, self.members, self.mptr, self.power, 0, self.n,
+                                  self.offset)
+            self._exchange()
+        between()
+        return self.smooth(between)
+
+    def smooth(self, between) -> float:
+        """The four-colour sweep over the open cells (the halo as rbgs swaps it), the
+        ordered pass over the strip's narrow cells, then fresh ghosts."""
+        b = self.b
+        links, b.links = b.links, self.open_links
+        try:
+            gap = b.relax(between)
+        finally:
+            b.links = links
+        halo = b.halo()
+        if halo.pending:
+            halo.finish(b._rank)
+        if len(self.flow):
+            we, wd = b.weights
+            gap = max(gap, b.kb.ordered_pass(b.fld.m, b.fld.lev, b.links, self.flow, we, wd, 1.0))
+        self._exchange()
+        return gap
+
+    def observe(self, gap: float) -> None:
+        """The one-process back-off of the over-correction, on the gap reduced over
+        the slaves, so every slave (and the coarse solve) keeps the same power."""
+        self.backoff.step(gap)
+        self.power = self.backoff.opt.power
+
+
+class _Backoff(Multigrid):
+    """``Multigrid.step``'s watch of the over-correction, fed the reduced gap of a
+    distributed cycle instead of running one."""
+
+    def __init__(self):             # no hierarchy: the cycle runs elsewhere
+        self.opt, self._best, self._stale = Options(), np.inf, 0
+
+    def cycle(self, gap) -> float:
+        return gap
+
+
+def _coarse_solver(levels) -> Multigrid:
+    """A ``Multigrid`` that holds only levels >= 1 and their buffers: the coarse
+    rank's, which never touches the fine field."""
+    mg = object.__new__(Multigrid)
+    mg.opt, mg.levels = Options(), levels
+    mg.bufs = [Buffers(lv) for lv in levels]
+    return mg
+
+
+def _coarse_order(mg, key, share) -> None:
+    """The coarse levels' flow orders from level 1's node keys and narrow shares:
+    the loop of ``Multigrid.set_order`` above the fine level."""
+    for k, (lv, b) in enumerate(zip(mg.levels, mg.bufs)):
+        if k:
+            key = np.maximum.reduceat(key[lv.members], lv.mptr[:-1])
+            share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
+        b.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
+        b.rest = np.flatnonzero(share < 0.5)
+
+
+def warm(kb) -> None:
+    """Load (or compile) every multigrid kernel a slave calls, with the argument types
+    it calls them with, on a tiny grid: no rank stalls the others in its first cycle."""
+    from ..problem import Problem
+    from ..solvers import initial_field
+    problem = Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])     # three levels
+    fld = initial_field(problem, "flat")
+    mg = Multigrid(problem, kb)
+    lv, b = mg.levels[0], mg.bufs[0]
+    we, wd = problem.weights
+    galerkin.from_fine(fld.m, fld.lev, problem.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
+                       lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl, 0, lv.n, 0)
+    coarse = _coarse_solver(mg.levels)
+    _coarse_order(coarse, np.zeros(lv.n), np.zeros(lv.n))
+    galerkin.correct_fine(fld.m, fld.lev, coarse.coarse(), lv.members, lv.mptr, 1.4, 0, lv.n, 0)
+    kb.ordered_pass(fld.m, fld.lev, problem.links_p, galerkin.band_order(
+        np.flatnonzero(problem.links_p), log_of(fld.m, fld.lev).reshape(-1), BAND), we, wd, 1.0)
