@@ -150,33 +150,30 @@ def coarse_aggregates(n, posi, posj, indptr, indices):
     return agg, members[:nm], mptr[:nid + 1], qi[:nid], qj[:nid]
 
 
+@njit(inline="always")
+def _place(q, node, marker, where, indices, row, count):
+    """The slot of neighbour ``q`` in ``node``'s row (starting at ``row``), appending it
+    the first time it is met; returns (slot, the row's new count)."""
+    if marker[q] != node:
+        marker[q] = node
+        where[q] = count
+        indices[row + count] = q
+        count += 1
+    return where[q], count
+
+
 @njit(cache=True)
-def fine_pattern(links, agg, members, mptr):
-    """CSR sparsity of level 1 and each fine coupling's slot in its node's row."""
-    hp, wp = links.shape
-    n = mptr.shape[0] - 1
+def _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots, counting):
+    """One pass over the level-1 nodes' couplings.  ``counting``: each node's number of
+    distinct neighbours into ``indptr[node + 1]`` (``indices``: scratch of n + 1);
+    else fill ``indices`` from the row starts ``indptr``, and ``slots``.  Returns
+    whether a row outgrew MAX_ROW."""
+    wp = links.shape[1]
     off = DI * wp + DJ
-    marker = np.full(n, -1, dtype=np.int64)
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    for node in range(n):                       # count
-        c = 0
-        for t in range(mptr[node], mptr[node + 1]):
-            cell = members[t]
-            b = links.flat[cell]
-            for k in range(8):
-                if (b >> k) & 1:
-                    q = agg[cell + off[k]]
-                    if q >= 0 and q != node and marker[q] != node:
-                        marker[q] = node
-                        c += 1
-        indptr[node + 1] = indptr[node] + c
-    indices = np.empty(indptr[n], dtype=np.int64)
-    slots = np.full((hp * wp, 8), DIRICHLET, dtype=np.uint8)
-    marker[:] = -1
-    where = np.zeros(n, dtype=np.int64)
     bad = False
-    for node in range(n):                       # fill
+    for node in range(mptr.shape[0] - 1):
         c = 0
+        row = 0 if counting else indptr[node]
         for t in range(mptr[node], mptr[node + 1]):
             cell = members[t]
             b = links.flat[cell]
@@ -189,14 +186,28 @@ def fine_pattern(links, agg, members, mptr):
                 if q == node:
                     slots[cell, k] = INTERNAL
                     continue
-                if marker[q] != node:
-                    marker[q] = node
-                    where[q] = c
-                    indices[indptr[node] + c] = q
-                    c += 1
-                if where[q] > MAX_ROW - 1:
-                    bad = True
-                slots[cell, k] = min(where[q], MAX_ROW)
+                slot, c = _place(q, node, marker, where, indices, row, c)
+                bad |= slot >= MAX_ROW
+                slots[cell, k] = min(slot, MAX_ROW)
+        if counting:
+            indptr[node + 1] = c
+    return bad
+
+
+def fine_pattern(links, agg, members, mptr):
+    """CSR sparsity of level 1 and each fine coupling's slot in its node's row
+    (counted, then filled, by the same pass)."""
+    n = len(mptr) - 1
+    marker = np.full(n, -1, dtype=np.int64)
+    where = np.zeros(n, dtype=np.int64)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    slots = np.full((links.size, 8), DIRICHLET, dtype=np.uint8)
+    _fine_rows(links, agg, members, mptr, marker, where, indptr, np.empty(n + 1, dtype=np.int64),
+               slots, True)
+    indptr = np.cumsum(indptr)
+    indices = np.empty(indptr[-1], dtype=np.int64)
+    marker[:] = -1
+    bad = _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots, False)
     return indptr, indices, slots, bad
 
 
@@ -250,42 +261,41 @@ def fine_leaks(links):
 
 
 @njit(cache=True)
-def coarse_pattern(indptr, indices, agg, members, mptr):
-    """CSR sparsity of level l+1 from level l's, and each level-l entry's slot."""
-    n = mptr.shape[0] - 1
-    marker = np.full(n, -1, dtype=np.int64)
-    where = np.zeros(n, dtype=np.int64)
-    cptr = np.zeros(n + 1, dtype=np.int64)
-    for node in range(n):
-        c = 0
-        for t in range(mptr[node], mptr[node + 1]):
-            a = members[t]
-            for e in range(indptr[a], indptr[a + 1]):
-                q = agg[indices[e]]
-                if q != node and marker[q] != node:
-                    marker[q] = node
-                    c += 1
-        cptr[node + 1] = cptr[node] + c
-    cind = np.empty(cptr[n], dtype=np.int64)
-    slots = np.full(indices.shape[0], INTERNAL, dtype=np.uint8)
-    marker[:] = -1
+def _coarse_rows(indptr, indices, agg, members, mptr, marker, where, cptr, cind, slots,
+                 counting):
+    """As ``_fine_rows``, one level up: the couplings are level l's CSR entries."""
     bad = False
-    for node in range(n):
+    for node in range(mptr.shape[0] - 1):
         c = 0
+        row = 0 if counting else cptr[node]
         for t in range(mptr[node], mptr[node + 1]):
             a = members[t]
             for e in range(indptr[a], indptr[a + 1]):
                 q = agg[indices[e]]
                 if q == node:
                     continue
-                if marker[q] != node:
-                    marker[q] = node
-                    where[q] = c
-                    cind[cptr[node] + c] = q
-                    c += 1
-                if where[q] > MAX_ROW - 1:
-                    bad = True
-                slots[e] = min(where[q], MAX_ROW)
+                slot, c = _place(q, node, marker, where, cind, row, c)
+                bad |= slot >= MAX_ROW
+                slots[e] = min(slot, MAX_ROW)
+        if counting:
+            cptr[node + 1] = c
+    return bad
+
+
+def coarse_pattern(indptr, indices, agg, members, mptr):
+    """CSR sparsity of level l+1 from level l's, and each level-l entry's slot."""
+    n = len(mptr) - 1
+    marker = np.full(n, -1, dtype=np.int64)
+    where = np.zeros(n, dtype=np.int64)
+    cptr = np.zeros(n + 1, dtype=np.int64)
+    slots = np.full(indices.shape[0], INTERNAL, dtype=np.uint8)
+    _coarse_rows(indptr, indices, agg, members, mptr, marker, where, cptr,
+                 np.empty(n + 1, dtype=np.int64), slots, True)
+    cptr = np.cumsum(cptr)
+    cind = np.empty(cptr[-1], dtype=np.int64)
+    marker[:] = -1
+    bad = _coarse_rows(indptr, indices, agg, members, mptr, marker, where, cptr, cind, slots,
+                       False)
     return cptr, cind, slots, bad
 
 
