@@ -215,11 +215,7 @@ class AnytimePlanner:
         elif lev.start is not None:
             phi = lev.start
         elif lev.field is None:
-            coarse = self.levels[k + 1]
-            phi = refine(coarse.log_v(), coarse.factor // lev.factor, p.shape)
-            bad = p.reach & ~np.isfinite(phi)
-            if bad.any():
-                phi = np.where(bad, ESTIMATES[self.estimate](p), phi)
+            phi, _ = self._from_coarser(k)
         else:
             phi = lev.field.to_log()
         phi = np.where(p.reach, phi, -np.inf)
@@ -229,6 +225,18 @@ class AnytimePlanner:
         lev.mg.set_order(lev.field)
         lev.cycles, lev.restarted = 0, lev.restarted or from_estimate
         lev.changed()
+
+    def _from_coarser(self, k):
+        """(log V, estimate or None): level k+1's solution refined onto level k, the
+        estimate (computed only then) where that has no value."""
+        lev, coarse = self.levels[k], self.levels[k + 1]
+        p = lev.problem
+        phi = refine(coarse.log_v(), coarse.factor // lev.factor, p.shape)
+        bad = p.reach & ~np.isfinite(phi)
+        if not bad.any():
+            return phi, None
+        estimate = ESTIMATES[self.estimate](p)
+        return np.where(bad, estimate, phi), estimate
 
     def _coarsest_unconverged(self):
         todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
@@ -245,12 +253,7 @@ class AnytimePlanner:
         if lev.start is not None:               # warm: the previous field
             phi = lev.start
         elif lev.field is None:                 # start from the coarser solution
-            coarse = self.levels[k + 1]
-            phi = refine(coarse.log_v(), coarse.factor // lev.factor, p.shape)
-            bad = p.reach & ~np.isfinite(phi)
-            if bad.any():
-                estimate = ESTIMATES[self.estimate](p)
-                phi = np.where(bad, estimate, phi)
+            phi, estimate = self._from_coarser(k)
         else:
             phi = lev.field.to_log()
         fld, log_v, rounds, r = self._lu(p, phi)

@@ -34,7 +34,6 @@ class Options:
     gamma: int = 1           # coarse cycles per visit from the fine level: 1 is a V-cycle
     gamma_coarse: int = 2    # and from a coarse level (2: a W-cycle below level 1)
     power: float = 1.4       # over-correction of the fine level: factors raised to this power
-    adaptive: bool = False   # coarse levels: the power that minimises the residual
 
 
 class Buffers:
@@ -158,9 +157,5 @@ class Multigrid:
         ub.c[:] = 1.0
         for _ in range(o.gamma_coarse):
             self._coarse(k + 1)
-        power = o.power
-        if o.adaptive:
-            power = galerkin.best_power(b.c, ub.c, b.data, b.diag, b.rhs, lv.indptr,
-                                        lv.indices, up.agg, 0.5, 3.0)
-        galerkin.correct_coarse(b.c, ub.c, up.members, up.mptr, power)
+        galerkin.correct_coarse(b.c, ub.c, up.members, up.mptr, o.power)
         self._gs(k, o.coarse_sweeps)

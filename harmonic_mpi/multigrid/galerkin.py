@@ -234,27 +234,6 @@ def _clip(e, power):
 
 
 @njit(cache=True)
-def best_power(c, e, data, diag, rhs, indptr, indices, agg, lo, hi):
-    """The power of the factors ``e`` (a node's factor: e[agg[node]]) that minimises
-    the level's residual to first order: c_I e_I^p ~ c_I (1 + p log e_I), so the
-    residual is r - p q and p = <r, q> / <q, q>.  Clipped to [lo, hi]."""
-    rq = 0.0
-    qq = 0.0
-    for a in range(c.shape[0]):
-        r = rhs[a] - diag[a] * c[a]
-        q = diag[a] * c[a] * math.log(max(e[agg[a]], 1e-300))
-        for t in range(indptr[a], indptr[a + 1]):
-            b = indices[t]
-            r += data[t] * c[b]
-            q -= data[t] * c[b] * math.log(max(e[agg[b]], 1e-300))
-        rq += r * q
-        qq += q * q
-    if qq == 0.0:
-        return 1.0
-    return min(max(rq / qq, lo), hi)
-
-
-@njit(cache=True)
 def correct_coarse(c, e, agg_members, mptr, power):
     """c of each level-l node times its parent's factor."""
     n = mptr.shape[0] - 1
