@@ -1,7 +1,7 @@
 """Multigrid under mpiexec (``multigrid/distributed.py``): at P = 2, 3, 4 the field
 of the one-process multigrid cycles within the tolerance (not bit for bit: the flow pass
 runs per strip), descent from every connected cell, the default solver on strips,
-and one-line errors where it cannot run yet (blocks, several levels).
+several anytime levels at once, and one-line errors where it cannot run yet (blocks).
 
 The commands run as ``python -m harmonic_mpi.cli.plan`` with this tree first on the
 path, so that they test this tree whatever harmonic-plan is installed."""
@@ -101,12 +101,25 @@ def test_blocks_are_refused_in_one_line():
     assert "Traceback" not in got.stderr
 
 
-def test_several_levels_are_refused_in_one_line():
-    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "multigrid",
-               "--levels", 2, p=2)
-    assert got.returncode == 1
-    lines = got.stderr.strip().splitlines()
-    assert len(lines) == 1 and "one level" in lines[0] and "Traceback" not in got.stderr
+def test_several_levels_each_converge_to_the_one_process_field(tmp_path):
+    """--levels 3 under mpiexec: every level runs its own hierarchy on the slaves'
+    strips (multigrid: the default); the finest is the one-process field."""
+    tol = 1e-7
+    f = tmp_path / "fine.npy"
+    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--levels", 3, "--tol", tol,
+               "--format", "json", "--save-field", f, p=3)
+    assert got.returncode == 0, got.stderr
+    out = json.loads(got.stdout)
+    assert out["solver"] == "multigrid" and out["arrived"], out
+    assert [lv["factor"] for lv in out["levels"]] == [1, 2, 4]
+    assert all(lv["converged"] for lv in out["levels"]), out["levels"]
+    want = solve_multigrid(Problem.build(load_map(OFFICE).blocked, [(90, 60)]), tol=tol,
+                           direct_below=0).log_v
+    field = np.load(f)
+    fin = np.isfinite(want)
+    assert np.array_equal(np.isfinite(field), fin)
+    err = (np.abs(field[fin] - want[fin]) / np.maximum(1.0, np.abs(want[fin]))).max()
+    assert err < 10 * tol, f"off by {err:.2e} (relative)"
 
 
 def test_blocks_default_to_sor():

@@ -148,7 +148,7 @@ def test_bad_arguments_under_mpiexec_end_every_rank_with_one_line():
 
 @pytest.mark.slow
 def test_a_lost_slave_ends_the_service_naming_it(planner):
-    p = planner(*WINDOWED, ranks=3, env={"HARMONIC_MPI_FAULT": "die:2:40"})
+    p = planner(*WINDOWED, ranks=3, env={"HARMONIC_MPI_FAULT": "die:2:4"})   # multigrid: ~15 cycles a level
     try:
         c = p.client()
         c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)

@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--png", metavar="FILE", help="draw map, field, paths, start and goal")
     p.add_argument("--solver", choices=sorted(SOLVERS), default=None,
                    help=f"default {DEFAULT_SOLVER}; under mpiexec multigrid (sor with "
-                        "--decomposition blocks or --levels)")
+                        "--decomposition blocks)")
     p.add_argument("--estimate", choices=sorted(ESTIMATES), default=None,
                    help="initial estimate (default: the solver's own)")
     p.add_argument("--kernel", type=int, choices=(9, 5), default=9,
@@ -365,9 +365,9 @@ def run_mpi(args, master) -> int:
         if args.solver not in DISTRIBUTED_SOLVERS:
             raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
                             f"choose {', '.join(DISTRIBUTED_SOLVERS)}")
-        if args.solver == "multigrid" and (args.decomposition != "strips" or args.levels > 1):
-            raise UserError("--solver multigrid under mpiexec needs --decomposition strips and "
-                            "one level; choose --solver sor for --decomposition blocks or --levels")
+        if args.solver == "multigrid" and args.decomposition != "strips":
+            raise UserError("--solver multigrid under mpiexec needs --decomposition strips; "
+                            "choose --solver sor for --decomposition blocks")
         scene = _setup(args)
     except UserError as e:
         master.fail(str(e), exit_code=1)

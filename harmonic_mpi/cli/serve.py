@@ -24,7 +24,7 @@ from ..service.server import GRACE_S, Service, serve
 
 DEMO_MAP = data.path(data.DEMO_FLOOR)
 LOCAL_SOLVERS = ("multigrid", "rbgs", "direct")      # the first is the default
-MPI_SOLVERS = ("sor", "rbgs")
+MPI_SOLVERS = ("multigrid", "sor", "rbgs")     # the first is the default
 SOLVERS = ("multigrid", "rbgs", "direct", "sor")
 
 HARD_FRAME = 16            # peers sending frames over 16 x --max-frame are cut off by libzmq
@@ -53,8 +53,8 @@ def build_parser():
                    help="one process: multigrid (default; a step is one cycle of the coarsest "
                         "unconverged level, ~30 ms at 512^2), rbgs (a step is one sweep per "
                         "level, ~1 ms) or direct (a step is one LU solve, ~200 ms at 512^2, and "
-                        "requests wait for it); under mpiexec: sor (default) or rbgs, relaxed "
-                        "by the slaves")
+                        "requests wait for it); under mpiexec, relaxed by the slaves on strips: "
+                        "multigrid (default; a step is one cycle of every level), sor or rbgs")
     p.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
                    help="under mpiexec: every slave holds a part of every level (shared, the "
                         "default) or each level has its own slaves (split)")

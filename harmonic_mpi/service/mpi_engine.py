@@ -25,6 +25,7 @@ from ..mpi.config import JobConfig
 from ..mpi.guard import LostRank
 from ..mpi.round import Round
 from ..mpi.wire import POLL
+from ..solvers import MAX_CYCLES
 from .engine import IDLE_POLL_MS, FieldEngine
 
 ROUND_POLL_MS = 2          # while the slaves relax: how often rank 0 looks at the job
@@ -40,11 +41,12 @@ class Running:
 
 
 class MpiEngine(FieldEngine):
-    def __init__(self, master, blocked, window=None, levels: int = 3, solver: str = "sor",
+    def __init__(self, master, blocked, window=None, levels: int = 3, solver: str = "multigrid",
                  tol: float = 1e-6, sharing: str = "shared", check_every: int = 8):
         super().__init__(blocked, window, levels=levels, solver="rbgs", tol=tol)
         self.master = master
-        self.job = JobConfig(solver, tol, MAX_SWEEPS, check_every, sharing=sharing, persistent=True)
+        steps = MAX_CYCLES if solver == "multigrid" else MAX_SWEEPS
+        self.job = JobConfig(solver, tol, steps, check_every, sharing=sharing, persistent=True)
         self.running: Running | None = None
         self.generation = 0                 # bumped by every restart; a round keeps its own
         self.dirty = False                  # the levels changed since the last round started
