@@ -147,11 +147,16 @@ class Slave:
             time.sleep(POLL)
 
     def run(self):
-        """Every step, one sweep of each unfinished level held, coarsest first; each
-        level checks its residual every ``check_every`` of its sweeps and stops when
-        converged or out of sweeps."""
+        """Every step, one sweep of each unfinished level held, coarsest first
+        (multigrid: one cycle of the coarsest unfinished level only, as the
+        one-process anytime planner steps, so a coarse level's field is there after
+        a few cheap cycles, not when the finest converges); each level checks its
+        residual every ``check_every`` of its sweeps and stops when converged or out
+        of sweeps.  A level's slaves agree on when it is done (the check is reduced
+        over them), so they step the same level in the same step."""
         job = self.job
-        every = 1 if job.solver == "multigrid" else max(1, job.check_every)   # a cycle is costly
+        mg = job.solver == "multigrid"
+        every = 1 if mg else max(1, job.check_every)   # a cycle is costly
         order = [self.blocks[k] for k in sorted(self.blocks, reverse=True)]
         for b in order:
             b.begin(self.kb, job.solver, job.omega)
@@ -163,13 +168,17 @@ class Slave:
         t0 = time.perf_counter()
         while not all(b.done for b in order):
             _fault(rank, "sweep", steps)
+            stepped = []
             for b in order:
                 if not b.done:
                     b.gap = b.sweep(self._answer)
+                    stepped.append(b)
+                    if mg:
+                        break
             steps += 1
             checked, gaps = False, [0.0]
-            for b in order:
-                if b.done or (b.sweeps % every and b.sweeps < job.max_sweeps):
+            for b in stepped:
+                if b.sweeps % every and b.sweeps < job.max_sweeps:
                     continue
                 gaps.append(b.check(b.gap, job, t0, every, stop=self.ending))
                 if b.stepper is not None:
