@@ -2,6 +2,7 @@
 change the trajectory vector is right, and how soon the finest level has converged.
 
     python scripts/bench_anytime.py [--quick] --json FILE [--png FILE] [--maps DIR]
+                                    [--service-ranks P] [--only service]
 
 Writes one JSON object with these sections:
 
@@ -20,6 +21,14 @@ Writes one JSON object with these sections:
                vector lies within 10 degrees of the finest level's.
 ``targets``    the 512 x 512 windows with the default (multigrid) level solver:
                pass/fail of both targets, the direct and rbgs figures beside them.
+``service``    the same events on the 512 x 512 windows replayed against the planner
+               service over its socket (``scripts/service_replay.py``), side by side in
+               one process and under ``mpiexec -n P harmonic-planner`` (--service-ranks,
+               default 3; 0 skips): the first get_command within 10 degrees of the
+               converged reply and the first converged reply, client wall time from the
+               change request (add_obstacles, or set_goal: a cold restart), per event;
+               max and median over the changes and over the goal changes alone, against
+               the same targets.  ``--only service`` runs this section alone.
 ``estimates``  for each initial estimate of log V (``estimate.ESTIMATES``, the factor-2
                coarse level solved and refined, the previous map's converged field)
                on the shared maps: single-level Gauss-Seidel sweeps to convergence,
@@ -288,6 +297,67 @@ def event_targets(events: dict) -> dict:
     return out
 
 
+# ---------------------------------------------------------------------------- service
+
+def bench_service(maps_dir: Path, quick: bool, ranks: int) -> dict:
+    """bench_events' states on the 512 windows, against harmonic-planner in one process
+    and under mpiexec -n ``ranks``."""
+    from service_replay import replay_service
+    counts = EVENTS_QUICK if quick else EVENTS_FULL
+    out = {"ranks": [1] + ([ranks] if ranks > 1 else []), "events": {"initial": 1, **counts},
+           "targets_s": {"first_correct": CORRECT_TARGET_S, "finest_converged": CONVERGED_TARGET_S},
+           "windows": []}
+    for spec in WINDOWS:
+        if spec["size"] != 512 or (quick and spec["name"] not in QUICK_WINDOWS):
+            continue
+        blocked, path = load_window(maps_dir, spec)
+        if blocked is None:
+            out["windows"].append({"window": spec["name"], "available": False,
+                                   "reason": f"{path} missing: window skipped"})
+            continue
+        robot, goal, _ = pick_pair(blocked, PAIR_DISTANCE, seed=3)
+        states, notes = make_scenario(blocked, robot, goal, counts["obstacle"], counts["goal"])
+        entry = {"window": spec["name"], "available": True, "notes": notes, "runs": {}}
+        for p in out["ranks"]:
+            run = replay_service(states, p)
+            entry["runs"][str(p)] = run
+            s = run.get("summary")
+            log(f"  {spec['name']:13s} ranks {p}: " + (run["error"] if s is None else
+                f"first correct max {fmt(s['first_correct']['max_s'])} s (cold goal "
+                f"{fmt(s['cold_goal_first_correct']['max_s'])} s), finest converged max "
+                f"{fmt(s['finest_converged']['max_s'])} s"))
+        out["windows"].append(entry)
+    out["targets"] = {}
+    for p in out["ranks"]:
+        runs = [w["runs"][str(p)] for w in out["windows"] if w.get("available")]
+        evs = [e for r in runs for e in r.get("events", [])]
+        if not evs or any("error" in r for r in runs):
+            out["targets"][str(p)] = {"measured": False}
+            continue
+        from service_replay import summarise
+        s = summarise(evs)
+        fc, fv, cg = (s[k]["max_s"] for k in ("first_correct", "finest_converged", "cold_goal_first_correct"))
+        out["targets"][str(p)] = {
+            "measured": True, "first_correct_max_s": fc, "finest_converged_max_s": fv,
+            "cold_goal_first_correct_max_s": cg,
+            "first_correct_pass": fc is not None and fc <= CORRECT_TARGET_S,
+            "finest_converged_pass": fv is not None and fv <= CONVERGED_TARGET_S,
+            "cold_goal_first_correct_pass": cg is not None and cg <= CORRECT_TARGET_S}
+    return out
+
+
+def print_service(sv: dict) -> None:
+    for p, t in sv["targets"].items():
+        if not t.get("measured"):
+            print(f"service, ranks {p}: not measured")
+            continue
+        ok = lambda b: "PASS" if b else "MISS"    # noqa: E731
+        print(f"service, ranks {p}: first correct max {fmt(t['first_correct_max_s'], '.4f')} s "
+              f"({ok(t['first_correct_pass'])}), cold goal {fmt(t['cold_goal_first_correct_max_s'], '.4f')} s "
+              f"({ok(t['cold_goal_first_correct_pass'])}), finest converged max "
+              f"{fmt(t['finest_converged_max_s'], '.3f')} s ({ok(t['finest_converged_pass'])})")
+
+
 # ---------------------------------------------------------------------------- estimates
 
 def coarse_estimate(problem, goal, start):
@@ -516,7 +586,8 @@ def print_summary(result) -> None:
                   f"{fmt(s['finest_converged_max_s'], '.3f')} s ({'PASS' if s['finest_converged_pass'] else 'MISS'})")
     verdict = "PASS" if t["pass"] else "MISS" if t["measured"] else "not measured"
     missing = f" ({', '.join(t['missing'])} missing)" if t["missing"] else ""
-    print(f"targets (512, direct): {verdict}{missing}")
+    print(f"targets (512, multigrid): {verdict}{missing}")
+    print_service(result["service"])
     print()
     print_estimates(result["estimates"])
     print()
@@ -543,7 +614,12 @@ def draw_figure(figure: dict, path: str) -> None:
 def main(argv=None) -> int:
     ap = Parser(prog=PROG, description="Benchmark the anytime planner.")
     add_common_args(ap, "fewer windows, events and maps (about 2 minutes)", "draw the levels (Figure 4) here", DEFAULT_MAPS)
+    ap.add_argument("--service-ranks", type=int, default=3, metavar="P",
+                    help="the service section also under mpiexec -n P (default 3; 0: one process only)")
+    ap.add_argument("--only", choices=("service",), help="run this section alone")
     args = ap.parse_args(argv)
+    if args.service_ranks < 0 or args.service_ranks == 1 or args.service_ranks > 4:
+        ap.error(f"--service-ranks {args.service_ranks}: give 0 or 2 to 4")
     check_outputs(PROG, args)
 
     t_start = time.perf_counter()
@@ -552,12 +628,22 @@ def main(argv=None) -> int:
                          "tol": TOL, "levels": LEVELS}}
     result["machine"] = machine_info()
     figure = {}
+    if args.only == "service":
+        log("service ...")
+        result["service"] = bench_service(maps_dir, quick, args.service_ranks)
+        result["total_seconds"] = time.perf_counter() - t_start
+        if write_outputs(PROG, result, args.json, None, None):
+            return 1
+        print_service(result["service"])
+        return 0
     log("events ...")
     result["events"] = bench_events(maps_dir, quick, figure)
     result["targets"] = event_targets(result["events"])
     if args.png and "planner" not in figure:
         log(f"  figure: window {FIGURE_WINDOW} missing, drawn from the office map")
         figure_from_office(figure)
+    log("service ...")
+    result["service"] = bench_service(maps_dir, quick, args.service_ranks)
     log("estimates ...")
     result["estimates"] = bench_estimates(maps_dir, quick)
     log("seeding ...")
