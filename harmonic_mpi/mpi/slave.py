@@ -249,11 +249,13 @@ def slave_main(prog: str, timeout: float, persistent: bool = False) -> int:
     the command in the message of a lost rank."""
     comm = world()
     try:
-        if persistent:
-            try:
-                warm_kernels()         # now, not in the first round, which the service waits for
-            except (ValueError, OSError, MemoryError):
-                pass                   # the round's own set-up reports it
+        try:
+            # now, while rank 0 loads the map and builds the problem, not in the round's
+            # set-up, which the solve (and the service) waits for
+            from ..multigrid.distributed import warm
+            warm(warm_kernels())
+        except (ValueError, OSError, MemoryError):
+            pass                       # the round's own set-up reports it
         while True:
             cfg = recv_config(comm, max(timeout, SETUP_TIMEOUT))
             if isinstance(cfg, Exit):
