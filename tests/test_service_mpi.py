@@ -62,6 +62,29 @@ def until_converged(c, limit=60.0):
         time.sleep(0.005)
 
 
+def test_multigrid_on_the_slaves_small_coarse_levels_on_rank_0(planner):
+    """The default solver: the slaves cycle the finest level, rank 0 solves the small
+    coarse ones directly; the field is the one-process service's to the tolerance."""
+    p = planner(*WINDOWED, ranks=3)
+    try:
+        c = p.client()
+        c.request("set_robot", x=ROBOT[0], y=ROBOT[1], theta=0.0)
+        c.request("set_goal", x=GOAL[0], y=GOAL[1])
+        replies = until_converged(c)
+        assert replies[-1]["level"] == 0
+        st = c.request("status")
+        assert [lv["relaxed_by"] for lv in st["levels"]] == ["slaves", "server", "server"]
+        assert all(lv["converged"] for lv in st["levels"]), st["levels"]
+        log_v = P.unpack_field(c.request("get_field"))[0]
+        ref = one_process_field(planner)
+        fin = np.isfinite(ref)
+        assert (np.isfinite(log_v) == fin).all()
+        assert np.abs(log_v[fin] - ref[fin]).max() < 1e-4
+        shutdown(p, c)
+    finally:
+        p.stop()
+
+
 @pytest.mark.slow
 def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process(planner):
     p = planner(*WINDOWED, "--solver", "rbgs", ranks=3)

@@ -242,6 +242,11 @@ class AnytimePlanner:
         todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
         return todo[-1] if todo else None
 
+    def solve_coarsest(self):
+        """Solve the coarsest unconverged level directly, whatever the level solver
+        (the MPI service's rank 0 keeps the small coarse levels so)."""
+        self._direct_step()
+
     def _direct_step(self):
         k = self._coarsest_unconverged()
         if k is None:

@@ -52,6 +52,7 @@ class LevelState:
     sweeps: int
     converged: bool
     residual: Optional[float]
+    relaxed_by: str = "server"       # or "slaves": under mpiexec, who relaxes the level
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -220,8 +221,12 @@ class FieldEngine:
         if self.planner is None:
             return []
         return [LevelState(k, lev.factor, list(lev.problem.shape), lev.sweeps, lev.converged,
-                           lev.residual if math.isfinite(lev.residual) else None)
+                           lev.residual if math.isfinite(lev.residual) else None,
+                           self._relaxed_by(k))
                 for k, lev in enumerate(self.planner.levels)]
+
+    def _relaxed_by(self, k: int) -> str:
+        return "server"
 
     # -- start-up -------------------------------------------------------------------
 

@@ -13,6 +13,12 @@ round in progress first.  While a round runs:
   rule to the mirror: a request never waits for convergence;
 - ``field`` asks the finest level's slaves for their parts.
 
+A coarse level of at most ``anytime.planner.DIRECT_BELOW`` relaxing cells is no
+work for the slaves: rank 0 solves it directly, one level a turn between requests,
+before the round starts (as the one-process planner's first steps do), so that a
+cold start steers by a solved field within one solve's time (~10 ms at 128 x 128),
+not after the round's set-up.  The finest level always goes to the slaves.
+
 Between rounds rank 0 pings the idle slaves, so every wait keeps a deadline.
 """
 from __future__ import annotations
@@ -21,6 +27,9 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
+from ..anytime.planner import DIRECT_BELOW
 from ..mpi.config import JobConfig
 from ..mpi.guard import LostRank
 from ..mpi.round import Round
@@ -92,6 +101,8 @@ class MpiEngine(FieldEngine):
     def tick(self):
         self._advance()
         if self.running is None and self.dirty:
+            if self.planner is not None and self._solve_local():
+                return                      # one solve a turn: requests come between
             self.dirty = False
             if self.planner is not None:
                 self._start()
@@ -126,8 +137,29 @@ class MpiEngine(FieldEngine):
         """The anytime levels rank 0 mirrors (the windowed planner's)."""
         return self.planner.levels
 
-    def _start(self):
+    def _slave_levels(self) -> int:
+        """How many levels, finest first, the slaves relax: the others are small
+        coarse ones that rank 0 solves (the levels shrink with k, so they are the last)."""
         levels = self._levels()
+        n = len(levels)
+        while n > 1 and np.count_nonzero(levels[n - 1].problem.links_p) <= DIRECT_BELOW:
+            n -= 1
+        return n
+
+    def _relaxed_by(self, k: int) -> str:
+        return "slaves" if k < self._slave_levels() else "server"
+
+    def _solve_local(self) -> bool:
+        """Solve the coarsest unsolved level that rank 0 keeps, if any (True)."""
+        levels = self._levels()
+        todo = [k for k in range(self._slave_levels(), len(levels)) if not levels[k].converged]
+        if not todo:
+            return False
+        self.planner.planner.solve_coarsest()     # todo[-1], the anytime planner's
+        return True
+
+    def _start(self):
+        levels = self._levels()[:self._slave_levels()]
         rnd, error = self.master.start_levels([lev.problem for lev in levels],
                                               [lev.field for lev in levels], self.job)
         self.contact = time.monotonic()
@@ -167,7 +199,7 @@ class MpiEngine(FieldEngine):
         return self.planner.vector()
 
     def _refresh_patches(self):
-        levels = self._levels()
+        levels = self._levels()[:self._slave_levels()]
         x, y = self.planner.window.to_local(*self.robot)
         asks = []
         for k, lev in enumerate(levels):
