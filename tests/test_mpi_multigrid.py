@@ -113,6 +113,11 @@ def test_several_levels_each_converge_to_the_one_process_field(tmp_path):
     assert out["solver"] == "multigrid" and out["arrived"], out
     assert [lv["factor"] for lv in out["levels"]] == [1, 2, 4]
     assert all(lv["converged"] for lv in out["levels"]), out["levels"]
+    # coarsest first: a slave cycles a level only once the coarser ones are done, so
+    # level 2 is done well before level 0 (cycled side by side, all three finish
+    # within a few cycles of each other: level 2 took 0.99 of level 0's time)
+    done = [lv["seconds"] for lv in out["levels"]]
+    assert done[0] > done[1] > done[2] and done[2] < 0.6 * done[0], done
     want = solve_multigrid(Problem.build(load_map(OFFICE).blocked, [(90, 60)]), tol=tol,
                            direct_below=0).log_v
     field = np.load(f)
