@@ -48,3 +48,74 @@ def test_block_with_ghost_rows(depth):
             want_below = arr_p[below] if below < h + 2 else 0
             assert np.array_equal(blk[k], np.broadcast_to(want_above, (w + 2,)))
             assert np.array_equal(blk[-depth + k], np.broadcast_to(want_below, (w + 2,)))
+
+
+def test_blocks_on_even_rows_and_columns():
+    active = np.ones((61, 47), dtype=bool)
+    active[:, :20] = False                    # the work is in the right-hand columns
+    dec = Decomposition.blocks(active, 6, (2, 3), even=True)
+    for ranges, n in ((dec.row_ranges, 61), (dec.col_ranges, 47)):
+        assert ranges[0][0] == 0 and ranges[-1][1] == n and all(a % 2 == 0 for a, _ in ranges)
+        assert all(b == a2 for (_, b), (a2, _) in zip(ranges, ranges[1:]))
+    work = [active[:, a:b].sum() for a, b in dec.col_ranges]
+    assert max(work) - min(work) <= 2 * 61     # balanced to a column pair
+    with pytest.raises(ValueError, match="whole column pairs"):
+        Decomposition.blocks(active, 25, (1, 25), even=True)
+    with pytest.raises(ValueError, match="whole row pairs"):
+        Decomposition.blocks(active, 32, (32, 1), even=True)
+
+
+@pytest.mark.parametrize("dims,depth", [((1, 1), 1), ((3, 1), 2), ((1, 3), 1), ((2, 2), 1), ((3, 2), 1)])
+def test_multigrid_rows_of_a_part_are_the_global_rows(dims, depth):
+    """Each part's level-1 rows, built by ``from_fine`` on its own padded block from
+    what rank 0 sends it (members as local flat indices, its blocks of slots and
+    leaks) and placed by the coarse rank's ``Layout``, are the global rows bit for
+    bit; its correction changes its own cells as the global one does."""
+    from harmonic_mpi.maps.synthetic import rooms
+    from harmonic_mpi.multigrid import galerkin
+    from harmonic_mpi.multigrid.distributed import ENTRY, NODE, Layout, master_parts
+    from harmonic_mpi.multigrid.hierarchy import build
+    from harmonic_mpi.problem import Problem
+    from harmonic_mpi.solvers import initial_field
+
+    blocked = rooms(90, room=20, door=4, seed=3)[:61, :83]        # odd height and width
+    goal = tuple(int(v) for v in np.argwhere(~blocked)[0][::-1])
+    p = Problem.build(blocked, [goal])
+    fld = initial_field(p, "corridor")
+    fld.m[...] *= np.random.default_rng(0).uniform(0.5, 2.0, fld.m.shape)   # no smooth field
+    we, wd = p.weights
+    lv = build(p.links_p)[0]
+
+    def buffers(n, ne):
+        return [np.zeros(ne), np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                np.zeros(n, dtype=np.int64)]
+
+    want = buffers(lv.n, lv.indices.shape[0])
+    galerkin.from_fine(fld.m, fld.lev, p.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
+                       lv.slots, lv.leaks, *want)
+    e = np.random.default_rng(1).uniform(0.5, 2.0, lv.n)
+    fixed = fld.copy()
+    galerkin.correct_cells(fixed.m, fixed.lev, e, lv.agg, 1.4)
+
+    dec = Decomposition.blocks(p.links_p[1:-1, 1:-1] != 0, dims[0] * dims[1], dims, even=True)
+    parts, (coarse, _, _) = master_parts(p, dec, depth)
+    order, starts = coarse[-1]
+    layout = Layout(order, starts, coarse[0][0])
+    assert np.array_equal(np.sort(order), np.arange(lv.n))       # every node in one part
+    got = [np.full_like(a, -7) for a in want]
+    for s, (head, arrays) in enumerate(parts):
+        n, _, ne, total = (int(v) for v in head)
+        assert total == lv.n
+        _, members, mptr, indptr, slots, leaks = arrays
+        m, lev = dec.block(fld.m, s, depth), dec.block(fld.lev, s, depth)
+        mine = buffers(n, ne)
+        galerkin.from_fine(m, lev, dec.block(p.links_p, s, depth), we, wd, members, mptr, indptr,
+                           slots.reshape(-1), leaks.reshape(-1), *mine, 0, n, 0)
+        for g, a, kind in zip(got, mine, [ENTRY] + [NODE] * 5):
+            layout.place(g, s, kind, a)
+        galerkin.correct_fine(m, lev, layout.take(e, s, NODE), members, mptr, 1.4, 0, n, 0)
+        own = (slice(depth, -depth), slice(1, -1))
+        fm, fl = dec.block(fixed.m, s, depth), dec.block(fixed.lev, s, depth)
+        assert np.array_equal(m[own], fm[own]) and np.array_equal(lev[own], fl[own]), s
+    for g, w in zip(got, want):
+        assert np.array_equal(g, w)

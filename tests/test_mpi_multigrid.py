@@ -1,7 +1,8 @@
-"""Multigrid under mpiexec (``multigrid/distributed.py``): at P = 2, 3, 4 the field
-of the one-process multigrid cycles within the tolerance (not bit for bit: the flow pass
-runs per strip), descent from every connected cell, the default solver on strips,
-several anytime levels at once, and one-line errors where it cannot run yet (blocks).
+"""Multigrid under mpiexec (``multigrid/distributed.py``): on strips at P = 2, 3, 4 and
+on blocks (1x2, 1x3, and 2x2 at P = 5) the field of the one-process multigrid cycles
+within the tolerance (not bit for bit: the flow pass runs per part), descent from every
+connected cell, the default solver on strips and blocks, several anytime levels at once,
+and a one-line error where a grid cannot be cut into whole 2x2 blocks.
 
 The commands run as ``python -m harmonic_mpi.cli.plan`` with this tree first on the
 path, so that they test this tree whatever harmonic-plan is installed."""
@@ -47,9 +48,9 @@ def _map(name, tmp_path):
     return path, b, start, goal
 
 
-@pytest.mark.slow                      # seven MPI jobs, ~30 s on two busy cores
-@pytest.mark.parametrize("name", ["office", "rooms", "serpentine"])
-def test_same_field_as_one_process(tmp_path, name):
+def _same_field(tmp_path, name, layouts):
+    """Each (P, options) against the one-process cycles: converged, the same reach,
+    within 10 tol, descent from every cell; boundaries on even rows and columns."""
     path, blocked, start, goal = _map(name, tmp_path)
     tol = 1e-7
     common = [path, "--start", *start, "--goal", *goal, "--tol", tol, "--format", "json"]
@@ -58,24 +59,45 @@ def test_same_field_as_one_process(tmp_path, name):
     ref = solve_multigrid(problem, tol=tol, direct_below=0)
     assert ref.converged and ref.solver == "multigrid"
     want = ref.log_v
-    for p in (2, 3, 4):
+    fin = np.isfinite(want)
+    for p, extra in layouts:
+        what = f"P={p} {' '.join(map(str, extra))}"
         f = tmp_path / f"p{p}.npy"
-        got = plan(*common, "--save-field", f, p=p)          # multigrid: the default here
+        got = plan(*common, *extra, "--save-field", f, p=p)      # multigrid: the default here
         assert got.returncode == 0, got.stderr
         out = json.loads(got.stdout)
         assert out["solver"] == "multigrid" and out["converged"], out
-        rows = out["decomposition"]["rows"]
-        assert len(rows) == p - 1 and all(a % 2 == 0 for a, _ in rows), rows
+        dec = out["decomposition"]
+        dims = [int(v) for v in extra[-2:]] if extra else [p - 1, 1]
+        assert dec["dims"] == dims, (what, dec)
+        assert all(a % 2 == 0 for a, _ in dec["rows"] + dec["cols"]), (what, dec)
         assert 0.0 <= out["timing"]["coarse_fraction"] <= 1.0
         field = np.load(f)
-        assert np.array_equal(np.isfinite(field), np.isfinite(want)), f"P={p}: reach differs"
-        fin = np.isfinite(want)
+        assert np.array_equal(np.isfinite(field), fin), f"{what}: reach differs"
         if p == 2:        # one slave holds the grid: the one-process cycles, bit for bit
-            assert np.array_equal(field, want), "P=2: field differs"
+            assert np.array_equal(field, want), f"{what}: field differs"
         # measured: 1e-10 relative at P = 3 (a residual of tol allows more: a margin)
         err = (np.abs(field[fin] - want[fin]) / np.maximum(1.0, np.abs(want[fin]))).max()
-        assert err < 10 * tol, f"P={p}: off by {err:.2e} (relative)"
-        assert not stuck_cells(problem, field).any(), f"P={p}: some cell does not descend"
+        assert err < 10 * tol, f"{what}: off by {err:.2e} (relative)"
+        assert not stuck_cells(problem, field).any(), f"{what}: some cell does not descend"
+
+
+BLOCKS = ["--decomposition", "blocks", "--blocks"]
+
+
+@pytest.mark.slow                      # five MPI jobs, ~45 s on two busy cores
+@pytest.mark.parametrize("name", ["office", "rooms", "serpentine"])
+def test_same_field_as_one_process(tmp_path, name):
+    _same_field(tmp_path, name, [(2, []), (3, []), (4, []),
+                                 (3, BLOCKS + [1, 2]), (4, BLOCKS + [1, 3])])
+
+
+@pytest.mark.slow                      # five ranks on two cores: ~10 s a map
+@pytest.mark.parametrize("name", ["office", "serpentine"])
+def test_same_field_on_a_2x2_block_grid(tmp_path, name):
+    """The one case with neighbours across a corner (and a block's nodes in two
+    runs of the global numbering per block row): four slaves, 2x2."""
+    _same_field(tmp_path, name, [(5, BLOCKS + [2, 2])])
 
 
 def test_strips_on_even_rows():
@@ -92,12 +114,15 @@ def test_strips_on_even_rows():
         Decomposition.strips(active, 32, even=True)
 
 
-def test_blocks_are_refused_in_one_line():
-    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--solver", "multigrid",
-               "--decomposition", "blocks", p=3)
+def test_blocks_need_whole_column_pairs(tmp_path):
+    """Two columns hold one column pair: two block columns cannot split it."""
+    path = tmp_path / "narrow.npy"
+    np.save(path, np.zeros((40, 2), dtype=np.uint8))
+    got = plan(path, "--start", 0, 0, "--goal", 1, 39, "--decomposition", "blocks",
+               "--blocks", 1, 2, p=3)
     assert got.returncode == 1
     lines = got.stderr.strip().splitlines()
-    assert len(lines) == 1 and "needs --decomposition strips" in lines[0], got.stderr
+    assert len(lines) == 1 and "whole column pairs" in lines[0], got.stderr
     assert "Traceback" not in got.stderr
 
 
@@ -122,21 +147,30 @@ def test_several_levels_each_converge_to_the_one_process_field(tmp_path):
     assert err < 10 * tol, f"off by {err:.2e} (relative)"
 
 
-def test_blocks_default_to_sor():
-    got = plan(OFFICE, "--start", 3, 3, "--goal", 90, 60, "--decomposition", "blocks",
-               "--format", "json", p=3)
+def test_blocks_default_to_multigrid_and_keep_sor():
+    common = [OFFICE, "--start", 3, 3, "--goal", 90, 60, "--decomposition", "blocks",
+              "--blocks", 1, 2, "--format", "json"]
+    got = plan(*common, p=3)
     assert got.returncode == 0, got.stderr
-    assert json.loads(got.stdout)["solver"] == "sor"
+    out = json.loads(got.stdout)
+    assert out["solver"] == "multigrid" and out["converged"], out
+    assert out["decomposition"]["dims"] == [1, 2] and out["timing"]["coarse_fraction"] > 0
+    got = plan(*common, "--solver", "sor", p=3)
+    assert got.returncode == 0, got.stderr
+    out = json.loads(got.stdout)
+    assert out["solver"] == "sor" and out["converged"] and out["timing"]["coarse_fraction"] == 0
 
 
-@pytest.mark.parametrize("kind", ["die", "hang"])
-def test_lost_slave_ends_the_job_naming_it(kind):
-    """Rank 2 (a strip between the coarse rank 1 and rank 3) is lost in cycle 3: the
-    coarse rank's gather, or a neighbour's halo, names it within the deadline."""
+@pytest.mark.parametrize("kind,extra", [("die", []), ("hang", []),
+                                        ("die", ["--decomposition", "blocks", "--blocks", 1, 3])])
+def test_lost_slave_ends_the_job_naming_it(kind, extra):
+    """Rank 2 (a strip or block between the coarse rank 1 and rank 3) is lost in
+    cycle 3: the coarse rank's gather, or a neighbour's halo, names it within the
+    deadline."""
     t = time.monotonic()
     env = {**ENV, "HARMONIC_MPI_FAULT": f"{kind}:2:3"}
     cmd = [MPIEXEC, "-n", "4"] + PLAN + [str(a) for a in (OFFICE, "--start", 3, 3, "--goal", 90, 60,
-                                                          "--tol", 0, "--mpi-timeout", 3)]
+                                                          "--tol", 0, "--mpi-timeout", 3, *extra)]
     got = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
     assert got.returncode != 0
     assert "lost rank 2" in got.stderr, got.stderr

@@ -115,8 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("json", "text"), default="json")
     p.add_argument("--png", metavar="FILE", help="draw map, field, paths, start and goal")
     p.add_argument("--solver", choices=sorted(SOLVERS), default=None,
-                   help=f"default {DEFAULT_SOLVER}; under mpiexec multigrid (sor with "
-                        "--decomposition blocks)")
+                   help=f"default {DEFAULT_SOLVER}; under mpiexec multigrid")
     p.add_argument("--estimate", choices=sorted(ESTIMATES), default=None,
                    help="initial estimate (default: the solver's own)")
     p.add_argument("--kernel", type=int, choices=(9, 5), default=9,
@@ -365,9 +364,6 @@ def run_mpi(args, master) -> int:
         if args.solver not in DISTRIBUTED_SOLVERS:
             raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
                             f"choose {', '.join(DISTRIBUTED_SOLVERS)}")
-        if args.solver == "multigrid" and args.decomposition != "strips":
-            raise UserError("--solver multigrid under mpiexec needs --decomposition strips; "
-                            "choose --solver sor for --decomposition blocks")
         scene = _setup(args)
     except UserError as e:
         master.fail(str(e), exit_code=1)

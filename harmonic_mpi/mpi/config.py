@@ -12,7 +12,6 @@ from .decomposition import Decomposition
 
 DISTRIBUTED_SOLVERS = ("jacobi", "rbgs", "sor", "multigrid")
 DEFAULT_MPI_SOLVER = "multigrid"
-FALLBACK_MPI_SOLVER = "sor"         # where multigrid cannot run yet: blocks
 LEVEL_RANKS = ("shared", "split")
 
 
@@ -62,9 +61,9 @@ class RoundSetup:
 
 
 def mpi_default_solver(decomposition: str, levels: int) -> str:
-    """The solver under mpiexec when none is named: multigrid runs on strips (any
-    number of levels, each with its own hierarchy)."""
-    return DEFAULT_MPI_SOLVER if decomposition == "strips" else FALLBACK_MPI_SOLVER
+    """The solver under mpiexec when none is named: multigrid, on strips or blocks
+    and any number of levels (each with its own hierarchy)."""
+    return DEFAULT_MPI_SOLVER
 
 
 def ghost_depth(solver: str, dec) -> int:

@@ -31,6 +31,20 @@ def balanced_split(weights, parts: int) -> list:
     return [(a, b) for a, b in zip(cuts, cuts[1:])]
 
 
+def _plain_split(weights, parts, lines, what):
+    return balanced_split(weights, parts)
+
+
+def _pair_split(weights, parts, lines, what):
+    """``balanced_split`` of whole line pairs (0-1, 2-3, ...): every cut on an even line."""
+    n = len(weights)
+    pairs = np.add.reduceat(weights, np.arange(0, n, 2)) if n else weights
+    if parts > len(pairs):
+        raise ValueError(f"cannot split {n} {lines} into {parts} {what} of whole "
+                         f"{lines[:-1]} pairs")
+    return [(2 * a, min(2 * b, n)) for a, b in balanced_split(pairs, parts)]
+
+
 @dataclass
 class Decomposition:
     shape: tuple          # (H, W) of the interior grid
@@ -41,26 +55,23 @@ class Decomposition:
     @classmethod
     def strips(cls, active: np.ndarray, parts: int, even: bool = False) -> "Decomposition":
         """``even``: every boundary on an even row (multigrid: a strip then holds
-        whole 2x2 blocks, so its level-1 nodes are a contiguous range)."""
+        whole 2x2 blocks, so each level-1 node lies in one part)."""
         h, w = active.shape
-        if not even:
-            return cls((h, w), (parts, 1), balanced_split(active.sum(axis=1), parts), [(0, w)])
-        rows = active.sum(axis=1)
-        pairs = np.add.reduceat(rows, np.arange(0, h, 2)) if h else rows
-        if parts > len(pairs):
-            raise ValueError(f"cannot split {h} rows into {parts} strips of whole row pairs")
-        ranges = [(2 * a, min(2 * b, h)) for a, b in balanced_split(pairs, parts)]
-        return cls((h, w), (parts, 1), ranges, [(0, w)])
+        split = _pair_split if even else _plain_split
+        return cls((h, w), (parts, 1), split(active.sum(axis=1), parts, "rows", "strips"), [(0, w)])
 
     @classmethod
-    def blocks(cls, active: np.ndarray, parts: int, dims=None) -> "Decomposition":
+    def blocks(cls, active: np.ndarray, parts: int, dims=None, even: bool = False) -> "Decomposition":
+        """``even``: every boundary on an even row and an even column (multigrid, as
+        for strips)."""
         from mpi4py import MPI
         h, w = active.shape
         py, px = dims or MPI.Compute_dims(parts, 2)
         if py * px != parts:
             raise ValueError(f"block grid {py}x{px} does not hold {parts} parts")
-        return cls((h, w), (py, px), balanced_split(active.sum(axis=1), py),
-                   balanced_split(active.sum(axis=0), px))
+        split = _pair_split if even else _plain_split
+        return cls((h, w), (py, px), split(active.sum(axis=1), py, "rows", "block rows"),
+                   split(active.sum(axis=0), px, "columns", "block columns"))
 
     @property
     def parts(self) -> int:
@@ -88,9 +99,10 @@ class Decomposition:
 
     def block(self, arr_p: np.ndarray, s: int, depth: int = 1) -> np.ndarray:
         """Part s's block of a global padded array with ``depth`` ghost rows above and
-        below (one ghost column each side), a copy; rows beyond the grid are 0."""
+        below (one ghost column each side), a copy; rows beyond the grid are 0.  Axes
+        after the first two (multigrid's 8 slots a cell) are kept whole."""
         r0, r1, c0, c1 = self.extent(s)
-        out = np.zeros((r1 - r0 + 2 * depth, c1 - c0 + 2), dtype=arr_p.dtype)
+        out = np.zeros((r1 - r0 + 2 * depth, c1 - c0 + 2) + arr_p.shape[2:], dtype=arr_p.dtype)
         lo, hi = r0 + 1 - depth, r1 + 1 + depth          # padded rows wanted
         a, b = max(lo, 0), min(hi, arr_p.shape[0])
         out[a - lo:b - lo] = arr_p[a:b, c0:c1 + 2]

@@ -46,7 +46,7 @@ class LevelBlock:
         self.sweeps, self.converged, self.residual = 0, False, math.inf
         self.done, self.done_seconds, self.gap = False, 0.0, 0.0
         self.raw = math.inf             # the last reduced gap
-        self.stepper = None             # multigrid: a StripMultigrid, whose cycle is a "sweep"
+        self.stepper = None             # multigrid: a PartMultigrid, whose cycle is a "sweep"
 
     def _rank(self, part):
         """The world rank of a part of this level (for messages naming a lost rank)."""

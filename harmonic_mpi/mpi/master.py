@@ -57,15 +57,12 @@ class Master:
         self.levels = []
         for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
             try:
-                if job.solver == "multigrid" and job.decomposition != "strips":
-                    raise ValueError("--solver multigrid under mpiexec needs --decomposition strips")
-                if job.solver == "multigrid":
-                    dec = Decomposition.strips(active, len(group), even=True)
-                elif job.decomposition == "blocks":
+                even = job.solver == "multigrid"     # whole 2x2 blocks: each level-1 node in one part
+                if job.decomposition == "blocks":
                     dims = job.blocks if len(group) == self.slaves else None
-                    dec = Decomposition.blocks(active, len(group), dims)
+                    dec = Decomposition.blocks(active, len(group), dims, even=even)
                 else:
-                    dec = Decomposition.strips(active, len(group))
+                    dec = Decomposition.strips(active, len(group), even=even)
             except ValueError as e:
                 msg = str(e) if len(problems) == 1 else \
                     f"level {k} ({p.shape[1]}x{p.shape[0]} cells): {e}; use fewer levels or ranks"

@@ -69,10 +69,10 @@ class Slave:
             sub.Free()
             self.blocks[k] = LevelBlock(comm, cart, lv, lv.group.index(me), self.timeout)
             if cfg.job.solver == "multigrid":
-                from ..multigrid.distributed import StripMultigrid
+                from ..multigrid.distributed import PartMultigrid
                 # oversubscribed, the slaves waiting for the coarse rank must yield its core
                 sleep = 1e-4 if local_ranks() > len(os.sched_getaffinity(0)) else 0.0
-                self.blocks[k].stepper = StripMultigrid(comm, self.blocks[k], wait, self.timeout, sleep)
+                self.blocks[k].stepper = PartMultigrid(comm, self.blocks[k], wait, self.timeout, sleep)
         slaves.Free()
         self.heart = np.zeros((HEART_SLOTS, 3))        # steps, gap, done
         self.heart_reqs = [None] * HEART_SLOTS

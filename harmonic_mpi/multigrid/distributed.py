@@ -1,15 +1,18 @@
 """Multigrid under mpiexec: "telescoped" at level 1, as PETSc's PCTELESCOPE does.
 
-Strips only, their boundaries on even rows, so a strip holds whole 2x2 blocks and
-its level-1 nodes are a contiguous range [lo, hi).  Rank 0 builds the hierarchy
-once (``master_parts``) and sends each slave the slices of its nodes; slave 0 of
-the level (the *coarse rank*) also gets levels >= 1 whole.  A cycle on every slave
-(``StripMultigrid.cycle``): level 1's rows of its nodes from its strip
-(``galerkin.from_fine``), a Gatherv of them to the coarse rank, which solves the
-global level 1 as one process does (``Multigrid.coarse``) and Scatterv's the
-factors back, the correction of the strip's cells, then the post-smoothing: the
-four-colour sweep over the open cells with the halo exchange (``LevelBlock``),
-and the flow-ordered pass over the strip's own narrow cells.
+Strips or blocks, every boundary on an even row and an even column, so a part
+holds whole 2x2 blocks and every level-1 node lies in one part.  Rank 0 builds the
+hierarchy once (``master_parts``) and sends each slave the rows of its nodes, their
+members already flat indices of the slave's own padded block (so the kernels run
+on it as on a whole grid); slave 0 of the level (the *coarse rank*) also gets
+levels >= 1 whole and the ``Layout`` of the parts' nodes in the global numbering
+(a strip's are one contiguous range, a block's generally not).  A cycle on every
+slave (``PartMultigrid.cycle``): level 1's rows of its nodes from its part
+(``galerkin.from_fine``), a gather of them to the coarse rank, which solves the
+global level 1 as one process does (``Multigrid.coarse``) and scatters the factors
+back, the correction of the part's cells, then the post-smoothing: the four-colour
+sweep over the open cells with the halo exchange (``LevelBlock``), and the
+flow-ordered pass over the part's own narrow cells.
 """
 from __future__ import annotations
 
@@ -26,7 +29,7 @@ from .hierarchy import Level, build
 
 TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
 TAG_GATHER, TAG_SCATTER = 200, 210     # on the level's communicator (the halo's: < 128)
-HEAD = 5          # int64 [lo, hi, members, entries, level-1 nodes in all] of a part
+HEAD = 4          # int64 [nodes, members, entries, level-1 nodes in all] of a part
 
 
 def narrow_links(problem) -> np.ndarray:
@@ -39,47 +42,65 @@ def narrow_links(problem) -> np.ndarray:
     return np.where(narrow, 0, problem.links_p).astype(np.uint8)
 
 
-def _span(dec, s, depth):
-    """Part s's padded rows with its ghost rows, lo..hi, and the ones inside the grid,
-    a..b: what rank 0 sends of a per-cell array (views, no copies)."""
-    r0, r1, _, _ = dec.extent(s)
-    lo, hi = r0 + 1 - depth, r1 + 1 + depth
-    return lo, max(lo, 0), min(hi, dec.shape[0] + 2)
-
-
 # what the coarse rank needs of each level: level 1's rows and pattern, and above it
 # how the nodes merge (positions only served the build)
 FIRST = ("indptr", "indices", "tpos")
 ABOVE = ("indptr", "indices", "tpos", "members", "mptr", "slots", "agg")
+NODE, ENTRY = 0, 1        # an array of level 1 with a value per node, or per CSR entry
+
+
+def _segments(ptr, ids):
+    """The CSR pointer of the rows ``ids`` of ``ptr`` put end to end, and where their
+    items sit in the whole array."""
+    lens = np.diff(ptr)[ids]
+    out = np.zeros(len(ids) + 1, dtype=np.int64)
+    np.cumsum(lens, out=out[1:])
+    at = np.repeat(ptr[ids] - out[:-1], lens) + np.arange(out[-1], dtype=np.int64)
+    return out, at
+
+
+def part_nodes(lv, dec, s):
+    """The level-1 nodes (sorted ids) of part s: those whose 2x2 block lies in it
+    (every boundary on an even row and column, so each block lies in one part)."""
+    r0, r1, c0, c1 = dec.extent(s)
+    inside = (lv.posi >= r0 // 2) & (lv.posi <= (r1 - 1) // 2) & \
+             (lv.posj >= c0 // 2) & (lv.posj <= (c1 - 1) // 2)
+    return np.flatnonzero(inside)
 
 
 def master_parts(problem, dec, depth):
     """Rank 0's side of the set-up: per part the header and the arrays to send (open
-    links, members, mptr, indptr, and of slots and leaks the rows inside the grid),
-    and for the coarse rank a manifest (pickled: shapes and dtypes) of the arrays of
-    levels >= 1, which travel as raw buffers.  Level 1's per-cell arrays go only
-    in slices."""
+    links, its nodes' members as flat indices of the part's own padded block, mptr
+    and indptr of its rows put end to end, and its blocks of slots and leaks), and
+    for the coarse rank a manifest (pickled: shapes and dtypes) of the arrays of
+    levels >= 1 and of where each part's nodes sit among them, which travel as raw
+    buffers.  Level 1's per-cell arrays go only in blocks."""
     open_links = narrow_links(problem)          # first: its distance map is gone before the build
     levels = build(problem.links_p)
-    wp = problem.links_p.shape[1]
-    parts = []
+    hp, wp = problem.links_p.shape
+    parts, order = [], []
     for s in range(dec.parts):
-        r0, r1, _, _ = dec.extent(s)
+        r0, r1, c0, c1 = dec.extent(s)
         arrays = [dec.block(open_links, s, depth)]
-        head = [0, 0, 0, 0, 0]
+        head = [0, 0, 0, 0]
         if levels:
             lv = levels[0]
-            lo = int(np.searchsorted(lv.posi, r0 // 2, "left"))
-            hi = int(np.searchsorted(lv.posi, (r1 - 1) // 2, "right"))
-            mptr = lv.mptr[lo:hi + 1]
-            indptr = lv.indptr[lo:hi + 1]
-            _, a, b = _span(dec, s, depth)
-            arrays += [lv.members[mptr[0]:mptr[-1]], mptr - mptr[0], indptr - indptr[0],
-                       lv.slots[a * wp * 8:b * wp * 8], lv.leaks[a * wp:b * wp]]
-            head = [lo, hi, int(mptr[-1] - mptr[0]), int(indptr[-1] - indptr[0]), lv.n]
+            ids = part_nodes(lv, dec, s)
+            order.append(ids)
+            mptr, at = _segments(lv.mptr, ids)
+            indptr, _ = _segments(lv.indptr, ids)
+            gi, gj = np.divmod(lv.members[at], wp)
+            local = (gi - (r0 + 1 - depth)) * (c1 - c0 + 2) + (gj - c0)
+            arrays += [local, mptr, indptr, dec.block(lv.slots.reshape(hp, wp, 8), s, depth),
+                       dec.block(lv.leaks.reshape(hp, wp), s, depth)]
+            head = [len(ids), int(mptr[-1]), int(indptr[-1]), lv.n]
         parts.append((np.array(head, dtype=np.int64), arrays))
-    coarse = [(lv.n, [getattr(lv, f) for f in (ABOVE if k else FIRST)]) for k, lv in enumerate(levels)]
-    manifest = pickle.dumps([(n, [(a.dtype.str, a.shape) for a in arrays]) for n, arrays in coarse])
+    coarse = [[getattr(lv, f) for f in (ABOVE if k else FIRST)] for k, lv in enumerate(levels)]
+    if levels:
+        starts = np.zeros(dec.parts + 1, dtype=np.int64)
+        np.cumsum([len(ids) for ids in order], out=starts[1:])
+        coarse.append([np.concatenate(order).astype(np.int64), starts])
+    manifest = pickle.dumps([[(a.dtype.str, a.shape) for a in arrays] for arrays in coarse])
     manifest = np.frombuffer(manifest, dtype=np.uint8)
     return parts, (coarse, manifest, np.array([manifest.size], dtype=np.int64))
 
@@ -97,39 +118,92 @@ def master_sends(comm, prepared, group):
         dest = group[0] + 1
         reqs += [comm.Isend(size, dest=dest, tag=TAG_MG_LEVELS),
                  comm.Isend(manifest, dest=dest, tag=TAG_MG_LEVELS)]
-        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_LEVELS) for _, arrays in coarse for a in arrays]
+        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_LEVELS) for arrays in coarse for a in arrays]
     return reqs
 
 
-def _receive_levels(world, wait, timeout) -> list:
-    """The coarse rank's side of ``master_sends``: levels >= 1 as ``Level``s."""
+def _receive_levels(world, wait, timeout):
+    """The coarse rank's side of ``master_sends``: levels >= 1 as ``Level``s, and
+    the ``Layout`` of the parts' nodes."""
     what = "lost rank 0 (multigrid set-up)"
     size = np.zeros(1, dtype=np.int64)
     wait([world.Irecv(size, source=0, tag=TAG_MG_LEVELS)], timeout, what)
     data = np.empty(int(size[0]), dtype=np.uint8)
     wait([world.Irecv(data, source=0, tag=TAG_MG_LEVELS)], timeout, what)
     manifest = pickle.loads(data.tobytes())
-    got = [(n, [np.empty(shape, dtype=np.dtype(t)) for t, shape in specs]) for n, specs in manifest]
-    wait([world.Irecv(a, source=0, tag=TAG_MG_LEVELS) for _, arrays in got for a in arrays], timeout, what)
+    got = [[np.empty(shape, dtype=np.dtype(t)) for t, shape in specs] for specs in manifest]
+    wait([world.Irecv(a, source=0, tag=TAG_MG_LEVELS) for arrays in got for a in arrays], timeout, what)
+    (order, starts), got = got[-1], got[:-1]
     levels = []
-    for k, (n, arrays) in enumerate(got):
+    for k, arrays in enumerate(got):
         f = dict(zip(ABOVE if k else FIRST, arrays))
+        n = len(f["indptr"]) - 1
         levels.append(Level(n, f["indptr"], f["indices"], f.get("members"), f.get("mptr"),
                             f.get("slots"), None, None, f.get("agg"), tpos=f["tpos"]))
-    return levels
+    return levels, Layout(order, starts, levels[0].indptr)
 
 
-class StripMultigrid:
-    """A slave's part of the distributed cycle (its ``LevelBlock`` holds the field,
-    the links and the halo); on the coarse rank also levels >= 1 and their solve."""
+def _index(ids):
+    """A slice where the ids run contiguously (a strip's nodes: its values are sent
+    and received in place), else the ids."""
+    if not len(ids):
+        return slice(0, 0)
+    if ids[-1] - ids[0] + 1 == len(ids):
+        return slice(int(ids[0]), int(ids[-1]) + 1)
+    return ids
+
+
+class Layout:
+    """Where each part's rows sit in the coarse rank's global level 1: its nodes
+    (``order[starts[s]:starts[s + 1]]``, sorted) and their CSR entries, each a slice
+    where contiguous (strips, blocks of one column) or an index array (the other
+    blocks: their values arrive compact and are placed)."""
+
+    def __init__(self, order, starts, indptr):
+        self.index = []
+        for s in range(len(starts) - 1):
+            ids = order[starts[s]:starts[s + 1]]
+            self.index.append((_index(ids), _index(_segments(indptr, ids)[1])))
+        self.spare = {}
+
+    def size(self, s, kind) -> int:
+        ix = self.index[s][kind]
+        return ix.stop - ix.start if isinstance(ix, slice) else len(ix)
+
+    def target(self, full, s, kind, key):
+        """Where part s's compact values of ``full`` are received: a view of it, or a
+        buffer kept under ``key`` (then ``place`` it)."""
+        ix = self.index[s][kind]
+        if isinstance(ix, slice):
+            return full[ix]
+        buf = self.spare.get(key)
+        if buf is None or buf.dtype != full.dtype:
+            buf = self.spare[key] = np.empty(len(ix), dtype=full.dtype)
+        return buf
+
+    def in_place(self, s, kind) -> bool:
+        """Whether part s's values are received straight into the global array."""
+        return isinstance(self.index[s][kind], slice)
+
+    def place(self, full, s, kind, values):
+        full[self.index[s][kind]] = values
+
+    def take(self, full, s, kind):
+        """Part s's values of ``full``, compact (a view where contiguous)."""
+        return full[self.index[s][kind]]
+
+
+class PartMultigrid:
+    """A slave's part (strip or block) of the distributed cycle (its ``LevelBlock``
+    holds the field, the links and the halo); on the coarse rank also levels >= 1
+    and their solve.  Its nodes' members are flat indices of its own padded block."""
 
     def __init__(self, world, block, wait, timeout, sleep=0.0):
         self.world, self.b, self.wait, self.timeout, self.sleep = world, block, wait, timeout, sleep
         self.coarse_seconds = 0.0
         head = np.zeros(HEAD, dtype=np.int64)
         wait([world.Irecv(head, source=0, tag=TAG_MG_HEAD)], timeout, "lost rank 0 (multigrid set-up)")
-        self.lo, self.hi, nm, ne, total = (int(v) for v in head)
-        self.n = self.hi - self.lo
+        self.n, nm, ne, total = (int(v) for v in head)
         self.have_nodes = total > 0          # the same on every slave: all join the coarse solve
         shape = block.links.shape
         self.open_links = np.empty(shape, dtype=np.uint8)
@@ -139,18 +213,15 @@ class StripMultigrid:
             self.members = np.empty(nm, dtype=np.int64)
             self.mptr = np.empty(self.n + 1, dtype=np.int64)
             self.indptr = np.empty(self.n + 1, dtype=np.int64)
-            self.slots = np.zeros(cells * 8, dtype=np.uint8)     # rows beyond the grid: 0
-            self.leaks = np.zeros(cells, dtype=np.uint8)
-            lo, a, b = _span(block.dec, block.part, block.depth)
-            wp = shape[1]
-            arrays += [self.members, self.mptr, self.indptr,
-                       self.slots[(a - lo) * wp * 8:(b - lo) * wp * 8], self.leaks[(a - lo) * wp:(b - lo) * wp]]
+            self.slots = np.empty(cells * 8, dtype=np.uint8)
+            self.leaks = np.empty(cells, dtype=np.uint8)
+            arrays += [self.members, self.mptr, self.indptr, self.slots, self.leaks]
         wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout,
              "lost rank 0 (multigrid set-up)")
-        self.mg = None
+        self.mg = self.layout = None
         if block.part == 0 and self.have_nodes:
-            self.mg = _coarse_solver(_receive_levels(world, wait, timeout))
-        self.offset = block.origin[0] * shape[1]       # the strip's [0, 0] in the padded grid
+            levels, self.layout = _receive_levels(world, wait, timeout)
+            self.mg = _coarse_solver(levels)
         self.bufs = [np.zeros(ne), np.ones(self.n), np.zeros(self.n), np.zeros(self.n),
                      np.zeros(self.n), np.zeros(self.n, dtype=np.int64)]
         self.e = np.ones(self.n)
@@ -162,60 +233,54 @@ class StripMultigrid:
         return self.b.comm
 
     def begin(self):
-        """After ``LevelBlock.begin``: fresh ghosts, the strip's flow order (its own
+        """After ``LevelBlock.begin``: fresh ghosts, the part's flow order (its own
         narrow cells by the potential) and, on the coarse rank, the coarse levels'."""
         b = self.b
         self._exchange()
         d = b.depth
         narrow = (self.open_links == 0) & (b.links != 0)
-        narrow[:d] = False
+        narrow[:d] = False                   # the ghost rim: the neighbours' cells
         narrow[narrow.shape[0] - d:] = False
+        narrow[:, 0] = narrow[:, -1] = False
         key = log_of(b.fld.m, b.fld.lev).reshape(-1)
         self.flow = galerkin.band_order(np.flatnonzero(narrow), key, BAND)
         if not self.have_nodes:
             return
         # each node's key and share of narrow cells, as ``Multigrid.set_order`` takes them
-        local = self.members - self.offset
         nkey = np.zeros(self.n)
         share = np.zeros(self.n)
         if self.n:
-            nkey = np.maximum.reduceat(key[local], self.mptr[:-1])
-            share = np.add.reduceat(narrow.reshape(-1)[local].astype(np.float64),
+            nkey = np.maximum.reduceat(key[self.members], self.mptr[:-1])
+            share = np.add.reduceat(narrow.reshape(-1)[self.members].astype(np.float64),
                                     self.mptr[:-1]) / np.diff(self.mptr)
-        self._counts()
         full = [np.empty(self.mg.levels[0].n) if self.mg else None for _ in range(2)]
-        self._gather([nkey, share], full)
+        self._gather([nkey, share], full, [NODE, NODE])
         if self.mg is not None:
             _coarse_order(self.mg, *full)
 
-    def _counts(self):
-        from mpi4py import MPI
-        mine = np.array([self.n, self.bufs[0].size], dtype=np.int64)
-        allc = np.zeros((self.comm.Get_size(), 2), dtype=np.int64)
-        self.wait([self.comm.Iallgather([mine, MPI.INT64_T], [allc, MPI.INT64_T])], self.timeout,
-                  "lost rank (multigrid counts)")
-        self.counts = [c.tolist() for c in allc.T]
-        self.displs = [np.concatenate([[0], np.cumsum(c)[:-1]]).tolist() for c in allc.T]
-
-    def _gather(self, mine, full, which=None):
-        """Each local array into the coarse rank's global one (array i's counts:
-        ``counts[which[i]]``).  Point to point, not Igatherv, so that a lost slave is
+    def _gather(self, mine, full, kinds):
+        """Each local array into the coarse rank's global one, at its part's nodes or
+        entries (``kinds``).  Point to point, not Igatherv, so that a lost slave is
         named."""
-        which = which or [0] * len(mine)
         if self.mg is None:
             reqs = [self.comm.Isend(a, dest=0, tag=TAG_GATHER + i) for i, a in enumerate(mine)]
             self.wait(reqs, self.timeout, f"lost rank {self.b._rank(0)} (multigrid gather)",
                       sleep=self.sleep)
             return
-        reqs, peers = [], []
-        for i, (a, g, w) in enumerate(zip(mine, full, which)):
-            g[:self.counts[w][0]] = a
+        lay = self.layout
+        reqs, peers, got = [], [], []
+        for i, (a, g, kind) in enumerate(zip(mine, full, kinds)):
+            lay.place(g, 0, kind, a)
             for s in range(1, self.comm.Get_size()):
-                at = self.displs[w][s]
-                reqs.append(self.comm.Irecv(g[at:at + self.counts[w][s]], source=s, tag=TAG_GATHER + i))
+                buf = lay.target(g, s, kind, (s, i, kind))
+                reqs.append(self.comm.Irecv(buf, source=s, tag=TAG_GATHER + i))
                 peers.append(s)
+                if not lay.in_place(s, kind):
+                    got.append((g, s, kind, buf))
         self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "gather"),
                   sleep=self.sleep)
+        for g, s, kind, buf in got:
+            lay.place(g, s, kind, buf)
 
     def _scatter(self, c):
         """The factors of each slave's nodes from the coarse rank (``c``: all of them)."""
@@ -223,10 +288,11 @@ class StripMultigrid:
             self.wait([self.comm.Irecv(self.e, source=0, tag=TAG_SCATTER)], self.timeout,
                       f"lost rank {self.b._rank(0)} (multigrid coarse solve)", sleep=self.sleep)
             return
-        self.e[:] = c[:self.n]
+        lay = self.layout
+        self.e[:] = lay.take(c, 0, NODE)
         peers = list(range(1, self.comm.Get_size()))
-        n, at = self.counts[0], self.displs[0]
-        reqs = [self.comm.Isend(c[at[s]:at[s] + n[s]], dest=s, tag=TAG_SCATTER) for s in peers]
+        out = [np.ascontiguousarray(lay.take(c, s, NODE)) for s in peers]
+        reqs = [self.comm.Isend(a, dest=s, tag=TAG_SCATTER) for s, a in zip(peers, out)]
         self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "scatter"),
                   sleep=self.sleep)
 
@@ -241,36 +307,35 @@ class StripMultigrid:
         halo.exchange(self.b._rank)
 
     def cycle(self, between) -> float:
-        """One cycle on the strip: restrict, coarse solve (on the coarse rank),
-        correct, smooth.  Returns this strip's gap of the smoothing."""
+        """One cycle on the part: restrict, coarse solve (on the coarse rank),
+        correct, smooth.  Returns this part's gap of the smoothing."""
         b = self.b
         m, lev = b.fld.m, b.fld.lev
         if self.have_nodes:
             we, wd = b.weights
             galerkin.from_fine(m, lev, b.links, we, wd, self.members, self.mptr, self.indptr,
-                               self.slots, self.leaks, *self.bufs, 0, self.n, self.offset)
+                               self.slots, self.leaks, *self.bufs, 0, self.n, 0)
             t0 = time.perf_counter()
             mg = self.mg
             full = None
             if mg is not None:
                 g = mg.bufs[0]
                 full = [g.data, g.diag, g.rhs, g.lam, g.sm, g.sl]
-            self._gather(self.bufs, full or [None] * 6, which=[1, 0, 0, 0, 0, 0])
+            self._gather(self.bufs, full or [None] * 6, [ENTRY] + [NODE] * 5)
             c = None
             if mg is not None:
                 mg.opt.power = self.power
                 c = mg.coarse()
             self._scatter(c)
             self.coarse_seconds += time.perf_counter() - t0
-            galerkin.correct_fine(m, lev, self.e, self.members, self.mptr, self.power, 0, self.n,
-                                  self.offset)
+            galerkin.correct_fine(m, lev, self.e, self.members, self.mptr, self.power, 0, self.n, 0)
             self._exchange()
         between()
         return self.smooth(between)
 
     def smooth(self, between) -> float:
         """The four-colour sweep over the open cells (the halo as rbgs swaps it), the
-        ordered pass over the strip's narrow cells, then fresh ghosts."""
+        ordered pass over the part's own narrow cells, then fresh ghosts."""
         b = self.b
         links, b.links = b.links, self.open_links
         try:
