@@ -23,6 +23,7 @@ import numpy as np
 
 from ..estimate import chamfer
 from ..field import log_of
+from ..jit import njit
 from . import galerkin
 from .cycle import BAND, NARROW, Buffers, Multigrid, Options
 from .hierarchy import Level, build
@@ -145,19 +146,46 @@ def _receive_levels(world, wait, timeout):
 
 def _index(ids):
     """A slice where the ids run contiguously (a strip's nodes: its values are sent
-    and received in place), else the ids."""
+    and received in place), else the runs of consecutive ids, (starts, lengths): a
+    block's nodes make one run per block row (the numbering is block-row-major)."""
     if not len(ids):
         return slice(0, 0)
     if ids[-1] - ids[0] + 1 == len(ids):
         return slice(int(ids[0]), int(ids[-1]) + 1)
-    return ids
+    cut = np.flatnonzero(np.diff(ids) != 1) + 1
+    first = np.concatenate([[0], cut])
+    return ids[first].astype(np.int64), np.diff(np.concatenate([first, [len(ids)]])).astype(np.int64)
+
+
+@njit(cache=True)
+def _put_runs(full, values, starts, lens):
+    """``values`` (compact) into ``full`` at the runs, where fancy indexing would read
+    an index per value (measured at 1024^2, 1x2 blocks, the coarse rank's placing and
+    taking of a cycle: 6.7 ms, by fancy indexing 9.9 ms, as plain copies 3.1 ms; the
+    cycle takes ~250 ms)."""
+    k = 0
+    for r in range(starts.shape[0]):
+        a = starts[r]
+        for t in range(lens[r]):
+            full[a + t] = values[k]
+            k += 1
+
+
+@njit(cache=True)
+def _take_runs(full, starts, lens, out):
+    k = 0
+    for r in range(starts.shape[0]):
+        a = starts[r]
+        for t in range(lens[r]):
+            out[k] = full[a + t]
+            k += 1
 
 
 class Layout:
     """Where each part's rows sit in the coarse rank's global level 1: its nodes
     (``order[starts[s]:starts[s + 1]]``, sorted) and their CSR entries, each a slice
-    where contiguous (strips, blocks of one column) or an index array (the other
-    blocks: their values arrive compact and are placed)."""
+    where contiguous (strips, blocks of one column) or runs (the other blocks: their
+    values arrive compact and are placed)."""
 
     def __init__(self, order, starts, indptr):
         self.index = []
@@ -168,29 +196,37 @@ class Layout:
 
     def size(self, s, kind) -> int:
         ix = self.index[s][kind]
-        return ix.stop - ix.start if isinstance(ix, slice) else len(ix)
-
-    def target(self, full, s, kind, key):
-        """Where part s's compact values of ``full`` are received: a view of it, or a
-        buffer kept under ``key`` (then ``place`` it)."""
-        ix = self.index[s][kind]
-        if isinstance(ix, slice):
-            return full[ix]
-        buf = self.spare.get(key)
-        if buf is None or buf.dtype != full.dtype:
-            buf = self.spare[key] = np.empty(len(ix), dtype=full.dtype)
-        return buf
+        return ix.stop - ix.start if isinstance(ix, slice) else int(ix[1].sum())
 
     def in_place(self, s, kind) -> bool:
         """Whether part s's values are received straight into the global array."""
         return isinstance(self.index[s][kind], slice)
 
+    def target(self, full, s, kind, key):
+        """Where part s's compact values of ``full`` are received: a view of it, or a
+        buffer kept under ``key`` (then ``place`` it)."""
+        if self.in_place(s, kind):
+            return full[self.index[s][kind]]
+        buf = self.spare.get(key)
+        if buf is None or buf.dtype != full.dtype:
+            buf = self.spare[key] = np.empty(self.size(s, kind), dtype=full.dtype)
+        return buf
+
     def place(self, full, s, kind, values):
-        full[self.index[s][kind]] = values
+        ix = self.index[s][kind]
+        if isinstance(ix, slice):
+            full[ix] = values
+        else:
+            _put_runs(full, values, *ix)
 
     def take(self, full, s, kind):
         """Part s's values of ``full``, compact (a view where contiguous)."""
-        return full[self.index[s][kind]]
+        ix = self.index[s][kind]
+        if isinstance(ix, slice):
+            return full[ix]
+        out = np.empty(self.size(s, kind), dtype=full.dtype)
+        _take_runs(full, *ix, out)
+        return out
 
 
 class PartMultigrid:
@@ -291,7 +327,7 @@ class PartMultigrid:
         lay = self.layout
         self.e[:] = lay.take(c, 0, NODE)
         peers = list(range(1, self.comm.Get_size()))
-        out = [np.ascontiguousarray(lay.take(c, s, NODE)) for s in peers]
+        out = [lay.take(c, s, NODE) for s in peers]
         reqs = [self.comm.Isend(a, dest=s, tag=TAG_SCATTER) for s, a in zip(peers, out)]
         self.wait(reqs, self.timeout, lambda pending: self._lost(peers, pending, "scatter"),
                   sleep=self.sleep)
@@ -401,6 +437,10 @@ def warm(kb) -> None:
     we, wd = problem.weights
     galerkin.from_fine(fld.m, fld.lev, problem.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
                        lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl, 0, lv.n, 0)
+    runs = np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64)
+    for a in (b.data, b.sl):
+        _put_runs(a, a[:1].copy(), *runs)
+        _take_runs(a, *runs, a[:1].copy())
     coarse = _coarse_solver(mg.levels)
     _coarse_order(coarse, np.zeros(lv.n), np.zeros(lv.n))
     galerkin.correct_fine(fld.m, fld.lev, coarse.coarse(), lv.members, lv.mptr, 1.4, 0, lv.n, 0)
