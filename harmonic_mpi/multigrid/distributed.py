@@ -162,7 +162,7 @@ def _put_runs(full, values, starts, lens):
     """``values`` (compact) into ``full`` at the runs, where fancy indexing would read
     an index per value (measured at 1024^2, 1x2 blocks, the coarse rank's placing and
     taking of a cycle: 6.7 ms, by fancy indexing 9.9 ms, as plain copies 3.1 ms; the
-    cycle takes ~250 ms)."""
+    cycle takes ~190 ms under mpiexec -n 3)."""
     k = 0
     for r in range(starts.shape[0]):
         a = starts[r]
