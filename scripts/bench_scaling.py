@@ -146,7 +146,7 @@ def _children_cpu() -> float:
 
 
 def _descendants(root: int) -> list:
-    """``root`` and every process below it (parent links from /proc/PID/stat)."""
+    """(pid, parent pid) of ``root`` and every process below it (from /proc/PID/stat)."""
     kids = {}
     for d in os.listdir("/proc"):
         if not d.isdigit():
@@ -158,11 +158,11 @@ def _descendants(root: int) -> list:
         # the command name may hold spaces and parentheses: the fields follow the last ")"
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
         kids.setdefault(ppid, []).append(int(d))
-    out, todo = [], [root]
+    out, todo = [], [(root, None)]
     while todo:
-        p = todo.pop()
-        out.append(p)
-        todo += kids.get(p, [])
+        p, parent = todo.pop()
+        out.append((p, parent))
+        todo += [(k, p) for k in kids.get(p, [])]
     return out
 
 
@@ -179,9 +179,16 @@ def _peak_rss_kib(pid: int):
     return None
 
 
-def _python_peaks(peaks: dict) -> dict:
-    """The job's Python processes (its ranks; not mpiexec nor its proxies)."""
-    return {pid: kib for pid, (kib, argv0) in peaks.items() if Path(argv0).name.startswith("python")}
+def _python_peaks(peaks: dict) -> tuple:
+    """(workers, supervisors) among the job's Python processes (not mpiexec nor its
+    proxies): under mpiexec each rank forks (mpi/sentinel.py), the child does the MPI
+    work and the parent only waits; a Python process with a Python child is such a
+    parent."""
+    py = {pid for pid, (_, argv0, _) in peaks.items() if Path(argv0).name.startswith("python")}
+    parents = {peaks[pid][2] for pid in py} & py
+    workers = {pid: peaks[pid][0] for pid in py - parents}
+    supervisors = {pid: peaks[pid][0] for pid in parents}
+    return workers, supervisors
 
 
 def run_cmd(cmd, timeout: float = CALL_TIMEOUT, memory: bool = False) -> dict:
@@ -202,10 +209,10 @@ def run_cmd(cmd, timeout: float = CALL_TIMEOUT, memory: bool = False) -> dict:
         if memory:
             deadline = time.perf_counter() + timeout
             while True:
-                for pid in _descendants(proc.pid):
+                for pid, parent in _descendants(proc.pid):
                     got = _peak_rss_kib(pid)
-                    if got and got[0] >= peaks.get(pid, (0, ""))[0]:
-                        peaks[pid] = got
+                    if got and got[0] >= peaks.get(pid, (0,))[0]:
+                        peaks[pid] = (*got, parent)
                 try:
                     # communicate() may be called again after its timeout: the output read
                     # so far is kept
@@ -237,9 +244,10 @@ def run_cmd(cmd, timeout: float = CALL_TIMEOUT, memory: bool = False) -> dict:
            "wall_seconds": wall, "error": error, "cpu_seconds": own,
            "other_cpu_seconds": other, "steal_seconds": steal}
     if memory:
-        ranks = _python_peaks(peaks)
-        res["rank_peak_rss_MiB"] = sorted((k / 1024 for k in ranks.values()), reverse=True)
-        res["all_processes_peak_rss_MiB"] = sum(k for k, _ in peaks.values()) / 1024
+        workers, supervisors = _python_peaks(peaks)
+        res["rank_peak_rss_MiB"] = sorted((k / 1024 for k in workers.values()), reverse=True)
+        res["supervisor_peak_rss_MiB"] = sorted((k / 1024 for k in supervisors.values()), reverse=True)
+        res["all_processes_peak_rss_MiB"] = sum(p[0] for p in peaks.values()) / 1024
     return res
 
 
@@ -823,7 +831,7 @@ MG_PLOT_HOSTS = [1, 2, 4, 8, 16, 32, 64]
 MG_CALL_TIMEOUT = 600.0                    # 4096^2 takes about 2 minutes a run here
 MG_MPI_TIMEOUT = 120                       # --mpi-timeout: a loaded 2-core host is slow, not lost
 MG_SEED = 1
-MG_WARMUP_N = 256                          # 64000 free cells: above one process's direct solve
+MG_WARMUP_N = 320                          # 99000 free cells: above one process's direct solve
 # the distributed cycle (docs/mpi.md, "The multigrid round"), per cycle:
 MG_EXCHANGES = 3                           # after the correction, in the sweep, after the narrow pass
 MG_GHOST_ROWS = 2                          # config.ghost_depth: strips of four rows or more
@@ -869,7 +877,7 @@ def mg_run(m: dict, ranks) -> dict:
            "wall_seconds": r["wall_seconds"], "loadavg_before": list(load),
            "cpu_seconds": r.get("cpu_seconds"), "other_cpu_seconds": r.get("other_cpu_seconds"),
            "steal_seconds": r.get("steal_seconds"),
-           "rank_peak_rss_MiB": r.get("rank_peak_rss_MiB"),
+           "rank_peak_rss_MiB": r.get("rank_peak_rss_MiB"), "supervisor_peak_rss_MiB": r.get("supervisor_peak_rss_MiB"),
            "peak_rss_sum_MiB": sum(r.get("rank_peak_rss_MiB") or []) or None,
            "all_processes_peak_rss_MiB": r.get("all_processes_peak_rss_MiB")}
     out = last_json(r["stdout"]) if not r["error"] else None
@@ -1041,12 +1049,15 @@ def bench_multigrid(tmp: Path, pp, quick: bool) -> dict:
                                          "solve (or the wait for it) and scatter",
                       "halo_fraction": "the largest share of a slave's loop in halo exchanges "
                                        "(waits for a slower neighbour included)",
-                      "peak_rss_sum_MiB": f"the sum over the job's Python processes (its ranks) of "
-                                          f"each one's peak RSS (VmHWM from /proc, sampled every "
-                                          f"{MEM_POLL_SECONDS} s): each rank's own peak, not one "
-                                          "moment's total, so an upper bound of the job's peak; "
-                                          "growth in a rank's last sample interval is missed. "
-                                          "mpiexec and its proxies are in "
+                      "peak_rss_sum_MiB": f"the sum over the job's ranks of each one's peak RSS "
+                                          f"(VmHWM from /proc, sampled every {MEM_POLL_SECONDS} s; "
+                                          "under mpiexec a rank is the forked child that does the "
+                                          "MPI work, mpi/sentinel.py): each rank's own peak, not "
+                                          "one moment's total, so an upper bound of the job's "
+                                          "peak; growth in a rank's last sample interval is "
+                                          "missed. The waiting parents (supervisor_peak_rss_MiB, "
+                                          "about 33 MiB each, mostly pages their child shares), "
+                                          "mpiexec and its proxies are only in "
                                           "all_processes_peak_rss_MiB",
                       "other_cpu_seconds": "the machine's busy CPU time during the run less the "
                                            "run's own: other processes (noise)"},
