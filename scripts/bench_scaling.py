@@ -1289,7 +1289,7 @@ def draw(result, path: str) -> None:
     m = result["machine"]
     fig.suptitle(f"bench_scaling{' (quick)' if result['config']['quick'] else ''}: {m['cpu_model']}, "
                  f"{m['cores']} cores, {m['mpi_library']}, {m['date']}", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.98))          # room for the suptitle
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
