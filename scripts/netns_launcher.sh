@@ -16,4 +16,9 @@ if [ -z "$host" ] || [ $# -eq 0 ]; then
     echo "netns_launcher: usage: netns_launcher.sh [ssh options] HOST COMMAND..." >&2
     exit 2
 fi
+# NETNS_CGROUP (scripts/nshosts.py): the host's processes join its cgroup, where a
+# test may hold them to a share of a core
+if [ -n "$NETNS_CGROUP" ] && [ -d "$NETNS_CGROUP/$host" ]; then
+    echo $$ > "$NETNS_CGROUP/$host/cgroup.procs"
+fi
 exec ip netns exec "$host" unshare --uts sh -c "hostname '$host'; $*"

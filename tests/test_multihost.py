@@ -5,8 +5,8 @@ different hosts talk TCP across the bridge.  Addresses exist only inside the
 namespaces this test makes."""
 import json
 import os
-import shutil
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -14,67 +14,24 @@ import pytest
 
 from conftest import OFFICE, ROOT, tool
 
-LAUNCHER = ROOT / "scripts" / "netns_launcher.sh"
 MPIEXEC, PLAN = tool("mpiexec"), tool("harmonic-plan")
+sys.path.insert(0, str(ROOT / "scripts"))
+from nshosts import NsHosts, why_not  # noqa: E402
 
-
-def _sh(*cmd, check=True):
-    return subprocess.run(list(map(str, cmd)), capture_output=True, text=True, check=check, timeout=30)
-
-
-def _can_make_namespaces() -> str:
-    if os.geteuid() != 0:
-        return "needs root to make network namespaces"
-    if not shutil.which("ip") or not shutil.which("unshare"):
-        return "needs the ip and unshare commands"
-    if not (MPIEXEC and PLAN):
-        return "needs mpiexec and the installed harmonic-plan"
-    probe = f"hpprobe{os.getpid()}"
-    if _sh("ip", "netns", "add", probe, check=False).returncode:
-        return "ip netns add failed here"
-    _sh("ip", "netns", "del", probe, check=False)
-    return ""
-
-
-WHY = _can_make_namespaces()
+WHY = why_not(MPIEXEC, PLAN)
 pytestmark = [pytest.mark.skipif(bool(WHY), reason=WHY or "ok"), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")
 def hosts():
-    """Three hosts h1..h3 (namespaces named with this process's id) on a bridge that
-    lives in a namespace of its own."""
-    tag = f"hp{os.getpid() % 100000}"
-    bridge, names = f"{tag}br", [f"{tag}h{i}" for i in (1, 2, 3)]
-    made = []
-    try:
-        for ns in [bridge] + names:
-            _sh("ip", "netns", "add", ns)
-            made.append(ns)
-        _sh("ip", "-n", bridge, "link", "add", "br0", "type", "bridge")
-        _sh("ip", "-n", bridge, "link", "set", "br0", "up")
-        for i, ns in enumerate(names, start=1):
-            veth = f"v{tag}{i}"
-            _sh("ip", "link", "add", veth, "type", "veth", "peer", "name", "eth0", "netns", ns)
-            _sh("ip", "link", "set", veth, "netns", bridge)
-            _sh("ip", "-n", bridge, "link", "set", veth, "master", "br0", "up")
-            _sh("ip", "-n", ns, "addr", "add", f"10.211.{os.getpid() % 250}.{i}/24", "dev", "eth0")
-            _sh("ip", "-n", ns, "link", "set", "eth0", "up")
-            _sh("ip", "-n", ns, "link", "set", "lo", "up")
-        yield names
-    finally:
-        for ns in made:
-            _sh("ip", "netns", "del", ns, check=False)
+    """Three hosts h1..h3 on a bridge (scripts/nshosts.py)."""
+    with NsHosts(3) as made:
+        yield made
 
 
 def _job(hosts, n, *args, env=None, timeout=180):
-    """mpiexec started on the first host, ranks placed round-robin over all."""
-    inner = " ".join([MPIEXEC, "-launcher", "ssh", "-launcher-exec", str(LAUNCHER),
-                      "-hosts", ",".join(hosts), "-iface", "eth0", "-n", str(n), PLAN]
-                     + [str(a) for a in args])
-    return subprocess.run(["ip", "netns", "exec", hosts[0], "unshare", "--uts", "sh", "-c",
-                           f"hostname {hosts[0]}; {inner}"],
-                          capture_output=True, text=True, timeout=timeout, env=env)
+    """harmonic-plan under mpiexec started on the first host, ranks round-robin."""
+    return hosts.job(n, [PLAN, *args], mpiexec=MPIEXEC, timeout=timeout, env=env)
 
 
 def test_job_across_three_hosts_gives_the_same_field(hosts, tmp_path):
@@ -85,7 +42,7 @@ def test_job_across_three_hosts_gives_the_same_field(hosts, tmp_path):
     got = _job(hosts, 4, *common, "--save-field", tmp_path / "m.npy")
     assert got.returncode == ref.returncode, got.stderr
     out = json.loads(got.stdout)
-    assert out["ranks"] == 4 and set(out["hosts"]) == set(hosts)
+    assert out["ranks"] == 4 and set(out["hosts"]) == set(hosts.names)
     assert np.array_equal(np.load(tmp_path / "m.npy"), np.load(tmp_path / "r.npy"))
 
 

@@ -114,6 +114,11 @@ def test_the_mpi_service_answers_while_the_slaves_relax_and_matches_one_process(
         until_converged(c)
         st2 = c.request("status")
         assert st2["restarts"] == st["restarts"] + 1 and st2["sweeps"] > st["sweeps"]
+        # the first round is over: its slaves' measured rates split the strips of the next
+        bal = st2["balance"]
+        assert bal["mode"] == "dynamic" and bal["ranks"] == [1, 2]
+        assert abs(sum(bal["shares"]) - 1) < 1e-9 and min(bal["rates"]) > 0
+        assert len(bal["calibrated_rates"]) == 2 and bal["repartitions"] >= 0
         after = P.unpack_field(c.request("get_field"))[0]
         assert not np.allclose(after[fin & np.isfinite(after)], ref[fin & np.isfinite(after)])
 

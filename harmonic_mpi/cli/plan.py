@@ -19,6 +19,7 @@ from ..anytime.planner import EXACT
 from ..errors import ArgumentParser as _Parser, UserError
 from ..estimate import ESTIMATES
 from ..maps import inflate, load_map
+from ..mpi.balance import BALANCE_MODES
 from ..mpi.config import LEVEL_RANKS        # loads no MPI: mpi4py only under mpiexec
 from ..paths import plan as make_plan
 from ..problem import Problem
@@ -69,13 +70,15 @@ class MpiJob:
     timing: dict = None
     hosts: list = None                          # host name per rank
     level_ranks: str = None                     # --level-ranks, with --levels
+    balance: dict = None                        # the finest level's Balance.fields()
 
     def fields(self) -> dict:
         if self.decomposition is None:            # start and goal not connected: no job ran
             return {"ranks": self.ranks}
         out = dataclasses.asdict(self)
-        if self.level_ranks is None:
-            del out["level_ranks"]
+        for optional in ("level_ranks", "balance"):
+            if out[optional] is None:
+                del out[optional]
         return out
 
 
@@ -150,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
     mpi.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
                      help="with --levels: every slave holds a part of every level (shared, "
                           "default) or each level has its own slaves (split)")
+    mpi.add_argument("--balance", choices=BALANCE_MODES, default="dynamic",
+                     help="strips follow the slaves' measured speeds: none (equal cells), "
+                          "static (a calibration at the start) or dynamic (default: also "
+                          "moving the cuts when the speeds drift; sor, rbgs, jacobi)")
     mpi.add_argument("--mpi-timeout", type=float, default=30.0, metavar="S",
                      help="a rank silent for S seconds is lost: the job ends, naming it")
     return p
@@ -379,7 +386,8 @@ def run_mpi(args, master) -> int:
     initials = [initial_field(p, estimate) for _, p in levels]
     cycles = min(args.max_sweeps, MAX_CYCLES) if args.solver == "multigrid" else args.max_sweeps
     job = JobConfig(args.solver, args.tol, cycles, args.check_every,
-                    decomposition=args.decomposition, blocks=args.blocks, sharing=args.level_ranks)
+                    decomposition=args.decomposition, blocks=args.blocks, sharing=args.level_ranks,
+                    balance=args.balance)
     result, error = master.solve_levels([p for _, p in levels], initials, job)
     if error:
         raise UserError(error)
@@ -391,7 +399,8 @@ def run_mpi(args, master) -> int:
     res = SolveResult(fine.field.to_log(), args.solver, fine.sweeps, result.seconds,
                       fine.residual, fine.converged, omega=fine.omega)
     run = PlanRun(res, mpi=MpiJob(comm.Get_size(), fine.decomposition.describe(), vectors[0],
-                                  dataclasses.asdict(result.timing), result.hosts))
+                                  dataclasses.asdict(result.timing), result.hosts,
+                                  balance=fine.balance.fields() if fine.balance else None))
     if args.levels > 1:
         run.mpi.level_ranks = args.level_ranks
         run.levels = [MpiLevelReport(k, f, [p.shape[1], p.shape[0]], lv.sweeps, lv.converged,

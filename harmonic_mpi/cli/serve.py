@@ -18,6 +18,7 @@ import zmq
 
 from .. import data
 from ..errors import ArgumentParser as _Parser, UserError
+from ..mpi.balance import BALANCE_MODES
 from ..mpi.config import LEVEL_RANKS      # loads no MPI: mpi4py only under mpiexec
 from ..service import protocol as P
 from ..service.server import GRACE_S, Service, serve
@@ -58,6 +59,10 @@ def build_parser():
     p.add_argument("--level-ranks", choices=LEVEL_RANKS, default="shared",
                    help="under mpiexec: every slave holds a part of every level (shared, the "
                         "default) or each level has its own slaves (split)")
+    p.add_argument("--balance", choices=BALANCE_MODES, default="dynamic",
+                   help="under mpiexec: strips follow the slaves' speeds, none, static (a "
+                        "calibration at the start) or dynamic (default: also each round's "
+                        "measured rates for the next round)")
     p.add_argument("--mpi-timeout", type=float, default=30.0, metavar="S",
                    help="under mpiexec: a rank silent this long ends the job (default 30)")
     p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance (default 1e-6)")
@@ -144,7 +149,8 @@ def _load(args, master=None):
     else:
         from ..service.mpi_engine import MpiEngine
         engine = MpiEngine(master, grid.blocked, window=args.window, levels=args.levels,
-                           solver=args.solver, tol=args.tol, sharing=args.level_ranks)
+                           solver=args.solver, tol=args.tol, sharing=args.level_ranks,
+                           balance=args.balance)
     return Service(grid, engine, args.max_frame, radius_cells)
 
 

@@ -31,16 +31,19 @@ class JobConfig:
     blocks: tuple | None = None
     sharing: str = "shared"
     persistent: bool = False
+    balance: str = "none"        # none | static | dynamic (``balance``)
 
 
 @dataclass(frozen=True)
 class LevelConfig:
     """One level's layout: its parts, ghost depth, kernel weights (we, wd) and the
-    slaves (0-based) holding it, part s on ``group[s]``."""
+    slaves (0-based) holding it, part s on ``group[s]``.  ``line_cells``: the
+    relaxing cells of each row (for moving the strips' cuts; empty when they stay)."""
     decomposition: Decomposition
     depth: int
     group: list
     weights: tuple
+    line_cells: tuple = ()
 
     def owner(self, x: int, y: int) -> int:
         """The world rank of the slave that owns cell (x, y)."""

@@ -53,12 +53,20 @@ class Decomposition:
     col_ranges: list
 
     @classmethod
-    def strips(cls, active: np.ndarray, parts: int, even: bool = False) -> "Decomposition":
+    def strips(cls, active: np.ndarray, parts: int, even: bool = False, shares=None) -> "Decomposition":
         """``even``: every boundary on an even row (multigrid: a strip then holds
-        whole 2x2 blocks, so each level-1 node lies in one part)."""
+        whole 2x2 blocks, so each level-1 node lies in one part).  ``shares``: the
+        parts' relative speeds; each strip's relaxing cells follow them (``balance``)."""
         h, w = active.shape
+        rows = active.sum(axis=1)
+        if shares is not None and len(shares) == parts and len(set(shares)) > 1:
+            from .balance import weighted_split
+            try:
+                return cls((h, w), (parts, 1), weighted_split(rows, shares, pair=even), [(0, w)])
+            except ValueError:
+                pass                                       # too few rows: the even split says why
         split = _pair_split if even else _plain_split
-        return cls((h, w), (parts, 1), split(active.sum(axis=1), parts, "rows", "strips"), [(0, w)])
+        return cls((h, w), (parts, 1), split(rows, parts, "rows", "strips"), [(0, w)])
 
     @classmethod
     def blocks(cls, active: np.ndarray, parts: int, dims=None, even: bool = False) -> "Decomposition":

@@ -14,10 +14,15 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
+from .balance import LOG_ENTRIES, LOG_WIDTH, RateMeter, neighbour_cuts, worth_moving
 from .config import JobConfig, LevelConfig
+from .decomposition import Decomposition
 from .guard import wait
 from .halo import Halo
-from .wire import PATCH_DOUBLES, TAG_BLOCK
+from .wire import PATCH_DOUBLES, TAG_BLOCK, TAG_MIGRATE
+
+
+MIN_ROWS = 4          # a strip keeps two ghost rows' worth of rows (``ghost_depth``)
 
 
 def _nothing():
@@ -32,6 +37,7 @@ class LevelBlock:
         self.dec = lv.decomposition
         self.depth = lv.depth
         self.weights = lv.weights
+        self.line_cells = lv.line_cells
         self.group = lv.group
         r0, r1, c0, c1 = self.dec.extent(part)
         self.origin = (r0 + 1 - self.depth, c0)   # padded coordinates of the block's [0, 0]
@@ -47,6 +53,32 @@ class LevelBlock:
         self.done, self.done_seconds, self.gap = False, 0.0, 0.0
         self.raw = math.inf             # the last reduced gap
         self.stepper = None             # multigrid: a PartMultigrid, whose cycle is a "sweep"
+        self.initial = self.dec         # the master's layout: the parts go back to it at the end
+        self.meter = RateMeter()        # this part's cells relaxed per kernel second
+        self.kernel_seconds, self.relaxed, self.rate = 0.0, 0, 0.0
+        self.log = []                   # dynamic balance: (t, cuts..., rates...) per exchange
+        self.estimate = None            # the parts' averaged rates (the same on every part)
+        self.moves = 0
+        self.migrate_seconds = 0.0
+        self._count_cells()
+
+    def run_rate(self) -> float:
+        """Cells relaxed per kernel second over the whole loop."""
+        return self.relaxed / self.kernel_seconds if self.kernel_seconds > 0 else 0.0
+
+    def log_array(self) -> np.ndarray:
+        """The balance log, fixed size: count, then rows (t, unix time, sweeps, moved,
+        cuts, rates)."""
+        width = LOG_WIDTH(self.dec.parts)
+        out = np.zeros(1 + LOG_ENTRIES * width)
+        out[0] = len(self.log)
+        if self.log:
+            out[1:1 + len(self.log) * width] = np.asarray(self.log, dtype=float).ravel()
+        return out
+
+    def _count_cells(self):
+        own = self.links[self.depth:-self.depth, 1:-1]
+        self.cells = int(np.count_nonzero(own))
 
     def _rank(self, part):
         """The world rank of a part of this level (for messages naming a lost rank)."""
@@ -97,7 +129,13 @@ class LevelBlock:
     def begin(self, kb, solver: str, omega):
         """Halos and omega; multigrid smooths as rbgs does (its cycle: ``stepper``)."""
         self.kb, self.solver = kb, solver
-        if solver == "jacobi":
+        self._make_halos()
+        self.adapt = AdaptiveOmega(fixed=1.0 if solver in ("rbgs", "multigrid") else omega)
+        if self.stepper is not None:
+            self.stepper.begin()
+
+    def _make_halos(self):
+        if self.solver == "jacobi":
             self.spare = self.fld.copy()
             self.halos = {id(self.fld): Halo(self.comm, self.dec, self.part,
                                              [self.fld.m, self.fld.lev], self.timeout),
@@ -106,9 +144,6 @@ class LevelBlock:
         else:
             self.halos = {0: Halo(self.comm, self.dec, self.part, [self.fld.m, self.fld.lev],
                                   self.timeout, self.depth)}
-        self.adapt = AdaptiveOmega(fixed=1.0 if solver in ("rbgs", "multigrid") else omega)
-        if self.stepper is not None:
-            self.stepper.begin()
 
     def halo(self) -> Halo:
         return self.halos[id(self.fld)] if self.solver == "jacobi" else self.halos[0]
@@ -116,6 +151,7 @@ class LevelBlock:
     def sweep(self, between=_nothing) -> float:
         """One sweep; ``between()`` runs between its Gauss-Seidel passes (the slave
         answers the master there, so a request waits for a pass, not a sweep)."""
+        t0, waits = time.perf_counter(), self._wait_seconds()
         if self.stepper is not None:
             gap = self.stepper.cycle(between)
         elif self.solver == "jacobi":
@@ -125,6 +161,10 @@ class LevelBlock:
         else:
             gap = self.relax(between)
         self.sweeps += 1
+        spent = time.perf_counter() - t0 - (self._wait_seconds() - waits)
+        self.kernel_seconds += spent
+        self.relaxed += self.cells
+        self.meter.add(self.cells, spent)
         return gap
 
     def relax(self, between=_nothing) -> float:
@@ -196,6 +236,88 @@ class LevelBlock:
                                           self.links[v], we, wd))
         return gap
 
+    # -- moving rows between the strips (dynamic balance, see ``balance``) ----------
+
+    def can_move(self) -> bool:
+        """Strips of the relaxation solvers (multigrid's level-1 slices are fixed by
+        the master's hierarchy), each of at least ``MIN_ROWS``."""
+        return (self.stepper is None and self.dec.dims[1] == 1 and self.dec.parts > 1
+                and bool(self.line_cells) and self.initial.min_rows() >= MIN_ROWS)
+
+    def rebalance(self, since: float) -> bool:
+        """Every part of the level calls this at the same check: the window's rates are
+        gathered, logged, and the cuts moved when that pays (``worth_moving``)."""
+        rates = np.zeros(self.dec.parts)
+        req = self.comm.Iallgather(np.array([self.meter.take()]), rates)
+        wait([req], self.timeout, "lost rank (rate exchange)")
+        self.rate = float(rates[self.part])
+        # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
+        # follow an average that halves the weight of each older window
+        self.estimate = rates if self.estimate is None else 0.5 * (self.estimate + rates)
+        old = self.dec.row_ranges
+        new = neighbour_cuts(self.line_cells, old, self.estimate, MIN_ROWS)
+        moved = worth_moving(self.line_cells, old, new, self.estimate)
+        if moved:
+            self.migrate(new)
+        if len(self.log) < LOG_ENTRIES:
+            cuts = [a for a, _ in self.dec.row_ranges] + [self.dec.row_ranges[-1][1]]
+            self.log.append((time.perf_counter() - since, time.time(), self.sweeps, float(moved),
+                             *cuts, *rates))
+        return moved
+
+    def migrate(self, ranges):
+        """Make the strips ``ranges``: each part sends the rows it holds that another
+        part will own (in-run moves: only neighbours, see ``neighbour_cuts``), keeps
+        the rest, then the ghost rows are exchanged as in a sweep.  No value changes,
+        so the field after the move is the one before, bit for bit."""
+        ranges = [tuple(r) for r in ranges]
+        old = [tuple(r) for r in self.dec.row_ranges]
+        if ranges == old:
+            return
+        t0 = time.perf_counter()
+        for h in self.halos.values():
+            if h.pending:
+                h.finish(self._rank)
+            h.free()
+        d, me, last = self.depth, self.part, len(ranges) - 1
+        (r0, r1), (n0, n1) = old[me], ranges[me]
+        before = [self.links, self.fld.m, self.fld.lev]
+        # zeros: the ghost rows' outer columns (the grid's padding, V = 0) are never exchanged
+        after = [np.zeros((n1 - n0 + 2 * d,) + a.shape[1:], dtype=a.dtype) for a in before]
+        reqs = []
+        for q in range(len(ranges)):
+            if q == me:
+                continue
+            a, b = max(r0, ranges[q][0]), min(r1, ranges[q][1])      # mine, q's from now
+            if a < b:
+                reqs += [self.comm.Isend(np.ascontiguousarray(arr[a - r0 + d:b - r0 + d]), dest=q,
+                                         tag=TAG_MIGRATE + i) for i, arr in enumerate(before)]
+            a, b = max(old[q][0], n0), min(old[q][1], n1)            # q's, mine from now
+            if a < b:
+                reqs += [self.comm.Irecv(arr[a - n0 + d:b - n0 + d], source=q, tag=TAG_MIGRATE + i)
+                         for i, arr in enumerate(after)]
+        a, b = max(r0, n0), min(r1, n1)
+        for new, arr in zip(after, before):
+            if a < b:
+                new[a - n0 + d:b - n0 + d] = arr[a - r0 + d:b - r0 + d]
+            if me == 0:                       # the grid's edges never move: their ghosts stay
+                new[:d] = arr[:d]
+            if me == last:
+                new[-d:] = arr[-d:]
+        wait(reqs, self.timeout, "lost rank (moving rows)")
+        self.links, self.fld = after[0], ExtField(after[1], after[2])
+        self.dec = Decomposition(self.dec.shape, self.dec.dims, ranges, self.dec.col_ranges)
+        self.origin = (n0 + 1 - d, self.origin[1])
+        self.regions = self._strip_regions() if d == 2 else self._regions()
+        links = Halo(self.comm, self.dec, me, [self.links], self.timeout, d)
+        links.exchange(self._rank)
+        links.free()
+        self._make_halos()
+        self.halo().exchange(self._rank)
+        self._count_cells()
+        self.moves += 1
+        self.migrate_seconds += time.perf_counter() - t0
+
     # -- convergence ---------------------------------------------------------------
 
     def _allmax(self, *values: float) -> np.ndarray:
@@ -205,12 +327,14 @@ class LevelBlock:
         wait([req], self.timeout, "lost rank (residual reduction)")
         return out
 
-    def check(self, gap: float, cfg: JobConfig, since: float, every: int, stop: bool = False):
+    def check(self, gap: float, cfg: JobConfig, since: float, every: int, stop: bool = False,
+              balance: bool = False):
         """The reduced gap of the last sweep; the true residual once it is under tol.
         Every part of the level takes the same decision (the values are reduced); a
         stop asked of any part (the service's new round) ends the level on all."""
-        raw, stop_any = self._allmax(gap, float(stop))
+        raw, stop_any, due = self._allmax(gap, float(stop), float(balance and self.meter.ready()))
         self.raw = float(raw)
+        self.balance_due = bool(due)            # some part's rate window is full: all exchange
         rule = StopRule(cfg.tol, self.true_residual)     # the one-process rule, on reduced values
         self.converged = rule.check(float(raw))
         g = rule.monitored
@@ -234,6 +358,11 @@ class LevelBlock:
             if h.pending:
                 h.finish(self._rank)
             h.free()
+
+    def _wait_seconds(self) -> float:
+        """Time not spent relaxing this part: halo exchanges, multigrid's coarse solve."""
+        coarse = self.stepper.coarse_seconds if self.stepper is not None else 0.0
+        return self.halo_seconds() + coarse
 
     def halo_seconds(self) -> float:
         return sum(h.seconds for h in self.halos.values())

@@ -17,8 +17,9 @@ from .decomposition import Decomposition
 from .env import local_ranks
 from .guard import wait
 from .round import Round
+from .balance import CALIBRATE_SECONDS
 from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_TIMEOUT, STATUS_BYTES,
-                   TAG_BLOCK, TAG_CMD, TAG_REPLY, Exit, Ping, send_config)
+                   TAG_BLOCK, TAG_CMD, TAG_REPLY, Calibrate, Exit, Ping, send_config)
 
 
 class Master:
@@ -28,6 +29,9 @@ class Master:
         self.slaves = comm.Get_size() - 1
         self.levels: list[LevelConfig] = []
         self.hosts: list | None = None       # rank 0's, then each slave's (from the first round)
+        self.rates: list | None = None       # each slave's cells per second (balance), latest first
+        self.calibrated: list | None = None  # the calibration's rates, as measured
+        self.balance_mode = "none"
         # Waiting for a slave's answer: spin where every rank of this host has a core
         # of its own (measured at 512^2: p50 0.48 ms against 1.0 ms sleeping); sleep
         # where they share cores, or the spin takes the slaves' time (p50 7.4 ms).
@@ -47,11 +51,30 @@ class Master:
             time.sleep(POLL)
         return rnd.result(), None
 
+    def calibrate(self, seconds: float = CALIBRATE_SECONDS) -> list:
+        """Every slave times the strip kernel for ``seconds`` (all at once, so a
+        shared host's contention counts); their rates, cells per second."""
+        send_config(self.comm, Calibrate(seconds), self.timeout)
+        rates = np.zeros(self.slaves + 1)
+        wait([self.comm.Igather(np.zeros(1), rates, root=0)], self.timeout + 10 * seconds,
+             "calibration of the slaves", sleep=POLL)
+        self.calibrated = [float(r) for r in rates[1:]]
+        return self.calibrated
+
+    def shares(self, job: JobConfig, group) -> list | None:
+        """The speeds a level's strips follow (None: equal)."""
+        if job.balance == "none" or job.decomposition != "strips":
+            return None
+        if self.rates is None:
+            self.rates = self.calibrate()
+        return [self.rates[s] for s in group]
+
     def start_levels(self, problems, initials, job: JobConfig):
         """Set the slaves relaxing the levels; returns (``Round``, None) or (None,
         error message).  In a persistent job a level that cannot be decomposed is
         reported without ending the job."""
         comm = self.comm
+        self.balance_mode = job.balance
         actives = [p.links_p[1:-1, 1:-1] != 0 for p in problems]
         groups = assign_groups([a.sum() for a in actives], self.slaves, job.sharing)
         self.levels = []
@@ -62,14 +85,19 @@ class Master:
                     dims = job.blocks if len(group) == self.slaves else None
                     dec = Decomposition.blocks(active, len(group), dims, even=even)
                 else:
-                    dec = Decomposition.strips(active, len(group), even=even)
+                    dec = Decomposition.strips(active, len(group), even=even,
+                                               shares=self.shares(job, group))
             except ValueError as e:
                 msg = str(e) if len(problems) == 1 else \
                     f"level {k} ({p.shape[1]}x{p.shape[0]} cells): {e}; use fewer levels or ranks"
                 if not job.persistent:
                     self.fail(msg, exit_code=1)
                 return None, msg
-            self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights))
+            moving = (job.balance == "dynamic" and not job.persistent and job.solver != "multigrid"
+                      and job.decomposition == "strips" and len(group) > 1)
+            line_cells = tuple(int(c) for c in active.sum(axis=1)) if moving else ()
+            self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights,
+                                           line_cells))
         t0 = time.perf_counter()                 # multigrid's hierarchy is part of its solve
         parts = []
         if job.solver == "multigrid":            # the level-1 slices (see multigrid.distributed)

@@ -12,8 +12,10 @@ import numpy as np
 from ..field import ExtField
 from .decomposition import Decomposition
 from .guard import LostRank, wait
+from .balance import LOG_ENTRIES, LOG_WIDTH
 from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, FINAL_HEAD, FINAL_LEVEL,
-                   PATCH_DOUBLES, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP)
+                   PATCH_DOUBLES, TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY,
+                   TAG_SNAP)
 
 
 @dataclass
@@ -28,6 +30,31 @@ class LevelResult:
     done_seconds: float
     decomposition: Decomposition
     ranks: list
+    balance: Balance | None = None
+
+
+@dataclass
+class Balance:
+    """How a level's work followed the slaves' speeds (the CLI's ``balance``):
+    per slave holding it, its share of the relaxing cells at the end and its rate
+    over the loop (cells per kernel second); ``log``: each exchange of the rates
+    (seconds into the loop, the unix time, the level's sweeps, whether the cuts
+    moved, the cuts, the rates)."""
+    mode: str
+    ranks: list
+    shares: list
+    rates: list
+    calibrated: list | None
+    repartitions: int
+    move_seconds: float
+    log: list
+
+    def fields(self) -> dict:
+        return {"mode": self.mode, "ranks": self.ranks, "shares": self.shares, "rates": self.rates,
+                "calibrated_rates": self.calibrated, "repartitions": self.repartitions,
+                "move_seconds": self.move_seconds,
+                "log": [{"t": t, "unix": unix, "sweeps": sweeps, "moved": moved, "cuts": cuts,
+                         "rates": rates} for t, unix, sweeps, moved, cuts, rates in self.log]}
 
 
 @dataclass
@@ -95,6 +122,11 @@ class Round:
         self.cpu0, self.wall0 = time.process_time(), time.perf_counter()
         self.cpu = self.wall = None                     # rank 0's CPU while the slaves iterate
         self.stopped = set()
+        self.logs = {}                                  # level -> (request, buffer): balance logs
+        for k, lv in enumerate(self.levels):
+            if lv.line_cells:
+                buf = np.zeros(1 + LOG_ENTRIES * LOG_WIDTH(len(lv.group)))
+                self.logs[k] = (comm.Irecv(buf, source=lv.group[0] + 1, tag=TAG_BALANCE + 8 * k), buf)
         self.early = {}                                 # level -> [(part, reqs, bufs)]
         self.arrived: list[Arrival] = []                # taken by the caller
         if persistent:
@@ -158,6 +190,7 @@ class Round:
             for r in self.seen:
                 self.seen[r] = now
         if self.done_gather and not self.early and MPI.Request.Testall(self.final_reqs) \
+                and MPI.Request.Testall([req for req, _ in self.logs.values()]) \
                 and all(self.beats[r] == int(self.finals[r - 1, 0]) for r in self.beats):
             self._close()                     # every heartbeat taken: none left queued
             return True
@@ -178,6 +211,7 @@ class Round:
     def result(self) -> RoundResult:
         """The gathered levels and the slaves' statistics (after ``poll`` said over)."""
         loop = self.finals[:, 1]
+        balances = self.balances()
         halo = np.zeros(self.slaves)
         coarse = np.zeros(self.slaves)
         levels = []
@@ -189,18 +223,48 @@ class Round:
                 a, n = displs[slave + 1], counts[slave + 1]
                 _place(fld, dec, s, m_flat[a:a + n].reshape(r1 - r0, c1 - c0),
                        lev_flat[a:a + n].reshape(r1 - r0, c1 - c0))
-            rows = self.finals[lv.group, FINAL_HEAD + FINAL_LEVEL * k:FINAL_HEAD + FINAL_LEVEL * (k + 1)]
+            rows = self._rows(k)
             sweeps, residual, converged, omega = rows[0, :4]
             halo[lv.group] += rows[:, 5]
             coarse[lv.group] += rows[:, 6]
             levels.append(LevelResult(fld, int(sweeps), float(residual), bool(converged), float(omega),
-                                      float(rows[:, 4].max()), dec, lv.ranks))
+                                      float(rows[:, 4].max()), dec, lv.ranks, balances[k]))
         steps = max(lv.sweeps for lv in levels)
         timing = Timing(float(loop.max() / max(steps, 1)),
                         float((halo / np.maximum(loop, 1e-12)).max()),
                         float((coarse / np.maximum(loop, 1e-12)).max()),
                         self.cpu / max(self.wall, 1e-12), self.wall)
         return RoundResult(levels, time.perf_counter() - self.t0, timing, self.master.hosts)
+
+    def _rows(self, k: int) -> np.ndarray:
+        """Level k's statistics from the final words of the slaves holding it."""
+        at = FINAL_HEAD + FINAL_LEVEL * k
+        return self.finals[self.levels[k].group, at:at + FINAL_LEVEL]
+
+    def balances(self) -> list:
+        """Each level's ``Balance`` (None without one), after the round; the finest
+        level's rates are what the next round's strips follow."""
+        return [self._balance(k, lv, self._rows(k)) for k, lv in enumerate(self.levels)]
+
+    def _balance(self, k, lv, rows):
+        mode = self.master.balance_mode
+        if mode == "none":
+            return None
+        cells = rows[:, 10]
+        log = []
+        if k in self.logs:
+            buf, parts = self.logs[k][1], len(lv.group)
+            width = LOG_WIDTH(parts)
+            for row in buf[1:1 + int(buf[0]) * width].reshape(-1, width):
+                log.append((float(row[0]), float(row[1]), int(row[2]), bool(row[3]),
+                            [int(c) for c in row[4:5 + parts]], [float(r) for r in row[5 + parts:]]))
+        rates = [float(r) for r in rows[:, 7]]
+        if k == 0 and all(r > 0 for r in rates) and len(lv.group) == self.slaves:
+            self.master.rates = rates
+        cal = self.master.calibrated
+        return Balance(mode, lv.ranks, [float(c / max(cells.sum(), 1)) for c in cells], rates,
+                       [cal[s] for s in lv.group] if cal else None, int(rows[:, 8].max()),
+                       float(rows[:, 9].max()), log)
 
     # -- the persistent round's commands ----------------------------------------------
 

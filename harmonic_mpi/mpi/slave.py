@@ -27,7 +27,8 @@ from .guard import LostRank, abort, wait
 from .level_block import LevelBlock
 from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, FINAL_HEAD, FINAL_LEVEL, HEART_INTERVAL,
                    HEART_SLOTS, HOST_BYTES, POLL, SETUP_TIMEOUT, STATUS_BYTES, TAG_CMD, TAG_EARLY,
-                   TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP, Exit, Ping, recv_config)
+                   TAG_BALANCE, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP, Calibrate,
+                   Exit, Ping, recv_config)
 
 
 def _fault(rank: int, when: str, sweep: int = -1):
@@ -156,6 +157,7 @@ class Slave:
         over them), so they step the same level in the same step."""
         job = self.job
         mg = job.solver == "multigrid"
+        dynamic = job.balance == "dynamic"
         every = 1 if mg else max(1, job.check_every)   # a cycle is costly
         order = [self.blocks[k] for k in sorted(self.blocks, reverse=True)]
         for b in order:
@@ -180,9 +182,12 @@ class Slave:
             for b in stepped:
                 if b.sweeps % every and b.sweeps < job.max_sweeps:
                     continue
-                gaps.append(b.check(b.gap, job, t0, every, stop=self.ending))
+                gaps.append(b.check(b.gap, job, t0, every, stop=self.ending,
+                                    balance=dynamic and b.can_move()))
                 if b.stepper is not None:
                     b.stepper.observe(b.raw)
+                if b.balance_due and not b.done:
+                    b.rebalance(t0)
                 checked = True
                 if b.done and self.persistent:
                     self._send_level(b)
@@ -191,6 +196,9 @@ class Slave:
         loop_seconds = time.perf_counter() - t0
         for k in sorted(self.blocks):               # the same level order on every rank
             b = self.blocks[k]
+            b.final_cells = b.cells
+            if b.dec is not b.initial:              # the master gathers the layout it made
+                b.migrate(b.initial.row_ranges)
             if not b.converged:
                 b.residual = b.true_residual()
             b.end()
@@ -213,6 +221,11 @@ class Slave:
                 m, lev = np.empty(0), np.empty(0, dtype=np.int16)
             reqs += [self.world.Igatherv([m, MPI.DOUBLE], None, root=0),
                      self.world.Igatherv([lev, MPI.SHORT], None, root=0)]
+        for k, b in self.blocks.items():            # the balance log: the level's first part
+            if b.line_cells and b.part == 0:
+                log = b.log_array()
+                reqs.append(self.world.Isend(log, dest=0, tag=TAG_BALANCE + 8 * k))
+                self.early.append(([], log))
         wait(reqs, self.timeout, "lost rank 0 (field gather)")
         wait([r for r in self.heart_reqs if r is not None], self.timeout, "lost rank 0 (heartbeat)")
         final = np.zeros(FINAL_HEAD + FINAL_LEVEL * len(self.cfg.levels))
@@ -221,7 +234,8 @@ class Slave:
             at = FINAL_HEAD + FINAL_LEVEL * k
             coarse = b.stepper.coarse_seconds if b.stepper is not None else 0.0
             final[at:at + FINAL_LEVEL] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
-                                          b.done_seconds, b.halo_seconds(), coarse)
+                                          b.done_seconds, b.halo_seconds(), coarse, b.run_rate(),
+                                          b.moves, b.migrate_seconds, getattr(b, "final_cells", b.cells))
         self.world.Send(final, dest=0, tag=TAG_FINAL)
         self._serve(block=True)
         self.free()
@@ -261,6 +275,12 @@ def slave_main(prog: str, timeout: float, persistent: bool = False) -> int:
             if isinstance(cfg, Exit):
                 return cfg.code                        # rank 0 says why
             if isinstance(cfg, Ping):
+                continue
+            if isinstance(cfg, Calibrate):
+                from .balance import calibrate
+                rate = np.array([calibrate(warm_kernels(), cfg.seconds)])
+                wait([comm.Igather(rate, None, root=0)], max(timeout, SETUP_TIMEOUT),
+                     "lost rank 0 (calibration)")
                 continue
             code = _slave_round(comm, cfg)
             if not persistent:

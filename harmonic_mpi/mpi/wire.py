@@ -13,6 +13,8 @@ from .guard import wait
 # tags
 TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 15, 16
 TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
+TAG_MIGRATE = 8                 # + array (0: links, 1: m, 2: lev), on a level's communicator
+TAG_BALANCE = 90                # + 8 * level: a level's balance log, from its first part
 # the master's commands, int64 [cmd, x, y, level] on TAG_CMD
 CMD_GRADIENT, CMD_STOP, CMD_END, CMD_PATCH, CMD_SNAPSHOT = 1, 2, 3, 4, 5
 # sizes
@@ -21,9 +23,11 @@ STATUS_BYTES = 256              # a slave's set-up report: host name, then error
 HOST_BYTES = 64
 # a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
 # level: sweeps, residual, converged, omega, seconds until done, seconds in the halo
-# exchange, seconds in multigrid's coarse gather, solve and scatter (zeros for the
-# levels it does not hold)
-FINAL_HEAD, FINAL_LEVEL = 2, 7
+# exchange, seconds in multigrid's coarse gather, solve and scatter, then the
+# balance's: its rate over the loop (cells relaxed per kernel second), the moves of
+# its strip's cuts, the seconds they took, the relaxing cells it held at the end
+# (zeros for the levels it does not hold)
+FINAL_HEAD, FINAL_LEVEL = 2, 11
 # waiting
 POLL = 0.002                    # the master's polling sleep (s)
 PATCH_POLL = 1e-4               # rank 0's sleep while a patch is on its way, if oversubscribed
@@ -37,6 +41,12 @@ class Exit:
     """Every slave leaves with ``code`` (rank 0 says why: ``error``, if any)."""
     code: int
     error: str | None = None
+
+
+@dataclass(frozen=True)
+class Calibrate:
+    """Every slave measures its rate (``balance.calibrate``) and gathers it to rank 0."""
+    seconds: float
 
 
 @dataclass(frozen=True)

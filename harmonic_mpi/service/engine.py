@@ -228,6 +228,10 @@ class FieldEngine:
     def _relaxed_by(self, k: int) -> str:
         return "server"
 
+    def balance_status(self):
+        """status.balance: None in one process (nothing to balance)."""
+        return None
+
     # -- start-up -------------------------------------------------------------------
 
     def warm_up(self, sweep: bool = True):

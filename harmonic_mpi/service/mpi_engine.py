@@ -51,11 +51,18 @@ class Running:
 
 class MpiEngine(FieldEngine):
     def __init__(self, master, blocked, window=None, levels: int = 3, solver: str = "multigrid",
-                 tol: float = 1e-6, sharing: str = "shared", check_every: int = 8):
+                 tol: float = 1e-6, sharing: str = "shared", check_every: int = 8,
+                 balance: str = "dynamic"):
         super().__init__(blocked, window, levels=levels, solver="rbgs", tol=tol)
         self.master = master
         steps = MAX_CYCLES if solver == "multigrid" else MAX_SWEEPS
-        self.job = JobConfig(solver, tol, steps, check_every, sharing=sharing, persistent=True)
+        # rounds never move their cuts (the master's patches need a fixed owner): each
+        # round's strips follow the rates its slaves measured in the round before
+        self.job = JobConfig(solver, tol, steps, check_every, sharing=sharing, persistent=True,
+                             balance=balance)
+        self.balance = None                 # the finest level's Balance of the last round
+        self.rebalanced = 0                 # rounds whose strips moved from the round before
+        self._rows = None                   # the finest level's strips in the last round
         self.running: Running | None = None
         self.generation = 0                 # bumped by every restart; a round keeps its own
         self.dirty = False                  # the levels changed since the last round started
@@ -127,11 +134,31 @@ class MpiEngine(FieldEngine):
         r.arrived.clear()
         self._rate(self.done_steps + r.steps)
         if over:
+            self._take_balance(r)
             r.release()
             self.done_steps += r.steps
             self.running = None
         elif not current:
             r.end()
+
+    def _take_balance(self, r):
+        b = r.balances()[0]
+        if b is None:
+            return
+        rows = [tuple(c) for c in r.levels[0].decomposition.row_ranges]
+        if self._rows is not None and len(self._rows) == len(rows) and self._rows != rows:
+            self.rebalanced += 1
+        self._rows, self.balance = rows, b
+
+    def balance_status(self):
+        """status.balance: the mode, and per slave of the finest level its share of the
+        cells and its rate in the last round; None before a round is over."""
+        if self.balance is None:
+            return {"mode": self.job.balance} if self.job.balance != "none" else None
+        b = self.balance.fields()
+        del b["log"], b["move_seconds"]
+        b["repartitions"] = self.rebalanced
+        return b
 
     def _levels(self) -> list:
         """The anytime levels rank 0 mirrors (the windowed planner's)."""

@@ -170,7 +170,8 @@ class Service:
                         "origin": [float(g.origin[0]), float(g.origin[1])]},
                 "robot": None if st.robot is None else list(st.robot[1]),
                 "goal": self._goal(), "intermediates": list(st.intermediates), "note": eng.note,
-                "hosts": eng.hosts(), "window": None if window is None else list(window),
+                "hosts": eng.hosts(), "balance": eng.balance_status(),
+                "window": None if window is None else list(window),
                 "endpoint": self.endpoint}
 
     def _shutdown(self, req):

@@ -1,0 +1,131 @@
+"""Load balancing across unequal hosts (the paper's PVM did it for SPARC and SGI
+workstations): each slave's share of a level follows its measured speed.
+
+- ``static``: before the first round rank 0 asks every slave for a short
+  calibration (``calibrate``: the strip kernel on a fixed block, ``CALIBRATE_SECONDS``),
+  and splits the strips in proportion to the rates; the service's later rounds
+  split by the rates its slaves measured in the round before.
+- ``dynamic``: as static, and while a level relaxes its slaves measure their own
+  rate (cells relaxed per second of kernel time, so halo waits do not count) over
+  windows of at least ``WINDOW_SECONDS``; when the predicted time of the slowest
+  strip exceeds the balanced one by ``DRIFT`` they move the cut rows between
+  neighbours (``LevelBlock.migrate``).
+
+Everything a decision needs is reduced or gathered over the level's slaves first,
+so every part computes the same cuts from the same numbers.  Pure functions here;
+the messages are in ``level_block`` and ``slave``."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+BALANCE_MODES = ("none", "static", "dynamic")
+CALIBRATE_SECONDS = 0.3     # long enough to span a few CFS periods of a throttled host
+WINDOW_SECONDS = 0.3        # a rate is measured over at least this much of the loop
+DRIFT = 0.10                # repartition when the slowest strip is 10% over the balance
+LOG_ENTRIES = 256           # balance exchanges a level logs (time, cuts, rates)
+
+
+def LOG_WIDTH(parts: int) -> int:  # noqa: N802 (a size, as the constants above)
+    """Doubles in one log row: t, unix time, sweeps, moved, parts + 1 cuts, parts rates."""
+    return 4 + 2 * parts + 1
+
+
+def weighted_split(weights, shares, pair: bool = False, min_lines: int = 1) -> list:
+    """Split lines 0..n-1 into len(shares) contiguous ranges whose weights are in
+    proportion to ``shares`` (each at least ``min_lines`` lines; ``pair``: cuts on
+    even lines only, for multigrid's whole 2x2 blocks)."""
+    w = np.asarray(weights, dtype=float) + 1e-9          # every line costs a little
+    shares = np.asarray(shares, dtype=float)
+    parts, n = len(shares), len(w)
+    step = 2 if pair else 1
+    if parts < 1 or parts * max(min_lines, step) > n + (step - 1):
+        raise ValueError(f"cannot split {n} lines into {parts} parts")
+    if not np.all(np.isfinite(shares)) or np.any(shares <= 0):
+        shares = np.ones(parts)
+    cum = np.concatenate([[0.0], np.cumsum(w)])
+    targets = cum[-1] * np.cumsum(shares)[:-1] / shares.sum()
+    lo_gap = max(min_lines, step)
+    cuts = [0]
+    for k, target in enumerate(targets, start=1):
+        c = int(np.searchsorted(cum, target))
+        if c > 0 and target - cum[c - 1] < cum[c] - target:
+            c -= 1
+        if pair:
+            c = 2 * round(c / 2)
+        hi = n - (parts - k) * lo_gap
+        if pair:
+            hi -= hi % 2
+        c = min(max(c, cuts[-1] + lo_gap), hi)
+        cuts.append(c)
+    cuts.append(n)
+    return [(a, b) for a, b in zip(cuts, cuts[1:])]
+
+
+def neighbour_cuts(row_weights, old: list, rates, min_rows: int) -> list:
+    """New strip ranges in proportion to ``rates``, each cut kept inside the two
+    strips it separates (``min_rows`` from their far ends), so that every moved row
+    comes from an adjacent strip: one exchange with each neighbour moves it."""
+    want = weighted_split(row_weights, rates, min_lines=min_rows)
+    cuts = [0]
+    for k in range(1, len(old)):
+        lo = max(old[k - 1][0] + min_rows, cuts[-1] + min_rows)
+        hi = old[k][1] - min_rows
+        cuts.append(int(min(max(want[k][0], lo), hi)))
+    cuts.append(old[-1][1])
+    return [(a, b) for a, b in zip(cuts, cuts[1:])]
+
+
+def predicted_seconds(row_weights, ranges, rates) -> np.ndarray:
+    """Each strip's time for one sweep at its rate (cells per second)."""
+    cum = np.concatenate([[0.0], np.cumsum(row_weights)])
+    work = np.array([cum[b] - cum[a] for a, b in ranges])
+    return work / np.maximum(np.asarray(rates, dtype=float), 1e-9)
+
+
+def worth_moving(row_weights, old, new, rates) -> bool:
+    """The slowest strip would be more than ``DRIFT`` faster after the move."""
+    if new == old:
+        return False
+    before = predicted_seconds(row_weights, old, rates).max()
+    after = predicted_seconds(row_weights, new, rates).max()
+    return after < before / (1 + DRIFT)
+
+
+def calibrate(kb, seconds: float = CALIBRATE_SECONDS, n: int = 256) -> float:
+    """This host's rate, cells per second, of the strip kernel on an open n x n block,
+    measured over ``seconds`` of wall time (a throttled host's pauses count)."""
+    m = np.full((n + 2, n + 2), 0.5)
+    lev = np.zeros((n + 2, n + 2), dtype=np.int16)
+    links = np.full((n + 2, n + 2), 255, dtype=np.uint8)
+    links[0, :] = links[-1, :] = links[:, 0] = links[:, -1] = 0
+    m[0, :] = m[-1, :] = m[:, 0] = m[:, -1] = 1.0
+    kb.half_sweep(m, lev, links, 0, 1.0, 1.0, 1.0, 0, 0)          # loaded already: no compile
+    cells, t0 = 0, time.perf_counter()
+    while True:
+        for parity in (0, 1):
+            kb.half_sweep(m, lev, links, parity, 1.0, 1.0, 1.0, 0, 0)
+        cells += n * n
+        spent = time.perf_counter() - t0
+        if spent >= seconds:
+            return cells / spent
+
+
+class RateMeter:
+    """A part's cells relaxed and kernel seconds since the window opened."""
+
+    def __init__(self):
+        self.cells, self.seconds, self.opened = 0.0, 0.0, time.perf_counter()
+
+    def add(self, cells: float, seconds: float):
+        self.cells += cells
+        self.seconds += seconds
+
+    def ready(self) -> bool:
+        return time.perf_counter() - self.opened >= WINDOW_SECONDS and self.seconds > 0
+
+    def take(self) -> float:
+        rate = self.cells / self.seconds if self.seconds > 0 else 0.0
+        self.__init__()
+        return rate

@@ -1,0 +1,216 @@
+"""Load balancing across unequal hosts (harmonic_mpi/mpi/balance.py, docs/mpi.md):
+the split in proportion to speeds, the cuts that move between neighbours, and real
+jobs on namespace hosts whose ranks a cgroup holds to a share of a core, slow from
+the start, slowed mid-run and let go again."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, tool
+from harmonic_mpi.maps.synthetic import rooms
+from harmonic_mpi.mpi.balance import neighbour_cuts, predicted_seconds, weighted_split, worth_moving
+from harmonic_mpi.mpi.decomposition import Decomposition
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from nshosts import NsHosts, why_not  # noqa: E402
+
+MPIEXEC, PLAN = tool("mpiexec"), tool("harmonic-plan")
+
+
+def _work(weights, ranges):
+    return [float(np.sum(weights[a:b])) for a, b in ranges]
+
+
+def test_the_split_follows_the_speeds():
+    w = np.ones(300)
+    assert weighted_split(w, [1, 1, 1]) == [(0, 100), (100, 200), (200, 300)]
+    assert weighted_split(w, [2, 1]) == [(0, 200), (200, 300)]
+    r = weighted_split(w, [1.0, 0.5, 0.25])
+    assert np.allclose(_work(w, r), [300 * 4 / 7, 300 * 2 / 7, 300 / 7], atol=1)
+    # rows with no relaxing cells cost (almost) nothing: cells follow the speeds, not rows
+    w = np.r_[np.zeros(50), np.ones(100), np.zeros(50)]
+    (a, b), _ = weighted_split(w, [3, 1])
+    assert abs(w[a:b].sum() - 75) <= 1
+    # multigrid: cuts on even rows; every part keeps its rows
+    assert all(a % 2 == 0 for a, _ in weighted_split(np.ones(101), [5, 1, 1], pair=True))
+    assert all(b - a >= 4 for a, b in weighted_split(np.ones(40), [100, 1, 1], min_lines=4))
+    # speeds that say nothing (zero, not finite) give the even split
+    assert weighted_split(np.ones(10), [0, np.nan]) == [(0, 5), (5, 10)]
+    with pytest.raises(ValueError, match="cannot split"):
+        weighted_split(np.ones(6), [1, 1, 1], min_lines=4)
+
+
+def test_strips_take_shares():
+    active = np.ones((120, 30), bool)
+    dec = Decomposition.strips(active, 2, shares=[2.0, 1.0])
+    assert dec.row_ranges == [(0, 80), (80, 120)]
+    assert Decomposition.strips(active, 2, shares=[1.0, 1.0]).row_ranges == [(0, 60), (60, 120)]
+    assert all(a % 2 == 0 for a, _ in Decomposition.strips(active, 3, even=True,
+                                                           shares=[1, 2, 3]).row_ranges)
+
+
+def test_moved_cuts_stay_between_neighbours():
+    w = np.ones(400)
+    old = [(0, 100), (100, 200), (200, 300), (300, 400)]
+    new = neighbour_cuts(w, old, [100.0, 1.0, 1.0, 1.0], min_rows=4)
+    # the wanted cut of part 0 is far into part 2; it stops inside part 1
+    for k in range(1, len(old)):
+        assert old[k - 1][0] + 4 <= new[k][0] <= old[k][1] - 4
+    assert all(b - a >= 4 for a, b in new) and new[0][0] == 0 and new[-1][1] == 400
+    assert [b for _, b in new[:-1]] == [a for a, _ in new[1:]]
+    # two moves get where one could not: toward the speeds
+    again = neighbour_cuts(w, new, [100.0, 1.0, 1.0, 1.0], min_rows=4)
+    assert again[0][1] > new[0][1]
+
+
+def test_a_move_must_pay():
+    w = np.ones(100)
+    old = [(0, 50), (50, 100)]
+    assert worth_moving(w, old, [(0, 67), (67, 100)], [2.0, 1.0])
+    assert not worth_moving(w, old, [(0, 52), (52, 100)], [1.05, 1.0])     # under DRIFT
+    assert not worth_moving(w, old, old, [2.0, 1.0])
+    assert np.allclose(predicted_seconds(w, old, [2.0, 1.0]), [25.0, 50.0])
+
+
+def test_balance_is_an_option_with_a_one_line_error():
+    bad = subprocess.run([PLAN or "harmonic-plan", str(ROOT / "harmonic_mpi" / "data" / "office.map"),
+                          "--start", "3", "3", "--goal", "90", "60", "--balance", "some"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 1 and "--balance" in bad.stderr and "Traceback" not in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+
+
+# -- real jobs on namespace hosts held to a share of a core -------------------------
+
+WHY = why_not(MPIEXEC, PLAN)
+SWEEPS = 1500
+N = 512
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("balance")
+    blocked = rooms(N, seed=1)
+    np.save(d / "rooms.npy", blocked)
+    free = np.argwhere(~blocked)
+    start, goal = free[0][::-1], free[-1][::-1]
+    args = [d / "rooms.npy", "--start", *start, "--goal", *goal, "--solver", "rbgs", "--tol", 0]
+    return d, args, (~blocked).sum(axis=1)
+
+
+@pytest.fixture(scope="module")
+def hosts():
+    if WHY:
+        pytest.skip(WHY)
+    with NsHosts(3) as h:
+        yield h
+
+
+def _plan(hosts, scene, *extra, sweeps=SWEEPS, save=None):
+    d, args, _ = scene
+    argv = [PLAN, *args, "--max-sweeps", sweeps, *extra] + (["--save-field", save] if save else [])
+    got = hosts.job(3, argv, timeout=240)
+    # rooms with few doors open may leave the far corner unreached in 1500 sweeps: the
+    # field is what is compared, so exit status 3 (descent stalled) is accepted
+    assert got.returncode in (0, 3), got.stderr
+    return json.loads(got.stdout)
+
+
+def _share(cells_per_row, cuts, part):
+    cum = np.concatenate([[0], np.cumsum(cells_per_row)])
+    return (cum[cuts[part + 1]] - cum[cuts[part]]) / cum[-1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["static", "dynamic"])
+def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, mode, tmp_path):
+    slow = hosts.names[2]                            # rank 2: the second slave
+    hosts.limit(slow, 0.5)
+    try:
+        even = _plan(hosts, scene, "--balance", "none", save=tmp_path / "even.npy")
+        got = _plan(hosts, scene, "--balance", mode, save=tmp_path / "bal.npy")
+    finally:
+        hosts.limit(slow, None)
+    assert "balance" not in even
+    b = got["balance"]
+    assert b["mode"] == mode and b["ranks"] == [1, 2] and got["hosts"][2] == slow
+    cal = b["calibrated_rates"]
+    assert cal[1] < 0.75 * cal[0], cal                # the calibration saw the held host
+    assert b["shares"][1] < 0.42, b                   # even would be 0.5, the speeds say 1/3
+    if mode == "static":
+        assert b["repartitions"] == 0 and b["log"] == []
+    # moving the work changes no value: the same bits as the even split
+    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
+
+
+@pytest.mark.slow
+def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
+    _, args, cells = scene
+    slow = hosts.names[2]
+    proc = hosts.start(3, [PLAN, *args, "--max-sweeps", 3000, "--balance", "dynamic",
+                           "--save-field", tmp_path / "bal.npy"])
+    try:
+        time.sleep(2.5)                               # set-up, calibration, the first windows
+        slowed = time.time()
+        hosts.limit(slow, 0.5)
+        time.sleep(3.0)
+        lifted = time.time()
+        hosts.limit(slow, None)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        hosts.limit(slow, None)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode in (0, 3), err
+    b = json.loads(out)["balance"]
+    log = b["log"]
+    assert log and lifted < log[-1]["unix"], "the run ended before the limit was lifted"
+    before = [e for e in log if e["unix"] < slowed]
+    held = [e for e in log if slowed < e["unix"] < lifted]
+    after = [e for e in log if e["unix"] > lifted]
+    assert before and held and after
+    assert abs(_share(cells, before[-1]["cuts"], 1) - 0.5) < 0.1
+    # slowed: a move takes work off the held host; let go: a move gives it back
+    assert any(e["moved"] for e in held) and _share(cells, held[-1]["cuts"], 1) < 0.42
+    assert any(e["moved"] for e in after) and _share(cells, after[-1]["cuts"], 1) > 0.42
+    ref = subprocess.run([PLAN, *map(str, args), "--max-sweeps", "3000", "--save-field",
+                          str(tmp_path / "one.npy")], capture_output=True, text=True, timeout=240)
+    assert ref.returncode in (0, 3), ref.stderr
+    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "one.npy"))
+
+
+def test_the_hosts_cgroups_and_namespaces_are_removed():
+    if WHY:
+        pytest.skip(WHY)
+    with NsHosts(2, tag=f"hq{int(time.time()) % 100000}") as h:
+        made, mount, names = h.cgroup, h.mount, list(h.names)
+        h.limit(names[1], 0.25)
+        assert (made / names[1]).is_dir()
+    assert not made.exists() and not mount.exists()
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert not any(n in listed for n in names)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["jacobi", "sor"])
+def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
+    """Jacobi's two fields and SOR's adapted omega come through the moves unchanged;
+    two levels balance each on its own."""
+    slow = hosts.names[2]
+    hosts.limit(slow, 0.4)
+    try:
+        extra = ["--solver", solver, "--levels", 2]
+        even = _plan(hosts, scene, *extra, "--balance", "none", sweeps=800, save=tmp_path / "e.npy")
+        got = _plan(hosts, scene, *extra, "--balance", "dynamic", sweeps=800, save=tmp_path / "b.npy")
+    finally:
+        hosts.limit(slow, None)
+    assert got["balance"]["repartitions"] >= 1 and got["balance"]["shares"][1] < 0.45
+    assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "e.npy"))
+    assert got["sweeps"] == even["sweeps"] and got.get("omega") == even.get("omega")
