@@ -1,6 +1,6 @@
 """Scaling benchmark of the distributed relaxation (``mpiexec -n P harmonic-plan``).
 
-    python scripts/bench_scaling.py [--quick] [--only levels|multigrid] --json FILE [--png FILE]
+    python scripts/bench_scaling.py [--quick] [--only levels|multigrid|balance] --json FILE [--png FILE]
 
 It launches ``mpiexec`` itself (every call under a timeout) and writes one JSON object:
 
@@ -28,6 +28,12 @@ It launches ``mpiexec`` itself (every call under a timeout) and writes one JSON 
               ranks' peak RSS; and an alpha-beta model of a cycle (fitted to the one- and
               two-slave runs) extrapolated to 64 hosts at n = 4096 and 8192.
               ``--only multigrid`` runs it (with the ping-pong) alone.
+``balance``   load balancing across unequal hosts (scripts/balance_section.py): slaves on
+              namespace hosts, one held to a share of a core by a cgroup, ``--balance
+              none|static|dynamic`` side by side (rbgs, fixed sweeps): held from the start,
+              slowed mid-run, three slaves at 100/50/25%; the shares and rates over time;
+              the model with per-host speeds for a mixed 64-host cluster.  Needs root.
+              ``--only balance`` runs it (with the ping-pong) alone.
 ``targets``   speed-up of two slaves, halo cost, master CPU; multigrid's two-slave
               speed-up, exchange share and one process against ``-n 3``: measured,
               limit, PASS/MISS.
@@ -52,6 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
+import balance_section
 from benchlib import DEFAULT_MAPS, check_writable, log, machine_info as base_machine_info, \
     write_json, write_outputs
 
@@ -1273,17 +1280,28 @@ def draw_relaxation(result, ax, cmap) -> None:
         a.legend(fontsize=7)
 
 
+def run_balance(tmp: Path, pp, quick: bool) -> dict:
+    def comm_seconds(n, hosts, net):
+        reduce = math.ceil(math.log2(hosts)) * net["alpha_s"] / CHECK_EVERY if hosts > 1 else 0.0
+        return transfer_seconds(n, hosts, net) + reduce
+    return balance_section.bench_balance(tmp, networks(pp), quick, shutil.which("harmonic-plan"),
+                                         shutil.which("mpiexec"), comm_seconds)
+
+
 def draw(result, path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     full, mg = "figure6" in result, result.get("multigrid")
-    rows = (2 if full else 0) + (1 if mg else 0)
+    bal = result.get("balance") if "error" not in result.get("balance", {"error": 1}) else None
+    rows = (2 if full else 0) + (1 if mg else 0) + (1 if bal else 0)
     fig, ax = plt.subplots(rows, 2, figsize=(14, 5.25 * rows), squeeze=False)
     if full:
         draw_relaxation(result, ax, plt.get_cmap("viridis"))
     if mg:
-        draw_multigrid(mg, ax[-1, 0], ax[-1, 1])
+        draw_multigrid(mg, ax[(2 if full else 0), 0], ax[(2 if full else 0), 1])
+    if bal:
+        balance_section.draw(bal, ax[-1])
     for a in ax.flat:
         a.grid(True, which="both", alpha=0.3)
     m = result["machine"]
@@ -1424,7 +1442,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer sizes, shorter loops (under ~4 minutes)")
     ap.add_argument("--json", metavar="FILE", help="write the results here (required)")
     ap.add_argument("--png", metavar="FILE", help="draw Figures 6 and 5 and the model here")
-    ap.add_argument("--only", choices=("levels", "multigrid"), help="run one section alone")
+    ap.add_argument("--only", choices=("levels", "multigrid", "balance"), help="run one section alone")
     ap.add_argument("--maps", metavar="DIR", default=str(DEFAULT_MAPS),
                     help="Moving AI maps for the levels section")
     ap.add_argument("--pingpong", metavar="OUTFILE", help=argparse.SUPPRESS)
@@ -1462,6 +1480,19 @@ def main(argv=None) -> int:
         result["total_seconds"] = time.perf_counter() - t_start
         result["config"]["complete"] = True
         return 0 if write_json(PROG, result, args.json) else 1
+    if args.only == "balance":
+        with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
+            log("ping-pong ...")
+            result["pingpong"] = bench_pingpong(Path(tmpdir))
+            log("balance (namespace hosts, cgroup limits) ...")
+            result["balance"] = run_balance(Path(tmpdir), result["pingpong"], quick)
+        result["targets"] = balance_section.targets(result["balance"])
+        result["total_seconds"] = time.perf_counter() - t_start
+        result["config"]["complete"] = True
+        if write_outputs(PROG, result, args.json, args.png, lambda path: draw(result, path)):
+            return 1
+        print_summary(result)
+        return 0
     if args.only == "multigrid":
         with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
             log("ping-pong ...")
@@ -1496,9 +1527,12 @@ def main(argv=None) -> int:
         write_json(PROG, result, args.json)
         log(f"multigrid (sizes {MG_SIZES_QUICK if quick else MG_SIZES}) ...")
         result["multigrid"] = bench_multigrid(tmp, result["pingpong"], quick)
+        write_json(PROG, result, args.json)
+        log("balance (namespace hosts, cgroup limits) ...")
+        result["balance"] = run_balance(tmp, result["pingpong"], quick)
     result["model"] = bench_model(result["figure6"], result["pingpong"])
     result["targets"] = (bench_targets(result["figure6"], result["pingpong"], runner)
-                         + mg_targets(result["multigrid"]))
+                         + mg_targets(result["multigrid"]) + balance_section.targets(result["balance"]))
     result["runs_failed"] = [r for r in runner.all_runs if "error" in r]
     others = [r["other_cpu_seconds"] for r in runner.all_runs if r.get("other_cpu_seconds") is not None]
     busy = [r for r in runner.all_runs if (r.get("other_cpu_seconds") or 0) > NOISY_OTHER_CPU * r["wall_seconds"]]

@@ -23,7 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 LAUNCHER = ROOT / "scripts" / "netns_launcher.sh"
 CGROUP_V1 = Path("/sys/fs/cgroup/cpu")
 CGROUP_V2 = Path("/sys/fs/cgroup")
-PERIOD_US = 10_000          # short CFS periods: a held host runs in slices of 10 ms, not 100
+# short CFS periods: a held host runs in slices of a few ms, not 100 (a slice longer
+# than a sweep paces the whole job to one sweep a period); the kernel's least quota is 1 ms
+PERIOD_US = 4_000
 
 
 def _sh(*cmd, check=True):

@@ -7,25 +7,40 @@ import sys
 import time
 
 
+# Time taken from this process inside waits: a poll that comes back much later than
+# asked (preempted by another process, or throttled by a CPU quota) is not waiting for a
+# neighbour but being slow, so the balance counts it as this part's own time.
+STOLEN_GAP = 5e-4
+stolen = [0.0]
+
+
 class LostRank(Exception):
     def __init__(self, message: str):
         super().__init__(message)
 
 
-def wait(requests, timeout: float, what, sleep: float = 0.0):
+def wait(requests, timeout: float, what, sleep: float = 0.0, spin: float = 0.0):
     """Test the requests until all complete; raise LostRank after ``timeout`` s.
     ``what`` is a string, or a function of the indices of the requests still
     pending that names what is missing.  ``sleep`` > 0 polls gently (the master:
-    MPICH's blocking waits spin a core)."""
+    MPICH's blocking waits spin a core), after ``spin`` seconds of polling at full
+    speed (the slaves: a short wait stays fast, a long one gives the core away)."""
     from mpi4py import MPI
-    deadline = time.monotonic() + timeout
+    now = time.monotonic()
+    deadline, gentle = now + timeout, now + spin
+    asked = 0.0
     while not MPI.Request.Testall(requests):
-        if time.monotonic() > deadline:
+        last, now = now, time.monotonic()
+        if now - last - asked > STOLEN_GAP:
+            stolen[0] += now - last - asked
+        asked = 0.0
+        if now > deadline:
             pending = [i for i, r in enumerate(requests) if not r.Test()]
             name = what(pending) if callable(what) else what
             raise LostRank(f"{name}: nothing within {timeout:g} s")
-        if sleep:
+        if sleep and now >= gentle:
             time.sleep(sleep)
+            asked = sleep
 
 
 def say(prog: str, message: str):

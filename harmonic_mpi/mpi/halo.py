@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from .guard import wait
+from .wire import SLAVE_POLL, SLAVE_SPIN
 
 DIRECTIONS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 
@@ -75,7 +76,7 @@ class Halo:
             lost = sorted({rank_of_peer(self.peer_of_request[i]) for i in pending})
             return f"lost rank {', '.join(map(str, lost))} (halo exchange)"
 
-        wait(self.requests, self.timeout, missing)
+        wait(self.requests, self.timeout, missing, sleep=SLAVE_POLL, spin=SLAVE_SPIN)
         self.pending = False
         for arr, _, _, recv, rbuf in self.moves:
             arr[recv] = rbuf

@@ -17,9 +17,10 @@ from ..kernels.layout import DI, DJ, STEP
 from .balance import LOG_ENTRIES, LOG_WIDTH, RateMeter, neighbour_cuts, worth_moving
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
+from . import guard
 from .guard import wait
 from .halo import Halo
-from .wire import PATCH_DOUBLES, TAG_BLOCK, TAG_MIGRATE
+from .wire import PATCH_DOUBLES, SLAVE_POLL, SLAVE_SPIN, TAG_BLOCK, TAG_MIGRATE
 
 
 MIN_ROWS = 4          # a strip keeps two ghost rows' worth of rows (``ghost_depth``)
@@ -259,11 +260,19 @@ class LevelBlock:
         moved = worth_moving(self.line_cells, old, new, self.estimate)
         if moved:
             self.migrate(new)
-        if len(self.log) < LOG_ENTRIES:
-            cuts = [a for a, _ in self.dec.row_ranges] + [self.dec.row_ranges[-1][1]]
-            self.log.append((time.perf_counter() - since, time.time(), self.sweeps, float(moved),
-                             *cuts, *rates))
+        self._log(since, float(moved), rates)
         return moved
+
+    def _log(self, since, moved, rates):
+        if len(self.log) < LOG_ENTRIES - 1 or moved < 0:
+            cuts = [a for a, _ in self.dec.row_ranges] + [self.dec.row_ranges[-1][1]]
+            self.log.append((time.perf_counter() - since, time.time(), self.sweeps, moved,
+                             *cuts, *rates))
+
+    def log_end(self, since):
+        """The loop is over: a last row (moved = -1) with the cuts as they ended."""
+        est = self.estimate if self.estimate is not None else np.zeros(self.dec.parts)
+        self._log(since, -1.0, est)
 
     def migrate(self, ranges):
         """Make the strips ``ranges``: each part sends the rows it holds that another
@@ -324,7 +333,7 @@ class LevelBlock:
         from mpi4py import MPI
         out = np.zeros(len(values))
         req = self.comm.Iallreduce(np.array(values, dtype=float), out, op=MPI.MAX)
-        wait([req], self.timeout, "lost rank (residual reduction)")
+        wait([req], self.timeout, "lost rank (residual reduction)", sleep=SLAVE_POLL, spin=SLAVE_SPIN)
         return out
 
     def check(self, gap: float, cfg: JobConfig, since: float, every: int, stop: bool = False,
@@ -360,9 +369,10 @@ class LevelBlock:
             h.free()
 
     def _wait_seconds(self) -> float:
-        """Time not spent relaxing this part: halo exchanges, multigrid's coarse solve."""
+        """Time not spent relaxing this part: halo exchanges, multigrid's coarse solve,
+        less what the host took from this process inside them (``guard.stolen``)."""
         coarse = self.stepper.coarse_seconds if self.stepper is not None else 0.0
-        return self.halo_seconds() + coarse
+        return self.halo_seconds() + coarse - guard.stolen[0]
 
     def halo_seconds(self) -> float:
         return sum(h.seconds for h in self.halos.values())

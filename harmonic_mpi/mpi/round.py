@@ -48,11 +48,12 @@ class Balance:
     repartitions: int
     move_seconds: float
     log: list
+    loop_end_unix: float | None = None           # when the level's loop ended (with a log)
 
     def fields(self) -> dict:
         return {"mode": self.mode, "ranks": self.ranks, "shares": self.shares, "rates": self.rates,
                 "calibrated_rates": self.calibrated, "repartitions": self.repartitions,
-                "move_seconds": self.move_seconds,
+                "move_seconds": self.move_seconds, "loop_end_unix": self.loop_end_unix,
                 "log": [{"t": t, "unix": unix, "sweeps": sweeps, "moved": moved, "cuts": cuts,
                          "rates": rates} for t, unix, sweeps, moved, cuts, rates in self.log]}
 
@@ -251,11 +252,14 @@ class Round:
         if mode == "none":
             return None
         cells = rows[:, 10]
-        log = []
+        log, end = [], None
         if k in self.logs:
             buf, parts = self.logs[k][1], len(lv.group)
             width = LOG_WIDTH(parts)
             for row in buf[1:1 + int(buf[0]) * width].reshape(-1, width):
+                if row[3] < 0:                   # the loop's end
+                    end = float(row[1])
+                    continue
                 log.append((float(row[0]), float(row[1]), int(row[2]), bool(row[3]),
                             [int(c) for c in row[4:5 + parts]], [float(r) for r in row[5 + parts:]]))
         rates = [float(r) for r in rows[:, 7]]
@@ -264,7 +268,7 @@ class Round:
         cal = self.master.calibrated
         return Balance(mode, lv.ranks, [float(c / max(cells.sum(), 1)) for c in cells], rates,
                        [cal[s] for s in lv.group] if cal else None, int(rows[:, 8].max()),
-                       float(rows[:, 9].max()), log)
+                       float(rows[:, 9].max()), log, end)
 
     # -- the persistent round's commands ----------------------------------------------
 

@@ -197,6 +197,8 @@ class Slave:
         for k in sorted(self.blocks):               # the same level order on every rank
             b = self.blocks[k]
             b.final_cells = b.cells
+            if b.line_cells:
+                b.log_end(t0)
             if b.dec is not b.initial:              # the master gathers the layout it made
                 b.migrate(b.initial.row_ranges)
             if not b.converged:

@@ -30,6 +30,10 @@ HOST_BYTES = 64
 FINAL_HEAD, FINAL_LEVEL = 2, 11
 # waiting
 POLL = 0.002                    # the master's polling sleep (s)
+# a slave waiting for its neighbours (halo, reduction) polls at full speed for
+# SLAVE_SPIN s, then sleeps SLAVE_POLL s between polls: a host that is busy or held
+# to a CPU share (balance) then spends its share relaxing, not spinning
+SLAVE_SPIN, SLAVE_POLL = 2e-4, 5e-5
 PATCH_POLL = 1e-4               # rank 0's sleep while a patch is on its way, if oversubscribed
 HEART_SLOTS = 4                 # heartbeats a slave may have in flight
 HEART_INTERVAL = 0.25           # s between a slave's heartbeats (and a tenth of the timeout)

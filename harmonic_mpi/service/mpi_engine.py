@@ -141,6 +141,14 @@ class MpiEngine(FieldEngine):
         elif not current:
             r.end()
 
+    def warm_up(self, sweep: bool = True):
+        """As the one-process engine's, and the slaves' calibration, now, before the
+        socket is bound, not in the first goal's round."""
+        super().warm_up(sweep)
+        if self.job.balance != "none" and self.job.decomposition == "strips":
+            self.master.rates = self.master.calibrate()
+            self.contact = time.monotonic()
+
     def _take_balance(self, r):
         b = r.balances()[0]
         if b is None:
@@ -156,7 +164,7 @@ class MpiEngine(FieldEngine):
         if self.balance is None:
             return {"mode": self.job.balance} if self.job.balance != "none" else None
         b = self.balance.fields()
-        del b["log"], b["move_seconds"]
+        del b["log"], b["move_seconds"], b["loop_end_unix"]
         b["repartitions"] = self.rebalanced
         return b
 
