@@ -1480,26 +1480,18 @@ def main(argv=None) -> int:
         result["total_seconds"] = time.perf_counter() - t_start
         result["config"]["complete"] = True
         return 0 if write_json(PROG, result, args.json) else 1
-    if args.only == "balance":
+    if args.only in ("balance", "multigrid"):
         with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
             log("ping-pong ...")
             result["pingpong"] = bench_pingpong(Path(tmpdir))
-            log("balance (namespace hosts, cgroup limits) ...")
-            result["balance"] = run_balance(Path(tmpdir), result["pingpong"], quick)
-        result["targets"] = balance_section.targets(result["balance"])
-        result["total_seconds"] = time.perf_counter() - t_start
-        result["config"]["complete"] = True
-        if write_outputs(PROG, result, args.json, args.png, lambda path: draw(result, path)):
-            return 1
-        print_summary(result)
-        return 0
-    if args.only == "multigrid":
-        with tempfile.TemporaryDirectory(prefix="bench_scaling_") as tmpdir:
-            log("ping-pong ...")
-            result["pingpong"] = bench_pingpong(Path(tmpdir))
-            log(f"multigrid (sizes {MG_SIZES_QUICK if quick else MG_SIZES}) ...")
-            result["multigrid"] = bench_multigrid(Path(tmpdir), result["pingpong"], quick)
-        result["targets"] = mg_targets(result["multigrid"])
+            if args.only == "balance":
+                log("balance (namespace hosts, cgroup limits) ...")
+                result["balance"] = run_balance(Path(tmpdir), result["pingpong"], quick)
+                result["targets"] = balance_section.targets(result["balance"])
+            else:
+                log(f"multigrid (sizes {MG_SIZES_QUICK if quick else MG_SIZES}) ...")
+                result["multigrid"] = bench_multigrid(Path(tmpdir), result["pingpong"], quick)
+                result["targets"] = mg_targets(result["multigrid"])
         result["total_seconds"] = time.perf_counter() - t_start
         result["config"]["complete"] = True
         if write_outputs(PROG, result, args.json, args.png, lambda path: draw(result, path)):
