@@ -149,14 +149,26 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
+def _setup_seconds(hosts, argv) -> float:
+    """How long this job takes to reach its loop here (start, calibration, blocks; a
+    fresh tree's compiles show up as well): a short run's wall time less its loop."""
+    t0 = time.time()
+    got = hosts.job(3, [*argv, "--max-sweeps", 1000], timeout=240)
+    assert got.returncode in (0, 3), got.stderr
+    log = json.loads(got.stdout)["balance"]["log"]
+    assert log, "the short run logged no rate exchange"
+    return log[0]["unix"] - log[0]["t"] - t0
+
+
 @pytest.mark.slow
 def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     _, args, cells = scene
     slow = hosts.names[2]
-    proc = hosts.start(3, [PLAN, *args, "--max-sweeps", 3000, "--balance", "dynamic",
-                           "--save-field", tmp_path / "bal.npy"])
+    argv = [PLAN, *args, "--balance", "dynamic"]
+    setup = _setup_seconds(hosts, argv)
+    proc = hosts.start(3, [*argv, "--max-sweeps", 5000, "--save-field", tmp_path / "bal.npy"])
     try:
-        time.sleep(2.5)                               # set-up, calibration, the first windows
+        time.sleep(setup + 1.5)                       # a few rate windows into the loop
         slowed = time.time()
         hosts.limit(slow, 0.5)
         time.sleep(3.0)
@@ -175,15 +187,13 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     before = [e for e in log if e["unix"] < slowed]
     held = [e for e in log if slowed < e["unix"] < lifted]
     after = [e for e in log if e["unix"] > lifted]
-    assert before and held and after
+    assert before and held and after, (setup, slowed, lifted, [e["unix"] for e in log])
     assert abs(_share(cells, before[-1]["cuts"], 1) - 0.5) < 0.1
     # slowed: a move takes work off the held host; let go: a move gives it back
     assert any(e["moved"] for e in held) and _share(cells, held[-1]["cuts"], 1) < 0.42
     assert any(e["moved"] for e in after) and _share(cells, after[-1]["cuts"], 1) > 0.42
-    ref = subprocess.run([PLAN, *map(str, args), "--max-sweeps", "3000", "--save-field",
-                          str(tmp_path / "one.npy")], capture_output=True, text=True, timeout=240)
-    assert ref.returncode in (0, 3), ref.stderr
-    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "one.npy"))
+    _plan(hosts, scene, "--balance", "none", sweeps=5000, save=tmp_path / "even.npy")
+    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
 def test_the_hosts_cgroups_and_namespaces_are_removed():
@@ -206,9 +216,10 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
     the cuts must move."""
     _, args, _ = scene
     extra = ["--solver", solver, "--levels", 2, "--max-sweeps", 2000]
+    setup = _setup_seconds(hosts, [PLAN, *args, "--solver", solver, "--levels", 2, "--balance", "dynamic"])
     proc = hosts.start(3, [PLAN, *args, *extra, "--balance", "dynamic", "--save-field", tmp_path / "b.npy"])
     try:
-        time.sleep(2.5)
+        time.sleep(setup + 0.5)
         hosts.limit(hosts.names[2], 0.4)
         out, err = proc.communicate(timeout=180)
     finally:
@@ -222,3 +233,6 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
     assert got["balance"]["repartitions"] >= 1 and got["balance"]["shares"][1] < 0.45, got["balance"]
     assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "e.npy"))
     assert got["sweeps"] == even["sweeps"]
+    # each level reports its own balance; the finest one is the top-level one
+    assert [lv["balance"]["mode"] for lv in got["levels"]] == ["dynamic", "dynamic"]
+    assert got["levels"][0]["balance"] == got["balance"] and "balance" not in even

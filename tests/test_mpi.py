@@ -92,7 +92,8 @@ def test_thin_strips_fall_back_to_one_ghost_row(tmp_path):
     common = [tmp_path / "thin.npy", "--start", 1, 1, "--goal", 38, 4, "--solver", "rbgs",
               "--tol", 0, "--max-sweeps", 60]
     ref = single(*common, "--save-field", tmp_path / "r.npy")
-    got = mpirun(4, *common, "--save-field", tmp_path / "m.npy")
+    # --balance none: the split by cells alone (a calibration may shift a cut by a row)
+    got = mpirun(4, *common, "--balance", "none", "--save-field", tmp_path / "m.npy")
     assert got.returncode == ref.returncode, got.stderr
     assert json.loads(got.stdout)["decomposition"]["rows"] == [[0, 2], [2, 4], [4, 6]]
     assert np.array_equal(np.load(tmp_path / "m.npy"), np.load(tmp_path / "r.npy"))

@@ -50,6 +50,7 @@ class LevelReport:
 class MpiLevelReport(LevelReport):
     ranks: list = field(default_factory=list)    # the ranks that held the level
     start_vector: dict = None                   # the master's gradient request at the start
+    balance: dict = None                        # the level's Balance.fields(), with --balance
 
 
 @dataclass
@@ -404,7 +405,8 @@ def run_mpi(args, master) -> int:
     if args.levels > 1:
         run.mpi.level_ranks = args.level_ranks
         run.levels = [MpiLevelReport(k, f, [p.shape[1], p.shape[0]], lv.sweeps, lv.converged,
-                                     lv.residual, lv.done_seconds, lv.ranks, vec)
+                                     lv.residual, lv.done_seconds, lv.ranks, vec,
+                                     lv.balance.fields() if lv.balance else None)
                       for k, ((f, p), lv, vec) in enumerate(zip(levels, result.levels, vectors))]
         run.steering = _steering(args.rule, run.levels)
     return _report(args, scene, run)

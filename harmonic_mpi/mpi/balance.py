@@ -6,8 +6,9 @@ workstations): each slave's share of a level follows its measured speed.
   and splits the strips in proportion to the rates; the service's later rounds
   split by the rates its slaves measured in the round before.
 - ``dynamic``: as static, and while a level relaxes its slaves measure their own
-  rate (cells relaxed per second of kernel time, so halo waits do not count) over
-  windows of at least ``WINDOW_SECONDS``; when the predicted time of the slowest
+  rate (cells relaxed per second of relaxing, so halo waits do not count, but time
+  the host took from the process inside a wait does) over windows of at least
+  ``WINDOW_SECONDS``; when the predicted time of the slowest
   strip exceeds the balanced one by ``DRIFT`` they move the cut rows between
   neighbours (``LevelBlock.migrate``).
 
@@ -22,7 +23,7 @@ import numpy as np
 
 BALANCE_MODES = ("none", "static", "dynamic")
 CALIBRATE_SECONDS = 0.3     # long enough to span a few CFS periods of a throttled host
-WINDOW_SECONDS = 0.3        # a rate is measured over at least this much of the loop
+WINDOW_SECONDS = 0.5        # a rate is measured over at least this much of the loop
 DRIFT = 0.10                # repartition when the slowest strip is 10% over the balance
 LOG_ENTRIES = 256           # balance exchanges a level logs (time, cuts, rates)
 

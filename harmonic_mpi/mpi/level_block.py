@@ -130,6 +130,7 @@ class LevelBlock:
     def begin(self, kb, solver: str, omega):
         """Halos and omega; multigrid smooths as rbgs does (its cycle: ``stepper``)."""
         self.kb, self.solver = kb, solver
+        self._stolen_mark = guard.stolen[0]
         self._make_halos()
         self.adapt = AdaptiveOmega(fixed=1.0 if solver in ("rbgs", "multigrid") else omega)
         if self.stepper is not None:
@@ -162,7 +163,13 @@ class LevelBlock:
         else:
             gap = self.relax(between)
         self.sweeps += 1
-        spent = time.perf_counter() - t0 - (self._wait_seconds() - waits)
+        # relaxing time: the sweep less its waits, plus what the host took from this
+        # process inside any wait since the last sweep (the checks' too): throttled or
+        # preempted there, the part was slow, not waiting
+        stolen = guard.stolen[0]
+        spent = (time.perf_counter() - t0 - (self._wait_seconds() - waits)
+                 + stolen - self._stolen_mark)
+        self._stolen_mark = stolen
         self.kernel_seconds += spent
         self.relaxed += self.cells
         self.meter.add(self.cells, spent)
@@ -369,10 +376,9 @@ class LevelBlock:
             h.free()
 
     def _wait_seconds(self) -> float:
-        """Time not spent relaxing this part: halo exchanges, multigrid's coarse solve,
-        less what the host took from this process inside them (``guard.stolen``)."""
+        """Time in halo exchanges and multigrid's coarse solve."""
         coarse = self.stepper.coarse_seconds if self.stepper is not None else 0.0
-        return self.halo_seconds() + coarse - guard.stolen[0]
+        return self.halo_seconds() + coarse
 
     def halo_seconds(self) -> float:
         return sum(h.seconds for h in self.halos.values())
