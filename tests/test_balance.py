@@ -55,6 +55,19 @@ def test_strips_take_shares():
                                                            shares=[1, 2, 3]).row_ranges)
 
 
+def test_blocks_take_shares_by_row_and_column():
+    pytest.importorskip("mpi4py")
+    active = np.ones((120, 120), bool)
+    even = Decomposition.blocks(active, 4, (2, 2))
+    assert even.row_ranges == [(0, 60), (60, 120)] and even.col_ranges == [(0, 60), (60, 120)]
+    # the slow part (row 1, column 1) at a quarter: its row and its column shrink
+    dec = Decomposition.blocks(active, 4, (2, 2), shares=[1.0, 1.0, 1.0, 0.25])
+    # rows: 2 : 1.25 of the cells, so 120 * 2 / 3.25 = 73.8 rows; columns alike
+    assert dec.row_ranges == [(0, 74), (74, 120)] and dec.col_ranges == [(0, 74), (74, 120)]
+    assert all(a % 2 == 0 for a, _ in Decomposition.blocks(active, 4, (2, 2), even=True,
+                                                           shares=[1, 1, 1, 0.25]).row_ranges)
+
+
 def test_moved_cuts_stay_between_neighbours():
     w = np.ones(400)
     old = [(0, 100), (100, 200), (200, 300), (300, 400)]
@@ -147,6 +160,24 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
         assert b["repartitions"] == 0 and b["log"] == []
     # moving the work changes no value: the same bits as the even split
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
+
+
+@pytest.mark.slow
+def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
+    """1x2 blocks (a grid of columns): the held host's column is narrower, the field
+    the same bits; blocks never move their cuts mid-run."""
+    slow = hosts.names[2]
+    hosts.limit(slow, 0.5)
+    try:
+        extra = ["--decomposition", "blocks", "--blocks", 1, 2]
+        even = _plan(hosts, scene, *extra, "--balance", "none", sweeps=600, save=tmp_path / "e.npy")
+        got = _plan(hosts, scene, *extra, "--balance", "dynamic", sweeps=600, save=tmp_path / "b.npy")
+    finally:
+        hosts.limit(slow, None)
+    b = got["balance"]
+    assert got["decomposition"]["dims"] == [1, 2] and b["shares"][1] < 0.42, b
+    assert b["repartitions"] == 0 and b["log"] == []
+    assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "e.npy"))
 
 
 def _setup_seconds(hosts, argv) -> float:

@@ -69,17 +69,30 @@ class Decomposition:
         return cls((h, w), (parts, 1), split(rows, parts, "rows", "strips"), [(0, w)])
 
     @classmethod
-    def blocks(cls, active: np.ndarray, parts: int, dims=None, even: bool = False) -> "Decomposition":
+    def blocks(cls, active: np.ndarray, parts: int, dims=None, even: bool = False,
+               shares=None) -> "Decomposition":
         """``even``: every boundary on an even row and an even column (multigrid, as
-        for strips)."""
+        for strips).  ``shares``: the parts' speeds, row-major over the block grid;
+        a block row's cells follow the sum of its parts' speeds, and a block
+        column's the sum of its parts' (the grid's cuts are shared, so one slow
+        part slows its row and column: the best a grid of cuts can do)."""
         from mpi4py import MPI
         h, w = active.shape
         py, px = dims or MPI.Compute_dims(parts, 2)
         if py * px != parts:
             raise ValueError(f"block grid {py}x{px} does not hold {parts} parts")
         split = _pair_split if even else _plain_split
-        return cls((h, w), (py, px), split(active.sum(axis=1), py, "rows", "block rows"),
-                   split(active.sum(axis=0), px, "columns", "block columns"))
+        rows = split(active.sum(axis=1), py, "rows", "block rows")
+        cols = split(active.sum(axis=0), px, "columns", "block columns")
+        if shares is not None and len(shares) == parts and len(set(shares)) > 1:
+            from .balance import weighted_split
+            grid = np.asarray(shares, dtype=float).reshape(py, px)
+            try:
+                rows = weighted_split(active.sum(axis=1), grid.sum(axis=1), pair=even)
+                cols = weighted_split(active.sum(axis=0), grid.sum(axis=0), pair=even)
+            except ValueError:
+                pass                                       # too few lines: the even split
+        return cls((h, w), (py, px), rows, cols)
 
     @property
     def parts(self) -> int:

@@ -62,8 +62,8 @@ class Master:
         return self.calibrated
 
     def shares(self, job: JobConfig, group) -> list | None:
-        """The speeds a level's strips follow (None: equal)."""
-        if job.balance == "none" or job.decomposition != "strips":
+        """The speeds a level's strips or blocks follow (None: equal)."""
+        if job.balance == "none":
             return None
         if self.rates is None:
             self.rates = self.calibrate()
@@ -83,7 +83,8 @@ class Master:
                 even = job.solver == "multigrid"     # whole 2x2 blocks: each level-1 node in one part
                 if job.decomposition == "blocks":
                     dims = job.blocks if len(group) == self.slaves else None
-                    dec = Decomposition.blocks(active, len(group), dims, even=even)
+                    dec = Decomposition.blocks(active, len(group), dims, even=even,
+                                               shares=self.shares(job, group))
                 else:
                     dec = Decomposition.strips(active, len(group), even=even,
                                                shares=self.shares(job, group))

@@ -145,7 +145,7 @@ class MpiEngine(FieldEngine):
         """As the one-process engine's, and the slaves' calibration, now, before the
         socket is bound, not in the first goal's round."""
         super().warm_up(sweep)
-        if self.job.balance != "none" and self.job.decomposition == "strips":
+        if self.job.balance != "none":
             self.master.rates = self.master.calibrate()
             self.contact = time.monotonic()
 
