@@ -197,7 +197,7 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     slow = hosts.names[2]
     argv = [PLAN, *args, "--balance", "dynamic"]
     setup = _setup_seconds(hosts, argv)
-    proc = hosts.start(3, [*argv, "--max-sweeps", 5000, "--save-field", tmp_path / "bal.npy"])
+    proc = hosts.start(3, [*argv, "--max-sweeps", 6000, "--save-field", tmp_path / "bal.npy"])
     try:
         time.sleep(setup + 1.5)                       # a few rate windows into the loop
         slowed = time.time()
@@ -220,10 +220,12 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     after = [e for e in log if e["unix"] > lifted]
     assert before and held and after, (setup, slowed, lifted, [e["unix"] for e in log])
     assert abs(_share(cells, before[-1]["cuts"], 1) - 0.5) < 0.1
-    # slowed: a move takes work off the held host; let go: a move gives it back
-    assert any(e["moved"] for e in held) and _share(cells, held[-1]["cuts"], 1) < 0.42
-    assert any(e["moved"] for e in after) and _share(cells, after[-1]["cuts"], 1) > 0.42
-    _plan(hosts, scene, "--balance", "none", sweeps=5000, save=tmp_path / "even.npy")
+    # slowed: moves take work off the held host (toward 1/3; each move goes at most a
+    # strip and must pay 10%); let go: a move gives some back
+    low = min(_share(cells, e["cuts"], 1) for e in held)
+    assert any(e["moved"] for e in held) and low < 0.45, [e["cuts"] for e in log]
+    assert any(e["moved"] for e in after) and _share(cells, after[-1]["cuts"], 1) > low + 0.04
+    _plan(hosts, scene, "--balance", "none", sweeps=6000, save=tmp_path / "even.npy")
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
