@@ -175,7 +175,10 @@ def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
     finally:
         hosts.limit(slow, None)
     b = got["balance"]
-    assert got["decomposition"]["dims"] == [1, 2] and b["shares"][1] < 0.42, b
+    cal = b["calibrated_rates"]
+    # the columns follow the calibration (whose accuracy the strips' test checks)
+    assert got["decomposition"]["dims"] == [1, 2] and cal[1] < cal[0], b
+    assert abs(b["shares"][1] - cal[1] / sum(cal)) < 0.03, b
     assert b["repartitions"] == 0 and b["log"] == []
     assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "e.npy"))
 
