@@ -14,21 +14,11 @@ import numpy as np
 
 def balanced_split(weights, parts: int) -> list:
     """Split indices 0..n-1 into ``parts`` contiguous non-empty ranges of near-equal weight."""
-    w = np.asarray(weights, dtype=float) + 1e-9          # every row costs a little
-    n = len(w)
+    from .balance import weighted_split
+    n = len(weights)
     if not 1 <= parts <= n:
         raise ValueError(f"cannot split {n} rows or columns into {parts} parts")
-    cum = np.concatenate([[0.0], np.cumsum(w)])          # cum[c]: weight of rows < c
-    cuts = [0]
-    for k in range(1, parts):
-        target = cum[-1] * k / parts
-        c = int(np.searchsorted(cum, target))             # first c with cum[c] >= target
-        if c > 0 and target - cum[c - 1] < cum[c] - target:
-            c -= 1                                        # the nearer of the two cuts
-        c = min(max(c, cuts[-1] + 1), n - (parts - k))   # keep every part non-empty
-        cuts.append(c)
-    cuts.append(n)
-    return [(a, b) for a, b in zip(cuts, cuts[1:])]
+    return weighted_split(weights, np.ones(parts))
 
 
 def _plain_split(weights, parts, lines, what):
