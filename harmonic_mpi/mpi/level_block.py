@@ -56,7 +56,7 @@ class LevelBlock:
         self.stepper = None             # multigrid: a PartMultigrid, whose cycle is a "sweep"
         self.initial = self.dec         # the master's layout: the parts go back to it at the end
         self.meter = RateMeter()        # this part's cells relaxed per kernel second
-        self.kernel_seconds, self.relaxed, self.rate = 0.0, 0, 0.0
+        self.kernel_seconds, self.relaxed = 0.0, 0
         self.log = []                   # dynamic balance: (t, cuts..., rates...) per exchange
         self.estimate = None            # the parts' averaged rates (the same on every part)
         self.moves = 0
@@ -258,7 +258,6 @@ class LevelBlock:
         rates = np.zeros(self.dec.parts)
         req = self.comm.Iallgather(np.array([self.meter.take()]), rates)
         wait([req], self.timeout, "lost rank (rate exchange)")
-        self.rate = float(rates[self.part])
         # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
         # follow an average that halves the weight of each older window
         self.estimate = rates if self.estimate is None else 0.5 * (self.estimate + rates)
