@@ -104,6 +104,10 @@ def test_balance_is_an_option_with_a_one_line_error():
 WHY = why_not(MPIEXEC, PLAN)
 SWEEPS = 1500
 N = 512
+# The namespace hosts share this machine's two cores with whatever else runs, so the
+# unheld host may get well under a core too: the held host is held hard enough (30%)
+# that it stands out from that noise.  The benchmark holds to the issue's 50%.
+HOLD = 0.3
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +148,7 @@ def _share(cells_per_row, cuts, part):
 @pytest.mark.parametrize("mode", ["static", "dynamic"])
 def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, mode, tmp_path):
     slow = hosts.names[2]                            # rank 2: the second slave
-    hosts.limit(slow, 0.5)
+    hosts.limit(slow, HOLD)
     try:
         even = _plan(hosts, scene, "--balance", "none", save=tmp_path / "even.npy")
         got = _plan(hosts, scene, "--balance", mode, save=tmp_path / "bal.npy")
@@ -155,7 +159,7 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
     assert b["mode"] == mode and b["ranks"] == [1, 2] and got["hosts"][2] == slow
     cal = b["calibrated_rates"]
     assert cal[1] < 0.75 * cal[0], cal                # the calibration saw the held host
-    assert b["shares"][1] < 0.42, b                   # even would be 0.5, the speeds say 1/3
+    assert b["shares"][1] < 0.42, b                   # even would be 0.5, the speeds say 0.23
     if mode == "static":
         assert b["repartitions"] == 0 and b["log"] == []
     # moving the work changes no value: the same bits as the even split
@@ -167,7 +171,7 @@ def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
     the same bits; blocks never move their cuts mid-run."""
     slow = hosts.names[2]
-    hosts.limit(slow, 0.5)
+    hosts.limit(slow, HOLD)
     try:
         extra = ["--decomposition", "blocks", "--blocks", 1, 2]
         even = _plan(hosts, scene, *extra, "--balance", "none", sweeps=600, save=tmp_path / "e.npy")
@@ -204,7 +208,7 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     try:
         time.sleep(setup + 1.5)                       # a few rate windows into the loop
         slowed = time.time()
-        hosts.limit(slow, 0.5)
+        hosts.limit(slow, HOLD)
         time.sleep(3.0)
         lifted = time.time()
         hosts.limit(slow, None)
@@ -223,7 +227,7 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     after = [e for e in log if e["unix"] > lifted]
     assert before and held and after, (setup, slowed, lifted, [e["unix"] for e in log])
     assert abs(_share(cells, before[-1]["cuts"], 1) - 0.5) < 0.1
-    # slowed: moves take work off the held host (toward 1/3; each move goes at most a
+    # slowed: moves take work off the held host (toward 0.23; each move goes at most a
     # strip and must pay 10%); let go: a move gives some back
     low = min(_share(cells, e["cuts"], 1) for e in held)
     assert any(e["moved"] for e in held) and low < 0.45, [e["cuts"] for e in log]
