@@ -483,6 +483,26 @@ def test_get_field_fits_the_frame_by_downsampling():
     assert P.field_factor((10, 10), 100) == 0                 # nothing fits: field_too_large
 
 
+def test_get_field_sends_any_level_of_the_pyramid():
+    grid = OccupancyGrid(np.zeros((64, 80), dtype=bool), resolution=0.1)
+    svc = Service(grid, FieldEngine(grid.blocked, levels=3), max_frame=P.MAX_FRAME)
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 3, 3))
+    ask(svc, "set_goal", **centre(grid, 70, 60))
+    for _ in range(20):
+        svc.tick()
+    levels = ask(svc, "status")["levels"]
+    fine, top = ask(svc, "get_field"), ask(svc, "get_field", level=2)
+    assert fine["level"] == 0 and fine["factor"] == 1 and fine["shape"] == [64, 80]
+    f = levels[2]["factor"]
+    assert top["level"] == 2 and top["factor"] == f and top["shape"] == levels[2]["shape"]
+    assert math.isclose(top["resolution"], 0.1 * f) and top["converged"] == levels[2]["converged"]
+    log_v, _ = P.unpack_field(top)
+    assert log_v[60 // f, 70 // f] == 0.0                      # the goal's coarse cell
+    for bad, reason in ((3, "bad_value"), (-1, "bad_value"), ("1", "wrong_type"), (True, "wrong_type")):
+        r = ask(svc, "get_field", level=bad)
+        assert r["type"] == "error" and r["reason"] == reason, (bad, r)
+
+
 def test_field_packing_round_trip():
     rng = np.random.default_rng(1)
     log_v = -rng.random((7, 13)) * 50

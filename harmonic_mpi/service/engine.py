@@ -209,11 +209,13 @@ class FieldEngine:
             return None
         return tuple(self.planner.window.origin)
 
-    def field(self) -> FieldView:
+    def field(self, level: int = 0) -> FieldView:
+        """Level ``level``'s log V (0 the finest), its blocked cells and the window's
+        origin; Nones without a field.  The caller checks ``level`` < len(levels())."""
         if self.planner is None:
             return FieldView(None, None, None)
-        lev = self.planner.levels[0]
-        return FieldView(self.planner.known_log(0), lev.problem.blocked,
+        lev = self.planner.levels[level]
+        return FieldView(self.planner.known_log(level), lev.problem.blocked,
                          tuple(self.planner.window.origin))
 
     def levels(self) -> list:
@@ -230,6 +232,11 @@ class FieldEngine:
 
     def balance_status(self):
         """status.balance: None in one process (nothing to balance)."""
+        return None
+
+    def round_count(self):
+        """status.rounds: None in one process (no rounds: the server relaxes between
+        requests)."""
         return None
 
     # -- start-up -------------------------------------------------------------------

@@ -251,14 +251,18 @@ class MpiEngine(FieldEngine):
             lev.sweeps, lev.residual = patch.sweeps, patch.residual
             lev.changed()
 
-    def field(self):
+    def field(self, level: int = 0):
         if self.planner is not None:
             self._advance()
-            fine = self._levels()[0]
-            if self.relaxing and not fine.converged:
-                fine.field = self.running.round.snapshot(0)
-                fine.changed()
-        return super().field()
+            lev = self._levels()[level]
+            if self.relaxing and level < self._slave_levels() and not lev.converged:
+                lev.field = self.running.round.snapshot(level)
+                lev.changed()
+        return super().field(level)
+
+    def round_count(self) -> int:
+        """Rounds the slaves have started (each a field's relaxation between changes)."""
+        return self.rounds
 
     def hosts(self) -> list:
         """Rank 0's host, then each slave's (known from the first round on)."""

@@ -87,6 +87,15 @@ def _tuples(n):
 
 points, rects = _tuples(2), _tuples(4)
 
+
+def index(v, where):
+    """A non-negative integer (get_field's level); the service checks its range."""
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise ProtocolError("wrong_type", f"{where} must be an integer, not {_kind(v)}")
+    if v < 0:
+        raise ProtocolError("bad_value", f"{where} must be 0 or more")
+    return v
+
 # type -> {field: (checker, required)}.  add/remove_obstacles need cells or rects.
 _OBSTACLES = {"cells": (points, False), "rects": (rects, False)}
 SCHEMA = {
@@ -98,7 +107,7 @@ SCHEMA = {
     "remove_obstacles": _OBSTACLES,
     "set_robot": {"x": (number, True), "y": (number, True), "theta": (number, True)},
     "get_command": {},
-    "get_field": {},
+    "get_field": {"level": (index, False)},
     "status": {},
     "shutdown": {},
 }

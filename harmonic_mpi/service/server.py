@@ -146,7 +146,12 @@ class Service:
         return None if active is None else {"name": active[0], "x": active[2][0], "y": active[2][1]}
 
     def _get_field(self, req):
-        log_v, blocked, origin = self.engine.field()
+        k = req.get("level", 0)
+        levels = self.engine.levels()
+        if levels and k >= len(levels):
+            raise ProtocolError("bad_value", f"level {k}: there are {len(levels)} levels (0 to "
+                                             f"{len(levels) - 1})")
+        log_v, blocked, origin = self.engine.field(k) if levels else self.engine.field()
         if log_v is None:
             raise ProtocolError("no_field", f"no field yet: {self.engine.note or 'not solved yet'}")
         factor = P.field_factor(log_v.shape, self.max_frame)
@@ -154,9 +159,13 @@ class Service:
             raise ProtocolError("field_too_large", f"a {log_v.shape[1]}x{log_v.shape[0]} field "
                                                    f"does not fit --max-frame {self.max_frame}")
         lv, bl = P.downsample(log_v, blocked, factor)
-        return {**P.pack_field(lv, bl), "origin": list(origin), "factor": factor,
-                "resolution": self.state.grid.resolution * factor,
-                "map_version": self.state.version, "converged": self.engine.converged}
+        level = levels[k]
+        # factor and resolution are the level's cells against the map's, downsampling included
+        return {**P.pack_field(lv, bl), "origin": list(origin), "level": k,
+                "factor": factor * level.factor,
+                "resolution": self.state.grid.resolution * factor * level.factor,
+                "map_version": self.state.version,
+                "converged": self.engine.converged if k == 0 else bool(level.converged)}
 
     def _status(self, req=None):
         eng, st = self.engine, self.state
@@ -169,8 +178,11 @@ class Service:
                 "map": {"shape": [g.height, g.width], "resolution": g.resolution,
                         "origin": [float(g.origin[0]), float(g.origin[1])]},
                 "robot": None if st.robot is None else list(st.robot[1]),
-                "goal": self._goal(), "intermediates": list(st.intermediates), "note": eng.note,
-                "hosts": eng.hosts(), "balance": eng.balance_status(),
+                "goal": self._goal(), "intermediates": list(st.intermediates),
+                "intermediate_goals": [{"name": k, "x": xy[0], "y": xy[1]}
+                                       for k, (_, xy) in st.intermediates.items()],
+                "note": eng.note,
+                "hosts": eng.hosts(), "balance": eng.balance_status(), "rounds": eng.round_count(),
                 "window": None if window is None else list(window),
                 "endpoint": self.endpoint}
 
