@@ -81,6 +81,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=_finite(float, 0.0, lo_open=True), default=180.0, metavar="S")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     p.add_argument("--png", metavar="FILE", help="draw the map, field and trajectory")
+    p.add_argument("--view", metavar="[HOST:]PORT",
+                   help="serve the live SPOTT page here (spott-view; docs/view.md)")
+    p.add_argument("--view-token", metavar="T",
+                   help="the page's token: needed for a non-loopback --view (else $SPOTT_VIEW_TOKEN)")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record the run as MCAP in Foxglove's schemas (docs/recording.md)")
     return p
 
 
@@ -118,7 +124,8 @@ def summary(ctrl: dict | None, link: dict | None, robot: dict | None) -> dict:
             "link": link_summary(link, robot),
             "replans": int(ctrl.get("replans", 0)),
             "deadline_misses": int(ctrl.get("deadline_misses", 0)),
-            "ticks": _ticks(ctrl.get("rules"))}
+            "ticks": _ticks(ctrl.get("rules")),
+            "goal": ctrl.get("goal"), "loop_ms": ctrl.get("loop_ms")}
 
 
 def _ticks(rules) -> int:
@@ -250,11 +257,22 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                     c.stop()
                     children.remove(c)
         planner_ep = planner.wait_endpoint(READY_TIMEOUT)
+    observers = (["--ui", "tcp://127.0.0.1:0"] if args.view else []) + \
+        (["--record", args.record] if args.record else [])
     ctrl = Child("spott-controller", [
         tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),
-        "--timeout", repr(args.timeout), "--json", str(detail_file)])
+        "--timeout", repr(args.timeout), "--json", str(detail_file), *observers])
     children.append(ctrl)
+    if args.view:
+        line = ctrl.wait_line(lambda s: "views at" in s, READY_TIMEOUT)
+        ui = line.rsplit("views at", 1)[1].strip()
+        env = {"SPOTT_VIEW_TOKEN": args.view_token} if args.view_token else None
+        view = Child("spott-view", [tool("spott-view"), "--controller", ui, "--planner", planner_ep,
+                                    "--bind", args.view], env=env)
+        children.append(view)
+        url = view.wait_line(lambda s: "serving on" in s, READY_TIMEOUT).rsplit("serving on", 1)[1].strip()
+        print(f"{PROG}: the live view is at {url}", file=sys.stderr, flush=True)
     return planner_ep, robot_addr, ready["listen"]
 
 
@@ -272,12 +290,18 @@ def run(args) -> int:
         print(f"{PROG}: planner {planner_ep}, robot {robot_addr}, link {link_addr}; "
               f"running to ({args.goal[0]:g}, {args.goal[1]:g})", file=sys.stderr, flush=True)
         live = Live(args.map, robot_addr, key) if args.live else None
+        view = next((c for c in children if c.name == "spott-view"), None)
         deadline = time.monotonic() + args.timeout + 30.0
         while ctrl.proc.poll() is None:
             for c in (planner, robot, link):
                 if c.proc.poll() is not None:
                     raise LaunchError(f"{c.name} died unexpectedly with status "
                                     f"{c.proc.returncode}{c.tail()}")
+            if view is not None and view.proc.poll() is not None:
+                # the page is an observer: the run goes on without it, said once
+                print(f"{PROG}: note: spott-view exited with status {view.proc.returncode}"
+                      f"{view.tail()}; the run goes on", file=sys.stderr, flush=True)
+                view = None
             if time.monotonic() > deadline:
                 raise LaunchError(f"spott-controller did not finish within {args.timeout + 30:g} s")
             if live is not None:
@@ -289,7 +313,10 @@ def run(args) -> int:
             raise LaunchError(f"spott-controller exited with status {ctrl.proc.returncode}"
                             f"{ctrl.tail()}")
         field = _get_field(planner_ep) if args.png else None
-        # shutdown order: link, robot, planner (controller is already gone)
+        # shutdown order: view, link, robot, planner (controller is already gone)
+        for c in children:
+            if c.name == "spott-view":
+                c.stop()
         link.stop()
         robot.stop()
         planner.stop()
@@ -342,8 +369,24 @@ def _get_field(endpoint: str) -> dict | None:
         return None
 
 
+def _check_view(p, args):
+    """The page's bind, checked before anything starts (spott-view checks it again)."""
+    if not args.view:
+        return
+    from harmonic_mpi.errors import UserError
+    from .view.server import is_loopback, parse_bind
+    try:
+        host, _ = parse_bind(args.view)
+    except UserError as e:
+        p.error(str(e).replace("--bind", "--view"))
+    if not is_loopback(host) and not (args.view_token or os.environ.get("SPOTT_VIEW_TOKEN")):
+        p.error(f"--view {args.view}: a non-loopback bind needs --view-token (or $SPOTT_VIEW_TOKEN)")
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    p = build_parser()
+    args = p.parse_args(argv)
+    _check_view(p, args)
     return run(args)
 
 

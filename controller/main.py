@@ -22,7 +22,7 @@ from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
 from harmonic_mpi.geometry import wrap_angle
 
-from . import tr
+from . import frames, tr
 from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
 from .mapdb import MapDB
 from .planner_link import PlannerLink
@@ -44,6 +44,7 @@ GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
 CELLS_PER_REQUEST = 500      # obstacle cells per add/remove request (well under --max-frame)
 EXIT_TIMEOUT = 3
+MAX_VIEW_OBSTACLES = 64
 
 
 
@@ -64,6 +65,10 @@ def build_parser():
     p.add_argument("--json", metavar="FILE", help="write the summary, trajectory and obstacles here")
     p.add_argument("--curve-server-key", metavar="F", help="the planner's CURVE public key file")
     p.add_argument("--curve-client-key", metavar="F", help="this client's CURVE secret key file")
+    p.add_argument("--ui", metavar="ENDPOINT",
+                   help="serve views (spott-view) here: tcp://127.0.0.1:PORT (0: any) or ipc://PATH")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record the run as MCAP in Foxglove's schemas (docs/recording.md)")
     return p
 
 
@@ -159,6 +164,32 @@ class Controller:
         self.deadline_misses = 0
         self.goal_held_since = None
         self.events = []
+        # what observers are shown (controller/frames.py)
+        self.ticks, self.tele_unix, self.last_state = 0, None, None
+        self.bearings, self.echoes = BEARINGS, [False] * len(BEARINGS)
+        self.mount_radius = self.footprint = MOUNT_RADIUS
+        self.user_rects = []             # obstacles a view added, world metres
+        self.goals = [[0.0, gx, gy]]     # the goal and each change of it: [t, x, y]
+        self.busy = []                   # seconds each tick spent working (not waiting)
+        self.sonar_map_at = -1.0
+        self.sonar_map_updates = -1
+        self.ui = self.recorder = self.watch = None
+        self.sinks = []
+        self.curve = curve
+        if args.ui:
+            from .ui import UiSocket
+            self.ui = UiSocket(self.ctx, args.ui)
+            self.sinks.append(self.ui)
+        if args.record:
+            from .record import Recorder
+            from .watch import PlannerWatch
+            try:
+                self.recorder = Recorder(args.record)
+            except OSError as e:
+                self.close_sinks()
+                raise UserError(f"--record {args.record}: {e.strerror or e}") from None
+            self.sinks.append(self.recorder)
+            self.watch = PlannerWatch(args.planner, curve=curve)
 
     # -- input ----------------------------------------------------------------------
 
@@ -187,6 +218,7 @@ class Controller:
                 self.distance += math.hypot(x - self.last_pose[0], y - self.last_pose[1])
             self.last_pose = (x, y, th)
             self.tele, self.tele_new = {**body, "pose": (x, y, th), "sonar": sonar}, True
+            self.tele_unix = time.time()
             self.collisions = max(self.collisions, int(body.get("collisions", 0) or 0))
             t = round(now - self.t0, 3)
             self.trajectory.append([t, x, y, th])
@@ -234,6 +266,7 @@ class Controller:
                     b += OVERLAP_SHIFT * (-1 if near[0] else 1)
             ranges.append(math.nan if explained or r > ECHO_MAX_M else r)
             bearings.append(b)
+        self.echoes = [math.isfinite(r) and r < self.mapdb.max_range - 1e-6 for r in ranges]
         return ranges, bearings
 
     def _obstacle_changes(self):
@@ -263,6 +296,8 @@ class Controller:
         found = [(int(x), int(y)) for y, x in zip(*self.sent.nonzero())]
         if found:
             self._send_cells("add_obstacles", found)
+        if self.user_rects:
+            self.link.send("add_obstacles", rects=[list(r) for r in self.user_rects])
         if self.last_pose is not None:
             self.link.send("set_robot", x=self.last_pose[0], y=self.last_pose[1], theta=self.last_pose[2])
 
@@ -315,6 +350,9 @@ class Controller:
     def tick(self, now):
         self._take_telemetry(now)
         self._take_replies(now)
+        if self.ui is not None:
+            for peer, req in self.ui.poll(self.snapshot):
+                self._steer(now, peer, req)
         if self.tele_new:
             self.tele_new = False
             pose = self.tele["pose"]
@@ -334,6 +372,10 @@ class Controller:
         self.rules[rule.name] += 1
         v, w = ACTIONS[rule.do](s)
         self._send_cmd(v, w)
+        self.last_state = s
+        self.ticks += 1
+        if self.sinks:
+            self._observe(now, rule, v, w)
         if rule.name == self.goal_rule:
             if self.goal_held_since is None:
                 self.goal_held_since = now
@@ -341,10 +383,88 @@ class Controller:
         self.goal_held_since = None
         return False
 
+    # -- observers: views and the recording -----------------------------------------
+
+    def _observe(self, now, rule, v, w):
+        out = [frames.frame_message(self, now, rule, v, w)]
+        db = self.mapdb
+        if db.updates != self.sonar_map_updates and now - self.sonar_map_at >= 1 / frames.SONAR_MAP_HZ:
+            self.sonar_map_at, self.sonar_map_updates = now, db.updates
+            out.append(frames.sonar_map_message(db, now - self.t0))
+        if self.watch is not None:
+            out += self.watch.take(self.tele["pose"] if self.tele else None,
+                                   level=(self.command or {}).get("level"))
+        for msg in out:
+            for sink in self.sinks:
+                sink.send(msg)
+
+    def snapshot(self) -> dict:
+        """What a view that subscribes now needs first: the map, the state so far."""
+        return {"map": frames.map_message(self.grid),
+                "sonar_map": frames.sonar_map_message(self.mapdb, time.monotonic() - self.t0),
+                "trajectory": self.trajectory, "goals": self.goals,
+                "started_unix": self.started_unix}
+
+    def _steer(self, now, peer, req):
+        """A view's request, checked as the planner would, acted on through the
+        controller's own planner messages; a bad one is answered and changes nothing."""
+        try:
+            if req["type"] == "set_goal":
+                x, y = self._point(req, "x", "y")
+                c = self.mapdb.cell(x, y)
+                if self.mapdb.blocked[c[1], c[0]]:
+                    raise UserError(f"({x:g}, {y:g}) is on a blocked cell")
+                self.goal, self.goal_held_since = (x, y), None
+                self.goals.append([round(now - self.t0, 3), x, y])
+                self.events.append([round(now - self.t0, 3), "goal-set"])
+                self.link.send("set_goal", x=x, y=y)
+                self.ui.reply(peer, req, goal=[x, y])
+            else:
+                rect = req.get("rect")
+                if not isinstance(rect, list) or len(rect) != 4:
+                    raise UserError("rect must be [x0, y0, x1, y1] (metres)")
+                x0, y0 = self._point({"x": rect[0], "y": rect[1]}, "x", "y")
+                x1, y1 = self._point({"x": rect[2], "y": rect[3]}, "x", "y")
+                r = [min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)]
+                if len(self.user_rects) >= MAX_VIEW_OBSTACLES:
+                    raise UserError(f"at most {MAX_VIEW_OBSTACLES} obstacles from views")
+                self.user_rects.append(r)
+                self.events.append([round(now - self.t0, 3), "obstacle-added"])
+                self.link.send("add_obstacles", rects=[r])
+                self.stats["replans"] += 1
+                self.ui.reply(peer, req, rect=r)
+        except UserError as e:
+            self.ui.reply_error(peer, req, "bad_value", str(e))
+
+    def _point(self, req, kx, ky):
+        try:
+            x, y = float(req[kx]), float(req[ky])
+        except (KeyError, TypeError, ValueError):
+            raise UserError(f"{kx} and {ky} must be numbers") from None
+        (ox, oy), r = self.grid.origin, self.grid.resolution
+        if not (math.isfinite(x) and math.isfinite(y)
+                and ox <= x < ox + self.grid.width * r and oy <= y < oy + self.grid.height * r):
+            raise UserError(f"({x:g}, {y:g}) is outside the map")
+        return x, y
+
+    def close_sinks(self):
+        if self.watch is not None:
+            self.watch.close()
+        for sink in self.sinks:
+            try:
+                sink.close()
+            except OSError as e:
+                print(f"spott-controller: {type(sink).__name__}: {e}", file=sys.stderr)
+        self.sinks = []
+
     def run(self) -> int:
         self.t0 = time.monotonic()
         self.started_unix = time.time()
         period = 1.0 / self.args.rate
+        if self.ui is not None:          # a ready line: spott-demo and users read the endpoint
+            print(f"spott-controller: views at {self.ui.endpoint}", file=sys.stderr, flush=True)
+        if self.recorder is not None:
+            self.recorder.send(frames.map_message(self.grid))
         end = None if self.args.timeout is None else self.t0 + self.args.timeout
         poller = zmq.Poller()
         poller.register(self.udp, zmq.POLLIN)
@@ -358,7 +478,9 @@ class Controller:
                 if now - deadline > period / 2:
                     self.deadline_misses += 1
                 self._drain_udp()
-                if self.tick(now):
+                done = self.tick(now)
+                self.busy.append(time.monotonic() - now)
+                if done:
                     reached = True
                     break
                 if was_up and not self.link.up:
@@ -400,7 +522,16 @@ class Controller:
                 "planner_reconnects": self.link.reconnects,
                 "telemetry": {"accepted": self.codec.stats["accepted"],
                               "rejected": sum(v for k, v in self.codec.stats.items() if k != "accepted")},
-                "deadline_misses": self.deadline_misses}
+                "deadline_misses": self.deadline_misses, "goal": list(self.goal),
+                "loop_ms": self._loop_ms()}
+
+    def _loop_ms(self) -> dict:
+        """Milliseconds each tick spent working (telemetry, replies, rule, observers)."""
+        if not self.busy:
+            return {"mean": None, "p99": None, "max": None}
+        b = np.asarray(self.busy) * 1e3
+        return {"mean": round(float(b.mean()), 3), "p99": round(float(np.percentile(b, 99)), 3),
+                "max": round(float(b.max()), 3)}
 
     def finish(self, reached):
         out = self.summary(reached)
@@ -408,7 +539,8 @@ class Controller:
             out["signal"] = self.stopping
         print(json.dumps(out), flush=True)
         if self.args.json:
-            full = {**out, "started_unix": self.started_unix, "goal": list(self.goal),
+            full = {**out, "started_unix": self.started_unix, "goals": self.goals,
+                    "view_obstacles": self.user_rects,
                     "trajectory": self.trajectory, "speeds": self.speeds, "events": self.events,
                     "obstacles": self._cells_to_world(
                         [(int(x), int(y)) for y, x in zip(*self.mapdb.found.nonzero())])}
@@ -417,6 +549,7 @@ class Controller:
                     json.dump(full, f)
             except OSError as e:
                 print(f"spott-controller: cannot write {self.args.json}: {e.strerror}", file=sys.stderr)
+        self.close_sinks()
         self.link.close()
         self.udp.close()
         self.ctx.term()

@@ -303,6 +303,8 @@ def main(argv=None) -> int:
         part = ap.add_mutually_exclusive_group()
         part.add_argument("--skip-loop", action="store_true", help="leave out the control loop")
         part.add_argument("--only-loop", action="store_true", help="only the control loop")
+        part.add_argument("--only-view", action="store_true",
+                          help="only the live view's and the recording's costs (scripts/view_section.py)")
         args = ap.parse_args(argv)
         if args.skip_loop:
             if args.loop_seconds is not None:
@@ -315,12 +317,16 @@ def main(argv=None) -> int:
             args.ranks = 1
         if args.ranks < 1:
             raise UserError(f"--ranks {args.ranks}: must be >= 1")
-        if not args.only_loop and not Path(args.map).is_file():
+        if args.only_view:
+            args.ranks = args.ranks or 3
+        if not (args.only_loop or args.only_view) and not Path(args.map).is_file():
             raise UserError(f"--map {args.map}: not found (the shared maps folder is absent?)")
     except UserError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
     check_writable(PROG, args.json, "--json")
+    if args.only_view:
+        return _view_only(args)
     result = {"config": {"quick": args.quick, "skip_loop": args.skip_loop,
                          "only_loop": args.only_loop},
               "machine": machine_info()}
@@ -361,6 +367,25 @@ def main(argv=None) -> int:
     print("targets: " + ", ".join(f"{k} {'pass' if v['pass'] else 'FAIL'}" for k, v in targets.items()))
     return 0
 
+
+def _view_only(args) -> int:
+    from view_section import view_benchmark
+    result = {"config": {"only_view": True, "ranks": args.ranks, "repeats": 1 if args.quick else 2},
+              "machine": machine_info()}
+    try:
+        result["view"] = view_benchmark(args.ranks, result["config"]["repeats"])
+    except (RuntimeError, OSError, ValueError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
+    result["targets"] = result["view"]["targets"]
+    if not write_json(PROG, result, args.json):
+        return 1
+    v = result["view"]
+    print(f"view: page {v['page']}; planner rank 0 cpu {v['planner_rank0_cpu']}; "
+          f"loop ms {v['loop_ms_mean']}")
+    print("targets: " + ", ".join(f"{k} {v['measured']:.4g} {'pass' if v['pass'] else 'FAIL'}"
+                                  for k, v in result["targets"].items()))
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""The SPOTT GUI: spott-view's server and the page it serves (docs/view.md)."""

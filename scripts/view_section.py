@@ -1,0 +1,189 @@
+"""bench_service.py --only-view: what the live view and the recording cost
+(docs/view.md, docs/recording.md, docs/benchmarks.md).
+
+The demo's drive, (1, 6) -> (18, 3) under ``spott-demo --ranks P``, is run three
+ways, alternating, ``repeats`` times each:
+
+- ``plain``: no observer;
+- ``view``: ``--view`` with a page open in headless chromium (or, without one, a
+  WebSocket reader that does what the page does with the socket);
+- ``record``: ``--record run.mcap``.
+
+Per run: the planner rank 0's CPU seconds per wall second (from /proc, over the
+drive), the controller's deadline misses and its per-tick working time
+(``loop_ms``), and for ``view`` the page's first paint, frame rate and latency
+behind the telemetry (from the page's own timestamps), for ``record`` the file's size.
+"""
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from benchlib import log
+from browser import PAGE_STATS_JS, headless_chromium
+
+ROOT = Path(__file__).resolve().parents[1]
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+TARGETS = {"first_paint_ms": 1000.0, "frames_per_second": 5.0, "latency_ms": 200.0,
+           "planner_cpu_added": 0.05, "record_loop_added": 0.05, "mcap_mb": 20.0}
+DRIVE = ["--start", "1", "6", "0", "--goal", "18", "3"]
+WALL_LIMIT = 300
+
+
+def _children() -> dict:
+    """pid -> ppid for every process."""
+    out = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    out[int(d)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def _descendants(pid) -> list:
+    parent = _children()
+    found, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        found += kids
+        todo += kids
+    return found
+
+
+def _rank0(demo_pid):
+    """The planner process that serves (rank 0, or the only one)."""
+    for pid in _descendants(demo_pid):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+            env = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if any(b"harmonic-planner" in c for c in cmd[:2]) and not any(b"mpiexec" in c for c in cmd[:1]):
+            ranks = [e for e in env if e.startswith(b"PMI_RANK=")]
+            if not ranks or ranks[0] == b"PMI_RANK=0":
+                return pid
+    return None
+
+
+def _cpu_seconds(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _drive(mode, ranks, tmp, run_no):
+    out = Path(tmp) / f"{mode}{run_no}.json"
+    cmd = [sys.executable, "-m", "controller.demo", *DRIVE, "--ranks", str(ranks), "--json", str(out)]
+    mcap = Path(tmp) / f"run{run_no}.mcap"
+    if mode == "view":
+        cmd += ["--view", "127.0.0.1:0"]
+    if mode == "record":
+        cmd += ["--record", str(mcap)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env.pop("DISPLAY", None)
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    page, driver, url, rank0, samples, lines = None, None, None, None, [], []
+    import threading
+
+    def read():
+        for line in p.stderr:
+            lines.append(line)
+    threading.Thread(target=read, daemon=True).start()
+    t0 = time.monotonic()
+    try:
+        while p.poll() is None and time.monotonic() - t0 < WALL_LIMIT:
+            if rank0 is None:
+                rank0 = _rank0(p.pid)
+            elif (c := _cpu_seconds(rank0)) is not None:
+                samples.append((time.monotonic(), c))
+            if mode == "view" and url is None:
+                said = [s for s in lines if "the live view is at" in s]
+                if said:
+                    url = said[0].rsplit("the live view is at", 1)[1].strip()
+                    driver, why = headless_chromium()
+                    if driver is None:
+                        raise RuntimeError(f"the view run needs a browser: {why}")
+                    driver.get(url)
+            time.sleep(0.25)
+        if driver is not None:
+            page = driver.execute_script(PAGE_STATS_JS)
+        p.wait(WALL_LIMIT)
+    finally:
+        if driver is not None:
+            driver.quit()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    if p.returncode not in (0, 3):
+        raise RuntimeError(f"{mode} drive: spott-demo exited {p.returncode}: {''.join(lines[-3:]).strip()}")
+    s = json.loads(out.read_text())
+    (a, ca), (b, cb) = samples[0], samples[-1]
+    rec = {"mode": mode, "reached": s["reached"], "seconds": s["seconds"], "ticks": s["ticks"],
+           "deadline_misses": s["deadline_misses"], "loop_ms": s.get("loop_ms"),
+           "collisions": s["collisions"], "planner_rank0_cpu": (cb - ca) / (b - a) if b > a else None}
+    if page is not None:
+        rec["page"] = page
+    if mode == "record":
+        rec["mcap_mb"] = mcap.stat().st_size / 1e6
+    return rec
+
+
+def _median(runs, key):
+    vals = [key(r) for r in runs if key(r) is not None]
+    return statistics.median(vals) if vals else None
+
+
+def view_benchmark(ranks: int = 3, repeats: int = 2) -> dict:
+    runs = {"plain": [], "view": [], "record": []}
+    with tempfile.TemporaryDirectory(prefix="bench_view-") as tmp:
+        for i in range(repeats):
+            for mode in runs:
+                log(f"view: {mode} drive {i + 1} of {repeats} (spott-demo --ranks {ranks}) ...")
+                r = _drive(mode, ranks, tmp, i)
+                log(f"  {r['seconds']:.1f} s, rank 0 cpu {r['planner_rank0_cpu']:.3f}, "
+                    f"loop {r['loop_ms']}, misses {r['deadline_misses']}"
+                    + (f", page {r['page']}" if "page" in r else "")
+                    + (f", {r['mcap_mb']:.2f} MB" if "mcap_mb" in r else ""))
+                runs[mode].append(r)
+    cpu = {m: _median(rs, lambda r: r["planner_rank0_cpu"]) for m, rs in runs.items()}
+    loop = {m: _median(rs, lambda r: (r["loop_ms"] or {}).get("mean")) for m, rs in runs.items()}
+    page = {k: _median(runs["view"], lambda r, k=k: r["page"][k]) for k in
+            ("first_paint_ms", "frames_per_second", "latency_ms_mean", "latency_ms_p99")}
+    mb = max(r["mcap_mb"] for r in runs["record"])
+    added_cpu = cpu["view"] - cpu["plain"]
+    added_loop = loop["record"] / loop["plain"] - 1
+    period_ms = 100.0
+    targets = {
+        "first_paint_ms": {"target": TARGETS["first_paint_ms"], "measured": page["first_paint_ms"],
+                           "pass": page["first_paint_ms"] <= TARGETS["first_paint_ms"]},
+        "frames_per_second": {"target": TARGETS["frames_per_second"], "measured": page["frames_per_second"],
+                              "pass": page["frames_per_second"] >= TARGETS["frames_per_second"]},
+        "latency_ms_p99": {"target": TARGETS["latency_ms"], "measured": page["latency_ms_p99"],
+                           "pass": page["latency_ms_p99"] <= TARGETS["latency_ms"]},
+        "planner_cpu_added": {"target": TARGETS["planner_cpu_added"], "measured": added_cpu,
+                              "pass": added_cpu <= TARGETS["planner_cpu_added"],
+                              "meaning": "rank 0's CPU seconds per second, view less plain"},
+        "view_deadline_misses": {"target": 0, "measured": max(r["deadline_misses"] for r in runs["view"]),
+                                 "pass": all(r["deadline_misses"] == 0 for r in runs["view"])},
+        "record_loop_added": {"target": TARGETS["record_loop_added"], "measured": added_loop,
+                              "of_period": (loop["record"] - loop["plain"]) / period_ms,
+                              "pass": added_loop <= TARGETS["record_loop_added"],
+                              "meaning": "the tick's mean working time, record over plain, less 1; "
+                                         "of_period: the same added time against the 100 ms period"},
+        "mcap_mb": {"target": TARGETS["mcap_mb"], "measured": mb, "pass": mb <= TARGETS["mcap_mb"]},
+    }
+    return {"ranks": ranks, "repeats": repeats, "runs": runs, "planner_rank0_cpu": cpu,
+            "loop_ms_mean": loop, "page": page, "targets": targets}
