@@ -27,7 +27,7 @@ from browser import PAGE_STATS_JS, headless_chromium  # noqa: E402
 
 VIEW, DEMO = tool("spott-view"), tool("spott-demo")
 ARTIFACTS = ROOT / "test-artifacts" / "view"
-CLICKED_GOAL = (10.0, 6.0)          # in the corridor, on the way: the run ends there
+CLICKED_GOAL = (12.0, 6.1)          # mid-corridor between doors, on the way: the run ends there
 OBSTACLE = (3.0, 9.0, 4.0, 10.0)    # in a room off the route
 
 
