@@ -3,7 +3,7 @@ waits while the field iterates, and whether the whole SPOTT control loop keeps i
 10 Hz deadlines.
 
     python scripts/bench_service.py --json FILE [--quick] [--map FILE]
-                                    [--loop-seconds S] [--ranks P] [--skip-loop | --only-loop]
+                                    [--loop-seconds S] [--ranks P] [--skip-loop | --only-loop | --only-view]
 
 The service runs as a subprocess on tcp://127.0.0.1:<free port> over a 512 x 512
 window (the shared map AR0603SR, --resolution 0.1), with the robot and the goal far
@@ -37,6 +37,13 @@ back to back (10,000; --quick 2,000) and times each reply.  JSON sections:
                   iterating (steps > 0 and not converged at the end); deadline_misses
                   == 0 over the control loop: pass/fail.  --skip-loop leaves out the
                   control loop, --only-loop everything else.
+
+``view``          --only-view, alone: the live view's and the recording's costs on the
+                  demo's drive under spott-demo --ranks P (default 3), plain, --view
+                  with a page in headless chromium, and --record, alternating
+                  (scripts/view_section.py): the page's first paint, frame rate and
+                  latency, the planner rank 0's added CPU, the controller's deadline
+                  misses and tick time, the MCAP's size.
 
 A benchmark, not a test: the numbers depend on the machine and on its load.
 """
