@@ -17,7 +17,7 @@ from conftest import read_lines
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = [sys.executable, "-m", "controller.demo"]
 SUMMARY_KEYS = {"reached", "seconds", "distance_m", "collisions", "commands", "levels_used",
-                "link", "replans", "deadline_misses", "ticks"}
+                "link", "replans", "deadline_misses", "ticks", "goal", "loop_ms"}
 
 # A stand-in for spott-controller in the tests of the launcher's process handling
 # (signals, a child that dies): it checks its CLI and sleeps. The summary is tested
@@ -187,6 +187,9 @@ def test_summary_json_and_png_of_a_short_run(tmp_path):
     assert s["reached"] is True and s["collisions"] == 0
     assert 1.5 <= s["distance_m"] < 4.0, s                # 2 m to go, 0.3 m tolerance
     assert s["commands"] > 0 and s["ticks"] > 0, s
+    ms = s["loop_ms"]                                     # a tick works, then waits: < 100 ms
+    assert 0 < ms["mean"] <= ms["p99"] <= ms["max"] < 100, ms
+    assert s["goal"] == [3.0, 6.0]
     # the link's count of what the controller sent is the controller's own count
     assert s["link"]["sent"] == s["commands"] and s["link"]["lost"] == 0, s
     assert s["link"]["rejected"] == 0
