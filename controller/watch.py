@@ -27,30 +27,34 @@ STATUS_KEYS = ("sweeps", "sweeps_per_second", "levels", "converged", "restarts",
                "uptime", "map", "rounds")
 
 
+NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+
+
 def descent(log_v, blocked, start, max_steps=MAX_PATH) -> list:
     """Cells (x, y) from ``start`` up the field to its top (log V = 0, the goal):
     each step to the 8-neighbour with the highest log V, while that is higher.  A
     harmonic field has no local maximum but the goal, so the path ends there unless
-    the start is cut off (log V = -inf) or the field is still far from converged."""
+    the start is cut off (log V = -inf) or the field is still far from converged.
+    Each cell's best step is found for the whole grid at once (numpy), so that the
+    walk itself is a few list lookups: the thread holds the GIL only briefly."""
     h, w = log_v.shape
     x, y = start
     if not (0 <= x < w and 0 <= y < h) or blocked[y, x] or not np.isfinite(log_v[y, x]):
         return []
+    pad = np.full((h + 2, w + 2), -np.inf)
+    pad[1:-1, 1:-1] = np.where(blocked, -np.inf, log_v)
+    best, step = pad[1:-1, 1:-1].copy(), np.full((h, w), -1, dtype=np.int8)
+    for k, (dy, dx) in enumerate(NEIGHBOURS):       # the first strictly higher wins ties
+        nb = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+        higher = nb > best
+        best[higher], step[higher] = nb[higher], k
     out = [(x, y)]
     for _ in range(max_steps):
-        best, bx, by = log_v[y, x], -1, -1
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                nx, ny = x + dx, y + dy
-                if (dx or dy) and 0 <= nx < w and 0 <= ny < h and not blocked[ny, nx] \
-                        and log_v[ny, nx] > best:
-                    best, bx, by = log_v[ny, nx], nx, ny
-        if bx < 0:
+        k = step[y, x]
+        if k < 0 or log_v[y, x] >= 0.0:
             break
-        x, y = bx, by
-        out.append((x, y))
-        if log_v[y, x] >= 0.0:
-            break
+        y, x = y + NEIGHBOURS[k][0], x + NEIGHBOURS[k][1]
+        out.append((int(x), int(y)))
     return out
 
 

@@ -46,6 +46,33 @@ def test_binds_and_json():
                                                                              "b": [None, 1.5]}
 
 
+def test_the_descent_path_climbs_to_the_goal_around_walls():
+    import numpy as np
+    from controller.watch import descent, field_path
+    from harmonic_mpi.service.protocol import pack_field
+    h, w = 30, 40
+    yy, xx = np.mgrid[0:h, 0:w]
+    blocked = np.zeros((h, w), bool)
+    blocked[15, :30] = True                               # a wall with a gap at the right
+    # a field that is higher nearer the goal (25, 35) along paths around the wall
+    log_v = -(np.abs(yy - 25) + np.abs(xx - 35) + np.where(yy < 15, 2 * (40 - xx), 0)) / 10.0
+    log_v[25, 35] = 0.0
+    log_v[blocked] = -np.inf
+    path = descent(log_v, blocked, (2, 2))
+    assert path[0] == (2, 2) and path[-1] == (35, 25)
+    values = [log_v[y, x] for x, y in path]
+    assert all(b > a for a, b in zip(values, values[1:]))          # every step climbs
+    assert not any(blocked[y, x] for x, y in path)
+    assert all(max(abs(x1 - x0), abs(y1 - y0)) == 1 for (x0, y0), (x1, y1) in zip(path, path[1:]))
+    assert descent(log_v, blocked, (5, 15)) == [] and descent(log_v, blocked, (99, 0)) == []
+    # on a field message: a 2x-downsampled window whose top-left is map cell (10, 4)
+    msg = {**pack_field(log_v, blocked), "factor": 2, "origin": [10, 4]}
+    pts = field_path(msg, {"shape": [100, 120], "resolution": 0.1, "origin": [0.0, 0.0]},
+                     (0.1 * (10 + 2 * 2 + 1), 0.1 * (100 - (4 + 2 * 2 + 1)), 0.0))
+    assert len(pts) == len(path) and pts[-1] == [round(0.1 * (10 + 35 * 2 + 1), 4),
+                                                 round(0.1 * (100 - (4 + 25 * 2 + 1)), 4)]
+
+
 @pytest.mark.parametrize("argv, says", [
     (["--controller", "tcp://127.0.0.1:1", "--bind", "0.0.0.0:0"], "needs --token"),
     (["--controller", "udp://x"], "--controller udp://x"),
