@@ -321,11 +321,9 @@ def main(argv=None) -> int:
         if not (math.isfinite(args.loop_seconds) and args.loop_seconds > 0):
             raise UserError(f"--loop-seconds {args.loop_seconds:g}: must be a positive number")
         if args.ranks is None:
-            args.ranks = 1
+            args.ranks = 3 if args.only_view else 1
         if args.ranks < 1:
             raise UserError(f"--ranks {args.ranks}: must be >= 1")
-        if args.only_view:
-            args.ranks = args.ranks or 3
         if not (args.only_loop or args.only_view) and not Path(args.map).is_file():
             raise UserError(f"--map {args.map}: not found (the shared maps folder is absent?)")
     except UserError as e:

@@ -61,17 +61,33 @@ def _descendants(pid) -> list:
 
 
 def _rank0(demo_pid):
-    """The planner process that serves (rank 0, or the only one)."""
+    """The planner process that serves: rank 0, or the only one.  Each rank forks
+    (harmonic_mpi/mpi/sentinel.py): the child works, so it is the one without a
+    planner child of its own."""
+    parent = _children()
+    found = []
     for pid in _descendants(demo_pid):
         try:
             cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
             env = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
         except OSError:
             continue
-        if any(b"harmonic-planner" in c for c in cmd[:2]) and not any(b"mpiexec" in c for c in cmd[:1]):
+        if any(b"harmonic-planner" in c for c in cmd[:2]) and b"mpiexec" not in cmd[0]:
             ranks = [e for e in env if e.startswith(b"PMI_RANK=")]
             if not ranks or ranks[0] == b"PMI_RANK=0":
-                return pid
+                found.append(pid)
+    leaves = [p for p in found if not any(parent.get(q) == p for q in found)]
+    return leaves[0] if len(leaves) == 1 else None
+
+
+def _controller(demo_pid):
+    for pid in _descendants(demo_pid):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if any(c.endswith(b"spott-controller") for c in cmd[:2]):
+            return pid
     return None
 
 
@@ -96,6 +112,7 @@ def _drive(mode, ranks, tmp, run_no):
     env.pop("DISPLAY", None)
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     page, driver, url, rank0, samples, lines = None, None, None, None, [], []
+    ctl, ctl_samples = None, []
     import threading
 
     def read():
@@ -105,10 +122,15 @@ def _drive(mode, ranks, tmp, run_no):
     t0 = time.monotonic()
     try:
         while p.poll() is None and time.monotonic() - t0 < WALL_LIMIT:
-            if rank0 is None:
-                rank0 = _rank0(p.pid)
-            elif (c := _cpu_seconds(rank0)) is not None:
+            now_rank0 = _rank0(p.pid)          # again each time: rank 0 forks after it starts
+            if now_rank0 is not None and now_rank0 != rank0:   # (None: it has exited)
+                rank0, samples = now_rank0, []
+            if rank0 is not None and (c := _cpu_seconds(rank0)) is not None:
                 samples.append((time.monotonic(), c))
+            if ctl is None:
+                ctl = _controller(p.pid)
+            elif (c := _cpu_seconds(ctl)) is not None:
+                ctl_samples.append((time.monotonic(), c))
             if mode == "view" and url is None:
                 said = [s for s in lines if "the live view is at" in s]
                 if said:
@@ -130,10 +152,14 @@ def _drive(mode, ranks, tmp, run_no):
     if p.returncode not in (0, 3):
         raise RuntimeError(f"{mode} drive: spott-demo exited {p.returncode}: {''.join(lines[-3:]).strip()}")
     s = json.loads(out.read_text())
-    (a, ca), (b, cb) = samples[0], samples[-1]
+    def share(points):
+        """CPU seconds per wall second between the first and the last sample."""
+        if len(points) < 2 or points[-1][0] <= points[0][0]:
+            return None
+        return (points[-1][1] - points[0][1]) / (points[-1][0] - points[0][0])
     rec = {"mode": mode, "reached": s["reached"], "seconds": s["seconds"], "ticks": s["ticks"],
            "deadline_misses": s["deadline_misses"], "loop_ms": s.get("loop_ms"),
-           "collisions": s["collisions"], "planner_rank0_cpu": (cb - ca) / (b - a) if b > a else None}
+           "collisions": s["collisions"], "planner_rank0_cpu": share(samples), "controller_cpu": share(ctl_samples)}
     if page is not None:
         rec["page"] = page
     if mode == "record":
@@ -153,13 +179,15 @@ def view_benchmark(ranks: int = 3, repeats: int = 2) -> dict:
             for mode in runs:
                 log(f"view: {mode} drive {i + 1} of {repeats} (spott-demo --ranks {ranks}) ...")
                 r = _drive(mode, ranks, tmp, i)
-                log(f"  {r['seconds']:.1f} s, rank 0 cpu {r['planner_rank0_cpu']:.3f}, "
+                log(f"  {'reached' if r['reached'] else 'NOT reached'} in {r['seconds']:.1f} s, rank 0 cpu {r['planner_rank0_cpu'] or 0:.3f}, "
+                    f"controller cpu {r['controller_cpu'] or 0:.3f}, "
                     f"loop {r['loop_ms']}, misses {r['deadline_misses']}"
                     + (f", page {r['page']}" if "page" in r else "")
                     + (f", {r['mcap_mb']:.2f} MB" if "mcap_mb" in r else ""))
                 runs[mode].append(r)
     cpu = {m: _median(rs, lambda r: r["planner_rank0_cpu"]) for m, rs in runs.items()}
     loop = {m: _median(rs, lambda r: (r["loop_ms"] or {}).get("mean")) for m, rs in runs.items()}
+    ctl_cpu = {m: _median(rs, lambda r: r["controller_cpu"]) for m, rs in runs.items()}
     page = {k: _median(runs["view"], lambda r, k=k: r["page"][k]) for k in
             ("first_paint_ms", "frames_per_second", "latency_ms_mean", "latency_ms_p99")}
     mb = max(r["mcap_mb"] for r in runs["record"])
@@ -180,10 +208,14 @@ def view_benchmark(ranks: int = 3, repeats: int = 2) -> dict:
                                  "pass": all(r["deadline_misses"] == 0 for r in runs["view"])},
         "record_loop_added": {"target": TARGETS["record_loop_added"], "measured": added_loop,
                               "of_period": (loop["record"] - loop["plain"]) / period_ms,
+                              "controller_cpu_added": ctl_cpu["record"] - ctl_cpu["plain"],
                               "pass": added_loop <= TARGETS["record_loop_added"],
                               "meaning": "the tick's mean working time, record over plain, less 1; "
-                                         "of_period: the same added time against the 100 ms period"},
+                                         "of_period: the same added time against the 100 ms period; "
+                                         "controller_cpu_added: its CPU seconds per second, record "
+                                         "less plain"},
         "mcap_mb": {"target": TARGETS["mcap_mb"], "measured": mb, "pass": mb <= TARGETS["mcap_mb"]},
     }
     return {"ranks": ranks, "repeats": repeats, "runs": runs, "planner_rank0_cpu": cpu,
-            "loop_ms_mean": loop, "page": page, "targets": targets}
+            "loop_ms_mean": loop, "controller_cpu": ctl_cpu, "page": page,
+            "targets": targets}
