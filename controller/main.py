@@ -533,8 +533,21 @@ class Controller:
         return {"mean": round(float(b.mean()), 3), "p99": round(float(np.percentile(b, 99)), 3),
                 "max": round(float(b.max()), 3)}
 
+    def _planner_hosts(self):
+        """The planner's hosts (rank 0's, then each slave's) from one status request on
+        a socket of its own, or None when it does not answer within half a second: a
+        run's summary says where its field was relaxed."""
+        from harmonic_mpi.service.client import ClientError, PlannerClient
+        try:
+            with PlannerClient(self.args.planner, timeout=0.5, retries=1, curve=self.curve,
+                               context=self.ctx) as c:
+                return c.request("status").get("hosts")
+        except (ClientError, zmq.ZMQError):
+            return None
+
     def finish(self, reached):
         out = self.summary(reached)
+        out["planner_hosts"] = self._planner_hosts()
         if self.stopping:
             out["signal"] = self.stopping
         print(json.dumps(out), flush=True)

@@ -269,6 +269,8 @@ def _run_to_goal(procs, key_file, tmp_path, world, timeout):
     ctl = _controller(procs, port, robot, key_file, (18.0, 3.0), str(out), timeout)
     rc, s = _finish(ctl, timeout + 20)
     assert rc == 0 and s["reached"] and s["collisions"] == 0, s
+    import socket
+    assert s["planner_hosts"] == [socket.gethostname()], s    # one process, here
     return s, json.loads(out.read_text())
 
 

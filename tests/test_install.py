@@ -87,6 +87,9 @@ def test_the_venv_runs_its_own_copy_with_the_maps(venv, elsewhere):
         assert Path(m).is_file(), m
     for pgm in ("spott_office.pgm", "spott_office_world.pgm"):   # the .yaml's images
         assert (Path(found["maps"][1]).parent / pgm).is_file(), pgm
+    # the live view's page ships in the package (spott-view serves it from there)
+    static = Path(found["files"][1]).parent / "view" / "static"
+    assert (static / "index.html").is_file() and (static / "view.js").is_file(), static
 
 
 @pytest.mark.slow
