@@ -15,9 +15,22 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /app
+# The dependencies first, from pyproject.toml alone: this layer stays cached until
+# they change, so a change to the code rebuilds in seconds.
+COPY pyproject.toml /app/
+RUN python3 -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+print('\n'.join(p['dependencies'] + p['optional-dependencies']['test']))" > /tmp/requirements.txt \
+ && python3 -m pip install -r /tmp/requirements.txt \
+ && rm /tmp/requirements.txt
 COPY . /app
 # Installed exactly as README.md's Quick start does.
 RUN python3 -m pip install -e ".[test]"
+# mpich's wheel puts libmpi.so.12 in sys.prefix/lib (/usr/local/lib here, and also
+# where a distribution's python has pip install), which the loader's cache does not
+# list until ldconfig: without this mpi4py cannot load the MPI library.
+RUN python3 -c "import sys; print(sys.prefix + '/lib')" > /etc/ld.so.conf.d/spott-mpich.conf \
+ && ldconfig \
+ && python3 -c "from mpi4py import MPI; MPI.Get_library_version()"
 # Compile numba's kernels into the image once (cache=True writes beside the
 # sources), so that no container waits for them at start-up.
 RUN harmonic-plan harmonic_mpi/data/office.map --start 3 3 --goal 90 60 --levels 3 --format json > /dev/null \

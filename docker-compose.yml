@@ -66,8 +66,9 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "spott-node", "health", "planner-worker"]
-    deploy:
-      replicas: 2
+    # `scale`, not deploy.replicas: docker compose (v2) and docker-compose 1.29 (v1,
+    # without --compatibility) both read it
+    scale: 2
 
   robot:
     image: spott:latest

@@ -22,10 +22,12 @@ PLANNER_COMMAND = None      # what the planner fixtures start; None: harmonic-pl
 # The skips CI accepts (CI=true): a pattern of the skip's reason -> why it is expected.
 # Any other skip fails the run there: a test that CI cannot run is a test that is lost.
 EXPECTED_SKIPS = {
-    # CI has shared/ beside the checkout, root and network namespaces: a skip for any of
-    # those there means a test was lost, so only the engine CI lacks is expected
-    r"^neither `docker compose` nor docker-compose works": "docker is not part of the test "
-                                                           "environment; the file is parsed",
+    # CI has shared/ beside the checkout, root, network namespaces, and (.ci/run installs
+    # and starts them) chromium and a Docker engine: a skip for any of those there means
+    # a test was lost.  Only `docker compose config` may be missing where the compose
+    # tool could not be installed; the file is still parsed then
+    r"^neither `docker compose` nor docker-compose works": "the compose tool could not be "
+                                                           "installed; the file is parsed",
 }
 
 

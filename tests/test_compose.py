@@ -376,10 +376,13 @@ def test_planner_worker_is_scalable():
     assert "container_name" not in worker, "a container_name stops --scale"
     assert "hostname" not in worker, "every replica would have the same hostname"
     assert not worker.get("ports"), "a host port stops --scale (the second replica clashes)"
-    replicas = (worker.get("deploy") or {}).get("replicas")
+    # scale, which both compose versions read (v1 reads deploy.replicas only with
+    # --compatibility)
+    replicas = worker.get("scale")
+    assert "deploy" not in worker, "deploy.replicas: docker-compose v1 ignores it"
     least = int(effective(svc["planner-head"], "SPOTT_MIN_WORKERS"))
     assert isinstance(replicas, int) and replicas >= max(2, least), \
-        f"deploy.replicas {replicas!r}: want at least 2 and SPOTT_MIN_WORKERS={least}"
+        f"scale {replicas!r}: want at least 2 and SPOTT_MIN_WORKERS={least}"
 
 
 def test_one_image_built_once():

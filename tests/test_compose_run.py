@@ -1,0 +1,144 @@
+"""The docker-compose demo run for real (docs/deploy.md): the image built, the five
+services up, the robot's arrival read from the controller's summary, with 2 and then
+3 planner workers; and everything of the project removed afterwards, volumes too.
+
+It needs a Docker engine and the Dockerfile's base image; `.ci/run` starts dockerd and
+makes the base image offline (scripts/docker_base_image.sh) where no registry can be
+reached.  Without an engine it skips, saying why."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+
+import pytest
+
+from conftest import ROOT
+
+BASE = "python:3.11-slim-bookworm"
+UP_TIMEOUT = 600                 # build (cached layers: seconds; cold: minutes) and the run
+DOWN_TIMEOUT = 120
+
+
+def _ok(argv, timeout=30) -> bool:
+    try:
+        return subprocess.run(argv, capture_output=True, timeout=timeout).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def compose_command():
+    """``docker compose`` (v2) where it works, else ``docker-compose`` (v1); None."""
+    if shutil.which("docker") and _ok(["docker", "compose", "version"]):
+        return ["docker", "compose"]
+    if shutil.which("docker-compose") and _ok(["docker-compose", "version"]):
+        return ["docker-compose"]
+    return None
+
+
+def why_not():
+    if not shutil.which("docker"):
+        return "no docker command (apt-get install docker.io docker-compose)"
+    if not _ok(["docker", "info"]):
+        return "no Docker engine answers (dockerd is not running)"
+    if compose_command() is None:
+        return "neither `docker compose` nor docker-compose works"
+    if not _ok(["docker", "image", "inspect", BASE]):
+        return f"no {BASE} image (pull it, or make it: scripts/docker_base_image.sh)"
+    return None
+
+
+WHY = why_not()
+pytestmark = pytest.mark.slow
+
+
+class Project:
+    """One compose project, named for this test run, always taken down."""
+
+    def __init__(self):
+        self.name = f"spotttest{os.getpid()}"
+        self.base = [*compose_command(), "-p", self.name, "-f", str(ROOT / "docker-compose.yml")]
+
+    def run(self, *args, timeout):
+        return subprocess.run([*self.base, *args], cwd=ROOT, capture_output=True, text=True,
+                              timeout=timeout)
+
+    def up(self, *extra):
+        t0 = time.monotonic()
+        got = self.run("up", "--build", "--abort-on-container-exit", "--exit-code-from",
+                       "controller", *extra, timeout=UP_TIMEOUT)
+        return got, time.monotonic() - t0
+
+    def summary(self) -> dict:
+        """The controller's last JSON line in its log (spott-node controller)."""
+        logs = self.run("logs", "--no-color", "controller", timeout=60).stdout
+        for line in reversed(logs.splitlines()):
+            text = line.split("|", 1)[1].strip() if "|" in line else line.strip()
+            if text.startswith("{"):
+                try:
+                    return json.loads(text)
+                except ValueError:
+                    continue
+        pytest.fail(f"no summary in the controller's log: {logs[-1500:]}")
+
+    def hostnames(self, service) -> list:
+        ids = subprocess.run(["docker", "ps", "-aq", "--filter", f"label=com.docker.compose.project={self.name}",
+                              "--filter", f"label=com.docker.compose.service={service}"],
+                             capture_output=True, text=True, timeout=30).stdout.split()
+        return sorted(subprocess.run(["docker", "inspect", "-f", "{{.Config.Hostname}}", *ids],
+                                     capture_output=True, text=True, timeout=30).stdout.split())
+
+    def left(self) -> dict:
+        label = f"label=com.docker.compose.project={self.name}"
+        return {kind: subprocess.run(["docker", *cmd, "--filter", label], capture_output=True,
+                                     text=True, timeout=30).stdout.split()
+                for kind, cmd in (("containers", ["ps", "-aq"]), ("networks", ["network", "ls", "-q"]),
+                                  ("volumes", ["volume", "ls", "-q"]))}
+
+    def down(self):
+        return self.run("down", "-v", "--remove-orphans", "--timeout", "10", timeout=DOWN_TIMEOUT)
+
+
+@pytest.fixture(scope="module")
+def project():
+    if WHY:
+        pytest.skip(WHY)
+    p = Project()
+    yield p
+    p.down()
+
+
+def _check_run(project, got, workers):
+    assert got.returncode == 0, (got.returncode, got.stdout[-2000:], got.stderr[-2000:])
+    s = project.summary()
+    assert s["reached"] is True and s["collisions"] == 0, s
+    # the field was relaxed in the containers: rank 0 on planner-head, one slave on each worker
+    hosts = s["planner_hosts"]
+    assert hosts and hosts[0] == "planner-head", s
+    assert sorted(hosts[1:]) == project.hostnames("planner-worker") and len(hosts) == 1 + workers, \
+        (hosts, project.hostnames("planner-worker"))
+    return s
+
+
+def test_the_compose_demo_reaches_the_goal_with_2_then_3_workers(project):
+    got, took = project.up()
+    s2 = _check_run(project, got, 2)
+    print(f"\n2 workers: reached in {s2['seconds']} s over {s2['distance_m']} m "
+          f"(up, build included: {took:.0f} s)")
+    assert project.down().returncode == 0
+    got, took = project.up("--scale", "planner-worker=3")
+    s3 = _check_run(project, got, 3)
+    print(f"3 workers: reached in {s3['seconds']} s over {s3['distance_m']} m (up: {took:.0f} s)")
+
+
+def test_down_leaves_nothing_of_the_project(project):
+    if not project.left()["containers"]:
+        got, _ = project.up()                 # something to take down
+        assert got.returncode == 0, got.stderr[-2000:]
+    t0 = time.monotonic()
+    got = project.down()
+    assert got.returncode == 0, got.stderr[-2000:]
+    assert time.monotonic() - t0 < DOWN_TIMEOUT
+    assert project.left() == {"containers": [], "networks": [], "volumes": []}
