@@ -25,10 +25,14 @@ print('\n'.join(p['dependencies'] + p['optional-dependencies']['test']))" > /tmp
 COPY . /app
 # Installed exactly as README.md's Quick start does.
 RUN python3 -m pip install -e ".[test]"
-# mpich's wheel puts libmpi.so.12 in sys.prefix/lib (/usr/local/lib here, and also
-# where a distribution's python has pip install), which the loader's cache does not
-# list until ldconfig: without this mpi4py cannot load the MPI library.
-RUN python3 -c "import sys; print(sys.prefix + '/lib')" > /etc/ld.so.conf.d/spott-mpich.conf \
+# mpich's wheel puts libmpi.so.12 under pip's data directory (/usr/local/lib here;
+# the same with a distribution's python, whose pip installs to /usr/local), which the
+# loader's cache does not list until ldconfig: without this mpi4py cannot load it.
+RUN python3 -c "import glob, os, sys, sysconfig; \
+bases = {sysconfig.get_path('data'), sys.prefix}; \
+print('\n'.join(sorted({os.path.dirname(p) for b in bases for p in glob.glob(b + '/lib*/libmpi.so*')})))" \
+    > /etc/ld.so.conf.d/spott-mpich.conf \
+ && test -s /etc/ld.so.conf.d/spott-mpich.conf \
  && ldconfig \
  && python3 -c "from mpi4py import MPI; MPI.Get_library_version()"
 # Compile numba's kernels into the image once (cache=True writes beside the
