@@ -419,9 +419,11 @@ DEMO = [sys.executable, "-m", "controller.demo"]
 @pytest.mark.slow
 def test_the_demo_recorded(tmp_path):
     """spott-demo --record: every channel, one pose a tick (of those with telemetry),
-    at most 20 MB for the whole 45 s run; and it replays."""
+    one clock, at most 20 MB; and it replays."""
     run, out_json = tmp_path / "run.mcap", tmp_path / "demo.json"
-    r = subprocess.run(DEMO + ["--record", str(run), "--json", str(out_json), "--timeout", "120"],
+    # a short drive (the 45 s demo's size is bench_service --only-view's: 0.5 MB)
+    r = subprocess.run(DEMO + ["--record", str(run), "--json", str(out_json), "--timeout", "120",
+                               "--goal", "8", "6"],
                        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(out_json.read_text())

@@ -234,7 +234,7 @@ async def _watch(url, seconds, steer=()):
 
 @pytest.mark.slow
 def test_a_demo_is_watched_and_steered_over_the_socket(demo_factory):
-    d = demo_factory()
+    d = demo_factory("--goal", "8", "6")            # a short drive along the corridor
     bad = [{"type": "set_goal", "x": 500.0, "y": 1.0}, {"type": "set_goal", "x": "a", "y": 1},
            {"type": "add_obstacle", "rect": [1, 2]}, {"type": "fly"}]
     seen = asyncio.run(_watch(d.url, 6.0, steer=bad + [
