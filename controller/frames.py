@@ -66,6 +66,7 @@ def frame_message(ctl, now: float, rule, v: float, w: float) -> dict:
     return {
         "kind": "frame", "unix": time.time(), "seq": ctl.ticks, "t": round(now - ctl.t0, 3),
         "tele_unix": ctl.tele_unix, "robot_t": None if tele is None else tele.get("t"),
+        "robot_unix": _num(tele.get("unix")) if tele is not None and isinstance(tele.get("unix"), (int, float)) else None,
         "pose": None if tele is None else [round(c, 4) for c in tele["pose"]],
         "v": round(v, 4), "w": round(w, 4),
         "robot_v": None if tele is None else tele.get("v"),

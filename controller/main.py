@@ -203,10 +203,10 @@ class Controller:
                 return
             pkt = self.codec.try_unpack(data)
             if pkt is not None and pkt.kind == "telemetry" and isinstance(pkt.body, dict):
-                self.pending_tele.append(pkt.body)
+                self.pending_tele.append((time.time(), pkt.body))
 
     def _take_telemetry(self, now):
-        for body in self.pending_tele:
+        for arrived, body in self.pending_tele:
             try:
                 x, y, th = (float(v) for v in body["pose"])
                 sonar = [float(v) for v in body["sonar"]]
@@ -218,7 +218,7 @@ class Controller:
                 self.distance += math.hypot(x - self.last_pose[0], y - self.last_pose[1])
             self.last_pose = (x, y, th)
             self.tele, self.tele_new = {**body, "pose": (x, y, th), "sonar": sonar}, True
-            self.tele_unix = time.time()
+            self.tele_unix = arrived
             self.collisions = max(self.collisions, int(body.get("collisions", 0) or 0))
             t = round(now - self.t0, 3)
             self.trajectory.append([t, x, y, th])

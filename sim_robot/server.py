@@ -160,7 +160,8 @@ class Server:
 
     def telemetry(self) -> dict:
         r = self.robot
-        return {"t": round(r.t, 3), "pose": [round(p, 4) for p in r.odom],
+        return {"t": round(r.t, 3), "unix": round(time.time(), 4),
+                "pose": [round(p, 4) for p in r.odom],
                 "v": round(r.v, 4), "w": round(r.w, 4),
                 "sonar": [round(float(d), 3) for d in r.sonar()],
                 "bumper": r.bumper, "collisions": r.collisions, "last_cmd": self.last_cmd,

@@ -246,6 +246,9 @@ def test_a_demo_is_watched_and_steered_over_the_socket(demo_factory):
     frames = seen["frames"]
     span = frames[-1][0] - frames[0][0]
     assert len(frames) / span >= 5, (len(frames), span)       # 10 Hz, with room for a busy host
+    # one clock: the robot sent the telemetry, the controller took it, then made the frame
+    last = frames[-1][1]
+    assert last["robot_unix"] <= last["tele_unix"] <= last["unix"] <= frames[-1][0], last
     poses = [f["pose"] for _, f in frames if f["pose"]]
     assert math.dist(poses[0][:2], poses[-1][:2]) > 0.3         # the robot drives
     replies = seen["replies"]

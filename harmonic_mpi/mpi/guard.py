@@ -53,8 +53,14 @@ def say(prog: str, message: str):
         data = data[os.write(2, data):]
 
 
+ABORT_GRACE = 0.5      # seconds for the proxy to forward the message before Abort
+
+
 def abort(comm, prog: str, message: str, code: int = 3):
     """Say why on stderr (``prog``: the command that runs), then take every rank
-    down (mpiexec exits non-zero)."""
+    down (mpiexec exits non-zero).  Abort kills the ranks' proxies at once: a rank
+    on another host whose line is still in its proxy's pipe would go unheard, so the
+    proxy gets a moment to pass it on first."""
     say(prog, message)
+    time.sleep(ABORT_GRACE)
     comm.Abort(code)

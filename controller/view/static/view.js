@@ -258,8 +258,9 @@ function onMessage(m) {
       stats.frames++;
       stats.frameTimes.push(performance.now());
       if (stats.frameTimes.length > 600) stats.frameTimes.shift();
-      if (m.tele_unix) {
-        stats.latencies.push(Date.now() - m.tele_unix * 1000);
+      const sent = m.robot_unix || m.tele_unix;     // the robot's send time, else its arrival
+      if (sent) {
+        stats.latencies.push(Date.now() - sent * 1000);
         if (stats.latencies.length > 2000) stats.latencies.shift();
       }
       break;
