@@ -181,15 +181,17 @@ class Controller:
             self.ui = UiSocket(self.ctx, args.ui)
             self.sinks.append(self.ui)
         if args.record:
-            from .record import Recorder
+            from .record import InThread, Recorder
             from .watch import PlannerWatch
             try:
-                self.recorder = Recorder(args.record)
+                self.recorder = InThread(Recorder(args.record))
             except OSError as e:
                 self.close_sinks()
                 raise UserError(f"--record {args.record}: {e.strerror or e}") from None
             self.sinks.append(self.recorder)
-            self.watch = PlannerWatch(args.planner, curve=curve)
+            # a recording needs less than a live page: fewer requests, less to convert
+            self.watch = PlannerWatch(args.planner, curve=curve, status_hz=2.0, field_hz=1.0,
+                                      pyramid_s=5.0)
 
     # -- input ----------------------------------------------------------------------
 

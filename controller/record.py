@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import sys
+import threading
 from collections import Counter
 
 import numpy as np
@@ -279,3 +281,35 @@ def _finite(obj):
     if isinstance(obj, (list, tuple)):
         return [_finite(v) for v in obj]
     return obj
+
+
+class InThread:
+    """A sink whose ``send`` only queues: a thread of its own writes each message (the
+    conversions, the chunks' compression) while the control loop waits for its next
+    tick, so that a tick's work does not grow with the recording.  A full queue (the
+    writer far behind) drops messages, counted, rather than hold the loop."""
+
+    def __init__(self, sink, backlog: int = 4000):
+        self.sink, self.dropped = sink, 0
+        self._q = queue.Queue(maxsize=backlog)
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    def send(self, msg) -> None:
+        try:
+            self._q.put_nowait(msg)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self):
+        while (msg := self._q.get()) is not None:
+            self.sink.send(msg)
+
+    def close(self, timeout: float = 30.0) -> None:
+        """Write what is queued, then finish the file (its errors as OSError)."""
+        self._q.put(None)
+        self._thread.join(timeout)
+        if self.dropped:
+            print(f"spott-controller: the recording dropped {self.dropped} messages "
+                  "(the writer fell behind)", file=sys.stderr)
+        self.sink.close()

@@ -142,6 +142,20 @@ def recording(tmp_path_factory):
 
 # -- the recorder -------------------------------------------------------------------------
 
+def test_in_a_thread_the_recording_is_the_same(recording, tmp_path):
+    from controller.record import InThread
+    path, msgs, _ = recording
+    queued = InThread(Recorder(tmp_path / "q.mcap"))
+    for m in msgs:
+        queued.send(m)                   # returns at once; the thread writes
+    queued.close()
+    a, _ = read_back(path)
+    b, _ = read_back(tmp_path / "q.mcap")
+    assert queued.dropped == 0
+    assert {t: [(m[0], m[1]) for m in v] for t, v in a.items()} == \
+        {t: [(m[0], m[1]) for m in v] for t, v in b.items()}
+
+
 def test_every_channel_its_schema_and_counts(recording):
     path, msgs, rec = recording
     got, enc = read_back(path)
