@@ -388,8 +388,9 @@ def _view_only(args) -> int:
     v = result["view"]
     print(f"view: page {v['page']}; planner rank 0 cpu {v['planner_rank0_cpu']}; "
           f"loop ms {v['loop_ms_mean']}")
-    print("targets: " + ", ".join(f"{k} {v['measured']:.4g} {'pass' if v['pass'] else 'FAIL'}"
-                                  for k, v in result["targets"].items()))
+    print("targets: " + ", ".join(
+        f"{k} {'unmeasured' if v['measured'] is None else format(v['measured'], '.4g')} "
+        f"{'pass' if v['pass'] else 'FAIL'}" for k, v in result["targets"].items()))
     return 0
 
 

@@ -60,11 +60,10 @@ def _descendants(pid) -> list:
     return found
 
 
-def _rank0(demo_pid):
-    """The planner process that serves: rank 0, or the only one.  Each rank forks
-    (harmonic_mpi/mpi/sentinel.py): the child works, so it is the one without a
-    planner child of its own."""
-    parent = _children()
+def _rank0_candidates(demo_pid) -> list:
+    """The planner processes of rank 0 (or of the only rank).  Each MPI rank forks
+    (harmonic_mpi/mpi/sentinel.py) and the child works: the caller samples them all
+    and keeps the one that spent the most CPU."""
     found = []
     for pid in _descendants(demo_pid):
         try:
@@ -76,8 +75,7 @@ def _rank0(demo_pid):
             ranks = [e for e in env if e.startswith(b"PMI_RANK=")]
             if not ranks or ranks[0] == b"PMI_RANK=0":
                 found.append(pid)
-    leaves = [p for p in found if not any(parent.get(q) == p for q in found)]
-    return leaves[0] if len(leaves) == 1 else None
+    return found
 
 
 def _controller(demo_pid):
@@ -111,7 +109,8 @@ def _drive(mode, ranks, tmp, run_no):
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     env.pop("DISPLAY", None)
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    page, driver, url, rank0, samples, lines = None, None, None, None, [], []
+    page, driver, url, lines = None, None, None, []
+    rank0 = {}                                  # pid -> [(time, cpu seconds)]
     ctl, ctl_samples = None, []
     import threading
 
@@ -122,11 +121,9 @@ def _drive(mode, ranks, tmp, run_no):
     t0 = time.monotonic()
     try:
         while p.poll() is None and time.monotonic() - t0 < WALL_LIMIT:
-            now_rank0 = _rank0(p.pid)          # again each time: rank 0 forks after it starts
-            if now_rank0 is not None and now_rank0 != rank0:   # (None: it has exited)
-                rank0, samples = now_rank0, []
-            if rank0 is not None and (c := _cpu_seconds(rank0)) is not None:
-                samples.append((time.monotonic(), c))
+            for pid in _rank0_candidates(p.pid):
+                if (c := _cpu_seconds(pid)) is not None:
+                    rank0.setdefault(pid, []).append((time.monotonic(), c))
             if ctl is None:
                 ctl = _controller(p.pid)
             elif (c := _cpu_seconds(ctl)) is not None:
@@ -159,12 +156,19 @@ def _drive(mode, ranks, tmp, run_no):
         return (points[-1][1] - points[0][1]) / (points[-1][0] - points[0][0])
     rec = {"mode": mode, "reached": s["reached"], "seconds": s["seconds"], "ticks": s["ticks"],
            "deadline_misses": s["deadline_misses"], "loop_ms": s.get("loop_ms"),
-           "collisions": s["collisions"], "planner_rank0_cpu": share(samples), "controller_cpu": share(ctl_samples)}
+           "collisions": s["collisions"], "planner_rank0_cpu": max((share(v) for v in rank0.values() if share(v) is not None),
+                                    default=None),
+           "controller_cpu": share(ctl_samples)}
     if page is not None:
         rec["page"] = page
     if mode == "record":
         rec["mcap_mb"] = mcap.stat().st_size / 1e6
     return rec
+
+
+def _le(a, b) -> bool:
+    """a <= b, and False when either was not measured (None)."""
+    return a is not None and b is not None and a <= b
 
 
 def _median(runs, key):
@@ -191,30 +195,32 @@ def view_benchmark(ranks: int = 3, repeats: int = 2) -> dict:
     page = {k: _median(runs["view"], lambda r, k=k: r["page"][k]) for k in
             ("first_paint_ms", "frames_per_second", "latency_ms_mean", "latency_ms_p99")}
     mb = max(r["mcap_mb"] for r in runs["record"])
-    added_cpu = cpu["view"] - cpu["plain"]
-    added_loop = loop["record"] / loop["plain"] - 1
+    def less(a, b):
+        return None if a is None or b is None else a - b
+    added_cpu = less(cpu["view"], cpu["plain"])
+    added_loop = less(loop["record"] / loop["plain"] if loop["plain"] else None, 1.0)
     period_ms = 100.0
     targets = {
         "first_paint_ms": {"target": TARGETS["first_paint_ms"], "measured": page["first_paint_ms"],
-                           "pass": page["first_paint_ms"] <= TARGETS["first_paint_ms"]},
+                           "pass": _le(page["first_paint_ms"], TARGETS["first_paint_ms"])},
         "frames_per_second": {"target": TARGETS["frames_per_second"], "measured": page["frames_per_second"],
-                              "pass": page["frames_per_second"] >= TARGETS["frames_per_second"]},
+                              "pass": _le(TARGETS["frames_per_second"], page["frames_per_second"])},
         "latency_ms_p99": {"target": TARGETS["latency_ms"], "measured": page["latency_ms_p99"],
-                           "pass": page["latency_ms_p99"] <= TARGETS["latency_ms"]},
+                           "pass": _le(page["latency_ms_p99"], TARGETS["latency_ms"])},
         "planner_cpu_added": {"target": TARGETS["planner_cpu_added"], "measured": added_cpu,
-                              "pass": added_cpu <= TARGETS["planner_cpu_added"],
+                              "pass": added_cpu is not None and added_cpu <= TARGETS["planner_cpu_added"],
                               "meaning": "rank 0's CPU seconds per second, view less plain"},
         "view_deadline_misses": {"target": 0, "measured": max(r["deadline_misses"] for r in runs["view"]),
                                  "pass": all(r["deadline_misses"] == 0 for r in runs["view"])},
         "record_loop_added": {"target": TARGETS["record_loop_added"], "measured": added_loop,
-                              "of_period": (loop["record"] - loop["plain"]) / period_ms,
-                              "controller_cpu_added": ctl_cpu["record"] - ctl_cpu["plain"],
-                              "pass": added_loop <= TARGETS["record_loop_added"],
+                              "of_period": (less(loop["record"], loop["plain"]) or 0.0) / period_ms,
+                              "controller_cpu_added": less(ctl_cpu["record"], ctl_cpu["plain"]),
+                              "pass": added_loop is not None and added_loop <= TARGETS["record_loop_added"],
                               "meaning": "the tick's mean working time, record over plain, less 1; "
                                          "of_period: the same added time against the 100 ms period; "
                                          "controller_cpu_added: its CPU seconds per second, record "
                                          "less plain"},
-        "mcap_mb": {"target": TARGETS["mcap_mb"], "measured": mb, "pass": mb <= TARGETS["mcap_mb"]},
+        "mcap_mb": {"target": TARGETS["mcap_mb"], "measured": mb, "pass": _le(mb, TARGETS["mcap_mb"])},
     }
     return {"ranks": ranks, "repeats": repeats, "runs": runs, "planner_rank0_cpu": cpu,
             "loop_ms_mean": loop, "controller_cpu": ctl_cpu, "page": page,
