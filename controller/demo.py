@@ -374,7 +374,8 @@ def _check_view(p, args):
     if not args.view:
         return
     from harmonic_mpi.errors import UserError
-    from .view.server import is_loopback, parse_bind
+    from harmonic_mpi.service.protocol import is_loopback
+    from .view.server import parse_bind
     try:
         host, _ = parse_bind(args.view)
     except UserError as e:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import asyncio
 import base64
 import hmac
-import ipaddress
 import itertools
 import json
 import math
@@ -31,6 +30,7 @@ import zmq
 import zmq.asyncio
 
 from harmonic_mpi.errors import ArgumentParser, UserError
+from harmonic_mpi.service.protocol import is_loopback
 
 from ..watch import PlannerWatch
 
@@ -70,15 +70,6 @@ def parse_bind(text: str):
     if not 0 <= port < 65536:
         raise UserError(f"--bind {text}: expected [HOST:]PORT with a port 0 to 65535")
     return host or "127.0.0.1", port
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def to_json(msg: dict) -> str:

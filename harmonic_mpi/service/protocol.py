@@ -278,7 +278,12 @@ def is_local_endpoint(endpoint: str) -> bool:
         return True
     if scheme != "tcp" or ":" not in rest:
         return False
-    host = rest.rsplit(":", 1)[0].strip("[]")
+    return is_loopback(rest.rsplit(":", 1)[0].strip("[]"))
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address, without brackets) is this host's
+    loopback: localhost, 127.0.0.0/8 or ::1."""
     if host == "localhost":
         return True
     try:
