@@ -22,9 +22,10 @@ from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
 from harmonic_mpi.geometry import wrap_angle
 
-from . import frames, tr
+from . import tr
 from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
 from .mapdb import MapDB
+from .observers import Observers
 from .planner_link import PlannerLink
 
 CONTROLLER_ID = 1
@@ -44,7 +45,6 @@ GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
 CELLS_PER_REQUEST = 500      # obstacle cells per add/remove request (well under --max-frame)
 EXIT_TIMEOUT = 3
-MAX_VIEW_OBSTACLES = 64
 
 
 
@@ -171,27 +171,8 @@ class Controller:
         self.user_rects = []             # obstacles a view added, world metres
         self.goals = [[0.0, gx, gy]]     # the goal and each change of it: [t, x, y]
         self.busy = []                   # seconds each tick spent working (not waiting)
-        self.sonar_map_at = -1.0
-        self.sonar_map_updates = -1
-        self.ui = self.recorder = self.watch = None
-        self.sinks = []
         self.curve = curve
-        if args.ui:
-            from .ui import UiSocket
-            self.ui = UiSocket(self.ctx, args.ui)
-            self.sinks.append(self.ui)
-        if args.record:
-            from .record import InThread, Recorder
-            from .watch import PlannerWatch
-            try:
-                self.recorder = InThread(Recorder(args.record))
-            except OSError as e:
-                self.close_sinks()
-                raise UserError(f"--record {args.record}: {e.strerror or e}") from None
-            self.sinks.append(self.recorder)
-            # a recording needs less than a live page: fewer requests, less to convert
-            self.watch = PlannerWatch(args.planner, curve=curve, status_hz=2.0, field_hz=1.0,
-                                      pyramid_s=5.0)
+        self.observers = Observers(self, ui=args.ui, record=args.record, curve=curve)
 
     # -- input ----------------------------------------------------------------------
 
@@ -352,9 +333,7 @@ class Controller:
     def tick(self, now):
         self._take_telemetry(now)
         self._take_replies(now)
-        if self.ui is not None:
-            for peer, req in self.ui.poll(self.snapshot):
-                self._steer(now, peer, req)
+        self.observers.steer(now)
         if self.tele_new:
             self.tele_new = False
             pose = self.tele["pose"]
@@ -376,8 +355,8 @@ class Controller:
         self._send_cmd(v, w)
         self.last_state = s
         self.ticks += 1
-        if self.sinks:
-            self._observe(now, rule, v, w)
+        if self.observers:
+            self.observers.publish(now, rule, v, w)
         if rule.name == self.goal_rule:
             if self.goal_held_since is None:
                 self.goal_held_since = now
@@ -385,88 +364,11 @@ class Controller:
         self.goal_held_since = None
         return False
 
-    # -- observers: views and the recording -----------------------------------------
-
-    def _observe(self, now, rule, v, w):
-        out = [frames.frame_message(self, now, rule, v, w)]
-        db = self.mapdb
-        if db.updates != self.sonar_map_updates and now - self.sonar_map_at >= 1 / frames.SONAR_MAP_HZ:
-            self.sonar_map_at, self.sonar_map_updates = now, db.updates
-            out.append(frames.sonar_map_message(db, now - self.t0))
-        if self.watch is not None:
-            out += self.watch.take(self.tele["pose"] if self.tele else None,
-                                   level=(self.command or {}).get("level"))
-        for msg in out:
-            for sink in self.sinks:
-                sink.send(msg)
-
-    def snapshot(self) -> dict:
-        """What a view that subscribes now needs first: the map, the state so far."""
-        return {"map": frames.map_message(self.grid),
-                "sonar_map": frames.sonar_map_message(self.mapdb, time.monotonic() - self.t0),
-                "trajectory": self.trajectory, "goals": self.goals,
-                "started_unix": self.started_unix}
-
-    def _steer(self, now, peer, req):
-        """A view's request, checked as the planner would, acted on through the
-        controller's own planner messages; a bad one is answered and changes nothing."""
-        try:
-            if req["type"] == "set_goal":
-                x, y = self._point(req, "x", "y")
-                c = self.mapdb.cell(x, y)
-                if self.mapdb.blocked[c[1], c[0]]:
-                    raise UserError(f"({x:g}, {y:g}) is on a blocked cell")
-                self.goal, self.goal_held_since = (x, y), None
-                self.goals.append([round(now - self.t0, 3), x, y])
-                self.events.append([round(now - self.t0, 3), "goal-set"])
-                self.link.send("set_goal", x=x, y=y)
-                self.ui.reply(peer, req, goal=[x, y])
-            else:
-                rect = req.get("rect")
-                if not isinstance(rect, list) or len(rect) != 4:
-                    raise UserError("rect must be [x0, y0, x1, y1] (metres)")
-                x0, y0 = self._point({"x": rect[0], "y": rect[1]}, "x", "y")
-                x1, y1 = self._point({"x": rect[2], "y": rect[3]}, "x", "y")
-                r = [min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)]
-                if len(self.user_rects) >= MAX_VIEW_OBSTACLES:
-                    raise UserError(f"at most {MAX_VIEW_OBSTACLES} obstacles from views")
-                self.user_rects.append(r)
-                self.events.append([round(now - self.t0, 3), "obstacle-added"])
-                self.link.send("add_obstacles", rects=[r])
-                self.stats["replans"] += 1
-                self.ui.reply(peer, req, rect=r)
-        except UserError as e:
-            self.ui.reply_error(peer, req, "bad_value", str(e))
-
-    def _point(self, req, kx, ky):
-        try:
-            x, y = float(req[kx]), float(req[ky])
-        except (KeyError, TypeError, ValueError):
-            raise UserError(f"{kx} and {ky} must be numbers") from None
-        (ox, oy), r = self.grid.origin, self.grid.resolution
-        if not (math.isfinite(x) and math.isfinite(y)
-                and ox <= x < ox + self.grid.width * r and oy <= y < oy + self.grid.height * r):
-            raise UserError(f"({x:g}, {y:g}) is outside the map")
-        return x, y
-
-    def close_sinks(self):
-        if self.watch is not None:
-            self.watch.close()
-        for sink in self.sinks:
-            try:
-                sink.close()
-            except OSError as e:
-                print(f"spott-controller: {type(sink).__name__}: {e}", file=sys.stderr)
-        self.sinks = []
-
     def run(self) -> int:
         self.t0 = time.monotonic()
         self.started_unix = time.time()
         period = 1.0 / self.args.rate
-        if self.ui is not None:          # a ready line: spott-demo and users read the endpoint
-            print(f"spott-controller: views at {self.ui.endpoint}", file=sys.stderr, flush=True)
-        if self.recorder is not None:
-            self.recorder.send(frames.map_message(self.grid))
+        self.observers.start()
         end = None if self.args.timeout is None else self.t0 + self.args.timeout
         poller = zmq.Poller()
         poller.register(self.udp, zmq.POLLIN)
@@ -564,7 +466,7 @@ class Controller:
                     json.dump(full, f)
             except OSError as e:
                 print(f"spott-controller: cannot write {self.args.json}: {e.strerror}", file=sys.stderr)
-        self.close_sinks()
+        self.observers.close()
         self.link.close()
         self.udp.close()
         self.ctx.term()
