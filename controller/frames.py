@@ -19,24 +19,17 @@ import time
 
 import numpy as np
 
+from harmonic_mpi.service.protocol import pack_bits
+
 SONAR_MAP_HZ = 2.0
 LOGODDS_SCALE = 1 / 31.0         # int8 steps: the map database's +-4 fits in +-124
-
-
-def _packed(blocked) -> bytes:
-    return np.packbits(np.asarray(blocked, dtype=bool), axis=None).tobytes()
-
-
-def unpack_bits(data: bytes, shape) -> np.ndarray:
-    h, w = shape
-    return np.unpackbits(np.frombuffer(data, dtype=np.uint8), count=h * w).reshape(h, w).astype(bool)
 
 
 def map_message(grid) -> dict:
     """The a-priori map: its cells (bits, row-major, rows from the top), size, origin."""
     h, w = grid.blocked.shape
     return {"kind": "map", "unix": time.time(), "shape": [h, w], "resolution": grid.resolution,
-            "origin": [float(grid.origin[0]), float(grid.origin[1])], "blocked": _packed(grid.blocked)}
+            "origin": [float(grid.origin[0]), float(grid.origin[1])], "blocked": pack_bits(grid.blocked)}
 
 
 def sonar_map_message(mapdb, t: float) -> dict:
@@ -45,7 +38,7 @@ def sonar_map_message(mapdb, t: float) -> dict:
     q = np.clip(np.rint(mapdb.logodds / LOGODDS_SCALE), -127, 127).astype(np.int8)
     return {"kind": "sonar_map", "unix": time.time(), "t": round(t, 3),
             "shape": [mapdb.h, mapdb.w], "resolution": mapdb.res, "origin": list(mapdb.origin),
-            "scale": LOGODDS_SCALE, "logodds": q.tobytes(), "found": _packed(mapdb.found),
+            "scale": LOGODDS_SCALE, "logodds": q.tobytes(), "found": pack_bits(mapdb.found),
             "updates": mapdb.updates}
 
 

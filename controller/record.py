@@ -20,8 +20,9 @@ from collections import Counter
 import numpy as np
 import foxglove
 from foxglove import channels as C
-
 from foxglove import messages as M         # foxglove-sdk 0.30 (pyproject's floor)
+
+from harmonic_mpi.service.protocol import unpack_bits
 
 from . import frames
 
@@ -174,7 +175,7 @@ class Recorder:
         h, w = msg["shape"]
         res, origin = float(msg["resolution"]), (float(msg["origin"][0]), float(msg["origin"][1]))
         self.map_info = {"shape": (int(h), int(w)), "resolution": res, "origin": origin}
-        cells = frames.unpack_bits(msg["blocked"], (h, w)).astype(np.uint8) * OCCUPIED
+        cells = unpack_bits(msg["blocked"], (h, w)).astype(np.uint8) * OCCUPIED
         self._log("/map", self._proto(C.GridChannel),
                   _grid(ns, cells, res, origin, "occupancy", NUMERIC.Uint8), ns)
 

@@ -59,8 +59,8 @@ from pathlib import Path
 import numpy as np
 
 import balance_section
-from benchlib import DEFAULT_MAPS, check_writable, log, machine_info as base_machine_info, \
-    write_json, write_outputs
+from benchlib import DEFAULT_MAPS, check_writable, descendants, log, \
+    machine_info as base_machine_info, write_json, write_outputs
 
 PROG = "bench_scaling"
 CALL_TIMEOUT = 300.0                       # seconds, every mpiexec call
@@ -152,27 +152,6 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def _descendants(root: int) -> list:
-    """(pid, parent pid) of ``root`` and every process below it (from /proc/PID/stat)."""
-    kids = {}
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{d}/stat").read_text()
-        except OSError:
-            continue
-        # the command name may hold spaces and parentheses: the fields follow the last ")"
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        kids.setdefault(ppid, []).append(int(d))
-    out, todo = [], [(root, None)]
-    while todo:
-        p, parent = todo.pop()
-        out.append((p, parent))
-        todo += [(k, p) for k in kids.get(p, [])]
-    return out
-
-
 def _peak_rss_kib(pid: int):
     """(VmHWM in KiB, argv[0]) of one live process, or None."""
     try:
@@ -216,7 +195,7 @@ def run_cmd(cmd, timeout: float = CALL_TIMEOUT, memory: bool = False) -> dict:
         if memory:
             deadline = time.perf_counter() + timeout
             while True:
-                for pid, parent in _descendants(proc.pid):
+                for pid, parent in descendants(proc.pid):
                     got = _peak_rss_kib(pid)
                     if got and got[0] >= peaks.get(pid, (0,))[0]:
                         peaks[pid] = (*got, parent)

@@ -153,3 +153,24 @@ def write_outputs(prog: str, result: dict, json_path: str, png_path, draw) -> in
             print(f"{prog}: cannot write --png {png_path}: {e.strerror or e}", file=sys.stderr)
             return 1
     return 0
+
+
+def descendants(root: int) -> list:
+    """(pid, parent pid) of ``root`` and every process below it (from /proc/PID/stat)."""
+    kids = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+        except OSError:
+            continue
+        # the command name may hold spaces and parentheses: the fields follow the last ")"
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        kids.setdefault(ppid, []).append(int(d))
+    out, todo = [], [(root, None)]
+    while todo:
+        p, parent = todo.pop()
+        out.append((p, parent))
+        todo += [(k, p) for k in kids.get(p, [])]
+    return out

@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchlib import log
+from benchlib import descendants, log
 from browser import PAGE_STATS_JS, headless_chromium
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,28 +36,9 @@ DRIVE = ["--start", "1", "6", "0", "--goal", "18", "3"]
 WALL_LIMIT = 300
 
 
-def _children() -> dict:
-    """pid -> ppid for every process."""
-    out = {}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as f:
-                    out[int(d)] = int(f.read().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
-
-
 def _descendants(pid) -> list:
-    parent = _children()
-    found, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        kids = [c for c, pp in parent.items() if pp == p]
-        found += kids
-        todo += kids
-    return found
+    """Every process below ``pid``."""
+    return [p for p, parent in descendants(pid) if parent is not None]
 
 
 def _rank0_candidates(demo_pid) -> list:

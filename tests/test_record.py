@@ -16,7 +16,7 @@ import pytest
 
 from controller import frames, replay
 from controller.record import Recorder, unix_ns
-from harmonic_mpi.service.protocol import LOG_V_FLOOR, pack_field
+from harmonic_mpi.service.protocol import LOG_V_FLOOR, pack_bits, pack_field
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000.0
@@ -43,7 +43,7 @@ def _blocked(h, w):
 
 def map_msg(unix, h=30, w=40, res=0.1, origin=(-1.0, 2.0)):
     return {"kind": "map", "unix": unix, "shape": [h, w], "resolution": res,
-            "origin": list(origin), "blocked": frames._packed(_blocked(h, w))}
+            "origin": list(origin), "blocked": pack_bits(_blocked(h, w))}
 
 
 def field_msg(unix, level, shape, origin, factor, res_map=0.1, seed=0):
@@ -65,7 +65,7 @@ def sonar_map_msg(unix, h=30, w=40, k=1):
     q[1, 1] = -50
     return {"kind": "sonar_map", "unix": unix, "t": 0.0, "shape": [h, w], "resolution": 0.1,
             "origin": [-1.0, 2.0], "scale": frames.LOGODDS_SCALE, "logodds": q.tobytes(),
-            "found": frames._packed(q > 60), "updates": k}
+            "found": pack_bits(q > 60), "updates": k}
 
 
 def frame_msg(unix, seq, pose):

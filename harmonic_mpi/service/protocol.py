@@ -250,12 +250,23 @@ def field_factor(shape, max_frame: int) -> int:
     return 0
 
 
+def pack_bits(a: np.ndarray) -> bytes:
+    """A boolean array as row-major bits, the first cell in the top bit of the first byte."""
+    return np.packbits(np.asarray(a, dtype=bool), axis=None).tobytes()
+
+
+def unpack_bits(data: bytes, shape) -> np.ndarray:
+    """``pack_bits``'s bytes back as an H x W boolean array."""
+    h, w = shape
+    return np.unpackbits(np.frombuffer(data, dtype=np.uint8), count=h * w).reshape(h, w).astype(bool)
+
+
 def pack_field(log_v: np.ndarray, blocked: np.ndarray) -> dict:
     """log V as little-endian float32 (-inf as LOG_V_FLOOR), blocked as row-major bits,
     the first cell in the top bit of the first byte."""
     lv = np.where(np.isfinite(log_v), log_v, LOG_V_FLOOR).astype("<f4")
     return {"shape": list(log_v.shape), "log_v": lv.tobytes(),
-            "blocked": np.packbits(blocked.astype(bool), axis=None).tobytes()}
+            "blocked": pack_bits(blocked)}
 
 
 def unpack_field(reply: dict):
@@ -263,8 +274,7 @@ def unpack_field(reply: dict):
     h, w = reply["shape"]
     log_v = np.frombuffer(reply["log_v"], dtype="<f4").reshape(h, w).astype(float)
     log_v[log_v <= LOG_V_FLOOR] = -np.inf
-    bits = np.unpackbits(np.frombuffer(reply["blocked"], dtype=np.uint8), count=h * w)
-    return log_v, bits.reshape(h, w).astype(bool)
+    return log_v, unpack_bits(reply["blocked"], (h, w))
 
 
 # -- endpoints ------------------------------------------------------------------------
