@@ -105,12 +105,13 @@ class Observers:
                 x0, y0 = self._point({"x": rect[0], "y": rect[1]}, "x", "y")
                 x1, y1 = self._point({"x": rect[2], "y": rect[3]}, "x", "y")
                 r = [min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)]
-                if len(ctl.user_rects) >= MAX_VIEW_OBSTACLES:
-                    raise UserError(f"at most {MAX_VIEW_OBSTACLES} obstacles from views")
-                ctl.user_rects.append(r)
-                ctl.events.append([round(now - ctl.t0, 3), "obstacle-added"])
-                ctl.link.send("add_obstacles", rects=[r])
-                ctl.stats["replans"] += 1
+                if r not in ctl.user_rects:      # a resent request adds nothing more
+                    if len(ctl.user_rects) >= MAX_VIEW_OBSTACLES:
+                        raise UserError(f"at most {MAX_VIEW_OBSTACLES} obstacles from views")
+                    ctl.user_rects.append(r)
+                    ctl.events.append([round(now - ctl.t0, 3), "obstacle-added"])
+                    ctl.link.send("add_obstacles", rects=[r])
+                    ctl.stats["replans"] += 1
                 self.ui.reply(peer, req, rect=r)
         except UserError as e:
             self.ui.reply_error(peer, req, "bad_value", str(e))

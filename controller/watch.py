@@ -127,7 +127,7 @@ class PlannerWatch:
             self._put({"kind": "planner", "unix": time.time(), "status": None, "error": str(e)})
             return
         due = {k: 0.0 for k in self.periods}
-        map_info, levels, fields, next_pyramid = None, 0, {}, 0
+        map_info, levels, next_pyramid = None, 0, 0
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
@@ -161,7 +161,6 @@ class PlannerWatch:
                     msg = {"kind": "field", "unix": time.time(),
                            **{key: f[key] for key in ("level", "shape", "origin", "factor", "resolution",
                                                       "log_v", "blocked", "converged", "map_version")}}
-                    fields[k] = msg
                     self._put(msg)
                     if k == level and pose is not None and map_info is not None:
                         self._put({"kind": "path", "unix": time.time(), "level": k,

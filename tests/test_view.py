@@ -237,8 +237,8 @@ def test_a_demo_is_watched_and_steered_over_the_socket(demo_factory):
     d = demo_factory("--goal", "8", "6")            # a short drive along the corridor
     bad = [{"type": "set_goal", "x": 500.0, "y": 1.0}, {"type": "set_goal", "x": "a", "y": 1},
            {"type": "add_obstacle", "rect": [1, 2]}, {"type": "fly"}]
-    seen = asyncio.run(_watch(d.url, 6.0, steer=bad + [
-        {"type": "add_obstacle", "rect": list(OBSTACLE)}]))
+    obstacle = {"type": "add_obstacle", "rect": list(OBSTACLE)}
+    seen = asyncio.run(_watch(d.url, 6.0, steer=bad + [obstacle, obstacle]))
     hello = seen["hello"]
     assert hello["map"]["shape"] == [120, 200] and "b64" in hello["map"]["blocked"]
     for kind in ("frame", "planner", "field", "sonar_map", "path"):
@@ -252,10 +252,10 @@ def test_a_demo_is_watched_and_steered_over_the_socket(demo_factory):
     poses = [f["pose"] for _, f in frames if f["pose"]]
     assert math.dist(poses[0][:2], poses[-1][:2]) > 0.3         # the robot drives
     replies = seen["replies"]
-    assert [r["ok"] for r in replies] == [False, False, False, False, True], replies
+    assert [r["ok"] for r in replies] == [False, False, False, False, True, True], replies
     assert "outside the map" in replies[0]["message"] and "numbers" in replies[1]["message"]
     assert "set_goal or add_obstacle" in replies[3]["message"]
-    assert frames[-1][1]["obstacles"] == [list(OBSTACLE)]      # the controller holds it
+    assert frames[-1][1]["obstacles"] == [list(OBSTACLE)]      # held once, sent twice
     out = d.result()
     assert out["reached"] and out["collisions"] == 0
 

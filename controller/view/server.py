@@ -89,8 +89,8 @@ def to_json(msg: dict) -> str:
 
 class ControllerFeed:
     """The controller's view endpoint, subscribed and renewed; steering requests with
-    a timeout and one retry (every steering request is safe to resend... a goal is;
-    an obstacle resent twice is the same rectangle twice, which changes nothing)."""
+    a timeout and one retry: both are safe to resend (the same goal again, or a
+    rectangle the controller already holds, changes nothing)."""
 
     def __init__(self, ctx: zmq.asyncio.Context, endpoint: str, on_message):
         self.ctx, self.endpoint, self.on_message = ctx, endpoint, on_message
