@@ -20,7 +20,7 @@ from pathlib import Path
 from harmonic_mpi import data
 
 from .demo_png import draw_png
-from .launch import (PLANNER_OPTIONS, Child, LaunchError, PlannerProcess, held_port, kill_all,
+from .launch import (PLANNER_OPTIONS, PLANNER_READY_TIMEOUT, Child, LaunchError, PlannerProcess, held_port, kill_all,
                      reap_all, tool)
 
 PROG = "spott-demo"
@@ -125,6 +125,11 @@ def summary(ctrl: dict | None, link: dict | None, robot: dict | None) -> dict:
             "replans": int(ctrl.get("replans", 0)),
             "deadline_misses": int(ctrl.get("deadline_misses", 0)),
             "ticks": _ticks(ctrl.get("rules")),
+            # what a run that fell short spent its ticks on, and whether the planner was lost
+            "rules": dict(ctrl.get("rules") or {}),
+            "planner_reconnects": int(ctrl.get("planner_reconnects", 0)),
+            "planner_errors": dict(ctrl.get("planner_errors") or {}),
+            "no_direction": dict(ctrl.get("no_direction") or {}),
             "goal": ctrl.get("goal"), "loop_ms": ctrl.get("loop_ms")}
 
 
@@ -232,7 +237,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
 
     if not args.live:
         robot = start_robot("127.0.0.1:0")
-        planner_ep = planner.wait_endpoint(READY_TIMEOUT)
+        planner_ep = planner.wait_endpoint(PLANNER_READY_TIMEOUT)
         robot_addr = robot_ready(robot)
         link = start_link(robot_addr)
         ready = json.loads(link.wait_line(_is_ready_json, READY_TIMEOUT))["ready"]
@@ -256,7 +261,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                 for c in (robot, link):
                     c.stop()
                     children.remove(c)
-        planner_ep = planner.wait_endpoint(READY_TIMEOUT)
+        planner_ep = planner.wait_endpoint(PLANNER_READY_TIMEOUT)
     observers = (["--ui", "tcp://127.0.0.1:0"] if args.view else []) + \
         (["--record", args.record] if args.record else [])
     ctrl = Child("spott-controller", [

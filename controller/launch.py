@@ -19,6 +19,10 @@ import time
 from pathlib import Path
 
 GRACE = 5.0                 # seconds between SIGTERM and SIGKILL
+# a planner's first start compiles every kernel before it serves: 40 s under
+# mpiexec -n 3 on 2 cores, against 3 s from numba's cache
+PLANNER_READY_TIMEOUT = 240.0
+COMPILE_NOTE_S = 10.0       # seconds before a starting planner's delay is explained
 # the planner plans for the robot's disc (0.23 m and a margin) on three levels
 PLANNER_OPTIONS = ["--radius", "0.25", "--levels", "3"]
 
@@ -62,10 +66,12 @@ class Child:
         with self._cond:
             self._cond.notify_all()
 
-    def wait_line(self, match, timeout: float) -> str:
+    def wait_line(self, match, timeout: float, note: tuple[float, str] | None = None) -> str:
         """The first stderr line for which ``match(line)`` holds; LaunchError if the
-        process exits first or nothing comes within ``timeout`` seconds."""
-        end = time.monotonic() + timeout
+        process exits first or nothing comes within ``timeout`` seconds. ``note``,
+        (seconds, text): said once, when the line is that late."""
+        start = time.monotonic()
+        end = start + timeout
         with self._cond:
             while True:
                 for line in list(self.stderr):
@@ -74,7 +80,11 @@ class Child:
                 if self.proc.poll() is not None and not any(t.is_alive() for t in self._threads):
                     raise LaunchError(f"{self.name} exited with status {self.proc.returncode} "
                                     f"before it was ready{self.tail()}")
-                left = end - time.monotonic()
+                now = time.monotonic()
+                if note is not None and now - start >= note[0]:
+                    print(f"{self.prog}: note: {note[1]}", file=sys.stderr, flush=True)
+                    note = None
+                left = end - now
                 if left <= 0:
                     raise LaunchError(f"{self.name} was not ready within {timeout:g} s{self.tail()}")
                 self._cond.wait(min(left, 0.1))
@@ -201,7 +211,9 @@ class PlannerProcess(Child):
         """The endpoint the planner bound, from its serving line (LaunchError if it
         exits first or says nothing within ``timeout`` seconds)."""
         if self.endpoint is None:
-            line = self.wait_line(SERVING.match, timeout)
+            line = self.wait_line(SERVING.match, timeout, note=(
+                COMPILE_NOTE_S, f"{self.name} is still starting: a first run compiles its "
+                "numba kernels (a minute or so; later runs load them from the cache)"))
             self.endpoint = SERVING.match(line).group(1)
         return self.endpoint
 
@@ -233,7 +245,7 @@ class PlannerProcess(Child):
                                       f"{self.tail()}")
 
 
-def start_planner(options, *, timeout: float = 60.0, **kw) -> PlannerProcess:
+def start_planner(options, *, timeout: float = PLANNER_READY_TIMEOUT, **kw) -> PlannerProcess:
     """A PlannerProcess (``kw``: endpoint, ranks, env, prog, curve, command) once it serves; stopped
     again and LaunchError if it does not within ``timeout`` seconds."""
     planner = PlannerProcess(options, **kw)

@@ -84,6 +84,13 @@ def _run(args, env=None, timeout=60):
                           text=True, timeout=timeout)
 
 
+def _why(r, out_json) -> str:
+    """A failed run's stderr, summary line and --json summary (its rules and the
+    planner's errors say what the run was doing when it fell short)."""
+    summary = out_json.read_text() if out_json.exists() else "(no --json written)"
+    return f"{r.stderr[-2000:]}\nstdout: {r.stdout[-500:]}\njson: {summary}"
+
+
 @pytest.mark.parametrize("args, words", [
     (["--bogus"], "unrecognized"),
     (["--loss", "1.5"], "--loss"),
@@ -177,7 +184,7 @@ def test_summary_json_and_png_of_a_short_run(tmp_path):
     out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
     r = _run(["--goal", "3", "6", "--json", str(out_json), "--png", str(png), "--live",
               "--timeout", "60"], timeout=150)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, _why(r, out_json)
     assert "--live needs a display" in r.stderr
     _no_orphans(_pids(r.stderr))
     s = json.loads(out_json.read_text())
@@ -230,7 +237,7 @@ def test_full_run_with_the_planner_under_mpiexec(tmp_path):
     out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
     r = _run(["--ranks", "3", "--json", str(out_json), "--png", str(png), "--timeout", "120"],
              timeout=240)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, _why(r, out_json)
     pids = _pids(r.stderr)
     assert "harmonic-planner" in pids
     _no_orphans(pids)
@@ -249,7 +256,7 @@ def test_full_run_in_a_sliding_window_under_mpiexec(tmp_path):
     out_json = tmp_path / "demo.json"
     r = _run(["--window", "64", "--ranks", "3", "--json", str(out_json), "--timeout", "120"],
              timeout=240)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, _why(r, out_json)
     _no_orphans(_pids(r.stderr))
     s = json.loads(out_json.read_text())
     assert s["reached"] is True and s["collisions"] == 0 and s["distance_m"] > 17.0
@@ -260,7 +267,7 @@ def test_full_run_over_a_lossy_link(tmp_path):
     out_json = tmp_path / "demo.json"
     r = _run(["--loss", "0.2", "--latency", "0.05", "--seed", "3", "--timeout", "240",
               "--json", str(out_json)], timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, _why(r, out_json)
     _no_orphans(_pids(r.stderr))
     s = json.loads(out_json.read_text())
     assert s["reached"] is True and s["link"]["lost"] > 0
