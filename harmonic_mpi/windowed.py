@@ -14,6 +14,8 @@ import numpy as np
 from .anytime import AnytimePlanner
 from .window import SlidingWindow
 
+ANCHOR_CELLS = 8       # how far from a blocked robot cell its route may start
+
 
 def window_goals(window, blocked, graph, start, goal) -> list:
     """The global cells of a window's goal: the goal itself if inside, else the
@@ -55,7 +57,25 @@ class WindowedPlanner:
 
     def _local_goals(self):
         """The local field's goal cells (global); [] when the room graph has no route."""
-        return window_goals(self.window, self.blocked, lambda: self.graph, self.robot, self.goal)
+        return window_goals(self.window, self.blocked, lambda: self.graph, self.anchor(), self.goal)
+
+    def anchor(self) -> tuple:
+        """Where the route starts: the robot's cell, or when that is blocked the nearest
+        free cell within ANCHOR_CELLS.  A robot's centre lies in an obstacle's padding
+        when sonar found the obstacle as it passed; routed from there, the route (no
+        room holds a blocked cell) and with it the field would be lost, and the robot,
+        given no direction, would stand for good."""
+        x, y = self.robot
+        if not self.blocked[y, x]:
+            return self.robot
+        h, w = self.blocked.shape
+        r = ANCHOR_CELLS
+        y0, x0 = max(y - r, 0), max(x - r, 0)
+        ys, xs = np.nonzero(~self.blocked[y0:y + r + 1, x0:x + r + 1])
+        if not len(ys):
+            return self.robot
+        i = int(np.argmin((ys + y0 - y) ** 2 + (xs + x0 - x) ** 2))
+        return int(xs[i] + x0), int(ys[i] + y0)
 
     @property
     def goal_inside(self) -> bool:

@@ -227,23 +227,64 @@ def test_direction_is_in_the_world_frame(service):
     assert dy < -0.5                          # down the map is -y in the world
 
 
-def test_no_direction_on_a_blocked_robot_cell(service):
+def test_a_robot_on_a_blocked_cell_is_led_to_the_nearest_free_cell(service):
+    """A robot whose centre lies in an obstacle (its padding: sonar found the obstacle
+    as it passed) has no field direction there; it is led out, or it would stand
+    forever."""
     grid = service.state.grid
     ask(service, "set_robot", theta=0.0, **centre(grid, 12, 5))     # on the a-priori wall
     ask(service, "set_goal", **centre(grid, 16, 5))
     converge(service)
-    assert service.engine.vector().direction is not None   # a coarse level holds one here
     cmd = ask(service, "get_command")
-    assert cmd["converged"] and cmd["direction"] is None and cmd["level"] is None
-    assert cmd["note"] == "the robot's cell (12, 5) is blocked" and not cmd["focus"]
-    ask(service, "set_robot", theta=0.0, **centre(grid, 5, 16))     # free: a direction
-    assert ask(service, "get_command")["direction"] is not None
-    ask(service, "add_obstacles", cells=[[*grid.cell_to_world(5, 16)]])   # now under an obstacle
+    # (11, 5) and (13, 5) are as near: the one on the goal's side
+    assert cmd["converged"] and cmd["escape"] == [13, 5] and cmd["level"] is None
+    assert cmd["direction"] == pytest.approx([1.0, 0.0]) and not cmd["focus"]
+    assert cmd["note"] == "the robot's cell (12, 5) is blocked: leading it out to the free cell (13, 5)"
+    ask(service, "set_robot", theta=0.0, **centre(grid, 5, 16))     # free: the field's direction
+    cmd = ask(service, "get_command")
+    assert cmd["direction"] is not None and cmd["level"] is not None and "escape" not in cmd
+    # an obstacle found under the robot, off its centre: out the nearer way, from the
+    # robot's exact position (a quarter cell right of the centre, so the right)
+    wx, wy = grid.cell_to_world(5, 16)
+    ask(service, "add_obstacles", cells=[[wx, wy]])
+    ask(service, "set_robot", theta=0.0, x=wx + RES / 4, y=wy)
     for _ in range(3):
         service.tick()
-    assert service.engine.vector().direction is not None
     cmd = ask(service, "get_command")
-    assert cmd["direction"] is None and cmd["note"] == "the robot's cell (5, 16) is blocked"
+    assert cmd["escape"] == [6, 16] and cmd["direction"][0] > 0.9
+
+
+def test_a_blocked_robot_is_led_out_in_a_window_too():
+    grid = room()
+    svc = Service(grid, FieldEngine(grid.blocked, window=12, levels=2), max_frame=P.MAX_FRAME)
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 12, 8))         # on the wall, low down
+    ask(svc, "set_goal", **centre(grid, 20, 5))                       # outside the window
+    converge(svc)
+    assert ask(svc, "status")["window"] != [0, 0]
+    cmd = ask(svc, "get_command")
+    assert cmd["escape"] == [13, 8] and cmd["direction"] == pytest.approx([1.0, 0.0])
+    # found under a robot that was free: the route starts beside it, so the field stays
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 14, 8))
+    converge(svc)
+    assert ask(svc, "get_command")["level"] is not None
+    r = ask(svc, "add_obstacles", cells=[[*grid.cell_to_world(14, 8)]])
+    assert r["changed"] and r["note"] is None
+    converge(svc)
+    cmd = ask(svc, "get_command")
+    assert cmd["escape"] in ([15, 8], [14, 7], [14, 9]) and cmd["direction"] is not None
+
+
+def test_a_robot_deep_inside_an_obstacle_stands():
+    b = room().blocked.copy()
+    b[12:19, 2:9] = True                     # a 7 x 7 block: no free cell within 2 of its centre
+    grid = OccupancyGrid(b, resolution=RES, origin=(-1.0, 2.0))
+    svc = Service(grid, FieldEngine(grid.blocked, levels=2), max_frame=P.MAX_FRAME)
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 5, 15))
+    ask(svc, "set_goal", **centre(grid, 16, 5))
+    converge(svc)
+    cmd = ask(svc, "get_command")
+    assert cmd["direction"] is None and "escape" not in cmd
+    assert cmd["note"] == "the robot's cell (5, 15) is blocked"
 
 
 def test_the_worked_example_of_coordinates(service):
@@ -415,12 +456,17 @@ def test_a_far_goal_without_a_route_is_a_note_not_an_error():
     from conftest import OFFICE
     grid = load_map(OFFICE)
     svc = Service(grid, FieldEngine(grid.blocked, window=32, levels=2))
-    ask(svc, "set_robot", theta=0.0, **centre(grid, 0, 31))         # on the outer wall
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 5, 31))
+    # a ring of obstacles around the robot, sent before any goal: the pocket inside
+    # is in no room of the graph
+    ring = [(x, y) for x in range(2, 9) for y in (28, 34)] + \
+           [(x, y) for y in range(29, 34) for x in (2, 8)]
+    ask(svc, "add_obstacles", cells=[[*grid.cell_to_world(x, y)] for x, y in ring])
     r = ask(svc, "set_goal", **centre(grid, 88, 58))                 # far outside the window
     assert r["type"] == "set_goal_ok" and "no room" in r["note"]
     cmd = ask(svc, "get_command")
     assert cmd["direction"] is None and cmd["level"] is None and cmd["age"] is None
-    ask(svc, "set_robot", theta=0.0, **centre(grid, 5, 31))          # back in the hallway
+    ask(svc, "set_robot", theta=0.0, **centre(grid, 12, 31))         # out in the hallway
     cmd = ask(svc, "get_command")
     assert cmd["direction"] is not None and "note" not in cmd and svc.errors == {}
 

@@ -200,6 +200,30 @@ class FieldEngine:
             return "the robot is not connected to the goal"
         return "no level has a direction at the robot yet"
 
+    def escape(self, near: tuple, reach: int):
+        """The cell a robot whose own cell is blocked is led to: the free cell within
+        ``reach`` cells that the finest level connects to the goal, nearest to ``near``
+        (the robot's position in fractional map cells); None without one.  A robot's
+        centre ends up inside an obstacle's padding when sonar finds the obstacle as
+        the robot passes it, and no level has a direction there."""
+        if self.planner is None or self.robot is None:
+            return None
+        prob = self.planner.levels[0].problem
+        lx, ly = self.planner.window.to_local(*self.robot)
+        h, w = prob.blocked.shape
+        y0, y1, x0, x1 = max(ly - reach, 0), min(ly + reach + 1, h), max(lx - reach, 0), min(lx + reach + 1, w)
+        ys, xs = np.nonzero(~prob.blocked[y0:y1, x0:x1] & prob.reach[y0:y1, x0:x1])
+        if not len(ys):
+            return None
+        ys, xs = ys + y0, xs + x0
+        gx, gy = self.planner.window.to_global(xs, ys)
+        dist = np.round((gx + 0.5 - near[0]) ** 2 + (gy + 0.5 - near[1]) ** 2, 9)
+        log_v = self.planner.known_log(0)
+        # of cells as near, the one nearer the goal (descent climbs log V)
+        up = -log_v[ys, xs] if log_v is not None else np.zeros(len(ys))
+        i = int(np.lexsort((up, dist))[0])
+        return int(gx[i]), int(gy[i])
+
     # -- reading --------------------------------------------------------------------
 
     def window_origin(self):

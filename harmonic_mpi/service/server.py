@@ -8,6 +8,7 @@ converged or has no goal.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import Counter
@@ -20,6 +21,7 @@ from .protocol import ProtocolError
 from .state import ServiceState
 
 GRACE_S = 0.0003           # after a reply, wait this long for the same client's next one
+ESCAPE_MARGIN = 2          # cells beyond the padding where a blocked robot is led out
 BURST_S = 0.002            # then sweep: serving never holds the field up for longer
 
 
@@ -90,6 +92,8 @@ class Service:
         if active is None:
             if eng.goal is not None:
                 eng.clear_goal()
+            if map_changed:                 # kept for the goal to come
+                eng.update_map(blocked=self.state.blocked())
         elif map_changed or active[1] != eng.goal:
             eng.update_map(blocked=self.state.blocked() if map_changed else None,
                            goal=active[1] if active[1] != eng.goal else None)
@@ -130,15 +134,37 @@ class Service:
         # cell has free parts), and an engine reads only its own levels: say none here
         blocked = st.robot_blocked()
         level, vec = (None, None) if blocked else eng.vector()
-        out = {"direction": None if vec is None else [vec[0], -vec[1]],   # rows grow down, y up
+        direction = None if vec is None else [vec[0], -vec[1]]   # rows grow down, y up
+        escape = self._escape() if blocked else None
+        if escape is not None:
+            escape, direction = escape
+        out = {"direction": direction,
                "level": level, "focus": eng.focus and not blocked, "converged": eng.converged,
                "map_version": st.version,
                "age": None if eng.planner is None else time.monotonic() - eng.restarted_at,
                "at_goal": eng.robot is not None and eng.robot == eng.goal,
                "goal": self._goal()}
-        if vec is None:
+        if escape is not None:
+            out["escape"] = list(escape)
+            out["note"] = (f"the robot's cell {st.robot[0]} is blocked: leading it out to the "
+                           f"free cell {escape}")
+        elif vec is None:
             out["note"] = f"the robot's cell {st.robot[0]} is blocked" if blocked else eng.why_none()
         return out
+
+    def _escape(self):
+        """(cell, unit world direction) from the robot's pose to the nearest free cell
+        connected to the goal, at most the padding and two cells away; None without
+        one (the robot then stands, as it must deep inside an obstacle)."""
+        st = self.state
+        g, (x, y, _) = st.grid, st.robot[1]
+        near = ((x - g.origin[0]) / g.resolution, g.height - (y - g.origin[1]) / g.resolution)
+        cell = self.engine.escape(near, math.ceil(st.radius_cells) + ESCAPE_MARGIN)
+        if cell is None:
+            return None
+        cx, cy = g.cell_to_world(*cell)
+        d = math.hypot(cx - x, cy - y)
+        return cell, ([(cx - x) / d, (cy - y) / d] if d > 0 else None)
 
     def _goal(self):
         """The steering goal as it was given: {"name": None for the task goal, "x", "y"}."""
