@@ -18,6 +18,13 @@
 # SPOTT_MAP and SPOTT_WORLD left empty: the bundled demo floor and world
 # (harmonic_mpi/data/); a file of your own goes in with a volume and its path here.
 
+# Every service builds the one image: compose v1 creates planner-worker before
+# planner-head (depends_on), and a service with an image but no build is pulled,
+# from a registry that has no spott.
+x-image: &image
+  build: .
+  image: spott:latest
+
 x-health: &health
   interval: 3s
   timeout: 10s
@@ -26,8 +33,7 @@ x-health: &health
 
 services:
   planner-head:
-    build: .
-    image: spott:latest
+    <<: *image
     command: spott-node planner-head
     hostname: planner-head
     init: true
@@ -53,7 +59,7 @@ services:
 
   # Scalable: no container_name, no hostname, no host ports.
   planner-worker:
-    image: spott:latest
+    <<: *image
     command: spott-node planner-worker
     init: true
     volumes:
@@ -71,7 +77,7 @@ services:
     scale: 2
 
   robot:
-    image: spott:latest
+    <<: *image
     command: spott-node robot
     init: true
     volumes:
@@ -88,7 +94,7 @@ services:
       test: ["CMD", "spott-node", "health", "robot"]
 
   radio-link:
-    image: spott:latest
+    <<: *image
     command: spott-node radio-link
     init: true
     volumes:
@@ -110,7 +116,7 @@ services:
 
   # Serves nothing, so no healthcheck; the demo ends when it exits.
   controller:
-    image: spott:latest
+    <<: *image
     command: spott-node controller
     init: true
     volumes:

@@ -385,16 +385,22 @@ def test_planner_worker_is_scalable():
         f"scale {replicas!r}: want at least 2 and SPOTT_MIN_WORKERS={least}"
 
 
-def test_one_image_built_once():
+def test_one_image_every_service_can_build():
+    """One image, and one build of it in every service: a fresh engine has no
+    spott:latest, and docker-compose v1 pulls (from a registry that has none) the image
+    of a service without a build, creating planner-worker before planner-head."""
     svc = services()
+    builds = set()
     for name, s in svc.items():
         assert s.get("image") == IMAGE, f"{name}: image {s.get('image')!r}, not {IMAGE}"
-    builders = [name for name, s in svc.items() if "build" in s]
-    assert builders == ["planner-head"], f"services with a build: {builders}"
-    build = svc["planner-head"]["build"]
-    context = build if isinstance(build, str) else build.get("context", ".")
-    dockerfile_name = "Dockerfile" if isinstance(build, str) else build.get("dockerfile",
-                                                                            "Dockerfile")
+        assert "build" in s, f"{name}: no build, so a fresh engine pulls {IMAGE}"
+        build = s["build"]
+        context = build if isinstance(build, str) else build.get("context", ".")
+        dockerfile_name = "Dockerfile" if isinstance(build, str) else build.get("dockerfile",
+                                                                                "Dockerfile")
+        builds.add((context, dockerfile_name))
+    assert len(builds) == 1, f"services build differently: {builds}"
+    context, dockerfile_name = builds.pop()
     assert (ROOT / context).resolve() == ROOT and (ROOT / context / dockerfile_name) == DOCKERFILE
 
 
