@@ -32,11 +32,18 @@ def map_message(grid) -> dict:
             "origin": [float(grid.origin[0]), float(grid.origin[1])], "blocked": pack_bits(grid.blocked)}
 
 
-def sonar_map_message(mapdb, t: float) -> dict:
+def unix_at(now: float) -> float:
+    """The wall-clock time of monotonic instant ``now``: a tick's messages carry the
+    instant its ``t`` counts from, not the later moment they were built (a recording's
+    log times and the ticks' t then keep one clock under load)."""
+    return time.time() - (time.monotonic() - now)
+
+
+def sonar_map_message(mapdb, t: float, unix: float | None = None) -> dict:
     """The map database's log-odds as int8 (times LOGODDS_SCALE gives log-odds) and the
-    cells it counts as found obstacles."""
+    cells it counts as found obstacles; ``unix``: the wall-clock time of ``t``."""
     q = np.clip(np.rint(mapdb.logodds / LOGODDS_SCALE), -127, 127).astype(np.int8)
-    return {"kind": "sonar_map", "unix": time.time(), "t": round(t, 3),
+    return {"kind": "sonar_map", "unix": time.time() if unix is None else unix, "t": round(t, 3),
             "shape": [mapdb.h, mapdb.w], "resolution": mapdb.res, "origin": list(mapdb.origin),
             "scale": LOGODDS_SCALE, "logodds": q.tobytes(), "found": pack_bits(mapdb.found),
             "updates": mapdb.updates}
@@ -57,7 +64,7 @@ def frame_message(ctl, now: float, rule, v: float, w: float) -> dict:
     cmd = ctl.command or {}
     state = ctl.last_state or {}
     return {
-        "kind": "frame", "unix": time.time(), "seq": ctl.ticks, "t": round(now - ctl.t0, 3),
+        "kind": "frame", "unix": unix_at(now), "seq": ctl.ticks, "t": round(now - ctl.t0, 3),
         "tele_unix": ctl.tele_unix, "robot_t": None if tele is None else tele.get("t"),
         "robot_unix": _num(tele.get("unix")) if tele is not None and isinstance(tele.get("unix"), (int, float)) else None,
         "pose": None if tele is None else [round(c, 4) for c in tele["pose"]],

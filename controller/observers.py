@@ -59,7 +59,7 @@ class Observers:
         out = [frames.frame_message(ctl, now, rule, v, w)]
         if db.updates != self.sonar_map_updates and now - self.sonar_map_at >= 1 / frames.SONAR_MAP_HZ:
             self.sonar_map_at, self.sonar_map_updates = now, db.updates
-            out.append(frames.sonar_map_message(db, now - ctl.t0))
+            out.append(frames.sonar_map_message(db, now - ctl.t0, frames.unix_at(now)))
         if self.watch is not None:
             out += self.watch.take(ctl.tele["pose"] if ctl.tele else None,
                                    level=(ctl.command or {}).get("level"))

@@ -111,7 +111,10 @@ def project():
 
 
 def _check_run(project, got, workers):
-    assert got.returncode == 0, (got.returncode, got.stdout[-2000:], got.stderr[-2000:])
+    if got.returncode != 0:
+        # which part failed to start, and what it said (the project is still there)
+        logs = project.run("logs", "--no-color", "--tail", "15", timeout=60).stdout
+        pytest.fail(f"up exited {got.returncode}: {got.stderr[-1500:]}\nlogs:\n{logs[-6000:]}")
     s = project.summary()
     assert s["reached"] is True and s["collisions"] == 0, s
     # the field was relaxed in the containers: rank 0 on planner-head, one slave on each worker
