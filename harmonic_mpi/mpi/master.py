@@ -21,6 +21,10 @@ from .balance import CALIBRATE_SECONDS
 from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_TIMEOUT, STATUS_BYTES,
                    TAG_BLOCK, TAG_CMD, TAG_REPLY, Calibrate, Exit, Ping, send_config)
 
+# a slave loads its kernels before it times them: from an empty numba cache that is a
+# compile, 40 s and more where several ranks share a host's cores (the compose demo)
+KERNEL_LOAD_S = 240.0
+
 
 class Master:
     def __init__(self, comm, timeout: float):
@@ -56,7 +60,8 @@ class Master:
         shared host's contention counts); their rates, cells per second."""
         send_config(self.comm, Calibrate(seconds), self.timeout)
         rates = np.zeros(self.slaves + 1)
-        wait([self.comm.Igather(np.zeros(1), rates, root=0)], self.timeout + 10 * seconds,
+        wait([self.comm.Igather(np.zeros(1), rates, root=0)],
+             self.timeout + 10 * seconds + KERNEL_LOAD_S,
              "calibration of the slaves", sleep=POLL)
         self.calibrated = [float(r) for r in rates[1:]]
         return self.calibrated
