@@ -27,6 +27,7 @@ from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
 from .mapdb import MapDB
 from .observers import Observers
 from .planner_link import PlannerLink
+from .summary import NoteCounter, run_summary
 
 CONTROLLER_ID = 1
 BEARINGS = [math.radians(22.5 * i) for i in range(16)]
@@ -41,7 +42,6 @@ PATH_MARGIN = 0.05                # m beyond the radius that still counts as ahe
 OVERLAP_SHIFT = math.radians(11.25)     # half-way to a neighbour's axis
 ECHO_MAX_M = 2.5            # farther echoes are not integrated: a cone is too wide there
 SEND_LOGODDS = 3.0          # a discovered cell is sent once its log-odds reach this (3 echoes)
-NOTES_KEPT = 8              # distinct no-direction notes the summary counts
 GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
 CELLS_PER_REQUEST = 500      # obstacle cells per add/remove request (well under --max-frame)
@@ -156,7 +156,7 @@ class Controller:
         self.command = None              # the last get_command reply
         self.command_at = None           # monotonic time it arrived
         self.stats = Counter()
-        self.no_direction = Counter()      # get_command's note -> replies without a direction
+        self.no_direction = NoteCounter()  # get_command's note -> replies without a direction
         self.levels_used = Counter()
         self.rules = Counter()
         self.trajectory, self.speeds = [], []
@@ -210,14 +210,6 @@ class Controller:
             self.speeds.append([t, float(body.get("v", 0.0)), float(body.get("w", 0.0))])
         self.pending_tele.clear()
 
-    def _count_note(self, note):
-        """Why the planner gave no direction, counted, so that the summary of a run that
-        fell short says why its robot stood; at most NOTES_KEPT notes (they name cells)."""
-        key = str(note or "no note")[:200]
-        if key not in self.no_direction and len(self.no_direction) >= NOTES_KEPT:
-            key = "(other notes)"
-        self.no_direction[key] += 1
-
     def _take_replies(self, now):
         replies, self.replies = self.replies + self.link.poll(), []
         for kind, reply in replies:
@@ -229,7 +221,7 @@ class Controller:
                 if reply.get("direction") is not None and reply.get("level") is not None:
                     self.levels_used[str(reply["level"])] += 1
                 elif reply.get("direction") is None:
-                    self._count_note(reply.get("note"))
+                    self.no_direction.count(reply.get("note"))
         if self.link.reconnected:
             self.link.reconnected = False
             self.events.append([round(now - self.t0, 3), "planner-up"])
@@ -431,26 +423,7 @@ class Controller:
                 self._drain_udp()
 
     def summary(self, reached) -> dict:
-        return {"reached": bool(reached), "seconds": round(time.monotonic() - self.t0, 3),
-                "distance_m": round(self.distance, 3), "collisions": self.collisions,
-                "commands": self.stats["commands"], "levels_used": dict(self.levels_used),
-                "replans": self.stats["replans"], "rules": dict(self.rules),
-                "planner_reconnects": self.link.reconnects,
-                "planner_errors": {k[len("planner_error_"):]: v for k, v in self.stats.items()
-                                   if k.startswith("planner_error_")},
-                "no_direction": dict(self.no_direction.most_common()),
-                "telemetry": {"accepted": self.codec.stats["accepted"],
-                              "rejected": sum(v for k, v in self.codec.stats.items() if k != "accepted")},
-                "deadline_misses": self.deadline_misses, "goal": list(self.goal),
-                "loop_ms": self._loop_ms()}
-
-    def _loop_ms(self) -> dict:
-        """Milliseconds each tick spent working (telemetry, replies, rule, observers)."""
-        if not self.busy:
-            return {"mean": None, "p99": None, "max": None}
-        b = np.asarray(self.busy) * 1e3
-        return {"mean": round(float(b.mean()), 3), "p99": round(float(np.percentile(b, 99)), 3),
-                "max": round(float(b.max()), 3)}
+        return run_summary(self, reached)
 
     def _planner_hosts(self):
         """The planner's hosts (rank 0's, then each slave's) from one status request on

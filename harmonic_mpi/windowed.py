@@ -68,7 +68,6 @@ class WindowedPlanner:
         x, y = self.robot
         if not self.blocked[y, x]:
             return self.robot
-        h, w = self.blocked.shape
         r = ANCHOR_CELLS
         y0, x0 = max(y - r, 0), max(x - r, 0)
         ys, xs = np.nonzero(~self.blocked[y0:y + r + 1, x0:x + r + 1])
