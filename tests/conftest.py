@@ -1,9 +1,11 @@
 """Shared fixtures and helpers: where the real benchmark maps are, small maps made
 here, the project's commands, free ports, planner processes; and, under CI=true, a
 skip that is not listed in EXPECTED_SKIPS fails the run."""
+import fcntl
 import os
 import queue
 import re
+import tempfile
 import threading
 from pathlib import Path
 
@@ -70,6 +72,84 @@ def pytest_make_collect_report(collector):
     outcome = yield
     _fail_unexpected_skip(outcome.get_result())
 
+
+
+# -- two workers (pytest-xdist), and the tests that need the machine to themselves ----------
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (pyproject's addopts): two workers where there are two cores or more.
+    Most of the suite's time is real processes waiting on each other (a robot driving
+    in real time, services answering), which a second worker fills; more than two would
+    put MPI jobs of up to four ranks each side by side and oversubscribe the cores."""
+    return min(2, len(os.sched_getaffinity(0)))
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "exclusive: the test's checks measure the machine's CPU "
+                            "(a host held to a share of a core, a rate, a deadline): no other "
+                            "test runs beside it")
+
+
+class MachineLock:
+    """A fair readers-writer lock between the xdist workers of one run (flock on two
+    files): every test holds it shared, an ``exclusive`` one alone.  The turnstile
+    (taken briefly by everyone, and by a writer until it has the lock) keeps new
+    readers out while a writer waits, so that a writer is not starved."""
+
+    def __init__(self, run_id: str):
+        base = Path(tempfile.gettempdir()) / f"spott-tests-{run_id}"
+        self.turnstile = open(f"{base}.turnstile", "a")
+        self.lock = open(f"{base}.lock", "a")
+
+    def hold(self, exclusive: bool):
+        fcntl.flock(self.turnstile, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(self.lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(self.turnstile, fcntl.LOCK_UN)
+
+    def release(self):
+        fcntl.flock(self.lock, fcntl.LOCK_UN)
+
+
+_RUN_ID = os.environ.get("PYTEST_XDIST_TESTRUNUID")     # set in every worker of a run
+_MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
+
+
+# The order the two workers take the files in (a file goes whole to one worker): the
+# long files without exclusive tests first, so that none is left running alone at the
+# end; then the balance tests, whose exclusive runs then wait only for the short tests
+# of the files not named here (a few seconds each), not for a compose run's minutes;
+# the drives with exclusive tests last.  Measured in docs/testing.md.
+FIRST = ("test_compose_run.py", "test_mpi.py", "test_mpi_multigrid.py", "test_controller.py",
+         "test_netns_demo.py", "test_service_mpi.py", "test_cli.py", "test_install.py",
+         "test_balance.py")
+LAST = ("test_view.py", "test_record.py", "test_loop_faults.py", "test_demo.py")
+
+
+def _file_rank(item) -> int:
+    name = item.path.name
+    if name in FIRST:
+        return FIRST.index(name) - len(FIRST)
+    return LAST.index(name) + 1 if name in LAST else 0
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=_file_rank)                  # stable: a file's tests keep their order
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Setup, call and teardown under the machine lock, so that a module's fixtures
+    started for an exclusive test are not measured against another worker's test."""
+    if _MACHINE is None:
+        yield
+        return
+    _MACHINE.hold(exclusive=item.get_closest_marker("exclusive") is not None)
+    try:
+        yield
+    finally:
+        _MACHINE.release()
 
 
 def read_lines(proc):

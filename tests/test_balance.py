@@ -144,6 +144,7 @@ def _share(cells_per_row, cuts, part):
     return (cum[cuts[part + 1]] - cum[cuts[part]]) / cum[-1]
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["static", "dynamic"])
 def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, mode, tmp_path):
@@ -166,6 +167,7 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
@@ -198,6 +200,7 @@ def _setup_seconds(hosts, argv) -> float:
     return log[0]["unix"] - log[0]["t"] - t0
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     _, args, cells = scene
@@ -248,6 +251,7 @@ def test_the_hosts_cgroups_and_namespaces_are_removed():
     assert not any(n in listed for n in names)
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["jacobi", "sor"])
 def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):

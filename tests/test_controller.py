@@ -274,19 +274,33 @@ def _run_to_goal(procs, key_file, tmp_path, world, timeout):
     return s, json.loads(out.read_text())
 
 
+@pytest.fixture(scope="module")
+def crate_run(tmp_path_factory):
+    """One run to (18, 3) in the world with the crate the map lacks, which every check
+    of a whole run below reads: (summary, full JSON)."""
+    tmp = tmp_path_factory.mktemp("crate")
+    key = tmp / "radio.key"
+    key.write_text(os.urandom(32).hex())
+    ps = Procs()
+    try:
+        yield _run_to_goal(ps, str(key), tmp, WORLD, 90)
+    finally:
+        ps.kill_all()
+
+
 @pytest.mark.slow
-def test_reaches_the_goal_without_collision(procs, key_file, tmp_path):
-    s, full = _run_to_goal(procs, key_file, tmp_path, MAP, 70)
+def test_reaches_the_goal_without_collision(crate_run):
+    s, full = crate_run
     x, y = full["trajectory"][-1][1:3]
     assert abs(x - 18.0) < 0.35 and abs(y - 3.0) < 0.35
     assert s["levels_used"] and s["commands"] > 0 and s["telemetry"]["rejected"] == 0
 
 
 @pytest.mark.slow
-def test_an_obstacle_missing_from_the_map_is_found_and_avoided(procs, key_file, tmp_path):
+def test_an_obstacle_missing_from_the_map_is_found_and_avoided(crate_run):
     """The crate in the hallway is not on the planner's map: sonar finds it, the
     controller tells the planner, and the robot goes round it."""
-    s, full = _run_to_goal(procs, key_file, tmp_path, WORLD, 90)
+    s, full = crate_run
     assert s["replans"] > 0
     assert any(9.3 <= x <= 10.7 and 5.9 <= y <= 7.1 for x, y in full["obstacles"])
     # it passed the crate below it, never through it

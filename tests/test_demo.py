@@ -177,6 +177,7 @@ def test_a_process_that_dies_is_named(fake_dir):
     _no_orphans(pids)
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_summary_json_and_png_of_a_short_run(tmp_path):
     """The real controller, 2 m down the hallway, started as --live starts it (the robot

@@ -2,13 +2,15 @@
 installed into a fresh virtual environment, runs harmonic-plan on a bundled map and a
 short spott-demo from a folder that is not the project's.
 
-The venv sees the system's packages (numpy, numba, zmq...; nothing is downloaded) but
-its own copy of this project comes first, and the test checks that it is that copy
-that runs, not an editable install elsewhere."""
+The venv sees the packages of the interpreter that runs the tests (numpy, numba,
+zmq...; nothing is downloaded), whether that is the base interpreter or a venv of its
+own, but its own copy of this project comes first, and the test checks that it is that
+copy that runs, not an editable install elsewhere."""
 import importlib.util
 import json
 import os
 import shutil
+import site
 import subprocess
 import sys
 from pathlib import Path
@@ -45,6 +47,18 @@ def _build_wheel(tmp: Path) -> Path:
     return wheels[0]
 
 
+def _see_this_interpreters_packages(env_dir: Path) -> None:
+    """``--system-site-packages`` shows the base interpreter's packages, which are not
+    ours when the tests run in a venv: a .pth lists this interpreter's own site folders
+    (a venv's, and the base's where it sees them) after the new venv's.  Plain lines of
+    a .pth add folders without running their .pth files, so an editable install of the
+    project there is not imported in place of the wheel."""
+    own = [p for p in site.getsitepackages() if Path(p).is_dir()]
+    found = list((env_dir / "lib").glob("python*/site-packages"))
+    assert len(found) == 1, found
+    (found[0] / "_tests_parent_site.pth").write_text("".join(f"{p}\n" for p in own))
+
+
 @pytest.fixture(scope="module")
 def venv(tmp_path_factory):
     """(bin folder, environment) of a fresh venv holding the wheel."""
@@ -53,12 +67,15 @@ def venv(tmp_path_factory):
     env_dir = tmp / "venv"
     _run([sys.executable, "-m", "venv", "--system-site-packages", env_dir], tmp,
          dict(os.environ), 300)
+    _see_this_interpreters_packages(env_dir)
     bin_dir = env_dir / "bin"
     _run([bin_dir / "python", "-m", "pip", "install", "-q", "--no-deps", "--no-index",
           "--force-reinstall", wheel], tmp, dict(os.environ), 300)
     env = {k: v for k, v in os.environ.items()
            if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR", "VIRTUAL_ENV")}
-    env["PATH"] = str(bin_dir) + os.pathsep + env.get("PATH", "")   # spott-demo's children
+    # spott-demo's children from the new venv; mpiexec (mpich's wheel) from this one's
+    env["PATH"] = os.pathsep.join([str(bin_dir), str(Path(sys.executable).parent),
+                                   env.get("PATH", "")])
     env.pop("DISPLAY", None)
     return bin_dir, env
 

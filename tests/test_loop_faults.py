@@ -189,6 +189,7 @@ def _wait_moving(probe, loop, min_v=0.2, timeout=40.0) -> dict:
 
 # -- 1. link cut --------------------------------------------------------------------------
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_link_cut_the_watchdog_stops_the_robot(loop, record_property):
     """SIGKILL the radio link while the robot drives: no command reaches it any more,

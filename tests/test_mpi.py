@@ -121,6 +121,7 @@ def test_default_distributed_solver_converges():
     assert out["solver"] == "multigrid" and out["converged"] and out["path"][-1] == [90, 60]
 
 
+@pytest.mark.slow
 def test_one_rank_is_the_single_process_run():
     got = mpirun(1, OFFICE, "--start", 3, 3, "--goal", 90, 60)
     ref = single(OFFICE, "--start", 3, 3, "--goal", 90, 60)
@@ -136,6 +137,7 @@ def test_one_rank_is_the_single_process_run():
     ([OFFICE, "--start", 3, 3, "--goal", 90, 60, "--decomposition", "blocks", "--blocks", 2, 2],
      "does not hold"),
 ])
+@pytest.mark.slow
 def test_bad_input_every_rank_exits_one_message(args, fragment):
     t = time.monotonic()
     got = mpirun(3, *args)
@@ -145,6 +147,7 @@ def test_bad_input_every_rank_exits_one_message(args, fragment):
     assert time.monotonic() - t < 60
 
 
+@pytest.mark.slow
 def test_unreachable_under_mpiexec(tmp_path):
     b = np.zeros((20, 20), dtype=bool)
     b[:, 10] = True
@@ -161,6 +164,7 @@ def _fault_env(spec):
     return env
 
 
+@pytest.mark.slow
 def test_slave_that_cannot_start_stops_the_job():
     got = mpirun(3, OFFICE, "--start", 3, 3, "--goal", 90, 60, env=_fault_env("setup:2"))
     assert got.returncode == 1

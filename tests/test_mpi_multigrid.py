@@ -114,6 +114,7 @@ def test_strips_on_even_rows():
         Decomposition.strips(active, 32, even=True)
 
 
+@pytest.mark.slow
 def test_blocks_need_whole_column_pairs(tmp_path):
     """Two columns hold one column pair: two block columns cannot split it."""
     path = tmp_path / "narrow.npy"
@@ -126,6 +127,7 @@ def test_blocks_need_whole_column_pairs(tmp_path):
     assert "Traceback" not in got.stderr
 
 
+@pytest.mark.slow
 def test_several_levels_each_converge_to_the_one_process_field(tmp_path):
     """--levels 3 under mpiexec: every level runs its own hierarchy on the slaves'
     strips (multigrid: the default); the finest is the one-process field."""
@@ -152,6 +154,7 @@ def test_several_levels_each_converge_to_the_one_process_field(tmp_path):
     assert err < 10 * tol, f"off by {err:.2e} (relative)"
 
 
+@pytest.mark.slow
 def test_blocks_default_to_multigrid_and_keep_sor():
     common = [OFFICE, "--start", 3, 3, "--goal", 90, 60, "--decomposition", "blocks",
               "--blocks", 1, 2, "--format", "json"]
@@ -166,6 +169,7 @@ def test_blocks_default_to_multigrid_and_keep_sor():
     assert out["solver"] == "sor" and out["converged"] and out["timing"]["coarse_fraction"] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,extra", [("die", []), ("hang", []),
                                         ("die", ["--decomposition", "blocks", "--blocks", 1, 3])])
 def test_lost_slave_ends_the_job_naming_it(kind, extra):

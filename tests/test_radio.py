@@ -292,6 +292,7 @@ headers = st.tuples(st.sampled_from([VERSION, VERSION, 0, 2]),
 
 
 @FUZZ
+@pytest.mark.slow
 @given(structures | headers.map(list))
 def test_fuzz_valid_msgpack_structures(obj):
     try:
@@ -303,6 +304,7 @@ def test_fuzz_valid_msgpack_structures(obj):
 
 
 @FUZZ
+@pytest.mark.slow
 @given(st.data())
 def test_fuzz_mutated_valid_packet_is_never_accepted(draw):
     ctl, rob, _ = pair()

@@ -279,6 +279,7 @@ def test_a_malformed_message_is_skipped_not_raised(tmp_path, capsys):
     assert len(capsys.readouterr().err.strip().splitlines()) == 1      # one warning a kind
 
 
+@pytest.mark.slow
 def test_a_long_trajectory_is_thinned_and_ends_at_the_robot(tmp_path):
     from controller.record import MAX_TRAJECTORY
     rec = Recorder(tmp_path / "run.mcap")
@@ -394,6 +395,7 @@ def test_replay_as_a_command_no_traceback(tmp_path):
         assert r.stderr.startswith("spott-replay: error:")
 
 
+@pytest.mark.slow
 def test_replay_writes_an_animated_gif(tmp_path, recording, capsys):
     from PIL import Image
     gif = tmp_path / "run.gif"
@@ -407,6 +409,7 @@ def test_replay_writes_an_animated_gif(tmp_path, recording, capsys):
     assert lines == [f"spott-replay: wrote {gif} ({n} frames)"]
 
 
+@pytest.mark.slow
 def test_replay_of_a_recording_cut_short(tmp_path, recording, capsys):
     """A controller killed mid-run leaves no summary: what was written still replays."""
     data = recording[0].read_bytes()
@@ -430,6 +433,7 @@ def _env():
 DEMO = [sys.executable, "-m", "controller.demo"]
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_the_demo_recorded(tmp_path):
     """spott-demo --record: every channel, one pose a tick (of those with telemetry),

@@ -62,6 +62,7 @@ def until_converged(c, limit=60.0):
         time.sleep(0.005)
 
 
+@pytest.mark.slow
 def test_multigrid_on_the_slaves_small_coarse_levels_on_rank_0(planner):
     """The default solver: the slaves cycle the finest level, rank 0 solves the small
     coarse ones directly; the field is the one-process service's to the tolerance."""
@@ -162,6 +163,7 @@ def test_a_goal_change_mid_round_and_split_levels(planner):
         p.stop()
 
 
+@pytest.mark.slow
 def test_bad_arguments_under_mpiexec_end_every_rank_with_one_line():
     for extra, words in ((["--map", "/nonexistent.map"], "not found"),
                          (["--solver", "direct"], "under mpiexec"),

@@ -160,12 +160,14 @@ def test_fuzz_arbitrary_bytes(payload):
     _decode_or_protocol_error(payload)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(values)
 def test_fuzz_arbitrary_msgpack_values(value):
     _decode_or_protocol_error(msgpack.packb(value, use_bin_type=True))
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(requests)
 def test_fuzz_request_shaped_maps(value):

@@ -232,6 +232,7 @@ async def _watch(url, seconds, steer=()):
     return seen
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_a_demo_is_watched_and_steered_over_the_socket(demo_factory):
     d = demo_factory("--goal", "8", "6")            # a short drive along the corridor
