@@ -84,12 +84,6 @@ def pytest_xdist_auto_num_workers(config):
     return min(2, len(os.sched_getaffinity(0)))
 
 
-def pytest_configure(config):
-    config.addinivalue_line("markers", "exclusive: the test's checks measure the machine's CPU "
-                            "(a host held to a share of a core, a rate, a deadline): no other "
-                            "test runs beside it")
-
-
 class MachineLock:
     """A fair readers-writer lock between the xdist workers of one run (flock on two
     files): every test holds it shared, an ``exclusive`` one alone.  The turnstile
