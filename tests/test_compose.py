@@ -469,7 +469,8 @@ def test_dockerfile_runs_no_role_by_default():
 def test_dockerignore_keeps_the_project_and_drops_the_rest():
     for path in (".git/config", "out/bench.json", "controller/__pycache__/node.cpython-311.pyc",
                  "__pycache__/x.pyc", "spott_harmonic.egg-info/PKG-INFO",
-                 ".pytest_cache/README.md"):
+                 ".pytest_cache/README.md", ".hypothesis/examples/x", "log", "demo.json",
+                 "run.mcap", "test-artifacts/demo.png", "harmonic_mpi/kernels/__pycache__/k.nbi"):
         assert ignored(path), f".dockerignore keeps {path}"
     for path in ("pyproject.toml", "README.md", "controller/node.py", "harmonic_mpi/__init__.py",
                  "sim_robot/__init__.py", "harmonic_mpi/data/spott_office.yaml",
