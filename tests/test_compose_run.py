@@ -18,7 +18,8 @@ import pytest
 from conftest import ROOT
 
 BASE = "python:3.11-slim-bookworm"
-UP_TIMEOUT = 600                 # build (cached layers: seconds; cold: minutes) and the run
+BUILD_TIMEOUT = 600              # cold: the dependencies and the kernels' compile, minutes
+UP_TIMEOUT = 300                 # the build cached: the containers' start and the drive
 DOWN_TIMEOUT = 120
 
 
@@ -65,6 +66,13 @@ class Project:
         return subprocess.run([*self.base, *args], cwd=ROOT, capture_output=True, text=True,
                               timeout=timeout)
 
+    def build(self):
+        """The image, as `up --build` would build it: here, so that a cold build (minutes)
+        has its own bound and its own message, and each `up` finds every layer cached."""
+        t0 = time.monotonic()
+        got = self.run("build", "-q", timeout=BUILD_TIMEOUT)
+        return got, time.monotonic() - t0
+
     def up(self, *extra):
         t0 = time.monotonic()
         got = self.run("up", "--build", "--abort-on-container-exit", "--exit-code-from",
@@ -106,6 +114,9 @@ def project():
     if WHY:
         pytest.skip(WHY)
     p = Project()
+    got, took = p.build()
+    assert got.returncode == 0, f"the image did not build: {got.stderr[-3000:]}"
+    print(f"\nthe image built in {took:.0f} s")
     yield p
     p.down()
 
@@ -129,7 +140,7 @@ def test_the_compose_demo_reaches_the_goal_with_2_then_3_workers(project):
     got, took = project.up()
     s2 = _check_run(project, got, 2)
     print(f"\n2 workers: reached in {s2['seconds']} s over {s2['distance_m']} m "
-          f"(up, build included: {took:.0f} s)")
+          f"(up: {took:.0f} s)")
     assert project.down().returncode == 0
     got, took = project.up("--scale", "planner-worker=3")
     s3 = _check_run(project, got, 3)
