@@ -216,60 +216,49 @@ def test_link_summary_counts():
 
 
 @pytest.mark.slow
-def test_full_run_reaches_the_goal(tmp_path):
-    """The whole loop with the real controller: the robot reaches the goal on the
-    demo floor (its world holds a crate the map lacks) with no collision."""
+def test_full_run_over_a_lossy_link_reaches_the_goal(tmp_path):
+    """The whole loop with the real controller, over a link that loses a fifth of its
+    packets and delays the rest: the robot reaches the goal on the demo floor (its
+    world holds a crate the map lacks) with no collision.  (The lossless link is the
+    default of every other drive: the window's below, the controller's, the compose
+    demo's and the namespace hosts'.)"""
     out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
-    r = _run(["--json", str(out_json), "--png", str(png), "--timeout", "90"], timeout=180)
-    assert r.returncode in (0, 3), r.stderr[-2000:]
+    r = _run(["--loss", "0.2", "--latency", "0.05", "--seed", "3", "--timeout", "240",
+              "--json", str(out_json), "--png", str(png)], timeout=300)
+    assert r.returncode in (0, 3), _why(r, out_json)
     _no_orphans(_pids(r.stderr))
     s = json.loads(out_json.read_text())
     assert set(s) == SUMMARY_KEYS
-    assert s["link"]["sent"] > 0 and s["link"]["rejected"] == 0
+    assert s["link"]["sent"] > 0, s["link"]
+    assert s["link"]["lost"] > 0, s["link"]           # the loss was the link's, and counted
+    assert s["link"]["rejected"] == 0, s["link"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert r.returncode == 0 and s["reached"] is True, r.stdout
-    assert r.stdout.startswith("reached the goal in ") and s["collisions"] == 0
-    assert s["replans"] > 0                           # the crate was found on the way
+    assert r.returncode == 0, _why(r, out_json)
+    assert s["reached"] is True, s
+    assert r.stdout.startswith("reached the goal in "), r.stdout
+    assert s["collisions"] == 0, s
+    assert s["replans"] > 0, s                        # the crate was found on the way
 
 
 @pytest.mark.slow
-def test_full_run_with_the_planner_under_mpiexec(tmp_path):
-    """--ranks 3: mpiexec runs the planner, rank 0 serving and two slaves relaxing the
-    levels; the robot still reaches the goal, steered by the finest level in the end."""
+def test_full_run_in_a_sliding_window_under_mpiexec(tmp_path):
+    """--window 64 --ranks 3: mpiexec runs the planner, rank 0 serving and two slaves
+    relaxing the levels of a field that covers 6.4 x 6.4 m around the robot.  The goal,
+    17 m away, starts outside it and is projected onto the window's border along the
+    room graph, and the window slides with the robot (its route spans 170 cells) until
+    the goal is inside; the finest level steers in the end.  (The whole floor's field
+    under mpiexec is the README's demo, .ci/run's, and the namespace hosts' drive.)"""
     out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
-    r = _run(["--ranks", "3", "--json", str(out_json), "--png", str(png), "--timeout", "120"],
-             timeout=240)
+    r = _run(["--window", "64", "--ranks", "3", "--json", str(out_json), "--png", str(png),
+              "--timeout", "120"], timeout=240)
     assert r.returncode == 0, _why(r, out_json)
     pids = _pids(r.stderr)
     assert "harmonic-planner" in pids
     _no_orphans(pids)
     s = json.loads(out_json.read_text())
-    assert s["reached"] is True and s["collisions"] == 0 and s["replans"] > 0
-    assert s["levels_used"].get("0", 0) > 0
+    assert s["reached"] is True, s
+    assert s["collisions"] == 0, s
+    assert s["distance_m"] > 17.0, s
+    assert s["replans"] > 0, s
+    assert s["levels_used"].get("0", 0) > 0, s        # the finest level steered
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-@pytest.mark.slow
-def test_full_run_in_a_sliding_window_under_mpiexec(tmp_path):
-    """--window 64 --ranks 3: the field covers 6.4 x 6.4 m around the robot, relaxed by
-    two slaves; the goal, 17 m away, starts outside it and is projected onto the
-    window's border along the room graph, and the window slides with the robot (its
-    route spans 170 cells) until the goal is inside."""
-    out_json = tmp_path / "demo.json"
-    r = _run(["--window", "64", "--ranks", "3", "--json", str(out_json), "--timeout", "120"],
-             timeout=240)
-    assert r.returncode == 0, _why(r, out_json)
-    _no_orphans(_pids(r.stderr))
-    s = json.loads(out_json.read_text())
-    assert s["reached"] is True and s["collisions"] == 0 and s["distance_m"] > 17.0
-
-
-@pytest.mark.slow
-def test_full_run_over_a_lossy_link(tmp_path):
-    out_json = tmp_path / "demo.json"
-    r = _run(["--loss", "0.2", "--latency", "0.05", "--seed", "3", "--timeout", "240",
-              "--json", str(out_json)], timeout=300)
-    assert r.returncode == 0, _why(r, out_json)
-    _no_orphans(_pids(r.stderr))
-    s = json.loads(out_json.read_text())
-    assert s["reached"] is True and s["link"]["lost"] > 0
