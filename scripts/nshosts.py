@@ -26,6 +26,8 @@ CGROUP_V2 = Path("/sys/fs/cgroup")
 # short CFS periods: a held host runs in slices of a few ms, not 100 (a slice longer
 # than a sweep paces the whole job to one sweep a period); the kernel's least quota is 1 ms
 PERIOD_US = 4_000
+WEIGHT_V1 = 32 * 1024              # cpu.shares of the hosts' parent group (default 1024)
+WEIGHT_V2 = 10_000                 # cpu.weight, its greatest (default 100)
 
 
 def _sh(*cmd, check=True):
@@ -105,7 +107,15 @@ class NsHosts:
             _sh("mount", "-t", "cgroup2", "none", self.mount)
         self.cgroup = self.mount / self.tag
         self.cgroup.mkdir()
-        if not self.v1:
+        # The hosts' parent group weighs as one task against each busy task outside it:
+        # at the default weight, an MPI job of four busy-polling ranks beside it left
+        # the three hosts together under half a core, and a host that was not held
+        # looked as slow as the held one.  A high weight gives the hosts the cores they
+        # ask for first, so that only a host's own limit makes it slow.
+        if self.v1:
+            (self.cgroup / "cpu.shares").write_text(str(WEIGHT_V1))
+        else:
+            (self.cgroup / "cpu.weight").write_text(str(WEIGHT_V2))
             (self.cgroup / "cgroup.subtree_control").write_text("+cpu")
         for ns in self.names:
             (self.cgroup / ns).mkdir()

@@ -104,9 +104,11 @@ def test_balance_is_an_option_with_a_one_line_error():
 WHY = why_not(MPIEXEC, PLAN)
 SWEEPS = 1500
 N = 512
-# The namespace hosts share this machine's two cores with whatever else runs, so the
-# unheld host may get well under a core too: the held host is held hard enough (30%)
-# that it stands out from that noise.  The benchmark holds to the issue's 50%.
+# The namespace hosts share this machine's two cores with whatever else runs (the
+# other xdist worker's test).  Their cgroups weigh more than everything else
+# (scripts/nshosts.py), so an unheld host gets the core it asks for; the held host is
+# held hard enough (30%) that it stands out from what noise is left.  The benchmark
+# holds to the issue's 50%.
 HOLD = 0.3
 
 
@@ -144,7 +146,6 @@ def _share(cells_per_row, cuts, part):
     return (cum[cuts[part + 1]] - cum[cuts[part]]) / cum[-1]
 
 
-@pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["static", "dynamic"])
 def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, mode, tmp_path):
@@ -167,7 +168,6 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
-@pytest.mark.exclusive
 @pytest.mark.slow
 def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
@@ -200,7 +200,6 @@ def _setup_seconds(hosts, argv) -> float:
     return log[0]["unix"] - log[0]["t"] - t0
 
 
-@pytest.mark.exclusive
 @pytest.mark.slow
 def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     _, args, cells = scene
@@ -239,19 +238,6 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
-def test_the_hosts_cgroups_and_namespaces_are_removed():
-    if WHY:
-        pytest.skip(WHY)
-    with NsHosts(2, tag=f"hq{int(time.time()) % 100000}") as h:
-        made, mount, names = h.cgroup, h.mount, list(h.names)
-        h.limit(names[1], 0.25)
-        assert (made / names[1]).is_dir()
-    assert not made.exists() and not mount.exists()
-    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
-    assert not any(n in listed for n in names)
-
-
-@pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["jacobi", "sor"])
 def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
@@ -280,3 +266,15 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
     # each level reports its own balance; the finest one is the top-level one
     assert [lv["balance"]["mode"] for lv in got["levels"]] == ["dynamic", "dynamic"]
     assert got["levels"][0]["balance"] == got["balance"] and "balance" not in even
+
+
+def test_the_hosts_cgroups_and_namespaces_are_removed():
+    if WHY:
+        pytest.skip(WHY)
+    with NsHosts(2, tag=f"hq{int(time.time()) % 100000}") as h:
+        made, mount, names = h.cgroup, h.mount, list(h.names)
+        h.limit(names[1], 0.25)
+        assert (made / names[1]).is_dir()
+    assert not made.exists() and not mount.exists()
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert not any(n in listed for n in names)
