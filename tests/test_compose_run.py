@@ -1,6 +1,7 @@
 """The docker-compose demo run for real (docs/deploy.md): the image built, the five
-services up, the robot's arrival read from the controller's summary, with 2 and then
-3 planner workers; and everything of the project removed afterwards, volumes too.
+services up and the robot's arrival read from the controller's summary, with the
+file's 2 planner workers; scaled to 3, the field relaxed on all three; and everything
+of the project removed afterwards, volumes too.
 
 It needs a Docker engine and the Dockerfile's base image; `.ci/run` starts dockerd and
 makes the base image offline (scripts/docker_base_image.sh) where no registry can be
@@ -136,15 +137,60 @@ def _check_run(project, got, workers):
     return s
 
 
-def test_the_compose_demo_reaches_the_goal_with_2_then_3_workers(project):
+def test_the_compose_demo_reaches_the_goal_with_2_workers(project):
+    """The command of docs/deploy.md as it stands: the file's 2 workers, the whole loop."""
     got, took = project.up()
     s2 = _check_run(project, got, 2)
-    print(f"\n2 workers: reached in {s2['seconds']} s over {s2['distance_m']} m "
-          f"(up: {took:.0f} s)")
+    print(f"\n2 workers: reached in {s2['seconds']} s over {s2['distance_m']} m (up: {took:.0f} s)")
     assert project.down().returncode == 0
-    got, took = project.up("--scale", "planner-worker=3")
-    s3 = _check_run(project, got, 3)
-    print(f"3 workers: reached in {s3['seconds']} s over {s3['distance_m']} m (up: {took:.0f} s)")
+
+
+# Run inside planner-head (its keys, its loopback): the job's status, then a goal and
+# the robot's place, and get_command until the finest level has converged.
+ASK_PLANNER = """
+import json, time
+from controller.node import CLIENT, PORTS, keys
+from harmonic_mpi.service.client import Curve, PlannerClient
+curve = keys() / "curve"
+c = Curve.from_files(curve / "server.key", curve / f"{CLIENT}.key_secret")
+with PlannerClient(f"tcp://127.0.0.1:{PORTS['planner'][0]}", timeout=5.0, retries=3, curve=c) as p:
+    p.request("set_goal", x=18.0, y=3.0)
+    p.request("set_robot", x=1.0, y=6.0, theta=0.0)
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        cmd = p.request("get_command")
+        if cmd["converged"]:
+            break
+        time.sleep(0.5)
+    print(json.dumps({"command": cmd, "status": p.request("status")}))
+"""
+
+
+def test_scaled_to_3_workers_the_head_relaxes_on_every_one(project):
+    """--scale planner-worker=3: the head finds the three by the DNS name, and the
+    field is relaxed on all of them to convergence.  Only the planner's part is
+    started: the drive itself is the same loop as above's."""
+    got = project.run("up", "-d", "--scale", "planner-worker=3", "planner-head", timeout=UP_TIMEOUT)
+    assert got.returncode == 0, got.stderr[-2000:]
+    end, state = time.monotonic() + 180, ""
+    while time.monotonic() < end and state != "healthy":
+        time.sleep(2)
+        cid = project.run("ps", "-q", "planner-head", timeout=30).stdout.strip()
+        state = subprocess.run(["docker", "inspect", "-f", "{{.State.Health.Status}}", cid],
+                               capture_output=True, text=True, timeout=30).stdout.strip()
+    assert state == "healthy", project.run("logs", "--no-color", "--tail", "30", timeout=60).stdout
+    got = project.run("exec", "-T", "planner-head", "python3", "-c", ASK_PLANNER, timeout=UP_TIMEOUT)
+    assert got.returncode == 0, got.stderr[-2000:]
+    answer = json.loads(got.stdout.strip().splitlines()[-1])
+    command, status = answer["command"], answer["status"]
+    hosts = status["hosts"]
+    assert hosts[0] == "planner-head", hosts
+    assert sorted(hosts[1:]) == project.hostnames("planner-worker"), hosts
+    assert len(hosts) == 1 + 3, hosts
+    assert command["converged"] is True, command
+    assert command["direction"] is not None and command["level"] == 0, command
+    assert status["levels"][0]["relaxed_by"] == "slaves", status["levels"]
+    # left up: the next test takes it down
 
 
 def test_down_leaves_nothing_of_the_project(project):
