@@ -94,6 +94,7 @@ class MachineLock:
         base = Path(tempfile.gettempdir()) / f"spott-tests-{run_id}"
         self.turnstile = open(f"{base}.turnstile", "a")
         self.lock = open(f"{base}.lock", "a")
+        self.held_alone = False
 
     def hold(self, exclusive: bool):
         fcntl.flock(self.turnstile, fcntl.LOCK_EX)
@@ -101,23 +102,26 @@ class MachineLock:
             fcntl.flock(self.lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
         finally:
             fcntl.flock(self.turnstile, fcntl.LOCK_UN)
+        self.held_alone = exclusive
 
     def release(self):
         fcntl.flock(self.lock, fcntl.LOCK_UN)
+        self.held_alone = False
 
 
 _RUN_ID = os.environ.get("PYTEST_XDIST_TESTRUNUID")     # set in every worker of a run
 _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 
 
-# The order the two workers take the files in (a file goes whole to one worker): the
-# long files without exclusive tests first, so that none is left running alone at the
-# end; then the balance tests, whose exclusive runs then wait only for the short tests
-# of the files not named here (a few seconds each), not for a compose run's minutes;
-# the drives with exclusive tests last.  Measured in docs/testing.md.
-FIRST = ("test_compose_run.py", "test_mpi.py", "test_mpi_multigrid.py", "test_controller.py",
-         "test_netns_demo.py", "test_service_mpi.py", "test_cli.py", "test_install.py",
-         "test_balance.py")
+# The order the two workers take the files in (a file goes whole to one worker; xdist
+# hands each worker two files at the start, then one more as it runs low): the long
+# files first, longest first, so that none is left running alone at the end; the
+# drives with exclusive tests last, where the tests the other worker has in hand are
+# short, so that an exclusive test waits little for the machine.  Measured in
+# docs/testing.md.
+FIRST = ("test_compose_run.py", "test_mpi.py", "test_balance.py", "test_mpi_multigrid.py",
+         "test_install.py", "test_controller.py", "test_cli.py", "test_netns_demo.py",
+         "test_service_mpi.py")
 LAST = ("test_view.py", "test_record.py", "test_loop_faults.py", "test_demo.py")
 
 
@@ -132,18 +136,26 @@ def pytest_collection_modifyitems(session, config, items):
     items.sort(key=_file_rank)                  # stable: a file's tests keep their order
 
 
+def _exclusive(item) -> bool:
+    return item is not None and item.get_closest_marker("exclusive") is not None
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """Setup, call and teardown under the machine lock, so that a module's fixtures
-    started for an exclusive test are not measured against another worker's test."""
+    started for an exclusive test are not measured against another worker's test.
+    Exclusive tests in a row keep the lock between them: each new taking of it would
+    wait for the other worker's test in hand to end, and leave that worker idle."""
     if _MACHINE is None:
         yield
         return
-    _MACHINE.hold(exclusive=item.get_closest_marker("exclusive") is not None)
+    if not _MACHINE.held_alone:
+        _MACHINE.hold(exclusive=_exclusive(item))
     try:
         yield
     finally:
-        _MACHINE.release()
+        if not (_MACHINE.held_alone and _exclusive(nextitem)):
+            _MACHINE.release()
 
 
 def read_lines(proc):
