@@ -26,8 +26,10 @@ CGROUP_V2 = Path("/sys/fs/cgroup")
 # short CFS periods: a held host runs in slices of a few ms, not 100 (a slice longer
 # than a sweep paces the whole job to one sweep a period); the kernel's least quota is 1 ms
 PERIOD_US = 4_000
-WEIGHT_V1 = 32 * 1024              # cpu.shares of the hosts' parent group (default 1024)
-WEIGHT_V2 = 10_000                 # cpu.weight, its greatest (default 100)
+# The hosts' parent group's weight against each task outside it: 8 busy tasks' worth.
+# More (32) starved the processes outside, the test's own and the engine's among them.
+WEIGHT_V1 = 8 * 1024               # cpu.shares (default 1024)
+WEIGHT_V2 = 8 * 100                # cpu.weight (default 100)
 
 
 def _sh(*cmd, check=True):
