@@ -8,21 +8,15 @@ makes the base image offline (scripts/docker_base_image.sh) where no registry ca
 reached.  Without an engine it skips, saying why."""
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from conftest import ROOT
-
-sys.path.insert(0, str(ROOT / "scripts"))
-from nshosts import WEIGHT_V1, WEIGHT_V2  # noqa: E402
 
 BASE = "python:3.11-slim-bookworm"
 BUILD_TIMEOUT = 600              # cold: the dependencies and the kernels' compile, minutes
@@ -116,45 +110,10 @@ class Project:
         return self.run("down", "-v", "--remove-orphans", "--timeout", "10", timeout=DOWN_TIMEOUT)
 
 
-@contextlib.contextmanager
-def containers_weighted():
-    """The engine's containers weigh, for the CPU, as much as the namespace hosts do.
-    With the cgroupfs driver they all live under one `docker` cgroup, which weighs as
-    one busy task against each task outside it: beside the other worker's MPI job,
-    the five containers got a fifth of the machine, and the 3-worker field took 179 s
-    (60 s alone).  The old weight is put back afterwards."""
-    driver = subprocess.run(["docker", "info", "-f", "{{.CgroupDriver}} {{.CgroupVersion}}"],
-                            capture_output=True, text=True, timeout=30).stdout.split()
-    # half the hosts' weight: the containers' slaves busy-poll, and at the hosts' full
-    # weight they starved docker-compose itself (a `ps` waited out its 30 s)
-    where = {("cgroupfs", "1"): (Path("/sys/fs/cgroup/cpu/docker"), "cpu.shares", WEIGHT_V1 // 2),
-             ("cgroupfs", "2"): (Path("/sys/fs/cgroup/docker"), "cpu.weight", WEIGHT_V2 // 2)}
-    folder, name, weight = where.get(tuple(driver), (None, None, None))
-    old = None
-    try:
-        if folder is not None and os.geteuid() == 0:
-            folder.mkdir(exist_ok=True)          # the engine makes it at its first container
-            old = (folder / name).read_text().strip()
-            (folder / name).write_text(str(weight))
-    except OSError:
-        old = None                               # no weight here: slower under load, no more
-    try:
-        yield
-    finally:
-        if old is not None:
-            with contextlib.suppress(OSError):
-                (folder / name).write_text(old)
-
-
 @pytest.fixture(scope="module")
 def project():
     if WHY:
         pytest.skip(WHY)
-    with containers_weighted():
-        yield from _project()
-
-
-def _project():
     p = Project()
     got, took = p.build()
     assert got.returncode == 0, f"the image did not build: {got.stderr[-3000:]}"
@@ -214,7 +173,9 @@ def test_scaled_to_3_workers_the_head_relaxes_on_every_one(project):
     got = project.run("up", "-d", "--scale", "planner-worker=3", "planner-head", timeout=UP_TIMEOUT)
     assert got.returncode == 0, got.stderr[-2000:]
     cid = project.run("ps", "-q", "planner-head", timeout=60).stdout.strip()
-    end, state = time.monotonic() + 180, ""
+    # the bound of a whole `up`: beside the other worker's MPI job the head took up to
+    # 179 s to answer (60 s alone), the engine's containers weighing as one task
+    end, state = time.monotonic() + UP_TIMEOUT, ""
     while time.monotonic() < end and state != "healthy":
         time.sleep(2)
         state = subprocess.run(["docker", "inspect", "-f", "{{.State.Health.Status}}", cid],
