@@ -173,8 +173,8 @@ def test_scaled_to_3_workers_the_head_relaxes_on_every_one(project):
     got = project.run("up", "-d", "--scale", "planner-worker=3", "planner-head", timeout=UP_TIMEOUT)
     assert got.returncode == 0, got.stderr[-2000:]
     cid = project.run("ps", "-q", "planner-head", timeout=60).stdout.strip()
-    # the bound of a whole `up`: beside the other worker's MPI job the head took up to
-    # 179 s to answer (60 s alone), the engine's containers weighing as one task
+    # the bound of a whole `up`: beside the other worker's MPI job this test took
+    # 179 s (60 s alone), the engine's containers weighing as one task
     end, state = time.monotonic() + UP_TIMEOUT, ""
     while time.monotonic() < end and state != "healthy":
         time.sleep(2)
