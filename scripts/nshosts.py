@@ -110,7 +110,7 @@ class NsHosts:
         self.cgroup = self.mount / self.tag
         self.cgroup.mkdir()
         # The hosts' parent group weighs as one task against each busy task outside it:
-        # at the default weight, an MPI job of four busy-polling ranks beside it left
+        # at the default weight, two busy loops (or another test's MPI job) beside it left
         # the three hosts together under half a core, and a host that was not held
         # looked as slow as the held one.  A high weight gives the hosts the cores they
         # ask for first, so that only a host's own limit makes it slow.

@@ -47,7 +47,8 @@ def failures(junit: Path) -> list:
     for case in root.iter("testcase"):
         for bad in list(case.findall("failure")) + list(case.findall("error")):
             test = f"{case.get('classname', '').replace('.', '/')}.py::{case.get('name')}"
-            found.append((test, (bad.get("message") or "").splitlines()[0][:300] if bad.get("message") else ""))
+            first = next(iter((bad.get("message") or "").splitlines()), "")
+            found.append((test, first[:300]))
     return found
 
 
