@@ -192,3 +192,41 @@ def test_a_lost_slave_ends_the_service_naming_it(planner):
     said = [ln for ln in err.splitlines() if "lost rank" in ln]
     assert all(ln.startswith("harmonic-planner: error: ") and ln.count("error:") == 1
                for ln in said), err
+
+
+SETUP_PROBE = """
+import sys, numba, numpy as np
+from harmonic_mpi.maps.synthetic import rooms
+from harmonic_mpi.mpi.config import ghost_depth
+from harmonic_mpi.mpi.decomposition import Decomposition
+from harmonic_mpi.mpi.master import warm_setup
+from harmonic_mpi.multigrid.distributed import master_parts
+from harmonic_mpi.problem import Problem
+def loaded():
+    return {(m, k): len(v.signatures) for m in list(sys.modules) if m.startswith("harmonic_mpi")
+            for k, v in vars(sys.modules[m]).items() if isinstance(v, numba.core.dispatcher.Dispatcher)}
+blocked = rooms(256, seed=3)
+free = np.argwhere(~blocked)
+problem = Problem.build(blocked, [tuple(free[-1])])
+WARM
+before = loaded()
+for parts in (2, 3):
+    dec = Decomposition.strips(problem.links_p[1:-1, 1:-1] != 0, parts, even=True)
+    master_parts(problem, dec, ghost_depth("multigrid", dec))
+after = loaded()
+print({k: v for k, v in after.items() if before.get(k) != v})
+"""
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_rank_0s_round_set_up_loads_no_kernel_after_warm_setup(warm):
+    """``MpiEngine.warm_up`` calls ``warm_setup`` before the socket is bound, so that
+    rank 0's side of a multigrid round's set-up (``master_parts``: the hierarchy, the
+    narrow links) compiles or loads no numba kernel while requests wait.  Without it
+    the compose head's first round compiled for 12 s and get_command timed out.  The
+    unwarmed case shows the probe sees what it is looking for."""
+    code = SETUP_PROBE.replace("WARM", "warm_setup('multigrid')" if warm else "pass")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    grew = r.stdout.strip()
+    assert (grew == "{}") == warm, grew

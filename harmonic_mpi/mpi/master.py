@@ -26,6 +26,18 @@ from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_T
 KERNEL_LOAD_S = 240.0
 
 
+def warm_setup(solver: str) -> None:
+    """Load (or compile) the kernels of rank 0's side of ``Master.start_levels`` for
+    ``solver``, on a tiny grid, so that no round's set-up is a compile."""
+    if solver != "multigrid":
+        return
+    from ..multigrid.distributed import master_parts
+    from ..problem import Problem
+    problem = Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])     # three levels
+    dec = Decomposition.strips(problem.links_p[1:-1, 1:-1] != 0, 2, even=True)
+    master_parts(problem, dec, ghost_depth(solver, dec))
+
+
 class Master:
     def __init__(self, comm, timeout: float):
         self.comm = comm

@@ -32,6 +32,7 @@ import numpy as np
 from ..anytime.planner import DIRECT_BELOW
 from ..mpi.config import JobConfig
 from ..mpi.guard import LostRank
+from ..mpi.master import warm_setup
 from ..mpi.round import Round
 from ..mpi.wire import POLL
 from ..solvers import MAX_CYCLES
@@ -142,9 +143,14 @@ class MpiEngine(FieldEngine):
             r.end()
 
     def warm_up(self, sweep: bool = True):
-        """As the one-process engine's, and the slaves' calibration, now, before the
-        socket is bound, not in the first goal's round."""
+        """As the one-process engine's, rank 0's side of a round's set-up, and the
+        slaves' calibration, now, before the socket is bound, not in the first goal's
+        round.  Rank 0's multigrid set-up builds the hierarchy: from a cache that lacks
+        its kernels (the compose image, whose build solves a map too small for
+        multigrid) the first round's set-up compiled for 12 s with every request
+        waiting, and the first get_command timed out."""
         super().warm_up(sweep)
+        warm_setup(self.job.solver)
         if self.job.balance != "none":
             self.master.rates = self.master.calibrate()
             self.contact = time.monotonic()
