@@ -119,10 +119,9 @@ _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 # drives with exclusive tests last, where the tests the other worker has in hand are
 # short, so that an exclusive test waits little for the machine.  Measured in
 # docs/testing.md.
-FIRST = ("test_compose_run.py", "test_mpi.py", "test_balance.py", "test_mpi_multigrid.py",
-         "test_install.py", "test_controller.py", "test_cli.py", "test_netns_demo.py",
-         "test_service_mpi.py")
-LAST = ("test_view.py", "test_record.py", "test_loop_faults.py", "test_demo.py")
+FIRST = ("test_compose_run.py", "test_mpi.py", "test_mpi_multigrid.py", "test_install.py",
+         "test_controller.py", "test_cli.py", "test_netns_demo.py", "test_service_mpi.py")
+LAST = ("test_balance.py", "test_view.py", "test_record.py", "test_loop_faults.py", "test_demo.py")
 
 
 def _file_rank(item) -> int:

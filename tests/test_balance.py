@@ -104,11 +104,13 @@ def test_balance_is_an_option_with_a_one_line_error():
 WHY = why_not(MPIEXEC, PLAN)
 SWEEPS = 1500
 N = 512
-# The namespace hosts share this machine's two cores with whatever else runs (the
-# other xdist worker's test).  Their cgroups weigh more than everything else
-# (scripts/nshosts.py), so an unheld host gets the core it asks for; the held host is
-# held hard enough (30%) that it stands out from what noise is left.  The benchmark
-# holds to the issue's 50%.
+# These tests measure the hosts' speeds, so they have the machine to themselves
+# (exclusive): beside the other xdist worker's MPI jobs (up to four spinning ranks) the
+# unheld hosts got well under a core, the held one stood out too little, and CI failed
+# two of them; beside four busy loops one failed here, even with the hosts' cgroups
+# weighing 8 tasks' worth (scripts/nshosts.py).  The held host is held hard enough
+# (30%) that it stands out from what noise is left.  The benchmark holds to the
+# issue's 50%.
 HOLD = 0.3
 
 
@@ -146,6 +148,7 @@ def _share(cells_per_row, cuts, part):
     return (cum[cuts[part + 1]] - cum[cuts[part]]) / cum[-1]
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["static", "dynamic"])
 def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, mode, tmp_path):
@@ -168,6 +171,7 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
@@ -200,6 +204,7 @@ def _setup_seconds(hosts, argv) -> float:
     return log[0]["unix"] - log[0]["t"] - t0
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     _, args, cells = scene
@@ -238,6 +243,7 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
 
 
+@pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["jacobi", "sor"])
 def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
