@@ -312,13 +312,20 @@ def _udp_bound(port: int) -> bool:
     return False
 
 
-def _planner_answers() -> bool:
-    from harmonic_mpi.service.client import ClientError, Curve, PlannerClient
+def planner_client(timeout: float, retries: int):
+    """A CURVE client of the planner on this host (planner-head), with the keys the
+    head made: for the health check, and for a look at the job from inside it."""
+    from harmonic_mpi.service.client import Curve, PlannerClient
     curve = keys() / "curve"
+    c = Curve.from_files(curve / "server.key", curve / f"{CLIENT}.key_secret")
+    return PlannerClient(f"tcp://127.0.0.1:{PORTS['planner'][0]}", timeout=timeout,
+                         retries=retries, curve=c)
+
+
+def _planner_answers() -> bool:
+    from harmonic_mpi.service.client import ClientError
     try:
-        c = Curve.from_files(curve / "server.key", curve / f"{CLIENT}.key_secret")
-        with PlannerClient(f"tcp://127.0.0.1:{PORTS['planner'][0]}", timeout=1.0, retries=1,
-                           curve=c) as client:
+        with planner_client(timeout=1.0, retries=1) as client:
             client.request("status")
         return True
     except (ClientError, OSError, ValueError):

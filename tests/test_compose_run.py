@@ -149,11 +149,8 @@ def test_the_compose_demo_reaches_the_goal_with_2_workers(project):
 # the robot's place, and get_command until the finest level has converged.
 ASK_PLANNER = """
 import json, time
-from controller.node import CLIENT, PORTS, keys
-from harmonic_mpi.service.client import Curve, PlannerClient
-curve = keys() / "curve"
-c = Curve.from_files(curve / "server.key", curve / f"{CLIENT}.key_secret")
-with PlannerClient(f"tcp://127.0.0.1:{PORTS['planner'][0]}", timeout=5.0, retries=3, curve=c) as p:
+from controller.node import planner_client
+with planner_client(timeout=5.0, retries=3) as p:
     p.request("set_goal", x=18.0, y=3.0)
     p.request("set_robot", x=1.0, y=6.0, theta=0.0)
     end = time.monotonic() + 120
