@@ -133,6 +133,23 @@ def hosts():
         yield h
 
 
+@pytest.fixture(scope="module")
+def even(hosts, scene, tmp_path_factory):
+    """``even(*options, sweeps=...)``: (the JSON, the saved field) of an even split
+    (``--balance none``) with those options, run once for each set of them and with
+    no host held.  Its bits do not depend on the hosts' speeds (what the tests check
+    is that balancing keeps them), and a held host would only pace it."""
+    made = {}
+
+    def field(*extra, sweeps=SWEEPS):
+        key = (tuple(str(a) for a in extra), sweeps)
+        if key not in made:
+            path = tmp_path_factory.mktemp("even") / "even.npy"
+            made[key] = _plan(hosts, scene, *extra, "--balance", "none", sweeps=sweeps, save=path), path
+        return made[key]
+    return field
+
+
 def _plan(hosts, scene, *extra, sweeps=SWEEPS, save=None):
     d, args, _ = scene
     argv = [PLAN, *args, "--max-sweeps", sweeps, *extra] + (["--save-field", save] if save else [])
@@ -151,15 +168,15 @@ def _share(cells_per_row, cuts, part):
 @pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["static", "dynamic"])
-def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, mode, tmp_path):
+def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, scene, even, mode, tmp_path):
     slow = hosts.names[2]                            # rank 2: the second slave
+    ref, ref_field = even()
     hosts.limit(slow, HOLD)
     try:
-        even = _plan(hosts, scene, "--balance", "none", save=tmp_path / "even.npy")
         got = _plan(hosts, scene, "--balance", mode, save=tmp_path / "bal.npy")
     finally:
         hosts.limit(slow, None)
-    assert "balance" not in even
+    assert "balance" not in ref
     b = got["balance"]
     assert b["mode"] == mode and b["ranks"] == [1, 2] and got["hosts"][2] == slow
     cal = b["calibrated_rates"]
@@ -168,19 +185,19 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
     if mode == "static":
         assert b["repartitions"] == 0 and b["log"] == []
     # moving the work changes no value: the same bits as the even split
-    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
+    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(ref_field))
 
 
 @pytest.mark.exclusive
 @pytest.mark.slow
-def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
+def test_blocks_follow_the_calibration(hosts, scene, even, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
     the same bits; blocks never move their cuts mid-run."""
     slow = hosts.names[2]
+    extra = ["--decomposition", "blocks", "--blocks", 1, 2]
+    _, ref_field = even(*extra, sweeps=600)
     hosts.limit(slow, HOLD)
     try:
-        extra = ["--decomposition", "blocks", "--blocks", 1, 2]
-        even = _plan(hosts, scene, *extra, "--balance", "none", sweeps=600, save=tmp_path / "e.npy")
         got = _plan(hosts, scene, *extra, "--balance", "dynamic", sweeps=600, save=tmp_path / "b.npy")
     finally:
         hosts.limit(slow, None)
@@ -190,7 +207,7 @@ def test_blocks_follow_the_calibration(hosts, scene, tmp_path):
     assert got["decomposition"]["dims"] == [1, 2] and cal[1] < cal[0], b
     assert abs(b["shares"][1] - cal[1] / sum(cal)) < 0.03, b
     assert b["repartitions"] == 0 and b["log"] == []
-    assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "e.npy"))
+    assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(ref_field))
 
 
 def _setup_seconds(hosts, argv) -> float:
@@ -206,7 +223,7 @@ def _setup_seconds(hosts, argv) -> float:
 
 @pytest.mark.exclusive
 @pytest.mark.slow
-def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
+def test_a_host_slowed_mid_run_then_let_go(hosts, scene, even, tmp_path):
     _, args, cells = scene
     slow = hosts.names[2]
     argv = [PLAN, *args, "--balance", "dynamic"]
@@ -239,21 +256,21 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, tmp_path):
     low = min(_share(cells, e["cuts"], 1) for e in held)
     assert any(e["moved"] for e in held) and low < 0.45, [e["cuts"] for e in log]
     assert any(e["moved"] for e in after) and _share(cells, after[-1]["cuts"], 1) > low + 0.04
-    _plan(hosts, scene, "--balance", "none", sweeps=6000, save=tmp_path / "even.npy")
-    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(tmp_path / "even.npy"))
+    assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(even(sweeps=6000)[1]))
 
 
 @pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["jacobi", "sor"])
-def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
+def test_moves_keep_every_solver_bit_for_bit(hosts, scene, even, solver, tmp_path):
     """Jacobi's two fields and SOR's adapted omega come through the moves unchanged;
     two levels balance each on its own.  The host is held after the calibration, so
     the cuts must move."""
     _, args, _ = scene
-    extra = ["--solver", solver, "--levels", 2, "--max-sweeps", 2000]
-    setup = _setup_seconds(hosts, [PLAN, *args, "--solver", solver, "--levels", 2, "--balance", "dynamic"])
-    proc = hosts.start(3, [PLAN, *args, *extra, "--balance", "dynamic", "--save-field", tmp_path / "b.npy"])
+    extra = ["--solver", solver, "--levels", 2]
+    setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"])
+    proc = hosts.start(3, [PLAN, *args, *extra, "--max-sweeps", 2000, "--balance", "dynamic",
+                           "--save-field", tmp_path / "b.npy"])
     try:
         time.sleep(setup + 0.5)
         hosts.limit(hosts.names[2], 0.4)
@@ -265,13 +282,13 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, solver, tmp_path):
             proc.wait()
     assert proc.returncode in (0, 3), err
     got = json.loads(out)
-    even = _plan(hosts, scene, *extra, "--balance", "none", sweeps=2000, save=tmp_path / "e.npy")
+    ref, ref_field = even(*extra, sweeps=2000)
     assert got["balance"]["repartitions"] >= 1 and got["balance"]["shares"][1] < 0.45, got["balance"]
-    assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(tmp_path / "e.npy"))
-    assert got["sweeps"] == even["sweeps"]
+    assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(ref_field))
+    assert got["sweeps"] == ref["sweeps"]
     # each level reports its own balance; the finest one is the top-level one
     assert [lv["balance"]["mode"] for lv in got["levels"]] == ["dynamic", "dynamic"]
-    assert got["levels"][0]["balance"] == got["balance"] and "balance" not in even
+    assert got["levels"][0]["balance"] == got["balance"] and "balance" not in ref
 
 
 def test_the_hosts_cgroups_and_namespaces_are_removed():
