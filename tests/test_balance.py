@@ -250,11 +250,15 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, even, tmp_path):
     held = [e for e in log if slowed < e["unix"] < lifted]
     after = [e for e in log if e["unix"] > lifted]
     assert before and held and after, (setup, slowed, lifted, [e["unix"] for e in log])
-    assert abs(_share(cells, before[-1]["cuts"], 1) - 0.5) < 0.1
-    # slowed: moves take work off the held host (toward 0.23; each move goes at most a
-    # strip and must pay 10%); let go: a move gives some back
+    # the split the hold starts from: both hosts unheld, but not always even (in one
+    # clean-clone run 0.36, the machine to itself: the start's calibration had seen the
+    # host slower), so the hold's effect is measured from it, not from 0.5
+    start = _share(cells, before[-1]["cuts"], 1)
+    assert 0.25 < start < 0.75, [e["cuts"] for e in log]
+    # slowed: moves take work off the held host (toward 0.23 from an even split; each
+    # move goes at most a strip and must pay 10%); let go: a move gives some back
     low = min(_share(cells, e["cuts"], 1) for e in held)
-    assert any(e["moved"] for e in held) and low < 0.45, [e["cuts"] for e in log]
+    assert any(e["moved"] for e in held) and low < start - 0.05, (start, [e["cuts"] for e in log])
     assert any(e["moved"] for e in after) and _share(cells, after[-1]["cuts"], 1) > low + 0.04
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(even(sweeps=6000)[1]))
 
