@@ -12,6 +12,7 @@ V_MAX = 0.5            # m/s, below the robot's 0.6 so the safety rules have roo
 W_MAX = 1.0            # rad/s
 TURN_GAIN = 2.0        # rad/s per rad of heading error
 SAFE_RANGE = 0.45      # m of sonar range ahead below which the robot slows to a stop
+FRONT_ARC = math.radians(30.0)   # a trajectory direction within this of the heading points at the front
 
 STATE_NAMES = {
     "at_goal": "the robot is within the goal tolerance",
@@ -50,7 +51,14 @@ def back_off(s):
 
 
 def turn_away(s):
-    """Turn on the spot towards the more open side."""
+    """Turn on the spot: towards the trajectory direction where it lies off the
+    blocked front, else towards the more open side.  A turn in place cannot collide
+    (the body is round), and turning the other way fought ``follow_vector``: beside a
+    door, with the wall 0.23 m ahead whenever it faced the door, the robot swung
+    between the two rules for a minute and never went through."""
+    err = s["heading_error"]
+    if s["has_command"] and abs(err) > FRONT_ARC:
+        return 0.0, (W_MAX if err > 0 else -W_MAX)
     return 0.0, (W_MAX if s["left_range"] > s["right_range"] else -W_MAX)
 
 

@@ -50,6 +50,21 @@ def test_safety_overrides_the_planner(program):
     assert v < 0 and w < 0
 
 
+@pytest.mark.parametrize("err", [-2.4, -1.2, 1.2, 2.4])
+def test_blocked_ahead_it_turns_towards_a_trajectory_off_the_front(program, err):
+    """The trajectory off to one side and the front blocked (a wall 0.23 m ahead beside
+    a door): the turn goes towards the trajectory, the way follow_vector turns too,
+    even where the other side is more open.  Turning away instead, the two rules
+    swung the robot back and forth for a minute (a clean-clone run's livelock)."""
+    open_side = -1 if err > 0 else 1                  # the more open side: the other way
+    s = state(front_range=0.2, heading_error=err, left_range=2.0 if open_side > 0 else 0.5,
+              right_range=0.5 if open_side > 0 else 2.0)
+    rule = program.select(s)
+    v, w = ACTIONS[rule.do](s)
+    assert rule.name == "collision-imminent" and v == 0.0
+    assert math.copysign(1, w) == math.copysign(1, err) == math.copysign(1, follow_vector(s)[1])
+
+
 def test_follow_vector_turns_towards_the_direction_and_slows():
     v0, w0 = follow_vector(state(heading_error=0.0))
     v1, w1 = follow_vector(state(heading_error=1.0))
