@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from .guard import wait
+from .tags import halo_tag
 from .wire import SLAVE_POLL, SLAVE_SPIN
 
 DIRECTIONS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
@@ -52,9 +53,8 @@ class Halo:
                 sbuf = np.empty_like(arr[send])
                 rbuf = np.empty_like(arr[recv])
                 self.moves.append((arr, send, sbuf, recv, rbuf))
-                # tag: the direction as the sender sees it, and which array
-                self.requests.append(comm.Send_init(sbuf, peer, tag=16 * t + a))
-                self.requests.append(comm.Recv_init(rbuf, peer, tag=16 * back + a))
+                self.requests.append(comm.Send_init(sbuf, peer, tag=halo_tag(t, a)))
+                self.requests.append(comm.Recv_init(rbuf, peer, tag=halo_tag(back, a)))
                 self.peer_of_request += [peer, peer]
 
     def start(self):

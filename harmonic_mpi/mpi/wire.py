@@ -1,4 +1,4 @@
-"""What travels between the ranks: message tags, the master's commands, buffer
+"""What travels between the ranks: the master's commands (the tags: ``tags``), buffer
 sizes, the polling intervals, and the set-up exchange (one pickled broadcast per
 round: a ``RoundSetup``, an ``Exit`` or a ``Ping``; see docs/mpi.md)."""
 from __future__ import annotations
@@ -10,11 +10,9 @@ import numpy as np
 
 from .guard import wait
 
-# tags
-TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 15, 16
-TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
-TAG_MIGRATE = 8                 # + array (0: links, 1: m, 2: lev), on a level's communicator
-TAG_BALANCE = 90                # + 8 * level: a level's balance log, from its first part
+from .tags import (TAG_BALANCE, TAG_BLOCK, TAG_CMD, TAG_EARLY, TAG_FINAL,  # noqa: F401
+                   TAG_HEART, TAG_MIGRATE, TAG_REPLY, TAG_SNAP)
+
 # the master's commands, int64 [cmd, x, y, level] on TAG_CMD
 CMD_GRADIENT, CMD_STOP, CMD_END, CMD_PATCH, CMD_SNAPSHOT = 1, 2, 3, 4, 5
 # sizes

@@ -1,0 +1,30 @@
+"""Every message tag of the MPI job, in one table, so that no two kinds of message
+can share one.  Two spaces: the world's (rank 0 and the slaves) and a level's
+communicator (the slaves that hold one anytime level).
+
+World:        11-16 one each; 17-19 multigrid's set-up; 20 + 3 * level + i the early
+              finals of a level (i: m, lev, statistics); 90 + 8 * level a level's
+              balance log.
+A level's:    0-127 the halo (16 * direction + array, as the sender sees the
+              direction); 128 + i the cuts' migration (i: links, m, lev); 200 + i
+              multigrid's gather to the coarse rank; 210 its scatter back.
+"""
+from __future__ import annotations
+
+# the world's
+TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 15, 16
+TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
+TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
+TAG_BALANCE = 90                # + 8 * level: a level's balance log, from its first part
+
+# a level's communicator
+HALO_ARRAYS = 16                # arrays a halo may carry: tag 16 * direction + array
+TAG_MIGRATE = 128               # + array (0: links, 1: m, 2: lev)
+TAG_GATHER, TAG_SCATTER = 200, 210
+
+
+def halo_tag(direction: int, array: int) -> int:
+    """The tag of ``array`` sent towards ``direction`` (0-7, as the sender sees it)."""
+    if not 0 <= array < HALO_ARRAYS:
+        raise ValueError(f"a halo carries at most {HALO_ARRAYS} arrays")
+    return HALO_ARRAYS * direction + array
