@@ -161,14 +161,15 @@ def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backe
 
 @_timed(".multigrid")
 def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", backend="numba",
-                    direct_below=None):
+                    direct_below=None, clock=None):
     """Multiplicative aggregation multigrid (see ``multigrid``): O(cells) a cycle and
     a rate that does not degrade with the grid.  ``sweeps`` counts cycles.
 
     A grid of at most ``direct_below`` (default ``DIRECT_BELOW``) relaxing cells is its
     own coarsest level: it is solved directly, as every coarsest level is (faster
-    there; the result says so).  0 always cycles."""
-    from .multigrid import Multigrid, Options
+    there; the result says so).  0 always cycles.  ``clock``: a
+    ``multigrid.CycleClock`` that takes the seconds of every level and phase."""
+    from .multigrid import Multigrid, Options, timer
     from .multigrid.hierarchy import HierarchyError
     relaxing = int(np.count_nonzero(problem.links_p))
     below = DIRECT_BELOW if direct_below is None else direct_below
@@ -183,9 +184,10 @@ def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", back
                              f"(at most {below})"]
                 return res
     kb = get_backend(backend)
-    fld = initial_field(problem, estimate)
+    with timer(clock, "setup", "estimate"):
+        fld = initial_field(problem, estimate)
     try:
-        mg = Multigrid(problem, kb, Options())
+        mg = Multigrid(problem, kb, Options(), clock=clock)
     except HierarchyError as exc:
         raise SolverFailed(f"multigrid: {exc}") from None
     mg.set_order(fld)

@@ -169,3 +169,31 @@ def test_a_small_grid_is_its_own_coarsest_level():
     cycled = solve(p, "multigrid", direct_below=0)
     assert cycled.solver == "multigrid" and not cycled.notes
     assert np.abs(r.log_v[p.reach] - cycled.log_v[p.reach]).max() < 1e-5
+
+
+def test_the_clock_takes_every_level_and_phase_and_changes_no_bit():
+    """A solve with a ``CycleClock`` gives the same field, bit for bit, as one
+    without; its rows name every level's phases, the W-cycle visits each coarse
+    level twice as often as the one above it, and the rows add up to less than the
+    solve's seconds (the convergence tests between cycles are not in them)."""
+    from harmonic_mpi.multigrid import CycleClock
+    b = rooms(128, room=24, door=3, seed=3)
+    cell = largest_component_cell(b)
+    p = Problem.build(b, [cell])
+    plain = solve(p, "multigrid", tol=1e-6, direct_below=0)
+    clock = CycleClock()
+    timed = solve(p, "multigrid", tol=1e-6, direct_below=0, clock=clock)
+    assert np.array_equal(plain.log_v, timed.log_v) and timed.sweeps == plain.sweeps
+    rows = {(r["level"], r["phase"]): r for r in clock.rows()}
+    cycles = timed.sweeps
+    for phase in ("smooth", "restrict", "prolong"):
+        assert rows[0, phase]["calls"] == cycles
+    for phase in ("estimate", "hierarchy", "order"):
+        assert rows["setup", phase]["calls"] == 1
+    depth = max(lv for lv, _ in rows if lv != "setup")
+    assert depth >= 3
+    for k in range(1, depth):
+        assert rows[k, "build"]["calls"] == rows[k, "correct"]["calls"] == cycles * 2 ** (k - 1)
+        assert rows[k, "relax"]["calls"] == 2 * rows[k, "build"]["calls"]
+    assert rows[depth, "solve"]["calls"] == cycles * 2 ** (depth - 1)
+    assert 0 < clock.total(setup=False) < clock.total() < timed.seconds

@@ -19,6 +19,7 @@ import numpy as np
 from ..estimate import chamfer
 from ..field import log_of
 from . import galerkin
+from .clock import CycleClock, timer
 from .hierarchy import build
 
 DENSE_LIMIT = 400        # the coarsest level is solved exactly up to this many nodes
@@ -36,6 +37,21 @@ class Options:
     power: float = 1.4       # over-correction of the fine level: factors raised to this power
 
 
+def narrow_cells(problem) -> np.ndarray:
+    """The relaxing cells (padded) nearer than ``NARROW`` to a wall: those with a
+    flow, swept in order of the potential; the four-colour sweep takes the others."""
+    narrow = np.zeros(problem.links_p.shape, dtype=bool)
+    narrow[1:-1, 1:-1] = chamfer(problem.blocked) < NARROW
+    narrow &= problem.links_p != 0
+    return narrow
+
+
+def open_links(problem, narrow: np.ndarray) -> np.ndarray:
+    """The coupling bits with the ``narrow`` cells cleared: what the four-colour
+    sweep relaxes."""
+    return np.where(narrow, 0, problem.links_p).astype(np.uint8)
+
+
 class Buffers:
     def __init__(self, lv):
         self.data = np.zeros(lv.indices.shape[0])
@@ -49,21 +65,15 @@ class Buffers:
         self.rest = np.zeros(0, dtype=np.int64)         # the others, in their order
 
 
-class Multigrid:
-    def __init__(self, problem, kb, options: Options | None = None, row0=0, col0=0):
-        self.problem, self.kb = problem, kb
-        self.opt = options or Options()
-        self.levels = build(problem.links_p, row0, col0)
-        self.bufs = [Buffers(lv) for lv in self.levels]
-        self.flow = np.flatnonzero(problem.links_p)
-        self.links_open = problem.links_p
-        self._best, self._stale = np.inf, 0
+class Backoff:
+    """The watch of the over-correction: it speeds a cycle 2 to 4 times, but on some
+    maps (diagonal corridors) it overshoots, so whenever three cycles bring no
+    progress in the gap it is halved (``options.power`` is changed in place)."""
 
-    def step(self, fld) -> float:
-        """One cycle, with the over-correction watched: it speeds a cycle 2 to 4 times,
-        but on some maps (diagonal corridors) it overshoots, so whenever three cycles
-        bring no progress it is halved.  Returns the last sweep's gap."""
-        gap = self.cycle(fld)
+    def __init__(self, options: Options):
+        self.opt, self._best, self._stale = options, np.inf, 0
+
+    def observe(self, gap: float) -> None:
         r = gap if np.isfinite(gap) else np.inf
         if r < 0.9 * self._best:
             self._best, self._stale = r, 0
@@ -72,42 +82,125 @@ class Multigrid:
             if self._stale >= 3:
                 self.opt.power = 1.0 + 0.5 * (self.opt.power - 1.0)
                 self._stale = 0
-        return gap
+
+
+class CoarseSolver:
+    """Levels >= 1 and their buffers, and the coarse cycles that solve level 1's
+    equations (in ``bufs[0]``) for its nodes' factors.  It never touches the fine
+    field: one process's ``Multigrid`` adds that, and under mpiexec the coarse rank
+    runs this alone on the gathered level 1 (``distributed``)."""
+
+    def __init__(self, levels, options: Options | None = None, clock: CycleClock | None = None):
+        self.levels, self.clock = levels, clock
+        self.opt = options or Options()
+        self.bufs = [Buffers(lv) for lv in levels]
 
     @property
     def depth(self) -> int:
         return len(self.levels)
 
-    def set_order(self, fld) -> None:
-        """Split the cells (and nodes) into those with a flow, ordered by the potential
-        of ``fld``, and the rest."""
-        p = self.problem
-        narrow = np.zeros(p.links_p.shape, dtype=bool)
-        narrow[1:-1, 1:-1] = chamfer(p.blocked) < NARROW
-        narrow &= p.links_p != 0
-        key = log_of(fld.m, fld.lev).reshape(-1)
-        self.flow = galerkin.band_order(np.flatnonzero(narrow), key, BAND)
-        self.links_open = np.where(narrow, 0, p.links_p).astype(np.uint8)
-        share = narrow.reshape(-1).astype(np.float64)
-        for lv, b in zip(self.levels, self.bufs):
-            if not lv.n:
-                continue
-            key = np.maximum.reduceat(key[lv.members], lv.mptr[:-1])
-            share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
+    def coarse(self) -> np.ndarray:
+        """Solve level 1's equations (in ``bufs[0]``) by the coarse cycles: the factors."""
+        self.bufs[0].c[:] = 1.0
+        for _ in range(self.opt.gamma):
+            self._coarse(0)
+        return self.bufs[0].c
+
+    def coarse_order(self, key, share) -> None:
+        """The coarse levels' flow orders from level 1's node keys (the highest log V
+        of a node's cells) and narrow shares: a node with a flow is one whose cells
+        are at least half narrow."""
+        for k, (lv, b) in enumerate(zip(self.levels, self.bufs)):
+            if k:
+                key = np.maximum.reduceat(key[lv.members], lv.mptr[:-1])
+                share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
             b.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
             b.rest = np.flatnonzero(share < 0.5)
 
+    def _gs(self, k: int, sweeps: int) -> None:
+        lv, b = self.levels[k], self.bufs[k]
+        with timer(self.clock, k + 1, "relax"):
+            galerkin.gauss_seidel_lists(b.c, b.data, b.diag, b.rhs, lv.indptr, lv.indices,
+                                        b.rest, b.flow, sweeps)
+
+    def _coarse(self, k: int) -> None:
+        """A visit of level k + 1 (``levels[k]``)."""
+        lv, b, o, clock = self.levels[k], self.bufs[k], self.opt, self.clock
+        if k == self.depth - 1:
+            if lv.n <= DENSE_LIMIT:
+                with timer(clock, k + 1, "solve"):
+                    b.c[:] = galerkin.dense_solve(b.data, b.diag, b.rhs, lv.indptr, lv.indices)
+            else:
+                self._gs(k, 50)
+            return
+        self._gs(k, o.coarse_sweeps)
+        up, ub = self.levels[k + 1], self.bufs[k + 1]
+        with timer(clock, k + 1, "build"):
+            galerkin.from_coarse(b.c, b.data, b.rhs, b.lam, b.sm, b.sl, lv.indptr, lv.indices,
+                                 lv.tpos, up.agg, up.members, up.mptr, up.indptr, up.slots,
+                                 ub.data, ub.diag, ub.rhs, ub.lam, ub.sm, ub.sl)
+        ub.c[:] = 1.0
+        for _ in range(o.gamma_coarse):
+            self._coarse(k + 1)
+        with timer(clock, k + 1, "correct"):
+            galerkin.correct_coarse(b.c, ub.c, up.members, up.mptr, o.power)
+        self._gs(k, o.coarse_sweeps)
+
+
+class Multigrid(CoarseSolver):
+    """One process's multigrid: the hierarchy built from the problem, the fine
+    level's smoothing, restriction and correction around ``CoarseSolver``'s cycles."""
+
+    def __init__(self, problem, kb, options: Options | None = None, row0=0, col0=0,
+                 clock: CycleClock | None = None):
+        with timer(clock, "setup", "hierarchy"):
+            levels = build(problem.links_p, row0, col0)
+        super().__init__(levels, options, clock)
+        self.problem, self.kb = problem, kb
+        self.flow = np.flatnonzero(problem.links_p)
+        self.links_open = problem.links_p
+        self.backoff = Backoff(self.opt)
+
+    def step(self, fld) -> float:
+        """One cycle, with the over-correction watched (``Backoff``).  Returns the
+        last sweep's gap."""
+        gap = self.cycle(fld)
+        self.backoff.observe(gap)
+        return gap
+
+    def set_order(self, fld) -> None:
+        """Split the cells (and nodes) into those with a flow, ordered by the potential
+        of ``fld``, and the rest."""
+        with timer(self.clock, "setup", "order"):
+            self._set_order(fld)
+
+    def _set_order(self, fld) -> None:
+        narrow = narrow_cells(self.problem)
+        key = log_of(fld.m, fld.lev).reshape(-1)
+        self.flow = galerkin.band_order(np.flatnonzero(narrow), key, BAND)
+        self.links_open = open_links(self.problem, narrow)
+        if self.levels:
+            lv = self.levels[0]
+            share = narrow.reshape(-1)[lv.members].astype(np.float64)
+            self.coarse_order(np.maximum.reduceat(key[lv.members], lv.mptr[:-1]),
+                              np.add.reduceat(share, lv.mptr[:-1]) / np.diff(lv.mptr))
+
     def cycle(self, fld) -> float:
         """One cycle on the fine field ``fld`` (in place); the last sweep's gap."""
+        clock = self.clock
         for _ in range(self.opt.pre):
-            self._smooth(fld)
+            with timer(clock, 0, "smooth"):
+                self._smooth(fld)
         if self.levels:
-            self.restrict(fld)
+            with timer(clock, 0, "restrict"):
+                self.restrict(fld)
             self.coarse()
-            self.prolong(fld)
+            with timer(clock, 0, "prolong"):
+                self.prolong(fld)
         gap = 0.0
         for _ in range(self.opt.post):
-            gap = self._smooth(fld)
+            with timer(clock, 0, "smooth"):
+                gap = self._smooth(fld)
         return gap
 
     def restrict(self, fld) -> None:
@@ -116,13 +209,6 @@ class Multigrid:
         we, wd = p.weights
         galerkin.from_fine(fld.m, fld.lev, p.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
                            lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl)
-
-    def coarse(self) -> np.ndarray:
-        """Solve level 1's equations (in ``bufs[0]``) by the coarse cycles: the factors."""
-        self.bufs[0].c[:] = 1.0
-        for _ in range(self.opt.gamma):
-            self._coarse(0)
-        return self.bufs[0].c
 
     def prolong(self, fld) -> None:
         """The fine field times its nodes' factors."""
@@ -135,27 +221,3 @@ class Multigrid:
         if len(self.flow):
             gap = max(gap, kb.ordered_pass(fld.m, fld.lev, p.links_p, self.flow, we, wd, 1.0))
         return gap
-
-    def _gs(self, k: int, sweeps: int) -> None:
-        lv, b = self.levels[k], self.bufs[k]
-        galerkin.gauss_seidel_lists(b.c, b.data, b.diag, b.rhs, lv.indptr, lv.indices,
-                                    b.rest, b.flow, sweeps)
-
-    def _coarse(self, k: int) -> None:
-        lv, b, o = self.levels[k], self.bufs[k], self.opt
-        if k == self.depth - 1:
-            if lv.n <= DENSE_LIMIT:
-                b.c[:] = galerkin.dense_solve(b.data, b.diag, b.rhs, lv.indptr, lv.indices)
-            else:
-                self._gs(k, 50)
-            return
-        self._gs(k, o.coarse_sweeps)
-        up, ub = self.levels[k + 1], self.bufs[k + 1]
-        galerkin.from_coarse(b.c, b.data, b.rhs, b.lam, b.sm, b.sl, lv.indptr, lv.indices,
-                             lv.tpos, up.agg, up.members, up.mptr, up.indptr, up.slots,
-                             ub.data, ub.diag, ub.rhs, ub.lam, ub.sm, ub.sl)
-        ub.c[:] = 1.0
-        for _ in range(o.gamma_coarse):
-            self._coarse(k + 1)
-        galerkin.correct_coarse(b.c, ub.c, up.members, up.mptr, o.power)
-        self._gs(k, o.coarse_sweeps)

@@ -9,7 +9,7 @@ levels >= 1 whole and the ``Layout`` of the parts' nodes in the global numbering
 (a strip's are one contiguous range, a block's generally not).  A cycle on every
 slave (``PartMultigrid.cycle``): level 1's rows of its nodes from its part
 (``galerkin.from_fine``), a gather of them to the coarse rank, which solves the
-global level 1 as one process does (``Multigrid.coarse``) and scatters the factors
+global level 1 as one process does (``CoarseSolver.coarse``) and scatters the factors
 back, the correction of the part's cells, then the post-smoothing: the four-colour
 sweep over the open cells with the halo exchange (``LevelBlock``), and the
 flow-ordered pass over the part's own narrow cells.
@@ -21,26 +21,20 @@ import time
 
 import numpy as np
 
-from ..estimate import chamfer
 from ..field import log_of
 from ..jit import njit
+from ..mpi.tags import TAG_GATHER, TAG_MG_ARRAY, TAG_MG_HEAD, TAG_MG_LEVELS, TAG_SCATTER
 from . import galerkin
-from .cycle import BAND, NARROW, Buffers, Multigrid, Options
+from .cycle import BAND, Backoff, CoarseSolver, Multigrid, Options, narrow_cells, open_links
 from .hierarchy import Level, build
 
-TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
-TAG_GATHER, TAG_SCATTER = 200, 210     # on the level's communicator (the halo's: < 128)
 HEAD = 4          # int64 [nodes, members, entries, level-1 nodes in all] of a part
 
 
 def narrow_links(problem) -> np.ndarray:
-    """The coupling bits with the narrow cells (those with a flow, see ``cycle``)
-    cleared: what the four-colour sweep relaxes; the ordered pass takes the rest.
-    The same mask as ``Multigrid.set_order``."""
-    narrow = np.zeros(problem.links_p.shape, dtype=bool)
-    narrow[1:-1, 1:-1] = chamfer(problem.blocked) < NARROW
-    narrow &= problem.links_p != 0
-    return np.where(narrow, 0, problem.links_p).astype(np.uint8)
+    """The coupling bits that the four-colour sweep relaxes (``cycle.open_links``);
+    the ordered pass takes the rest."""
+    return open_links(problem, narrow_cells(problem))
 
 
 # what the coarse rank needs of each level: level 1's rows and pattern, and above it
@@ -257,11 +251,11 @@ class PartMultigrid:
         self.mg = self.layout = None
         if block.part == 0 and self.have_nodes:
             levels, self.layout = _receive_levels(world, wait, timeout)
-            self.mg = _coarse_solver(levels)
+            self.mg = CoarseSolver(levels)
         self.bufs = [np.zeros(ne), np.ones(self.n), np.zeros(self.n), np.zeros(self.n),
                      np.zeros(self.n), np.zeros(self.n, dtype=np.int64)]
         self.e = np.ones(self.n)
-        self.backoff = _Backoff()
+        self.backoff = Backoff(Options())
         self.power = self.backoff.opt.power
 
     @property
@@ -292,7 +286,7 @@ class PartMultigrid:
         full = [np.empty(self.mg.levels[0].n) if self.mg else None for _ in range(2)]
         self._gather([nkey, share], full, [NODE, NODE])
         if self.mg is not None:
-            _coarse_order(self.mg, *full)
+            self.mg.coarse_order(*full)
 
     def _gather(self, mine, full, kinds):
         """Each local array into the coarse rank's global one, at its part's nodes or
@@ -390,39 +384,8 @@ class PartMultigrid:
     def observe(self, gap: float) -> None:
         """The one-process back-off of the over-correction, on the gap reduced over
         the slaves, so every slave (and the coarse solve) keeps the same power."""
-        self.backoff.step(gap)
+        self.backoff.observe(gap)
         self.power = self.backoff.opt.power
-
-
-class _Backoff(Multigrid):
-    """``Multigrid.step``'s watch of the over-correction, fed the reduced gap of a
-    distributed cycle instead of running one."""
-
-    def __init__(self):             # no hierarchy: the cycle runs elsewhere
-        self.opt, self._best, self._stale = Options(), np.inf, 0
-
-    def cycle(self, gap) -> float:
-        return gap
-
-
-def _coarse_solver(levels) -> Multigrid:
-    """A ``Multigrid`` that holds only levels >= 1 and their buffers: the coarse
-    rank's, which never touches the fine field."""
-    mg = object.__new__(Multigrid)
-    mg.opt, mg.levels = Options(), levels
-    mg.bufs = [Buffers(lv) for lv in levels]
-    return mg
-
-
-def _coarse_order(mg, key, share) -> None:
-    """The coarse levels' flow orders from level 1's node keys and narrow shares:
-    the loop of ``Multigrid.set_order`` above the fine level."""
-    for k, (lv, b) in enumerate(zip(mg.levels, mg.bufs)):
-        if k:
-            key = np.maximum.reduceat(key[lv.members], lv.mptr[:-1])
-            share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
-        b.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
-        b.rest = np.flatnonzero(share < 0.5)
 
 
 def warm(kb) -> None:
@@ -441,8 +404,8 @@ def warm(kb) -> None:
     for a in (b.data, b.sl):
         _put_runs(a, a[:1].copy(), *runs)
         _take_runs(a, *runs, a[:1].copy())
-    coarse = _coarse_solver(mg.levels)
-    _coarse_order(coarse, np.zeros(lv.n), np.zeros(lv.n))
+    coarse = CoarseSolver(mg.levels)
+    coarse.coarse_order(np.zeros(lv.n), np.zeros(lv.n))
     galerkin.correct_fine(fld.m, fld.lev, coarse.coarse(), lv.members, lv.mptr, 1.4, 0, lv.n, 0)
     kb.ordered_pass(fld.m, fld.lev, problem.links_p, galerkin.band_order(
         np.flatnonzero(problem.links_p), log_of(fld.m, fld.lev).reshape(-1), BAND), we, wd, 1.0)
