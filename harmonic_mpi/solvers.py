@@ -17,6 +17,7 @@ from .estimate import ESTIMATES
 from .field import ExtField
 from .kernels import backend as get_backend
 from .problem import Problem
+from .solver_limits import DIRECT_BELOW, DIRECT_LIMIT, MAX_CYCLES
 
 
 @dataclass
@@ -199,8 +200,6 @@ def solve_multigrid(problem, tol=1e-6, max_sweeps=200, estimate="corridor", back
     return res
 
 
-MAX_CYCLES = 500       # a cycle that has not converged by then never will
-DIRECT_BELOW = 60_000  # relaxing cells: below, the LU is faster than the cycles
 
 
 class SolverFailed(RuntimeError):
@@ -218,7 +217,6 @@ DEFAULT_SOLVER = "multigrid"
 # where a solver fails, the next of its chain runs (each solver at most once)
 FALLBACKS = {"multigrid": ("direct", "sor"), "direct": ("multigrid", "sor"),
              "sor": ("multigrid",), "rbgs": ("multigrid",), "jacobi": ("multigrid",)}
-DIRECT_LIMIT = 1 << 21      # cells: above this an LU is no fallback (time and memory)
 
 
 def solve(problem: Problem, solver: str = DEFAULT_SOLVER, **kw) -> SolveResult:

@@ -25,9 +25,9 @@ Where each part lives: ``pyramid`` (the levels' grids, ``coarse_level``, ``refin
 ``planner`` (``AnytimePlanner``).
 """
 from .level import Focus, Level
-from .planner import DIRECT_POLISH, LEVEL_SOLVERS, AnytimePlanner
+from .planner import LEVEL_SOLVERS, AnytimePlanner
 from .pyramid import coarse_level, pyramid, refine
 from .switching import RULES, angle, switch_level
 
-__all__ = ["DIRECT_POLISH", "LEVEL_SOLVERS", "RULES", "AnytimePlanner", "Focus", "Level",
+__all__ = ["LEVEL_SOLVERS", "RULES", "AnytimePlanner", "Focus", "Level",
            "angle", "coarse_level", "pyramid", "refine", "switch_level"]

@@ -13,18 +13,13 @@ from ..estimate import ESTIMATES
 from ..field import ExtField
 from ..kernels import backend
 from ..problem import Problem
+from ..solver_limits import DIRECT_POLISH, LEVEL_DIRECT_BELOW, LEVEL_RESTART_CYCLES
 from .level import Focus, Level
 from .pyramid import pyramid, refine
 from .switching import RULES, switch_level
 
 LEVEL_SOLVERS = ("multigrid", "rbgs", "direct")
 EXACT = ("multigrid", "direct")   # one level at a time, coarsest first
-MAX_CYCLES = 200             # multigrid cycles of one level before it starts again
-# multigrid: a level of at most this many relaxing cells is solved directly in one
-# step (smaller than solvers.DIRECT_BELOW: a step holds up the service's requests,
-# and an LU of 16000 cells takes about 20 ms, one cycle of 60000 about 15)
-DIRECT_BELOW = 16_000
-DIRECT_POLISH = 1000         # Gauss-Seidel sweeps at most after a direct solve above tol
 
 
 def _goal_list(goal):
@@ -175,14 +170,14 @@ class AnytimePlanner:
     def _multigrid_step(self):
         """One multigrid cycle of the coarsest unconverged level.  A level starts from
         the previous field (warm), else from the coarser solution refined (the estimate
-        where that has no value); a level that has not converged in MAX_CYCLES starts
+        where that has no value); a level that has not converged in LEVEL_RESTART_CYCLES starts
         again from the estimate, and after that is solved directly."""
         k = self._coarsest_unconverged()
         if k is None:
             return
         lev = self.levels[k]
         p = lev.problem
-        if lev.mg is None and np.count_nonzero(p.links_p) <= DIRECT_BELOW:
+        if lev.mg is None and np.count_nonzero(p.links_p) <= LEVEL_DIRECT_BELOW:
             self._direct_step()              # a small level is its own coarsest level
             return
         t0 = time.perf_counter()
@@ -198,7 +193,7 @@ class AnytimePlanner:
         done = stop.check(gap)
         lev.residual = stop.residual
         lev.converged = done or not p.links_p.any()
-        if not lev.converged and lev.cycles >= MAX_CYCLES:
+        if not lev.converged and lev.cycles >= LEVEL_RESTART_CYCLES:
             if not lev.restarted:
                 self._mg_start(k, from_estimate=True)
             else:                               # the last resort: the direct solve

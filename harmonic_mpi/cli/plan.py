@@ -364,7 +364,7 @@ def _report(args, scene, run: PlanRun) -> int:
 def run_mpi(args, master) -> int:
     """Under mpiexec, on rank 0 (the master): it answers; the other ranks relax."""
     from ..mpi.config import DISTRIBUTED_SOLVERS, JobConfig, mpi_default_solver
-    from ..solvers import MAX_CYCLES
+    from ..solver_limits import MAX_CYCLES
     from ..solvers import initial_field
     comm = master.comm
     try:

@@ -18,11 +18,11 @@ import numpy as np
 
 from ..estimate import chamfer
 from ..field import log_of
+from ..solver_limits import DENSE_LIMIT
 from . import galerkin
 from .clock import CycleClock, timer
 from .hierarchy import build
 
-DENSE_LIMIT = 400        # the coarsest level is solved exactly up to this many nodes
 BAND = 0.1               # log V per band of the flow order
 NARROW = 2.5            # a cell nearer than this (octile cells) to a wall has a flow
 

@@ -13,7 +13,7 @@ round in progress first.  While a round runs:
   rule to the mirror: a request never waits for convergence;
 - ``field`` asks the finest level's slaves for their parts.
 
-A coarse level of at most ``anytime.planner.DIRECT_BELOW`` relaxing cells is no
+A coarse level of at most ``solver_limits.LEVEL_DIRECT_BELOW`` relaxing cells is no
 work for the slaves: rank 0 solves it directly, one level a turn between requests,
 before the round starts (as the one-process planner's first steps do), so that a
 cold start steers by a solved field within one solve's time (~10 ms at 128 x 128),
@@ -29,13 +29,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..anytime.planner import DIRECT_BELOW
 from ..mpi.config import JobConfig
 from ..mpi.guard import LostRank
 from ..mpi.master import warm_setup
 from ..mpi.round import Round
 from ..mpi.wire import POLL
-from ..solvers import MAX_CYCLES
+from ..solver_limits import LEVEL_DIRECT_BELOW, MAX_CYCLES
 from .engine import IDLE_POLL_MS, FieldEngine
 
 ROUND_POLL_MS = 2          # while the slaves relax: how often rank 0 looks at the job
@@ -183,7 +182,7 @@ class MpiEngine(FieldEngine):
         coarse ones that rank 0 solves (the levels shrink with k, so they are the last)."""
         levels = self._levels()
         n = len(levels)
-        while n > 1 and np.count_nonzero(levels[n - 1].problem.links_p) <= DIRECT_BELOW:
+        while n > 1 and np.count_nonzero(levels[n - 1].problem.links_p) <= LEVEL_DIRECT_BELOW:
             n -= 1
         return n
 
