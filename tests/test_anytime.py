@@ -1,8 +1,8 @@
 """Anytime planning: levels iterate together, a vector is there from the first
 sweep, control climbs coarse to fine and drops back on a map change, coarse fields
-seed the fine ones."""
+seed the fine ones.  The 5x5-patch and focus vectors are in test_anytime_vectors.py,
+the benchmark's pieces in test_anytime_bench.py."""
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -261,12 +261,7 @@ def test_several_goal_cells(office):
     assert ap.levels[0].problem.goal.sum() == 2 and ap.levels[1].problem.goal.sum() == 1
 
 
-# -- the 5x5-patch vector ---------------------------------------------------------
-
-def whole_field_vector(lev, x, y):
-    """The vector from the whole log V field with the paths helpers."""
-    return field_vector(lev.problem, lev.factor, lev.log_v(), x, y)
-
+# -- the vector on the whole field, and the cells to check a vector at ---------------
 
 def field_vector(p, f, log_v, x, y):
     """The vector at fine cell (x, y) of a level of factor ``f`` with problem ``p``
@@ -312,200 +307,13 @@ def cells_to_check(blocked, rng, count=40):
     return out
 
 
-@pytest.mark.parametrize("case", ["office", "open-border"])
-def test_patch_vector_equals_the_whole_field_vector(office, case):
-    if case == "office":
-        b, goal, start = office, GOAL, START
-    else:                                                  # free cells on the map border
-        rng = np.random.default_rng(3)
-        b = rng.random((30, 41)) < 0.25
-        b[14:17, 18:23] = False
-        goal, start = (20, 15), (0, 0)
-        b[0, 0] = False
-    rng = np.random.default_rng(0)
-    cells = cells_to_check(b, rng)
-    for solver, steps in (("direct", 3), ("rbgs", 5)):     # converged, and a few sweeps in
-        ap = AnytimePlanner(b, goal, start, levels=2, solver=solver)
-        ap.step(steps)
-        seen = 0
-        for lev in ap.levels:
-            for x, y in cells:
-                want, got = whole_field_vector(lev, x, y), lev.vector(x, y)
-                if want is None:
-                    assert got is None, (solver, lev.factor, x, y)
-                    continue
-                seen += 1
-                assert got is not None and np.allclose(got, want, rtol=0, atol=1e-12), \
-                    (solver, lev.factor, x, y, got, want)
-        assert seen > 50
-    gx, gy = goal
-    assert ap.levels[0].vector(gx, gy) is None                    # at the goal: no direction
-    by, bx = np.argwhere(b)[0]
-    assert ap.levels[0].vector(int(bx), int(by)) is None          # on an obstacle
-
+# -- bad arguments, and the switching rule ------------------------------------------
 
 def test_bad_solver_and_estimate(office):
     with pytest.raises(ValueError, match=r"solver 'lu'.*rbgs, direct"):
         AnytimePlanner(office, GOAL, START, solver="lu")
     with pytest.raises(ValueError, match=r"unknown estimate 'guess'.*corridor"):
         AnytimePlanner(office, GOAL, START, estimate="guess")
-
-
-# -- the benchmark's pieces, on the office map ----------------------------------------
-
-@pytest.fixture(scope="module")
-def bench():
-    from harmonic_mpi import scenarios
-    return scenarios
-
-
-def test_bench_event_replay_on_office(office, bench):
-    import json
-    robot, goal, comp = bench.pick_pair(office, 40, seed=3)
-    assert comp[robot[1], robot[0]] and comp[goal[1], goal[0]]
-    states, notes = bench.make_scenario(office, robot, goal, 2, 1, goal_distance=30, robot_distance=10)
-    assert [s["kind"] for s in states] == ["initial", "obstacle", "obstacle", "goal"], notes
-    ob = states[1]
-    cx, cy = ob["detail"]["centre"]
-    assert ob["blocked"][cy, cx] and not states[0]["blocked"][cy - 3:cy + 4, cx - 3:cx + 4].all()
-    assert ob["problem"].reach[ob["robot"][1], ob["robot"][0]]      # the robot still gets there
-    for solver in ("direct", "rbgs"):
-        recs = bench.replay(states, solver, None, window="office", max_steps=50_000)
-        assert len(recs) == len(states)
-        for r in recs:
-            for key in ("kind", "solver", "window", "first_correct_s", "stays_correct_s",
-                        "finest_converged_s", "first_correct_level", "levels", "reset_s"):
-                assert key in r, key
-            assert r["converged"] and not r["capped"]
-            assert r["finest_converged_s"] > 0
-            assert 0 <= r["reset_s"] <= r["first_correct_s"] <= r["stays_correct_s"] \
-                <= r["finest_converged_s"]
-            assert r["first_correct_level"] in range(3) and r["levels_in_range"]
-            assert r["finest_vs_direct_solve_degrees"] < 1.0
-            assert [lev["factor"] for lev in r["levels"]] == [1, 2, 4]
-            assert all(lev["converged"] for lev in r["levels"])
-        s = bench.summarise_events(recs)
-        assert s["changes"] == 3 and s["first_correct_max_s"] >= s["first_correct_median_s"]
-        json.dumps({"r": recs, "s": s})                    # JSON-ready
-
-
-def test_bench_path_vectors_are_the_level_vectors(office, bench):
-    from harmonic_mpi.paths import plan
-    ap = AnytimePlanner(office, GOAL, START, levels=1, solver="rbgs")
-    ap.step(30)                                            # unconverged: fallbacks happen too
-    lev = ap.levels[0]
-    p = Problem.build(office, [GOAL])
-    cells = plan(p, solve(p).log_v, START).path + cells_to_check(office, np.random.default_rng(1))
-    xs, ys = np.array(cells).T
-    got = bench.path_vectors(lev.field, lev.problem, xs, ys)
-    for (x, y), g in zip(cells, got):
-        want = lev.vector(x, y)
-        if want is None:
-            assert np.isnan(g).all()
-        else:
-            assert np.allclose(g, want, rtol=0, atol=1e-12)
-
-
-def test_bench_estimate_agreement_on_office(office, bench):
-    from harmonic_mpi.estimate import corridor
-    from harmonic_mpi.field import ExtField
-    from harmonic_mpi.paths import plan
-    p = Problem.build(office, [GOAL])
-    ref = solve(p).log_v
-    path = np.array(plan(p, ref, START).path[:-1])
-    refv = bench.path_vectors(ExtField.from_log(ref), p, path[:, 0], path[:, 1])
-    row = bench.gauss_seidel_agreement(office, GOAL, START, corridor(p), refv, path[:, 0], path[:, 1],
-                                       20_000, None)
-    assert row["converged"] and row["sweeps_to_converge"] > 0
-    assert row["sweeps_to_agree"] is not None and row["sweeps_to_agree"] <= row["sweeps_to_converge"]
-    assert row["sweeps_to_agree"] <= row["sweeps_agreed_for_good"] <= row["sweeps_to_converge"] + 4
-    d = bench.direct_from(p, corridor(p))
-    assert d["ok"] and d["residual"] < 1e-6
-
-
-def test_bench_bad_arguments_one_line_exit_1(tmp_path):
-    import subprocess
-    import sys
-    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_anytime.py"
-    for args, want in ((["--quick"], "--json"), (["--json", str(tmp_path)], "cannot write --json")):
-        proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True,
-                              timeout=120)
-        assert proc.returncode == 1
-        err = proc.stderr.strip()
-        assert err.startswith("bench_anytime: ") and want in err and len(err.splitlines()) == 1, err
-
-
-def test_levels_png(office, tmp_path):
-    from harmonic_mpi.render import levels_png
-    ap = AnytimePlanner(office, GOAL, START, levels=3)
-    for _ in range(20000):                                 # bounded: the coarsest level converges
-        if ap.levels[2].converged:
-            break
-        ap.step()
-    assert ap.levels[2].converged
-    ap.vector()
-    out = tmp_path / "levels.png"
-    levels_png(out, ap, START, title="office")
-    data = out.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-    ap = AnytimePlanner(office, GOAL, START, levels=2, solver="direct")
-    ap.step()                                              # the finest not solved yet
-    levels_png(tmp_path / "direct.png", ap, START)
-    assert (tmp_path / "direct.png").stat().st_size > 5_000
-
-
-def test_focus_patch_steers_like_the_finest_level(office):
-    """The coarsest level's own vector is often off at fine scale (one-cell walls
-    and doors are a cell wide); the fine patch around the robot, held at the coarse
-    field on its border, agrees with the converged finest field along the path."""
-    from harmonic_mpi.paths import plan
-    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct")
-    ap.step(3)
-    fine = ap.levels[0]
-    cells = [c for c in plan(fine.problem, fine.log_v(), START).path if not fine.problem.goal[c[1], c[0]]]
-    plain, focus = [], []
-    for x, y in cells[::2]:
-        ap.robot = (x, y)
-        ref = fine.vector(x, y)
-        v = ap.levels[2].vector(x, y)
-        fv = ap._focus_vector(2)
-        assert fv is not None
-        plain.append(v is not None and angle(v, ref) <= 10)
-        focus.append(angle(fv, ref) <= 10)
-    assert np.mean(focus) >= 0.95 and np.mean(focus) > np.mean(plain) + 0.2, (np.mean(focus), np.mean(plain))
-    f = ap.focus
-    assert f.source == 2 and max(f.level.problem.shape) <= 33
-
-
-def test_planner_uses_the_focus_until_the_finest_converges(office):
-    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct")
-    ap.step()                                       # the coarsest level only
-    k, v = ap.vector()
-    assert k == 2 and ap.steered_by_focus
-    ap.step(2)
-    ref = ap.levels[0].vector(*START)
-    assert angle(v, ref) <= 10
-    k, v = ap.vector()
-    assert k == 0 and not ap.steered_by_focus and angle(v, ref) < 1e-5
-    # without the patch the coarse level's own vector steers
-    ap = AnytimePlanner(office, GOAL, START, levels=3, solver="direct", focus=0)
-    ap.step()
-    k, v = ap.vector()
-    assert k == 2 and not ap.steered_by_focus and v == ap.levels[2].vector(*START)
-    with pytest.raises(ValueError, match="focus"):
-        AnytimePlanner(office, GOAL, START, focus=-1)
-
-
-def test_focus_patch_holds_only_the_sides_that_cut_the_map():
-    """At the map's edge the edge itself is the wall: no held ring cells there."""
-    b = np.zeros((40, 40), dtype=bool)
-    ap = AnytimePlanner(b, (35, 35), (1, 1), levels=2, solver="direct", focus=8)
-    ap.step(1)
-    f = ap._solve_focus(1)
-    assert f.origin == (0, 0)
-    goal = f.level.problem.goal                       # held cells are the patch's goals
-    assert not goal[0, :-1].any() and not goal[:-1, 0].any()
-    assert goal[-1, :].all() and goal[:, -1].all()
 
 
 def test_switch_level_by_residual_and_by_agreement():

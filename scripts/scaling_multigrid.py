@@ -1,0 +1,414 @@
+"""bench_scaling's ``multigrid`` section: the multigrid solver on rooms maps in one
+process, under ``mpiexec -n 2`` and ``-n 3`` (solve seconds, cycles, seconds per
+cycle, coarse and halo fractions, the ranks' peak RSS), the alpha-beta model of a
+cycle fitted to the one- and two-slave runs, its targets, its plot and its table."""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from benchlib import log
+from scaling_common import MEM_POLL_SECONDS, NOISY_OTHER_CPU, fmt, last_json, run_cmd, tail
+from scaling_model import BYTES_PER_CELL, networks
+from scaling_pingpong import used_fit
+
+MG_SIZES = [1024, 2048, 4096]
+MG_SIZES_QUICK = [512, 1024]
+MG_TARGET_N = 4096                         # the targets' size (--quick: its largest size)
+MG_MODEL_SIZES = [4096, 8192]
+MG_MODEL_HOSTS = list(range(1, 65))
+MG_PLOT_HOSTS = [1, 2, 4, 8, 16, 32, 64]
+MG_CALL_TIMEOUT = 600.0                    # 4096^2 takes about 2 minutes a run here
+MG_MPI_TIMEOUT = 120                       # --mpi-timeout: a loaded 2-core host is slow, not lost
+MG_SEED = 1
+MG_WARMUP_N = 320                          # 99000 free cells: above one process's direct solve
+# the distributed cycle (docs/mpi.md, "The multigrid round"), per cycle:
+MG_EXCHANGES = 3                           # after the correction, in the sweep, after the narrow pass
+MG_GHOST_ROWS = 2                          # config.ghost_depth: strips of four rows or more
+MG_GATHER_DOUBLES = 14                     # per level-1 node: ~9 operator entries + diag rhs lam sm sl
+MG_GATHER_MESSAGES = 6                     # arrays each slave sends the coarse rank (tags 200-205)
+MG_SCATTER_BYTES = 8                       # one float64 factor per level-1 node
+MG_REDUCTIONS = 2                          # the reduced gap, then the true residual
+MG_NODES_PER_CELL = 0.25                   # level 1: one node per 2x2 block (more where walls split one)
+MG_SPEEDUP_MIN = 1.8
+MG_EXCHANGE_MAX = 0.10
+
+
+def mg_map(tmp: Path, n: int) -> dict:
+    """rooms(n, seed=1) as .npy; start and goal: the free cells of the largest
+    4-connected component nearest to the top-left and bottom-right corners."""
+    from scipy import ndimage
+    from harmonic_mpi.maps.synthetic import rooms
+    blocked = rooms(n, seed=MG_SEED)
+    lab, count = ndimage.label(~blocked)         # the default structure: 4-connected
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    comp = lab == int(np.argmax(sizes))
+    ys, xs = np.nonzero(comp)
+    i0, i1 = int(np.argmin(xs + ys)), int(np.argmax(xs + ys))
+    path = tmp / f"rooms{n}.npy"
+    np.save(path, blocked)
+    return {"n": n, "path": path, "start": (int(xs[i0]), int(ys[i0])), "goal": (int(xs[i1]), int(ys[i1])),
+            "free_cells": int((~blocked).sum()), "component_cells": int(comp.sum()),
+            "components": int(count)}
+
+
+def mg_run(m: dict, ranks) -> dict:
+    """One solve: ``ranks`` None = one process, else ``mpiexec -n ranks``."""
+    plan = [sys.executable, "-m", "harmonic_mpi.cli.plan", m["path"], "--start", *m["start"],
+            "--goal", *m["goal"], "--solver", "multigrid", "--format", "json"]
+    cmd = plan if ranks is None else [shutil.which("mpiexec") or "mpiexec", "-n", ranks, *plan,
+                                      "--mpi-timeout", MG_MPI_TIMEOUT]
+    label = "1 process" if ranks is None else f"mpiexec -n {ranks}"
+    load = os.getloadavg()
+    r = run_cmd(cmd, MG_CALL_TIMEOUT, memory=True)
+    rec = {"n": m["n"], "mode": "one process" if ranks is None else "mpiexec", "ranks": ranks or 1,
+           "slaves": 0 if ranks is None else ranks - 1, "exit_status": r["returncode"],
+           "wall_seconds": r["wall_seconds"], "loadavg_before": list(load),
+           "cpu_seconds": r.get("cpu_seconds"), "other_cpu_seconds": r.get("other_cpu_seconds"),
+           "steal_seconds": r.get("steal_seconds"),
+           "rank_peak_rss_MiB": r.get("rank_peak_rss_MiB"), "supervisor_peak_rss_MiB": r.get("supervisor_peak_rss_MiB"),
+           "peak_rss_sum_MiB": sum(r.get("rank_peak_rss_MiB") or []) or None,
+           "all_processes_peak_rss_MiB": r.get("all_processes_peak_rss_MiB")}
+    out = last_json(r["stdout"]) if not r["error"] else None
+    if r["error"] or not out or r["returncode"] not in (0, 3) or "solve_seconds" not in out:
+        why = r["error"] or (f"exit status {r['returncode']}" if r["returncode"] not in (0, 3)
+                             else "no result JSON on stdout")
+        last = (tail(r["stderr"], 300).splitlines() or [""])[-1]
+        rec["error"] = f"{label} n={m['n']}: {why}" + (f": {last}" if last else "")
+        log(f"    {rec['error']}")
+        return rec
+    cycles = out.get("sweeps") or 0
+    rec.update(solver=out.get("solver"), solved_by=out.get("solved_by"), cycles=cycles,
+               converged=out.get("converged"), residual=out.get("residual"),
+               solve_seconds=out.get("solve_seconds"), compile_seconds=out.get("compile_seconds"),
+               notes=out.get("notes"))
+    if ranks is None:
+        rec["seconds_per_cycle"] = rec["solve_seconds"] / cycles if cycles else None
+    else:
+        t = out.get("timing") or {}
+        rec.update(seconds_per_cycle=t.get("sweep_seconds"), coarse_fraction=t.get("coarse_fraction"),
+                   halo_fraction=t.get("halo_fraction"), master_cpu_fraction=t.get("master_cpu_fraction"),
+                   decomposition_rows=(out.get("decomposition") or {}).get("rows"),
+                   reported_ranks=out.get("ranks"))
+        if rec["seconds_per_cycle"] is not None and cycles:
+            rec["loop_seconds"] = rec["seconds_per_cycle"] * cycles
+            rec["outside_loop_seconds"] = rec["solve_seconds"] - rec["loop_seconds"]
+        if out.get("ranks") != ranks:
+            rec["warning"] = f"the JSON says {out.get('ranks')} ranks"
+    if out.get("solver") != "multigrid" or out.get("solved_by") not in (None, "multigrid"):
+        rec["warning"] = f"solver {out.get('solver')}, solved by {out.get('solved_by')}"
+    return rec
+
+
+def mg_transfers(n: int, nodes1: float, hosts: int, net: dict) -> dict:
+    """Seconds per cycle in communication on ``hosts`` slaves (one a host), by term."""
+    if hosts < 2:
+        return {"halo": 0.0, "gather": 0.0, "scatter": 0.0, "reduce": 0.0}
+    a, bw = net["alpha_s"], net["bandwidth_Bps"]
+    halo_bytes = min(2, hosts - 1) * MG_GHOST_ROWS * (n + 2) * BYTES_PER_CELL
+    if net["shared"]:
+        halo_bytes *= hosts                 # every slave's halo crosses the one medium
+    away = nodes1 * (hosts - 1) / hosts     # the level-1 nodes not on the coarse rank
+    # the gather and the scatter all go through the coarse rank's link, one message
+    # after the other, so they are serial there on any network
+    return {"halo": MG_EXCHANGES * (a + halo_bytes / bw),
+            "gather": MG_GATHER_MESSAGES * (hosts - 1) * a + MG_GATHER_DOUBLES * 8 * away / bw,
+            "scatter": (hosts - 1) * a + MG_SCATTER_BYTES * away / bw,
+            "reduce": MG_REDUCTIONS * math.ceil(math.log2(hosts)) * a}
+
+
+def mg_predict(fit: dict, n: int, cells: float, hosts: int, net: dict) -> dict:
+    nodes1 = cells * MG_NODES_PER_CELL
+    tr = mg_transfers(n, nodes1, hosts, net)
+    fine = fit["c_f_seconds_per_cell"] * cells / hosts
+    coarse = fit["t_coarse_seconds_per_node"] * nodes1
+    return {"seconds": fine + coarse + sum(tr.values()), "fine": fine, "coarse": coarse, **tr}
+
+
+def mg_fit(points: list, pp) -> dict:
+    """c_f and t_coarse from the one- and two-slave runs at the largest n that has both."""
+    alpha, bw = used_fit(pp)
+    here = {"alpha_s": alpha, "bandwidth_Bps": bw, "shared": False} if alpha is not None else None
+    sizes = sorted({p["n"] for p in points if p.get("slaves") == 1 and p.get("seconds_per_cycle")}
+                   & {p["n"] for p in points if p.get("slaves") == 2 and p.get("seconds_per_cycle")})
+    if not sizes:
+        return {"error": "no n with both a one-slave and a two-slave multigrid run"}
+    per_n = {}
+    for n in sizes:
+        est = []
+        for h in (1, 2):
+            p = next(q for q in points if q["n"] == n and q.get("slaves") == h and q.get("seconds_per_cycle"))
+            t, cf, hf = p["seconds_per_cycle"], p["coarse_fraction"] or 0.0, p["halo_fraction"] or 0.0
+            cells = p["cells"]
+            nodes1 = cells * MG_NODES_PER_CELL
+            gs = 0.0
+            if here is not None:
+                tr = mg_transfers(n, nodes1, h, here)
+                gs = tr["gather"] + tr["scatter"]
+            est.append({"slaves": h, "seconds_per_cycle": t, "coarse_fraction": cf, "halo_fraction": hf,
+                        "c_f_seconds_per_cell": (1 - cf - hf) * t * h / cells,
+                        "t_coarse_seconds_per_node": max(0.0, cf * t - gs) / nodes1,
+                        "modelled_gather_scatter_seconds": gs})
+        per_n[n] = est
+    n = max(sizes)
+    est = per_n[n]
+    cells = next(q["cells"] for q in points if q["n"] == n)
+    # least squares of the smoothing part, fine(H) = c_f N / H, over H = 1, 2
+    xs = [cells / e["slaves"] for e in est]
+    ys = [(1 - e["coarse_fraction"] - e["halo_fraction"]) * e["seconds_per_cycle"] for e in est]
+    c_f = sum(x * y for x, y in zip(xs, ys)) / sum(x * x for x in xs)
+    t_c = float(np.mean([e["t_coarse_seconds_per_node"] for e in est]))
+    fit = {"n": n, "cells": cells, "c_f_seconds_per_cell": c_f, "t_coarse_seconds_per_node": t_c,
+           "from": est, "per_n": {str(k): v for k, v in per_n.items()},
+           "method": "c_f: least squares of (1 - coarse_fraction - halo_fraction) x seconds per "
+                     "cycle = c_f N / H over the one- and two-slave runs; t_coarse: the mean over "
+                     "both runs of (coarse_fraction x seconds per cycle - the modelled gather and "
+                     "scatter on this machine's ping-pong network) / level-1 nodes"}
+    if here is not None:
+        fit["check_this_machine"] = [
+            {"slaves": e["slaves"], "measured": e["seconds_per_cycle"],
+             "predicted": mg_predict(fit, n, cells, e["slaves"], here)["seconds"]} for e in est]
+    return fit
+
+
+def mg_model(points: list, pp, free_share: float) -> dict:
+    fit = mg_fit(points, pp)
+    if "error" in fit:
+        return fit
+    tables = []
+    for net in networks(pp):
+        for n in MG_MODEL_SIZES:
+            cells = free_share * n * n
+            pred = [mg_predict(fit, n, cells, h, net) for h in MG_MODEL_HOSTS]
+            t = [p["seconds"] for p in pred]
+            best = int(np.argmin(t))
+            serial = pred[0]["coarse"]
+            tables.append({"network": net["name"], "n": n, "cells": cells, "hosts": MG_MODEL_HOSTS,
+                           "seconds_per_cycle": t, "speedup_vs_1": [t[0] / x for x in t],
+                           "best_hosts": MG_MODEL_HOSTS[best], "best_seconds": t[best],
+                           "best_speedup": t[0] / t[best],
+                           "best_at_range_edge": best == len(MG_MODEL_HOSTS) - 1,
+                           "coarse_share_at_1": serial / t[0], "amdahl_limit": t[0] / serial,
+                           "terms_at_best": pred[best],
+                           "terms_at_64": pred[-1]})
+    return {"formula": "t(H) = c_f N / H + t_coarse N1 + E (alpha + halo bytes / bw) "
+                       "+ (6 (H-1) alpha + 14 x 8 B x N1 (H-1)/H / bw) "
+                       "+ ((H-1) alpha + 8 B x N1 (H-1)/H / bw) + 2 ceil(log2 H) alpha, per cycle",
+            "terms": {"N": "relaxing cells (the map's free cells; for 8192 the 4096 map's free share "
+                           "x n^2)",
+                      "N1": f"level-1 nodes, {MG_NODES_PER_CELL} N (one per 2x2 block)",
+                      "fine": "c_f N / H: each slave's level-1 build, correction and smoothing of "
+                              "its strip",
+                      "coarse": "t_coarse N1: the coarse rank's serial solve of levels >= 1 (the "
+                                "others wait); assumed linear in N1",
+                      "halo": f"E = {MG_EXCHANGES} exchanges a cycle of {MG_GHOST_ROWS} ghost rows x "
+                              f"(n + 2) x {BYTES_PER_CELL} B to each of min(2, H - 1) neighbours, "
+                              "both at once (full duplex); x H on the shared medium",
+                      "gather": f"{MG_GATHER_MESSAGES} messages from each of the H - 1 other slaves "
+                                f"(serial at the coarse rank) and {MG_GATHER_DOUBLES} doubles per "
+                                "level-1 node not on the coarse rank through its link",
+                      "scatter": "one message to each other slave, 8 B per level-1 node",
+                      "reduce": f"{MG_REDUCTIONS} reductions a cycle (gap, true residual), "
+                                "ceil(log2 H) latencies each"},
+            "amdahl_limit": "t(1) / (t_coarse N1) = 1 / the coarse share of a one-slave cycle: the "
+                            "speed-up no H can pass while the coarse solve stays on one rank",
+            "fit": fit, "networks": networks(pp), "hosts": MG_MODEL_HOSTS, "sizes": MG_MODEL_SIZES,
+            "free_share": free_share, "tables": tables}
+
+
+def bench_multigrid(tmp: Path, pp, quick: bool) -> dict:
+    sizes = MG_SIZES_QUICK if quick else MG_SIZES
+    out = {"sizes": sizes, "seed": MG_SEED, "solver": "multigrid", "tol": "the CLI default (1e-6)",
+           "map": f"harmonic_mpi.maps.synthetic.rooms(n, seed={MG_SEED}) saved as .npy; start and goal "
+                  "the free cells of the largest 4-connected component nearest to the top-left "
+                  "and bottom-right corners",
+           "commands": {"one process": "python3 -m harmonic_mpi.cli.plan ROOMS.npy --start X Y --goal X Y "
+                                       "--solver multigrid --format json",
+                        "mpiexec": f"mpiexec -n P python3 -m harmonic_mpi.cli.plan ... --mpi-timeout "
+                                   f"{MG_MPI_TIMEOUT} (P = 2: one slave, P = 3: two slaves; strips)"},
+           "fields": {"solve_seconds": "the CLI's solve_seconds (one process: the solve with its "
+                                       "hierarchy set-up; mpiexec: from the set-up until the field)",
+                      "cycles": "the CLI's sweeps (multigrid cycles)",
+                      "seconds_per_cycle": "mpiexec: timing.sweep_seconds (the slowest slave's loop / "
+                                           "cycles, no set-up); one process: solve_seconds / cycles, "
+                                           "set-up included",
+                      "outside_loop_seconds": "mpiexec: solve_seconds - the loop: rank 0's hierarchy "
+                                              "and the sends, the slaves' set-up, the final gather",
+                      "coarse_fraction": "the largest share of a slave's loop in the coarse gather, "
+                                         "solve (or the wait for it) and scatter",
+                      "halo_fraction": "the largest share of a slave's loop in halo exchanges "
+                                       "(waits for a slower neighbour included)",
+                      "peak_rss_sum_MiB": f"the sum over the job's ranks of each one's peak RSS "
+                                          f"(VmHWM from /proc, sampled every {MEM_POLL_SECONDS} s; "
+                                          "under mpiexec a rank is the forked child that does the "
+                                          "MPI work, mpi/sentinel.py): each rank's own peak, not "
+                                          "one moment's total, so an upper bound of the job's "
+                                          "peak; growth in a rank's last sample interval is "
+                                          "missed. The waiting parents (supervisor_peak_rss_MiB, "
+                                          "about 33 MiB each, mostly pages their child shares), "
+                                          "mpiexec and its proxies are only in "
+                                          "all_processes_peak_rss_MiB",
+                      "other_cpu_seconds": "the machine's busy CPU time during the run less the "
+                                           "run's own: other processes (noise)"},
+           "timeout_seconds_per_call": MG_CALL_TIMEOUT, "cores": os.cpu_count(),
+           "oversubscribed": "mpiexec -n 3 runs 3 ranks on this machine's cores; rank 0 mostly "
+                             "sleeps", "loadavg_before": list(os.getloadavg()), "maps": [], "runs": []}
+    # numba's cache (compiling in a fresh tree takes a minute) and the page cache, before timing
+    m = mg_map(tmp, MG_WARMUP_N)
+    out["warmup"] = []
+    for ranks in (None, 3):
+        w = mg_run(m, ranks)
+        out["warmup"].append({k: w.get(k) for k in ("n", "ranks", "wall_seconds", "compile_seconds", "error")})
+    m["path"].unlink(missing_ok=True)
+    for n in sizes:
+        m = mg_map(tmp, n)
+        out["maps"].append({k: (str(v) if k == "path" else v) for k, v in m.items()})
+        log(f"  n={n}: start {m['start']} goal {m['goal']}, {m['free_cells']} free cells")
+        for ranks in (None, 2, 3):
+            rec = mg_run(m, ranks)
+            rec["cells"] = m["free_cells"]
+            out["runs"].append(rec)
+            if "error" not in rec:
+                log(f"    {rec['mode']:11s} P={rec['ranks']}: {rec['solve_seconds']:8.2f} s  "
+                    f"{rec['cycles']} cycles  {rec['seconds_per_cycle']:.4f} s/cycle  "
+                    f"coarse {fmt(rec.get('coarse_fraction'))}  halo {fmt(rec.get('halo_fraction'))}  "
+                    f"rss {fmt(rec['peak_rss_sum_MiB'], '.0f')} MiB  wall {rec['wall_seconds']:.1f} s  "
+                    f"other cpu {fmt(rec['other_cpu_seconds'], '.1f')} s")
+        m["path"].unlink(missing_ok=True)
+    out["loadavg_after"] = list(os.getloadavg())
+    out["failed"] = [r["error"] for r in out["runs"] if "error" in r]
+    out["disturbed_runs"] = [{"n": r["n"], "ranks": r["ranks"], "other_cpu_seconds": r["other_cpu_seconds"],
+                              "wall_seconds": r["wall_seconds"]} for r in out["runs"]
+                             if (r.get("other_cpu_seconds") or 0) > NOISY_OTHER_CPU * r["wall_seconds"]]
+    big = max(out["maps"], key=lambda mm: mm["n"])
+    out["model"] = mg_model(out["runs"], pp, big["free_cells"] / big["n"] ** 2)
+    return out
+
+
+def mg_point(mg, n, slaves):
+    return next((r for r in (mg or {}).get("runs", []) if r["n"] == n and r["slaves"] == slaves
+                 and "error" not in r), None)
+
+
+def mg_targets(mg: dict) -> list:
+    n = MG_TARGET_N if MG_TARGET_N in mg["sizes"] else max(mg["sizes"])
+    one, s1, s2 = mg_point(mg, n, 0), mg_point(mg, n, 1), mg_point(mg, n, 2)
+    out = []
+    sp = s1["solve_seconds"] / s2["solve_seconds"] if s1 and s2 else None
+    spc = s1["seconds_per_cycle"] / s2["seconds_per_cycle"] if s1 and s2 else None
+    # with the coarse solve serial, two slaves can at best halve the rest of the cycle
+    cs = s1["coarse_fraction"] if s1 else None
+    ceiling = 1 / (cs + (1 - cs) / 2) if cs is not None else None
+    out.append({"name": f"(mg-a) multigrid n={n}: two slaves against one", "measured": sp,
+                "limit": f">= {MG_SPEEDUP_MIN}", "pass": sp is not None and sp >= MG_SPEEDUP_MIN,
+                "per_cycle_ceiling": ceiling,
+                "detail": (f"solve_seconds {s1['solve_seconds']:.2f} s -> {s2['solve_seconds']:.2f} s "
+                           f"({s1['cycles']} -> {s2['cycles']} cycles); per cycle "
+                           f"{s1['seconds_per_cycle']:.3f} -> {s2['seconds_per_cycle']:.3f} s = {spc:.2f}x; "
+                           f"the one-slave coarse share {cs:.2f} caps the per-cycle speed-up of two "
+                           f"slaves at {ceiling:.2f}x even with free communication"
+                           if sp else "run missing")})
+    out.append({"name": f"(mg-a2) multigrid n={n}: two slaves against one, per cycle", "measured": spc,
+                "limit": f">= {MG_SPEEDUP_MIN}", "pass": spc is not None and spc >= MG_SPEEDUP_MIN,
+                "detail": "timing.sweep_seconds: the loop only, without the set-up on rank 0"
+                          if spc else "run missing"})
+    ex = (s2["halo_fraction"] + s2["coarse_fraction"]) if s2 else None
+    out.append({"name": f"(mg-b) multigrid n={n} S=2: exchanges + coarse share", "measured": ex,
+                "limit": f"<= {MG_EXCHANGE_MAX}", "pass": ex is not None and ex <= MG_EXCHANGE_MAX,
+                "detail": (f"halo_fraction {s2['halo_fraction']:.3f} + coarse_fraction "
+                           f"{s2['coarse_fraction']:.3f} of the loop: the time a slave spends not "
+                           "building, correcting or smoothing its own strip (halo waits, the coarse "
+                           "gather, the coarse solve or the wait for it, the scatter); each fraction "
+                           "is the largest over the slaves. Of solve_seconds: "
+                           f"{ex * s2['loop_seconds'] / s2['solve_seconds']:.3f}" if s2 else "run missing")})
+    r = one["solve_seconds"] / s2["solve_seconds"] if one and s2 else None
+    out.append({"name": f"(mg-c) multigrid n={n}: one process / mpiexec -n 3", "measured": r,
+                "limit": "> 1", "pass": r is not None and r > 1,
+                "detail": (f"solve_seconds {one['solve_seconds']:.2f} s (one process) vs "
+                           f"{s2['solve_seconds']:.2f} s (-n 3); wall {one['wall_seconds']:.1f} s vs "
+                           f"{s2['wall_seconds']:.1f} s" if r else "run missing")})
+    return out
+
+
+def draw_multigrid(mg: dict, a, b) -> None:
+    runs = [r for r in mg["runs"] if "error" not in r]
+    for slaves, mk, lab in ((0, "k^--", "one process (solve / cycles, set-up included)"),
+                            (1, "o-", "mpiexec -n 2 (one slave)"), (2, "s-", "mpiexec -n 3 (two slaves)")):
+        pts = sorted((r["n"], r["seconds_per_cycle"]) for r in runs if r["slaves"] == slaves)
+        if pts:
+            a.plot(*zip(*pts), mk, label=lab)
+    for r in runs:
+        if r.get("coarse_fraction") is not None:
+            a.annotate(f"c {r['coarse_fraction']:.2f}\nh {r['halo_fraction']:.2f}",
+                       (r["n"], r["seconds_per_cycle"]), fontsize=6, textcoords="offset points",
+                       xytext=(4, -14 if r["slaves"] == 1 else 4))
+    a.set(title="multigrid, rooms maps: seconds per cycle\n(c: coarse, h: halo fraction of the loop)",
+          xlabel="n (n x n map)", ylabel="seconds per cycle", xscale="log", yscale="log")
+    a.set_xticks(mg["sizes"], [str(n) for n in mg["sizes"]])
+    a.set_xticks([], minor=True)
+    a.legend(fontsize=7)
+    model = mg["model"]
+    if "tables" not in model:
+        b.text(0.5, 0.5, f"no model: {model.get('error')}", ha="center", transform=b.transAxes)
+        return
+    colours = {}
+    for tab in model["tables"]:
+        ls = "-" if tab["n"] == MG_MODEL_SIZES[0] else "--"
+        kw = {"color": colours[tab["network"]]} if tab["network"] in colours else {}
+        line, = b.plot(tab["hosts"], tab["speedup_vs_1"], ls, label=f"{tab['network']}, n={tab['n']}", **kw)
+        colours[tab["network"]] = line.get_color()
+        b.plot([tab["best_hosts"]], [tab["best_speedup"]], "*", color=line.get_color(), markersize=12,
+               markeredgecolor="k")
+    lim = model["tables"][0]["amdahl_limit"]
+    b.axhline(lim, color="gray", ls=":", label=f"Amdahl limit of the serial coarse solve ({lim:.2f})")
+    fit = model["fit"]
+    s1, s2 = mg_point(mg, fit["n"], 1), mg_point(mg, fit["n"], 2)
+    if s1 and s2:
+        b.plot([2], [s1["seconds_per_cycle"] / s2["seconds_per_cycle"]], "kx", markersize=10, mew=2,
+               label=f"measured here, n={fit['n']}")
+    b.set(title=f"alpha-beta model of a multigrid cycle (fitted at n={fit['n']}):\n"
+                "speed-up over one slave (star: best H)",
+          xlabel="hosts H (one slave each)", ylabel="speed-up per cycle", xscale="log", yscale="log")
+    b.set_xticks(MG_PLOT_HOSTS, [str(h) for h in MG_PLOT_HOSTS])
+    b.set_xticks([], minor=True)
+    b.legend(fontsize=6)
+
+
+def print_multigrid(mg) -> None:
+    print()
+    print(f"multigrid (rooms maps): {'n':>5} {'mode':>12} {'solve s':>8} {'cycles':>6} {'s/cycle':>8} "
+          f"{'coarse':>6} {'halo':>6} {'RSS MiB':>8} {'other cpu s':>11}")
+    for r in mg["runs"]:
+        mode = "1 process" if r["slaves"] == 0 else f"-n {r['ranks']}"
+        if "error" in r:
+            print(f"{'':24s}{r['n']:5d} {mode:>12} FAILED: {r['error']}")
+            continue
+        print(f"{'':24s}{r['n']:5d} {mode:>12} {r['solve_seconds']:8.2f} {r['cycles']:6d} "
+              f"{r['seconds_per_cycle']:8.4f} {fmt(r.get('coarse_fraction'), '6.3f')} "
+              f"{fmt(r.get('halo_fraction'), '6.3f')} {fmt(r['peak_rss_sum_MiB'], '8.0f')} "
+              f"{fmt(r['other_cpu_seconds'], '11.1f')}")
+    print(f"  load average before {mg['loadavg_before'][0]:.2f}, after {mg['loadavg_after'][0]:.2f}")
+    mod = mg["model"]
+    if "tables" not in mod:
+        print(f"  model: {mod.get('error')}")
+        return
+    f = mod["fit"]
+    print(f"  model (fit at n={f['n']}): c_f {f['c_f_seconds_per_cell'] * 1e9:.1f} ns/cell, t_coarse "
+          f"{f['t_coarse_seconds_per_node'] * 1e9:.1f} ns per level-1 node; Amdahl limit "
+          f"{mod['tables'][0]['amdahl_limit']:.2f}x")
+    for c in f.get("check_this_machine", []):
+        print(f"    S={c['slaves']}: measured {c['measured']:.4f} s/cycle, model {c['predicted']:.4f}")
+    print(f"  {'network':38s} " + " ".join(f"{'n=' + str(n) + ' best H (x)':>22}" for n in MG_MODEL_SIZES))
+    for net in mod["networks"]:
+        cells = []
+        for n in MG_MODEL_SIZES:
+            t = next(t for t in mod["tables"] if t["network"] == net["name"] and t["n"] == n)
+            c = f"{t['best_hosts']} ({t['best_speedup']:.2f}x, {t['best_seconds']:.3g} s)"
+            cells.append(f"{c:>22}")
+        print(f"  {net['name']:38s} " + " ".join(cells))

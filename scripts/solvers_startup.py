@@ -1,0 +1,127 @@
+"""bench_solvers' ``startup`` section: the seconds ``python -X importtime`` gives
+``import harmonic_mpi.cli.plan``, the wall time of a ``harmonic-plan`` subprocess on
+a 256 x 256 map with warm kernel caches, and the time to answer a start that is not
+connected to the goal."""
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from solvers_maps import largest_component
+
+STARTUP_IMPORT_TARGET_S = 0.3       # import harmonic_mpi.cli.plan
+STARTUP_PLAN_TARGET_S = 0.5         # harmonic-plan on a 256 x 256 map, wall, warm caches
+STARTUP_MAP = "Berlin_1_256"        # else a generated 256 x 256 map
+STARTUP_RUNS = 5
+UNREACHABLE_TARGET_S = 1.0          # plan() answers an unconnected start (was a test's check)
+
+
+# ---------------------------------------------------------------------------- startup
+
+def _tree_env() -> dict:
+    """The environment for a subprocess that imports this tree's packages."""
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def import_seconds(module: str, runs: int = STARTUP_RUNS) -> dict:
+    """``python -X importtime -c 'import module'``: the module's cumulative import time
+    (seconds, min and median of ``runs``) and the heaviest first-level imports under it."""
+    import subprocess
+    totals, heavy = [], {}
+    for _ in range(runs):
+        proc = subprocess.run([sys.executable, "-X", "importtime", "-c", f"import {module}"],
+                              capture_output=True, text=True, env=_tree_env(), timeout=120)
+        rows = []
+        for line in proc.stderr.splitlines():
+            if line.startswith("import time:") and "|" in line and "cumulative" not in line:
+                _, cum, name = line[len("import time:"):].split("|")
+                rows.append((name.rstrip(), int(cum) / 1e6))
+        mine = [sec for name, sec in rows if name.strip() == module]
+        if not mine:
+            raise RuntimeError(f"no import time for {module}: {proc.stderr.strip()[-300:]}")
+        totals.append(mine[0])
+        indent = min((len(n) - len(n.lstrip()) for n, _ in rows if n.strip() != module), default=0)
+        for name, sec in rows:                  # the modules imported directly under it
+            if len(name) - len(name.lstrip()) == indent + 2 and name.strip() != module:
+                heavy[name.strip()] = min(heavy.get(name.strip(), math.inf), sec)
+    top = sorted(heavy.items(), key=lambda kv: -kv[1])[:8]
+    return {"module": module, "runs": runs, "min_seconds": min(totals),
+            "median_seconds": statistics.median(totals),
+            "heaviest_min_seconds": {k: v for k, v in top}}
+
+
+def startup_map(maps_dir: Path, tmp: Path):
+    """(map file, name, start, goal): STARTUP_MAP if present, else a generated 256 x 256
+    map of rooms; start and goal far apart in the largest component."""
+    path = maps_dir / f"{STARTUP_MAP}.map"
+    if path.exists():
+        from harmonic_mpi.maps import load_map
+        blocked, name = load_map(path).blocked, STARTUP_MAP
+    else:
+        blocked = np.zeros((256, 256), dtype=bool)
+        blocked[::64, :] = blocked[:, ::64] = True
+        blocked[32::64, ::64] = blocked[::64, 32::64] = False      # a door in every wall
+        path, name = tmp / "rooms-256.npy", "generated rooms 256"
+        np.save(path, blocked)
+    comp = largest_component(blocked)
+    ys, xs = np.nonzero(comp)
+    return path, name, (int(xs[0]), int(ys[0])), (int(xs[-1]), int(ys[-1]))
+
+
+def plan_wall_seconds(path, start, goal, runs: int = STARTUP_RUNS) -> dict:
+    """Wall seconds of a ``harmonic-plan`` subprocess, after one run that fills the
+    kernel caches (min and median of ``runs``), and the plan's own solve_seconds."""
+    import json
+    import subprocess
+    cmd = [sys.executable, "-m", "harmonic_mpi.cli.plan", str(path), "--start", *map(str, start),
+           "--goal", *map(str, goal)]
+    walls, solves = [], []
+    for n in range(runs + 1):
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=_tree_env(), timeout=300)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"harmonic-plan exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
+        if n:                                   # the first run warms the caches
+            walls.append(wall)
+            solves.append(json.loads(proc.stdout)["solve_seconds"])
+    return {"runs": runs, "wall_min_seconds": min(walls), "wall_median_seconds": statistics.median(walls),
+            "solve_seconds_median": statistics.median(solves)}
+
+
+def unreachable_seconds() -> float:
+    """plan() for a start on the other side of a wall: answered without a solve."""
+    from harmonic_mpi.paths import plan
+    from harmonic_mpi.problem import Problem
+    b = np.zeros((200, 200), dtype=bool)
+    b[:, 100] = True
+    p = Problem.build(b, [(150, 100)])
+    t0 = time.perf_counter()
+    ok = not p.reachable(10, 10) and not plan(p, np.full(b.shape, -np.inf), (10, 10)).arrived
+    secs = time.perf_counter() - t0
+    if not ok:
+        raise RuntimeError("the start across the wall was answered as connected")
+    return secs
+
+
+def bench_startup(maps_dir: Path) -> dict:
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        path, name, start, goal = startup_map(maps_dir, Path(tmp))
+        plan = plan_wall_seconds(path, start, goal)
+    imp = import_seconds("harmonic_mpi.cli.plan")
+    plan.update(map=name, start=list(start), goal=list(goal))
+    return {"import": imp, "plan_256": plan, "unreachable_plan_seconds": unreachable_seconds(),
+            "targets": {"import_seconds_max": STARTUP_IMPORT_TARGET_S,
+                        "import_pass": imp["min_seconds"] <= STARTUP_IMPORT_TARGET_S,
+                        "plan_wall_seconds_max": STARTUP_PLAN_TARGET_S,
+                        "plan_pass": plan["wall_median_seconds"] <= STARTUP_PLAN_TARGET_S}}
