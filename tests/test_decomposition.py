@@ -73,7 +73,8 @@ def test_multigrid_rows_of_a_part_are_the_global_rows(dims, depth):
     bit; its correction changes its own cells as the global one does."""
     from harmonic_mpi.maps.synthetic import rooms
     from harmonic_mpi.multigrid import galerkin
-    from harmonic_mpi.multigrid.distributed import ENTRY, NODE, Layout, master_parts
+    from harmonic_mpi.multigrid.distributed import master_parts
+    from harmonic_mpi.multigrid.gather import ENTRY, NODE, Layout
     from harmonic_mpi.multigrid.hierarchy import build
     from harmonic_mpi.problem import Problem
     from harmonic_mpi.solvers import initial_field
@@ -103,8 +104,9 @@ def test_multigrid_rows_of_a_part_are_the_global_rows(dims, depth):
     layout = Layout(order, starts, coarse[0][0])
     assert np.array_equal(np.sort(order), np.arange(lv.n))       # every node in one part
     got = [np.full_like(a, -7) for a in want]
-    for s, (head, arrays) in enumerate(parts):
-        n, _, ne, total = (int(v) for v in head)
+    for s, (head, arrays, plan) in enumerate(parts):
+        n, _, ne, total, distributed = (int(v) for v in head)
+        assert plan is None and distributed == 0
         assert total == lv.n
         _, members, mptr, indptr, slots, leaks = arrays
         m, lev = dec.block(fld.m, s, depth), dec.block(fld.lev, s, depth)

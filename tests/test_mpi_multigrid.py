@@ -1,4 +1,4 @@
-"""Multigrid under mpiexec (``multigrid/distributed.py``): on strips at P = 2, 3, 4 and
+"""Multigrid under mpiexec (``multigrid/distributed.py``, ``part.py``): on strips at P = 2, 3, 4 and
 on blocks (1x2, 1x3, and 2x2 at P = 5) the field of the one-process multigrid cycles
 within the tolerance (not bit for bit: the flow pass runs per part), descent from every
 connected cell, the default solver on strips and blocks, several anytime levels at once,
@@ -83,6 +83,38 @@ def _same_field(tmp_path, name, layouts):
 
 
 BLOCKS = ["--decomposition", "blocks", "--blocks"]
+
+
+@pytest.mark.slow                      # three MPI jobs on a 256^2 map, ~20 s
+def test_coarse_levels_relaxed_on_the_slaves_give_the_one_process_field(tmp_path):
+    """A map whose first coarse levels hold more than DISTRIBUTE_ABOVE nodes a part:
+    two of them are relaxed on two slaves (ghost nodes swapped, the cuts on multiples
+    of 8, level 3 gathered), one on three (level 2: 4432 nodes, under 3 x 2048), and
+    the field is the one-process field within tol, in as many cycles, with descent
+    from every cell."""
+    from harmonic_mpi.maps.synthetic import narrow_rooms
+    blocked = narrow_rooms(256, seed=1)
+    path = tmp_path / "narrow.npy"
+    np.save(path, blocked.astype(np.uint8))
+    tol = 1e-7
+    problem = Problem.build(blocked, [(255, 255)])
+    ref = solve_multigrid(problem, tol=tol, direct_below=0)
+    fin = np.isfinite(ref.log_v)
+    for p, extra, relaxed in ((3, [], 2), (4, [], 1), (3, BLOCKS + [1, 2], 2)):
+        f = tmp_path / f"p{p}{len(extra)}.npy"
+        got = plan(path, "--start", 0, 0, "--goal", 255, 255, "--tol", tol, "--format", "json",
+                   "--save-field", f, *extra, p=p)
+        assert got.returncode == 0, got.stderr
+        out = json.loads(got.stdout)
+        dec = out["decomposition"]
+        assert dec["relaxed_levels"] == relaxed, dec
+        assert all(a % 2 ** (relaxed + 1) == 0 for a, _ in dec["rows"] + dec["cols"]), dec
+        assert out["converged"] and abs(out["sweeps"] - ref.sweeps) <= 1, (out["sweeps"], ref.sweeps)
+        field = np.load(f)
+        assert np.array_equal(np.isfinite(field), fin)
+        err = (np.abs(field[fin] - ref.log_v[fin]) / np.maximum(1.0, np.abs(ref.log_v[fin]))).max()
+        assert err < 10 * tol, f"P={p} {extra}: off by {err:.2e}"
+        assert not stuck_cells(problem, field).any()
 
 
 @pytest.mark.slow                      # five MPI jobs, ~45 s on two busy cores

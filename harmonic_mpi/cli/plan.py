@@ -66,7 +66,7 @@ class Steering:
 class MpiJob:
     """How the MPI job ran (the decomposition and after are absent when nothing was solved)."""
     ranks: int
-    decomposition: dict = None                  # Decomposition.describe()
+    decomposition: dict = None                  # Decomposition.describe() and relaxed_levels
     start_vector: dict = None
     timing: dict = None
     hosts: list = None                          # host name per rank
@@ -399,7 +399,8 @@ def run_mpi(args, master) -> int:
     fine = result.levels[0]
     res = SolveResult(fine.field.to_log(), args.solver, fine.sweeps, result.seconds,
                       fine.residual, fine.converged, omega=fine.omega)
-    run = PlanRun(res, mpi=MpiJob(comm.Get_size(), fine.decomposition.describe(), vectors[0],
+    layout = {**fine.decomposition.describe(), "relaxed_levels": fine.relaxed}
+    run = PlanRun(res, mpi=MpiJob(comm.Get_size(), layout, vectors[0],
                                   dataclasses.asdict(result.timing), result.hosts,
                                   balance=fine.balance.fields() if fine.balance else None))
     if args.levels > 1:

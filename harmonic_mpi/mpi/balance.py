@@ -33,14 +33,15 @@ def LOG_WIDTH(parts: int) -> int:  # noqa: N802 (a size, as the constants above)
     return 4 + 2 * parts + 1
 
 
-def weighted_split(weights, shares, pair: bool = False, min_lines: int = 1) -> list:
+def weighted_split(weights, shares, pair: bool = False, min_lines: int = 1, step: int = 0) -> list:
     """Split lines 0..n-1 into len(shares) contiguous ranges whose weights are in
-    proportion to ``shares`` (each at least ``min_lines`` lines; ``pair``: cuts on
-    even lines only, for multigrid's whole 2x2 blocks)."""
+    proportion to ``shares`` (each at least ``min_lines`` lines; ``step``: cuts on
+    multiples of it only, for multigrid's whole blocks of nodes; ``pair``: a step
+    of 2, level 1's 2x2 blocks)."""
     w = np.asarray(weights, dtype=float) + 1e-9          # every line costs a little
     shares = np.asarray(shares, dtype=float)
     parts, n = len(shares), len(w)
-    step = 2 if pair else 1
+    step = step or (2 if pair else 1)
     if parts < 1 or parts * max(min_lines, step) > n + (step - 1):
         raise ValueError(f"cannot split {n} lines into {parts} parts")
     if not np.all(np.isfinite(shares)) or np.any(shares <= 0):
@@ -53,11 +54,9 @@ def weighted_split(weights, shares, pair: bool = False, min_lines: int = 1) -> l
         c = int(np.searchsorted(cum, target))
         if c > 0 and target - cum[c - 1] < cum[c] - target:
             c -= 1
-        if pair:
-            c = 2 * round(c / 2)
+        c = step * round(c / step)
         hi = n - (parts - k) * lo_gap
-        if pair:
-            hi -= hi % 2
+        hi -= hi % step
         c = min(max(c, cuts[-1] + lo_gap), hi)
         cuts.append(c)
     cuts.append(n)

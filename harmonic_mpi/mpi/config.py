@@ -38,12 +38,14 @@ class JobConfig:
 class LevelConfig:
     """One level's layout: its parts, ghost depth, kernel weights (we, wd) and the
     slaves (0-based) holding it, part s on ``group[s]``.  ``line_cells``: the
-    relaxing cells of each row (for moving the strips' cuts; empty when they stay)."""
+    relaxing cells of each row (for moving the strips' cuts; empty when they stay).
+    ``relaxed``: multigrid's coarse levels relaxed on the parts (``multigrid.partition``)."""
     decomposition: Decomposition
     depth: int
     group: list
     weights: tuple
     line_cells: tuple = ()
+    relaxed: int = 0
 
     def owner(self, x: int, y: int) -> int:
         """The world rank of the slave that owns cell (x, y)."""

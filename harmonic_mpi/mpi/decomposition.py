@@ -21,18 +21,17 @@ def balanced_split(weights, parts: int) -> list:
     return weighted_split(weights, np.ones(parts))
 
 
-def _plain_split(weights, parts, lines, what):
-    return balanced_split(weights, parts)
-
-
-def _pair_split(weights, parts, lines, what):
-    """``balanced_split`` of whole line pairs (0-1, 2-3, ...): every cut on an even line."""
+def _split(weights, parts, lines, what, align=1):
+    """``balanced_split`` of whole groups of ``align`` lines (0..align-1, ...): every
+    cut on a multiple of ``align``."""
+    if align == 1:
+        return balanced_split(weights, parts)
     n = len(weights)
-    pairs = np.add.reduceat(weights, np.arange(0, n, 2)) if n else weights
-    if parts > len(pairs):
-        raise ValueError(f"cannot split {n} {lines} into {parts} {what} of whole "
-                         f"{lines[:-1]} pairs")
-    return [(2 * a, min(2 * b, n)) for a, b in balanced_split(pairs, parts)]
+    groups = np.add.reduceat(weights, np.arange(0, n, align)) if n else weights
+    if parts > len(groups):
+        unit = f"{lines[:-1]} pairs" if align == 2 else f"groups of {align} {lines}"
+        raise ValueError(f"cannot split {n} {lines} into {parts} {what} of whole {unit}")
+    return [(align * a, min(align * b, n)) for a, b in balanced_split(groups, parts)]
 
 
 @dataclass
@@ -43,25 +42,27 @@ class Decomposition:
     col_ranges: list
 
     @classmethod
-    def strips(cls, active: np.ndarray, parts: int, even: bool = False, shares=None) -> "Decomposition":
-        """``even``: every boundary on an even row (multigrid: a strip then holds
-        whole 2x2 blocks, so each level-1 node lies in one part).  ``shares``: the
-        parts' relative speeds; each strip's relaxing cells follow them (``balance``)."""
+    def strips(cls, active: np.ndarray, parts: int, even: bool = False, shares=None,
+               align: int = 1) -> "Decomposition":
+        """``align``: every boundary on a multiple of it (multigrid: 2^(k+1), so a
+        strip holds whole blocks of the nodes of levels 1 to k+1, see
+        ``multigrid.partition``); ``even``: an ``align`` of 2.  ``shares``: the parts'
+        relative speeds; each strip's relaxing cells follow them (``balance``)."""
         h, w = active.shape
         rows = active.sum(axis=1)
+        align = max(align, 2 if even else 1)
         if shares is not None and len(shares) == parts and len(set(shares)) > 1:
             from .balance import weighted_split
             try:
-                return cls((h, w), (parts, 1), weighted_split(rows, shares, pair=even), [(0, w)])
+                return cls((h, w), (parts, 1), weighted_split(rows, shares, step=align), [(0, w)])
             except ValueError:
                 pass                                       # too few rows: the even split says why
-        split = _pair_split if even else _plain_split
-        return cls((h, w), (parts, 1), split(rows, parts, "rows", "strips"), [(0, w)])
+        return cls((h, w), (parts, 1), _split(rows, parts, "rows", "strips", align), [(0, w)])
 
     @classmethod
     def blocks(cls, active: np.ndarray, parts: int, dims=None, even: bool = False,
-               shares=None) -> "Decomposition":
-        """``even``: every boundary on an even row and an even column (multigrid, as
+               shares=None, align: int = 1) -> "Decomposition":
+        """``align``, ``even``: every boundary on such a row and column (multigrid, as
         for strips).  ``shares``: the parts' speeds, row-major over the block grid;
         a block row's cells follow the sum of its parts' speeds, and a block
         column's the sum of its parts' (the grid's cuts are shared, so one slow
@@ -71,15 +72,15 @@ class Decomposition:
         py, px = dims or MPI.Compute_dims(parts, 2)
         if py * px != parts:
             raise ValueError(f"block grid {py}x{px} does not hold {parts} parts")
-        split = _pair_split if even else _plain_split
-        rows = split(active.sum(axis=1), py, "rows", "block rows")
-        cols = split(active.sum(axis=0), px, "columns", "block columns")
+        align = max(align, 2 if even else 1)
+        rows = _split(active.sum(axis=1), py, "rows", "block rows", align)
+        cols = _split(active.sum(axis=0), px, "columns", "block columns", align)
         if shares is not None and len(shares) == parts and len(set(shares)) > 1:
             from .balance import weighted_split
             grid = np.asarray(shares, dtype=float).reshape(py, px)
             try:
-                rows = weighted_split(active.sum(axis=1), grid.sum(axis=1), pair=even)
-                cols = weighted_split(active.sum(axis=0), grid.sum(axis=0), pair=even)
+                rows = weighted_split(active.sum(axis=1), grid.sum(axis=1), step=align)
+                cols = weighted_split(active.sum(axis=0), grid.sum(axis=0), step=align)
             except ValueError:
                 pass                                       # too few lines: the even split
         return cls((h, w), (py, px), rows, cols)

@@ -20,7 +20,8 @@ from .decomposition import Decomposition
 from . import guard
 from .guard import wait
 from .halo import Halo
-from .wire import PATCH_DOUBLES, SLAVE_POLL, SLAVE_SPIN, TAG_BLOCK, TAG_MIGRATE
+from .tags import TAG_BLOCK, TAG_MIGRATE
+from .wire import PATCH_DOUBLES, SLAVE_POLL, SLAVE_SPIN
 
 
 MIN_ROWS = 4          # a strip keeps two ghost rows' worth of rows (``ghost_depth``)

@@ -18,8 +18,9 @@ from .env import local_ranks
 from .guard import wait
 from .round import Round
 from .balance import CALIBRATE_SECONDS
+from .tags import TAG_BLOCK, TAG_CMD, TAG_REPLY
 from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_TIMEOUT, STATUS_BYTES,
-                   TAG_BLOCK, TAG_CMD, TAG_REPLY, Calibrate, Exit, Ping, send_config)
+                   Calibrate, Exit, Ping, send_config)
 
 # a slave loads its kernels before it times them: from an empty numba cache that is a
 # compile, 40 s and more where several ranks share a host's cores (the compose demo)
@@ -86,6 +87,24 @@ class Master:
             self.rates = self.calibrate()
         return [self.rates[s] for s in group]
 
+    def _decompose(self, job, p, active, group):
+        """A level's decomposition; for multigrid also its hierarchy and how many of
+        its coarse levels the parts relax (the cuts then lie on their blocks)."""
+        shares = self.shares(job, group)
+
+        def make(align):
+            if job.decomposition == "blocks":
+                dims = job.blocks if len(group) == self.slaves else None
+                return Decomposition.blocks(active, len(group), dims, shares=shares, align=align)
+            return Decomposition.strips(active, len(group), shares=shares, align=align)
+        if job.solver != "multigrid":
+            return make(1), None, 0
+        from ..multigrid.distributed import decompose
+        from ..multigrid.hierarchy import build
+        levels = build(p.links_p)
+        dec, relaxed = decompose(make, levels)
+        return dec, levels, relaxed
+
     def start_levels(self, problems, initials, job: JobConfig):
         """Set the slaves relaxing the levels; returns (``Round``, None) or (None,
         error message).  In a persistent job a level that cannot be decomposed is
@@ -95,39 +114,35 @@ class Master:
         actives = [p.links_p[1:-1, 1:-1] != 0 for p in problems]
         groups = assign_groups([a.sum() for a in actives], self.slaves, job.sharing)
         self.levels = []
+        from ..multigrid.hierarchy import HierarchyError
+        t0 = time.perf_counter()                 # multigrid's hierarchy is part of its solve
+        hierarchies, relaxed = [], []
         for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
             try:
-                even = job.solver == "multigrid"     # whole 2x2 blocks: each level-1 node in one part
-                if job.decomposition == "blocks":
-                    dims = job.blocks if len(group) == self.slaves else None
-                    dec = Decomposition.blocks(active, len(group), dims, even=even,
-                                               shares=self.shares(job, group))
-                else:
-                    dec = Decomposition.strips(active, len(group), even=even,
-                                               shares=self.shares(job, group))
+                dec, levels, d = self._decompose(job, p, active, group)
             except ValueError as e:
                 msg = str(e) if len(problems) == 1 else \
                     f"level {k} ({p.shape[1]}x{p.shape[0]} cells): {e}; use fewer levels or ranks"
+            except HierarchyError as e:
+                msg = f"multigrid: {e}; choose another --solver"
+            else:
+                msg = None
+            if msg is not None:
                 if not job.persistent:
                     self.fail(msg, exit_code=1)
                 return None, msg
+            hierarchies.append(levels)
+            relaxed.append(d)
             moving = (job.balance == "dynamic" and not job.persistent and job.solver != "multigrid"
                       and job.decomposition == "strips" and len(group) > 1)
             line_cells = tuple(int(c) for c in active.sum(axis=1)) if moving else ()
             self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights,
-                                           line_cells))
-        t0 = time.perf_counter()                 # multigrid's hierarchy is part of its solve
+                                           line_cells, d))
         parts = []
-        if job.solver == "multigrid":            # the level-1 slices (see multigrid.distributed)
+        if job.solver == "multigrid":            # each part's levels (see multigrid.distributed)
             from ..multigrid.distributed import master_parts
-            from ..multigrid.hierarchy import HierarchyError
-            try:
-                parts = [master_parts(p, lv.decomposition, lv.depth) for lv, p in zip(self.levels, problems)]
-            except HierarchyError as e:
-                msg = f"multigrid: {e}; choose another --solver"
-                if not job.persistent:
-                    self.fail(msg, exit_code=1)
-                return None, msg
+            parts = [master_parts(p, lv.decomposition, lv.depth, h, d)
+                     for lv, p, h, d in zip(self.levels, problems, hierarchies, relaxed)]
         send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
         from mpi4py import MPI
         comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours

@@ -13,9 +13,9 @@ from ..field import ExtField
 from .decomposition import Decomposition
 from .guard import LostRank, wait
 from .balance import LOG_ENTRIES, LOG_WIDTH
-from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, FINAL_HEAD, FINAL_LEVEL,
-                   PATCH_DOUBLES, TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY,
-                   TAG_SNAP)
+from .tags import TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP
+from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, PATCH_DOUBLES, final_buffer,
+                   final_record)
 
 
 @dataclass
@@ -31,6 +31,7 @@ class LevelResult:
     decomposition: Decomposition
     ranks: list
     balance: Balance | None = None
+    relaxed: int = 0              # multigrid: coarse levels relaxed on the slaves
 
 
 @dataclass
@@ -110,8 +111,8 @@ class Round:
         self.persistent, self.ending, self.finished = persistent, False, False
         comm = self.comm
         self.gather, self.bufs = self._gathers()
-        self.finals = np.zeros((self.slaves, FINAL_HEAD + FINAL_LEVEL * len(self.levels)))
-        self.final_reqs = [comm.Irecv(self.finals[s], source=s + 1, tag=TAG_FINAL)
+        self.finals = np.zeros(self.slaves, dtype=final_record(len(self.levels)))
+        self.final_reqs = [comm.Irecv(final_buffer(self.finals[s:s + 1]), source=s + 1, tag=TAG_FINAL)
                            for s in range(self.slaves)]
         self.beats = dict.fromkeys(range(1, self.slaves + 1), 0)
         # one receive per slave: MPICH's ANY_SOURCE receives stalled across hosts
@@ -192,7 +193,7 @@ class Round:
                 self.seen[r] = now
         if self.done_gather and not self.early and MPI.Request.Testall(self.final_reqs) \
                 and MPI.Request.Testall([req for req, _ in self.logs.values()]) \
-                and all(self.beats[r] == int(self.finals[r - 1, 0]) for r in self.beats):
+                and all(self.beats[r] == int(self.finals["beats"][r - 1]) for r in self.beats):
             self._close()                     # every heartbeat taken: none left queued
             return True
         silent = [r for r, t in self.seen.items() if now - t > 1.5 * self.timeout]
@@ -211,7 +212,7 @@ class Round:
 
     def result(self) -> RoundResult:
         """The gathered levels and the slaves' statistics (after ``poll`` said over)."""
-        loop = self.finals[:, 1]
+        loop = self.finals["loop_seconds"]
         balances = self.balances()
         halo = np.zeros(self.slaves)
         coarse = np.zeros(self.slaves)
@@ -225,11 +226,13 @@ class Round:
                 _place(fld, dec, s, m_flat[a:a + n].reshape(r1 - r0, c1 - c0),
                        lev_flat[a:a + n].reshape(r1 - r0, c1 - c0))
             rows = self._rows(k)
-            sweeps, residual, converged, omega = rows[0, :4]
-            halo[lv.group] += rows[:, 5]
-            coarse[lv.group] += rows[:, 6]
-            levels.append(LevelResult(fld, int(sweeps), float(residual), bool(converged), float(omega),
-                                      float(rows[:, 4].max()), dec, lv.ranks, balances[k]))
+            first = rows[0]
+            halo[lv.group] += rows["halo_seconds"]
+            coarse[lv.group] += rows["coarse_seconds"]
+            levels.append(LevelResult(fld, int(first["sweeps"]), float(first["residual"]),
+                                      bool(first["converged"]), float(first["omega"]),
+                                      float(rows["done_seconds"].max()), dec, lv.ranks, balances[k],
+                                      lv.relaxed))
         steps = max(lv.sweeps for lv in levels)
         timing = Timing(float(loop.max() / max(steps, 1)),
                         float((halo / np.maximum(loop, 1e-12)).max()),
@@ -238,9 +241,8 @@ class Round:
         return RoundResult(levels, time.perf_counter() - self.t0, timing, self.master.hosts)
 
     def _rows(self, k: int) -> np.ndarray:
-        """Level k's statistics from the final words of the slaves holding it."""
-        at = FINAL_HEAD + FINAL_LEVEL * k
-        return self.finals[self.levels[k].group, at:at + FINAL_LEVEL]
+        """Level k's ``FINAL_LEVEL`` records, from the final words of the slaves holding it."""
+        return self.finals["levels"][self.levels[k].group, k]
 
     def balances(self) -> list:
         """Each level's ``Balance`` (None without one), after the round; the finest
@@ -251,7 +253,7 @@ class Round:
         mode = self.master.balance_mode
         if mode == "none":
             return None
-        cells = rows[:, 10]
+        cells = rows["cells"]
         log, end = [], None
         if k in self.logs:
             buf, parts = self.logs[k][1], len(lv.group)
@@ -262,13 +264,13 @@ class Round:
                     continue
                 log.append((float(row[0]), float(row[1]), int(row[2]), bool(row[3]),
                             [int(c) for c in row[4:5 + parts]], [float(r) for r in row[5 + parts:]]))
-        rates = [float(r) for r in rows[:, 7]]
+        rates = [float(r) for r in rows["rate"]]
         if k == 0 and all(r > 0 for r in rates) and len(lv.group) == self.slaves:
             self.master.rates = rates
         cal = self.master.calibrated
         return Balance(mode, lv.ranks, [float(c / max(cells.sum(), 1)) for c in cells], rates,
-                       [cal[s] for s in lv.group] if cal else None, int(rows[:, 8].max()),
-                       float(rows[:, 9].max()), log, end)
+                       [cal[s] for s in lv.group] if cal else None, int(rows["moves"].max()),
+                       float(rows["migrate_seconds"].max()), log, end)
 
     # -- the persistent round's commands ----------------------------------------------
 

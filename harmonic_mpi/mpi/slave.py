@@ -25,10 +25,10 @@ from .config import RoundSetup
 from .env import local_ranks, world
 from .guard import LostRank, abort, wait
 from .level_block import LevelBlock
-from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, FINAL_HEAD, FINAL_LEVEL, HEART_INTERVAL,
-                   HEART_SLOTS, HOST_BYTES, POLL, SETUP_TIMEOUT, STATUS_BYTES, TAG_CMD, TAG_EARLY,
-                   TAG_BALANCE, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP, Calibrate,
-                   Exit, Ping, recv_config)
+from .tags import TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP
+from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, HEART_INTERVAL, HEART_SLOTS,
+                   HOST_BYTES, POLL, SETUP_TIMEOUT, STATUS_BYTES, Calibrate, Exit, Ping,
+                   final_buffer, final_record, recv_config)
 
 
 def _fault(rank: int, when: str, sweep: int = -1):
@@ -70,10 +70,10 @@ class Slave:
             sub.Free()
             self.blocks[k] = LevelBlock(comm, cart, lv, lv.group.index(me), self.timeout)
             if cfg.job.solver == "multigrid":
-                from ..multigrid.distributed import PartMultigrid
+                from ..multigrid.distributed import receive_part
                 # oversubscribed, the slaves waiting for the coarse rank must yield its core
                 sleep = 1e-4 if local_ranks() > len(os.sched_getaffinity(0)) else 0.0
-                self.blocks[k].stepper = PartMultigrid(comm, self.blocks[k], wait, self.timeout, sleep)
+                self.blocks[k].stepper = receive_part(comm, self.blocks[k], wait, self.timeout, sleep)
         slaves.Free()
         self.heart = np.zeros((HEART_SLOTS, 3))        # steps, gap, done
         self.heart_reqs = [None] * HEART_SLOTS
@@ -230,15 +230,14 @@ class Slave:
                 self.early.append(([], log))
         wait(reqs, self.timeout, "lost rank 0 (field gather)")
         wait([r for r in self.heart_reqs if r is not None], self.timeout, "lost rank 0 (heartbeat)")
-        final = np.zeros(FINAL_HEAD + FINAL_LEVEL * len(self.cfg.levels))
-        final[:FINAL_HEAD] = (self.beats, loop_seconds)
+        final = np.zeros(1, dtype=final_record(len(self.cfg.levels)))
+        final["beats"], final["loop_seconds"] = self.beats, loop_seconds
         for k, b in self.blocks.items():
-            at = FINAL_HEAD + FINAL_LEVEL * k
             coarse = b.stepper.coarse_seconds if b.stepper is not None else 0.0
-            final[at:at + FINAL_LEVEL] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
-                                          b.done_seconds, b.halo_seconds(), coarse, b.run_rate(),
-                                          b.moves, b.migrate_seconds, getattr(b, "final_cells", b.cells))
-        self.world.Send(final, dest=0, tag=TAG_FINAL)
+            final["levels"][0, k] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
+                                     b.done_seconds, b.halo_seconds(), coarse, b.run_rate(),
+                                     b.moves, b.migrate_seconds, getattr(b, "final_cells", b.cells))
+        self.world.Send(final_buffer(final), dest=0, tag=TAG_FINAL)
         self._serve(block=True)
         self.free()
 

@@ -2,18 +2,20 @@
 can share one.  Two spaces: the world's (rank 0 and the slaves) and a level's
 communicator (the slaves that hold one anytime level).
 
-World:        11-16 one each; 17-19 multigrid's set-up; 20 + 3 * level + i the early
+World:        11-16 one each; 10 and 17-19 multigrid's set-up; 20 + 3 * level + i the early
               finals of a level (i: m, lev, statistics); 90 + 8 * level a level's
               balance log.
 A level's:    0-127 the halo (16 * direction + array, as the sender sees the
               direction); 128 + i the cuts' migration (i: links, m, lev); 200 + i
-              multigrid's gather to the coarse rank; 210 its scatter back.
+              multigrid's gather to the coarse rank; 210 its scatter back; 256 +
+              16 * level + i the ghost nodes of a relaxed coarse level.
 """
 from __future__ import annotations
 
 # the world's
 TAG_BLOCK, TAG_HEART, TAG_FINAL, TAG_CMD, TAG_REPLY, TAG_SNAP = 11, 12, 13, 14, 15, 16
 TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
+TAG_MG_PLAN = 10                # multigrid's relaxed coarse levels, a part's plan
 TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
 TAG_BALANCE = 90                # + 8 * level: a level's balance log, from its first part
 
@@ -21,6 +23,12 @@ TAG_BALANCE = 90                # + 8 * level: a level's balance log, from its f
 HALO_ARRAYS = 16                # arrays a halo may carry: tag 16 * direction + array
 TAG_MIGRATE = 128               # + array (0: links, 1: m, 2: lev)
 TAG_GATHER, TAG_SCATTER = 200, 210
+TAG_NODES = 256                 # + 16 * relaxed level + array: multigrid's node halo
+
+
+def node_tag(level: int, array: int) -> int:
+    """The tag of the ghost nodes' ``array`` (0-15) at relaxed coarse ``level``."""
+    return TAG_NODES + HALO_ARRAYS * level + array
 
 
 def halo_tag(direction: int, array: int) -> int:

@@ -10,22 +10,31 @@ import numpy as np
 
 from .guard import wait
 
-from .tags import (TAG_BALANCE, TAG_BLOCK, TAG_CMD, TAG_EARLY, TAG_FINAL,  # noqa: F401
-                   TAG_HEART, TAG_MIGRATE, TAG_REPLY, TAG_SNAP)
-
 # the master's commands, int64 [cmd, x, y, level] on TAG_CMD
 CMD_GRADIENT, CMD_STOP, CMD_END, CMD_PATCH, CMD_SNAPSHOT = 1, 2, 3, 4, 5
 # sizes
 PATCH_DOUBLES = 20              # a 3x3 patch of m and of lev, then sweeps and residual
 STATUS_BYTES = 256              # a slave's set-up report: host name, then error text
 HOST_BYTES = 64
-# a slave's last word: heartbeats sent and seconds in the sweep loop, then for each
-# level: sweeps, residual, converged, omega, seconds until done, seconds in the halo
-# exchange, seconds in multigrid's coarse gather, solve and scatter, then the
-# balance's: its rate over the loop (cells relaxed per kernel second), the moves of
-# its strip's cuts, the seconds they took, the relaxing cells it held at the end
-# (zeros for the levels it does not hold)
-FINAL_HEAD, FINAL_LEVEL = 2, 11
+# a slave's last word on one level (zeros for the levels it does not hold): the
+# balance's rate is over the loop (cells relaxed per kernel second), ``cells`` the
+# relaxing cells its part held at the end; every field a float64, so a record
+# travels as float64 (``final_buffer``)
+FINAL_LEVEL = np.dtype([("sweeps", "f8"), ("residual", "f8"), ("converged", "f8"), ("omega", "f8"),
+                        ("done_seconds", "f8"), ("halo_seconds", "f8"), ("coarse_seconds", "f8"),
+                        ("rate", "f8"), ("moves", "f8"), ("migrate_seconds", "f8"), ("cells", "f8")])
+
+
+def final_record(levels: int) -> np.dtype:
+    """A slave's last word: its heartbeats sent, its seconds in the sweep loop, and a
+    ``FINAL_LEVEL`` for each level of the round."""
+    return np.dtype([("beats", "f8"), ("loop_seconds", "f8"), ("levels", FINAL_LEVEL, (levels,))])
+
+
+def final_buffer(records: np.ndarray) -> np.ndarray:
+    """The float64 view of contiguous records, as MPI sends and receives them."""
+    return records.view(np.float64)
+
 # waiting
 POLL = 0.002                    # the master's polling sleep (s)
 # a slave waiting for its neighbours (halo, reduction) polls at full speed for

@@ -53,16 +53,27 @@ def open_links(problem, narrow: np.ndarray) -> np.ndarray:
 
 
 class Buffers:
-    def __init__(self, lv):
-        self.data = np.zeros(lv.indices.shape[0])
-        self.diag = np.ones(lv.n)
-        self.rhs = np.zeros(lv.n)
-        self.lam = np.zeros(lv.n)
-        self.sm = np.zeros(lv.n)
-        self.sl = np.zeros(lv.n, dtype=np.int64)
-        self.c = np.ones(lv.n)
-        self.flow = np.arange(lv.n)                     # nodes swept in flow order
+    """A coarse level's equations and iterate: ``n`` nodes, ``entries`` couplings.
+    Under mpiexec a relaxed level's part also holds ``ghosts`` nodes of its
+    neighbours (after its own, in ``c``, ``sm`` and ``sl``) and ``cross`` transposed
+    couplings from them (after its own, in ``data``): see ``partition``."""
+
+    def __init__(self, n: int, entries: int, ghosts: int = 0, cross: int = 0):
+        self.n = n
+        self.data = np.zeros(entries + cross)
+        self.diag = np.ones(n)
+        self.rhs = np.zeros(n)
+        self.lam = np.zeros(n)
+        self.sm = np.zeros(n + ghosts)
+        self.sl = np.zeros(n + ghosts, dtype=np.int64)
+        self.c = np.ones(n + ghosts)
+        self.flow = np.arange(n)                        # nodes swept in flow order
         self.rest = np.zeros(0, dtype=np.int64)         # the others, in their order
+
+    @property
+    def equations(self) -> tuple:
+        """The arrays ``galerkin.from_fine`` and ``from_coarse`` fill, in their order."""
+        return self.data, self.diag, self.rhs, self.lam, self.sm, self.sl
 
 
 class Backoff:
@@ -93,16 +104,17 @@ class CoarseSolver:
     def __init__(self, levels, options: Options | None = None, clock: CycleClock | None = None):
         self.levels, self.clock = levels, clock
         self.opt = options or Options()
-        self.bufs = [Buffers(lv) for lv in levels]
+        self.bufs = [Buffers(lv.n, lv.indices.shape[0]) for lv in levels]
 
     @property
     def depth(self) -> int:
         return len(self.levels)
 
-    def coarse(self) -> np.ndarray:
-        """Solve level 1's equations (in ``bufs[0]``) by the coarse cycles: the factors."""
+    def coarse(self, visits: int = 0) -> np.ndarray:
+        """Solve the first level's equations (in ``bufs[0]``) by ``visits`` coarse
+        cycles (``options.gamma`` unless given): the factors."""
         self.bufs[0].c[:] = 1.0
-        for _ in range(self.opt.gamma):
+        for _ in range(visits or self.opt.gamma):
             self._coarse(0)
         return self.bufs[0].c
 
@@ -138,7 +150,7 @@ class CoarseSolver:
         with timer(clock, k + 1, "build"):
             galerkin.from_coarse(b.c, b.data, b.rhs, b.lam, b.sm, b.sl, lv.indptr, lv.indices,
                                  lv.tpos, up.agg, up.members, up.mptr, up.indptr, up.slots,
-                                 ub.data, ub.diag, ub.rhs, ub.lam, ub.sm, ub.sl)
+                                 *ub.equations)
         ub.c[:] = 1.0
         for _ in range(o.gamma_coarse):
             self._coarse(k + 1)
@@ -208,7 +220,7 @@ class Multigrid(CoarseSolver):
         p, lv, b = self.problem, self.levels[0], self.bufs[0]
         we, wd = p.weights
         galerkin.from_fine(fld.m, fld.lev, p.links_p, we, wd, lv.members, lv.mptr, lv.indptr,
-                           lv.slots, lv.leaks, b.data, b.diag, b.rhs, b.lam, b.sm, b.sl)
+                           lv.slots, lv.leaks, *b.equations)
 
     def prolong(self, fld) -> None:
         """The fine field times its nodes' factors."""
