@@ -150,24 +150,14 @@ def coarse_aggregates(n, posi, posj, indptr, indices):
     return agg, members[:nm], mptr[:nid + 1], qi[:nid], qj[:nid]
 
 
-@njit(inline="always")
-def _place(q, node, marker, where, indices, row, count):
-    """The slot of neighbour ``q`` in ``node``'s row (starting at ``row``), appending it
-    the first time it is met; returns (slot, the row's new count)."""
-    if marker[q] != node:
-        marker[q] = node
-        where[q] = count
-        indices[row + count] = q
-        count += 1
-    return where[q], count
-
-
 @njit(cache=True)
 def _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots, counting):
     """One pass over the level-1 nodes' couplings.  ``counting``: each node's number of
     distinct neighbours into ``indptr[node + 1]`` (``indices``: scratch of n + 1);
     else fill ``indices`` from the row starts ``indptr``, and ``slots``.  Returns
-    whether a row outgrew MAX_ROW."""
+    whether a row outgrew MAX_ROW.  The slot lookup is written out in the loop: as
+    a compiled helper returning (slot, count) it was not inlined, and its calls
+    made this pass 11 times slower (0.31 s against 0.028 s at 1024^2)."""
     wp = links.shape[1]
     off = DI * wp + DJ
     bad = False
@@ -186,7 +176,12 @@ def _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots,
                 if q == node:
                     slots[cell, k] = INTERNAL
                     continue
-                slot, c = _place(q, node, marker, where, indices, row, c)
+                if marker[q] != node:       # q's slot in node's row, appended when first met
+                    marker[q] = node
+                    where[q] = c
+                    indices[row + c] = q
+                    c += 1
+                slot = where[q]
                 bad |= slot >= MAX_ROW
                 slots[cell, k] = min(slot, MAX_ROW)
         if counting:
@@ -274,7 +269,12 @@ def _coarse_rows(indptr, indices, agg, members, mptr, marker, where, cptr, cind,
                 q = agg[indices[e]]
                 if q == node:
                     continue
-                slot, c = _place(q, node, marker, where, cind, row, c)
+                if marker[q] != node:       # q's slot in node's row, appended when first met
+                    marker[q] = node
+                    where[q] = c
+                    cind[row + c] = q
+                    c += 1
+                slot = where[q]
                 bad |= slot >= MAX_ROW
                 slots[e] = min(slot, MAX_ROW)
         if counting:
