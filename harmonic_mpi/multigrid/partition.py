@@ -120,6 +120,16 @@ def _part_rows(lv, owner, s, own):
     return indptr, at, tgt, outside, ghosts
 
 
+def _positions(index_sets, size):
+    """For disjoint sets of ids (each part's own nodes, or its rows' entries): each
+    id's position in its own set.  One array serves every part, where a search per
+    part over all the entries cost 2 s at 2048^2."""
+    pos = np.zeros(size, dtype=np.int64)
+    for ids in index_sets:
+        pos[ids] = np.arange(len(ids))
+    return pos
+
+
 def plan_levels(levels, dec, distributed: int) -> list[dict]:
     """Per part: the structure of every relaxed level (``PartLevel``), and the own
     nodes (ascending ids) of level 1 and of the gathered level ``distributed``:
@@ -132,17 +142,18 @@ def plan_levels(levels, dec, distributed: int) -> list[dict]:
     for j in range(distributed):
         lv, up, owner = levels[j], levels[j + 1], owners[j]
         rows = [_part_rows(lv, owner, s, owns[j][s]) for s in range(parts)]
+        node_at = _positions(owns[j], lv.n)                      # a node's id in its owner's numbering
+        entry_at = _positions([r[1] for r in rows], lv.indices.shape[0])
         for s in range(parts):
             own = owns[j][s]
             indptr, at, tgt, outside, ghosts = rows[s]
             n_own = len(own)
-            # the ghosts are sorted by (owner, id): a target's place by that key
+            local = node_at[tgt]
+            # the ghosts are sorted by (owner, id): a ghost's place by that key
             key_g = owner[ghosts] * lv.n + ghosts
-            local = np.where(outside, n_own + np.searchsorted(key_g, owner[tgt] * lv.n + tgt),
-                             np.searchsorted(own, tgt))
-            tpos = np.empty(len(at), dtype=np.int64)
-            inside = ~outside
-            tpos[inside] = np.searchsorted(at, lv.tpos[at[inside]])
+            far = tgt[outside]
+            local[outside] = n_own + np.searchsorted(key_g, owner[far] * lv.n + far)
+            tpos = entry_at[lv.tpos[at]]
             neighbours = []
             cross_at = 0
             ghost_at = n_own
@@ -150,19 +161,17 @@ def plan_levels(levels, dec, distributed: int) -> list[dict]:
             for q in peers:
                 q = int(q)
                 mine = np.flatnonzero(outside & (owner[tgt] == q))       # our entries to q's nodes
+                send_entries = tpos[mine].copy()                         # in q's numbering
                 tpos[mine] = len(at) + cross_at + np.arange(len(mine))
-                q_at = rows[q][1]
-                send_entries = np.searchsorted(q_at, lv.tpos[at[mine]])  # in q's numbering
                 g = ghosts[owner[ghosts] == q]
-                send_nodes = np.searchsorted(owns[j][q], g)              # q's own ids of them
-                neighbours.append(Neighbour(q, ghost_at - n_own, len(g), send_nodes, cross_at,
+                neighbours.append(Neighbour(q, ghost_at - n_own, len(g), node_at[g], cross_at,
                                             len(mine), send_entries))
                 cross_at += len(mine)
                 ghost_at += len(g)
             pl = PartLevel(n_own, len(ghosts), indptr, local.astype(np.int32), tpos, neighbours)
             up_own = owns[j + 1][s]
             pl.up_mptr, m_at = segments(up.mptr, up_own)
-            pl.up_members = np.searchsorted(own, up.members[m_at]).astype(np.int64)
+            pl.up_members = node_at[up.members[m_at]]
             pl.up_indptr, _ = segments(up.indptr, up_own)
             pl.up_slots = up.slots[at]
             plans[s]["levels"].append(pl)
