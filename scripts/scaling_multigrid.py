@@ -4,15 +4,18 @@ cycle, coarse and halo fractions, the ranks' peak RSS), the alpha-beta model of 
 cycle fitted to the one- and two-slave runs, its targets, its plot and its table."""
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from benchlib import log
+from harmonic_mpi.multigrid.distributed import CLOCK_ENV
 from scaling_common import MEM_POLL_SECONDS, NOISY_OTHER_CPU, fmt, last_json, run_cmd, tail
 from scaling_model import BYTES_PER_CELL, networks
 from scaling_pingpong import used_fit
@@ -35,8 +38,10 @@ MG_GATHER_MESSAGES = 6                     # arrays each slave sends the coarse 
 MG_SCATTER_BYTES = 8                       # one float64 factor per level-1 node
 MG_REDUCTIONS = 2                          # the reduced gap, then the true residual
 MG_NODES_PER_CELL = 0.25                   # level 1: one node per 2x2 block (more where walls split one)
-MG_SPEEDUP_MIN = 1.8
-MG_EXCHANGE_MAX = 0.10
+MG_SPEEDUP_MIN = 1.7                       # issue 21: two slaves against one, rooms 4096^2
+MG_SPEEDUP_2048_MIN = 1.6                  # and at 2048^2
+MG_ONE_PROCESS_MIN = 1.6                   # two slaves against one process, 4096^2
+MG_EXCHANGE_MAX = 0.20                     # exchanges + the agglomerated coarse solve, of a cycle
 
 
 def mg_map(tmp: Path, n: int) -> dict:
@@ -58,6 +63,18 @@ def mg_map(tmp: Path, n: int) -> dict:
             "components": int(count)}
 
 
+def mg_breakdown(folder: str, cycles: int) -> list:
+    """Each slave's cycle by level and phase (``multigrid.part``'s clock): milliseconds
+    a cycle, one record per rank."""
+    out = []
+    for f in sorted(Path(folder).glob("rank*.json")):
+        d = json.loads(f.read_text())
+        out.append({"rank": d["rank"], "part": d["part"], "relaxed": d["relaxed"],
+                    "ms_per_cycle": {f"{r['level']}:{r['phase']}": 1e3 * r["seconds"] / cycles
+                                     for r in d["rows"]}})
+    return out
+
+
 def mg_run(m: dict, ranks) -> dict:
     """One solve: ``ranks`` None = one process, else ``mpiexec -n ranks``."""
     plan = [sys.executable, "-m", "harmonic_mpi.cli.plan", m["path"], "--start", *m["start"],
@@ -66,7 +83,13 @@ def mg_run(m: dict, ranks) -> dict:
                                       "--mpi-timeout", MG_MPI_TIMEOUT]
     label = "1 process" if ranks is None else f"mpiexec -n {ranks}"
     load = os.getloadavg()
-    r = run_cmd(cmd, MG_CALL_TIMEOUT, memory=True)
+    clock_dir = tempfile.mkdtemp(prefix="mg-clock-") if ranks else None
+    if clock_dir:                             # each slave writes its cycle's clock there
+        os.environ[CLOCK_ENV] = clock_dir
+    try:
+        r = run_cmd(cmd, MG_CALL_TIMEOUT, memory=True)
+    finally:
+        os.environ.pop(CLOCK_ENV, None)
     rec = {"n": m["n"], "mode": "one process" if ranks is None else "mpiexec", "ranks": ranks or 1,
            "slaves": 0 if ranks is None else ranks - 1, "exit_status": r["returncode"],
            "wall_seconds": r["wall_seconds"], "loadavg_before": list(load),
@@ -95,12 +118,17 @@ def mg_run(m: dict, ranks) -> dict:
         rec.update(seconds_per_cycle=t.get("sweep_seconds"), coarse_fraction=t.get("coarse_fraction"),
                    halo_fraction=t.get("halo_fraction"), master_cpu_fraction=t.get("master_cpu_fraction"),
                    decomposition_rows=(out.get("decomposition") or {}).get("rows"),
+                   relaxed_levels=(out.get("decomposition") or {}).get("relaxed_levels"),
                    reported_ranks=out.get("ranks"))
         if rec["seconds_per_cycle"] is not None and cycles:
             rec["loop_seconds"] = rec["seconds_per_cycle"] * cycles
             rec["outside_loop_seconds"] = rec["solve_seconds"] - rec["loop_seconds"]
         if out.get("ranks") != ranks:
             rec["warning"] = f"the JSON says {out.get('ranks')} ranks"
+        if cycles:
+            rec["breakdown"] = mg_breakdown(clock_dir, cycles)
+    if clock_dir:
+        shutil.rmtree(clock_dir, ignore_errors=True)
     if out.get("solver") != "multigrid" or out.get("solved_by") not in (None, "multigrid"):
         rec["warning"] = f"solver {out.get('solver')}, solved by {out.get('solved_by')}"
     return rec
@@ -296,43 +324,36 @@ def mg_point(mg, n, slaves):
                  and "error" not in r), None)
 
 
+def _ratio_target(name, a, b, limit, what="solve_seconds"):
+    r = a[what] / b[what] if a and b else None
+    return {"name": name, "measured": r, "limit": f">= {limit}", "pass": r is not None and r >= limit,
+            "detail": (f"{what} {a[what]:.3f} -> {b[what]:.3f} ({a['cycles']} -> {b['cycles']} cycles; "
+                       f"relaxed levels {b.get('relaxed_levels')})" if r else "run missing")}
+
+
 def mg_targets(mg: dict) -> list:
+    """Issue 21's scaling targets: two slaves against one and against one process
+    (the whole solve, the hierarchy's build and the set-up on rank 0 included), the
+    same at 2048^2, and the share of a cycle two slaves spend beyond their own work."""
     n = MG_TARGET_N if MG_TARGET_N in mg["sizes"] else max(mg["sizes"])
     one, s1, s2 = mg_point(mg, n, 0), mg_point(mg, n, 1), mg_point(mg, n, 2)
-    out = []
-    sp = s1["solve_seconds"] / s2["solve_seconds"] if s1 and s2 else None
-    spc = s1["seconds_per_cycle"] / s2["seconds_per_cycle"] if s1 and s2 else None
-    # with the coarse solve serial, two slaves can at best halve the rest of the cycle
-    cs = s1["coarse_fraction"] if s1 else None
-    ceiling = 1 / (cs + (1 - cs) / 2) if cs is not None else None
-    out.append({"name": f"(mg-a) multigrid n={n}: two slaves against one", "measured": sp,
-                "limit": f">= {MG_SPEEDUP_MIN}", "pass": sp is not None and sp >= MG_SPEEDUP_MIN,
-                "per_cycle_ceiling": ceiling,
-                "detail": (f"solve_seconds {s1['solve_seconds']:.2f} s -> {s2['solve_seconds']:.2f} s "
-                           f"({s1['cycles']} -> {s2['cycles']} cycles); per cycle "
-                           f"{s1['seconds_per_cycle']:.3f} -> {s2['seconds_per_cycle']:.3f} s = {spc:.2f}x; "
-                           f"the one-slave coarse share {cs:.2f} caps the per-cycle speed-up of two "
-                           f"slaves at {ceiling:.2f}x even with free communication"
-                           if sp else "run missing")})
-    out.append({"name": f"(mg-a2) multigrid n={n}: two slaves against one, per cycle", "measured": spc,
-                "limit": f">= {MG_SPEEDUP_MIN}", "pass": spc is not None and spc >= MG_SPEEDUP_MIN,
-                "detail": "timing.sweep_seconds: the loop only, without the set-up on rank 0"
-                          if spc else "run missing"})
+    out = [_ratio_target(f"(mg-a) multigrid n={n}: two slaves against one", s1, s2, MG_SPEEDUP_MIN),
+           _ratio_target(f"(mg-a2) multigrid n={n}: two slaves against one, per cycle", s1, s2,
+                         MG_SPEEDUP_MIN, "seconds_per_cycle"),
+           _ratio_target(f"(mg-c) multigrid n={n}: one process against two slaves", one, s2,
+                         MG_ONE_PROCESS_MIN)]
+    m = 2048
+    if m in mg["sizes"] and m != n:
+        out.append(_ratio_target(f"(mg-d) multigrid n={m}: two slaves against one",
+                                 mg_point(mg, m, 1), mg_point(mg, m, 2), MG_SPEEDUP_2048_MIN))
     ex = (s2["halo_fraction"] + s2["coarse_fraction"]) if s2 else None
-    out.append({"name": f"(mg-b) multigrid n={n} S=2: exchanges + coarse share", "measured": ex,
+    out.append({"name": f"(mg-b) multigrid n={n} S=2: exchanges + agglomerated coarse share", "measured": ex,
                 "limit": f"<= {MG_EXCHANGE_MAX}", "pass": ex is not None and ex <= MG_EXCHANGE_MAX,
                 "detail": (f"halo_fraction {s2['halo_fraction']:.3f} + coarse_fraction "
                            f"{s2['coarse_fraction']:.3f} of the loop: the time a slave spends not "
-                           "building, correcting or smoothing its own strip (halo waits, the coarse "
-                           "gather, the coarse solve or the wait for it, the scatter); each fraction "
-                           "is the largest over the slaves. Of solve_seconds: "
-                           f"{ex * s2['loop_seconds'] / s2['solve_seconds']:.3f}" if s2 else "run missing")})
-    r = one["solve_seconds"] / s2["solve_seconds"] if one and s2 else None
-    out.append({"name": f"(mg-c) multigrid n={n}: one process / mpiexec -n 3", "measured": r,
-                "limit": "> 1", "pass": r is not None and r > 1,
-                "detail": (f"solve_seconds {one['solve_seconds']:.2f} s (one process) vs "
-                           f"{s2['solve_seconds']:.2f} s (-n 3); wall {one['wall_seconds']:.1f} s vs "
-                           f"{s2['wall_seconds']:.1f} s" if r else "run missing")})
+                           "on its own part's work (the cells' halo waits; the ghost nodes' swaps, the "
+                           "gather, the coarse rank's solve or the wait for it, the scatter); each "
+                           "fraction is the largest over the slaves" if s2 else "run missing")})
     return out
 
 

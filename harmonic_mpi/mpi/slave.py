@@ -87,10 +87,7 @@ class Slave:
 
     def prepare(self):
         """The set-up that may fail on this host; reported to the master before any sweep."""
-        self.kb = warm_kernels(*self.cfg.levels[0].weights)
-        if self.job.solver == "multigrid":
-            from ..multigrid.distributed import warm
-            warm(self.kb)
+        self.kb = warm_slave(self.job.solver, *self.cfg.levels[0].weights)
         self.cmd_req = self.world.Irecv(self.cmd, source=0, tag=TAG_CMD)
 
     def free(self):
@@ -234,12 +231,26 @@ class Slave:
         final["beats"], final["loop_seconds"] = self.beats, loop_seconds
         for k, b in self.blocks.items():
             coarse = b.stepper.coarse_seconds if b.stepper is not None else 0.0
+            if b.stepper is not None:
+                from ..multigrid.distributed import write_clock
+                write_clock(b.stepper, self.world.Get_rank())
             final["levels"][0, k] = (b.sweeps, b.residual, float(b.converged), b.adapt.omega,
                                      b.done_seconds, b.halo_seconds(), coarse, b.run_rate(),
                                      b.moves, b.migrate_seconds, getattr(b, "final_cells", b.cells))
         self.world.Send(final_buffer(final), dest=0, tag=TAG_FINAL)
         self._serve(block=True)
         self.free()
+
+
+def warm_slave(solver: str = "multigrid", we: float = 1.0, wd: float = 1.0):
+    """Every kernel a slave's rounds of ``solver`` run (``warm_kernels``, and
+    multigrid's cycle), loaded or compiled; the numba backend.  The slaves call it
+    before their first round, and the image's build calls it once for them all."""
+    kb = warm_kernels(we, wd)
+    if solver == "multigrid":
+        from ..multigrid.distributed import warm
+        warm(kb)
+    return kb
 
 
 def warm_kernels(we: float = 1.0, wd: float = 1.0):
@@ -267,8 +278,7 @@ def slave_main(prog: str, timeout: float, persistent: bool = False) -> int:
         try:
             # now, while rank 0 loads the map and builds the problem, not in the round's
             # set-up, which the solve (and the service) waits for
-            from ..multigrid.distributed import warm
-            warm(warm_kernels())
+            warm_slave()
         except (ValueError, OSError, MemoryError):
             pass                       # the round's own set-up reports it
         while True:

@@ -13,7 +13,10 @@ Phases:
   coarse      ``relax`` (Gauss-Seidel), ``build`` (level k+1's equations from level
               k's), ``correct`` (level k's iterate times level k+1's), ``solve`` (the
               coarsest level's exact solve);
-  set-up      ``estimate``, ``hierarchy``, ``order`` (level "setup").
+  set-up      ``estimate``, ``hierarchy``, ``order`` (level "setup");
+  under mpiexec (``part.PartMultigrid``) also ``swap`` (a relaxed level's ghost
+              nodes), and at the gathered level ``gather``, ``solve`` (the coarse
+              rank's) and ``scatter`` (where the others wait for that solve).
 What a solve spends beyond the rows is its convergence tests between cycles.
 """
 from __future__ import annotations

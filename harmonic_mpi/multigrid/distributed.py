@@ -16,6 +16,8 @@ Rank 0 builds the hierarchy once (``decompose`` chooses D and the cuts from it,
 """
 from __future__ import annotations
 
+import json
+import os
 import pickle
 
 import numpy as np
@@ -23,12 +25,14 @@ import numpy as np
 from ..field import log_of
 from ..mpi.tags import TAG_MG_ARRAY, TAG_MG_HEAD, TAG_MG_LEVELS, TAG_MG_PLAN
 from . import galerkin
+from .clock import CycleClock
 from .cycle import BAND, CoarseSolver, Multigrid, narrow_cells, open_links
 from .gather import Layout, _put_runs, _take_runs
 from .hierarchy import Level, build
 from .part import FinePart, PartMultigrid
 from .partition import alignment, choose_distributed, plan_levels, segments
 
+CLOCK_ENV = "HARMONIC_MG_CLOCK"
 HEAD = 5          # int64 [nodes, members, entries, level-1 nodes in all, relaxed levels] of a part
 
 # what the coarse rank needs of each level: its first level's rows and pattern, and
@@ -150,7 +154,9 @@ def _receive_levels(world, wait, timeout):
 
 def receive_part(world, block, wait, timeout, sleep=0.0) -> PartMultigrid:
     """A slave's side of ``master_sends``: receive its part, then build the
-    ``PartMultigrid`` that runs it."""
+    ``PartMultigrid`` that runs it.  With ``HARMONIC_MG_CLOCK`` set (a folder; the
+    benchmarks set it) the part times its cycle by level and phase and writes
+    the rows there at the end of the round (``write_clock``)."""
     what = "lost rank 0 (multigrid set-up)"
     head = np.zeros(HEAD, dtype=np.int64)
     wait([world.Irecv(head, source=0, tag=TAG_MG_HEAD)], timeout, what)
@@ -169,15 +175,32 @@ def receive_part(world, block, wait, timeout, sleep=0.0) -> PartMultigrid:
     if block.part == 0 and total:
         levels, layout = _receive_levels(world, wait, timeout)
         coarse = CoarseSolver(levels)
-    return PartMultigrid(block, fine, plevels, coarse, layout, timeout, wait, sleep)
+    clock = CycleClock() if os.environ.get(CLOCK_ENV) else None
+    return PartMultigrid(block, fine, plevels, coarse, layout, timeout, wait, sleep, clock)
+
+
+def write_clock(part: PartMultigrid, rank: int) -> None:
+    """The part's clock rows as JSON in ``$HARMONIC_MG_CLOCK/rank<rank>.json``."""
+    folder = os.environ.get(CLOCK_ENV)
+    if part.clock is None or not folder:
+        return
+    rows = {"rank": rank, "part": part.b.part, "relaxed": part.distributed,
+            "rows": part.clock.rows()}
+    with open(os.path.join(folder, f"rank{rank}.json"), "w") as f:
+        json.dump(rows, f)
+
+
+def scratch_problem():
+    """The tiny problem the warm-ups run on: an open 40 x 40 grid, three levels."""
+    from ..problem import Problem
+    return Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])
 
 
 def warm(kb) -> None:
     """Load (or compile) every multigrid kernel a slave calls, with the argument types
     it calls them with, on a tiny grid: no rank stalls the others in its first cycle."""
-    from ..problem import Problem
     from ..solvers import initial_field
-    problem = Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])     # three levels
+    problem = scratch_problem()
     fld = initial_field(problem, "flat")
     mg = Multigrid(problem, kb)
     lv, b = mg.levels[0], mg.bufs[0]

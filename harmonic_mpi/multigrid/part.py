@@ -21,6 +21,7 @@ from ..field import log_of
 from ..mpi.tags import TAG_GATHER, TAG_SCATTER
 from ..mpi.wire import SLAVE_POLL, SLAVE_SPIN
 from . import galerkin
+from .clock import CycleClock, timer
 from .cycle import BAND, Backoff, Buffers, Options
 from .gather import ENTRY, NODE
 from .node_halo import NodeHalo
@@ -51,8 +52,9 @@ class PartMultigrid:
     """Built from what ``distributed.receive_part`` received; its ``LevelBlock``
     holds the field, the links and the cells' halo."""
 
-    def __init__(self, block, fine: FinePart, plevels, coarse, layout, timeout, wait, sleep=0.0):
-        self.b, self.fine, self.plevels = block, fine, plevels
+    def __init__(self, block, fine: FinePart, plevels, coarse, layout, timeout, wait, sleep=0.0,
+                 clock: CycleClock | None = None):
+        self.b, self.fine, self.plevels, self.clock = block, fine, plevels, clock
         self.mg, self.layout = coarse, layout          # on the coarse rank only
         self.timeout, self._guard = timeout, wait
         # oversubscribed, a slave waiting for the coarse rank yields its core at once;
@@ -117,14 +119,17 @@ class PartMultigrid:
         """Level D: its rows (in ``buf``) onto the coarse rank, ``visits`` visits of it
         there, and its factors back into ``buf.c``."""
         t0 = time.perf_counter()
-        mg = self.mg
+        mg, level = self.mg, self.distributed + 1
         full = list(mg.bufs[0].equations) if mg is not None else [None] * 6
-        self._gather(list(buf.equations), full, [ENTRY] + [NODE] * 5)
+        with timer(self.clock, level, "gather"):
+            self._gather(list(buf.equations), full, [ENTRY] + [NODE] * 5)
         c = None
         if mg is not None:
             mg.opt.power = self.power
-            c = mg.coarse(visits)
-        self._scatter(c, buf.c[:buf.n])
+            with timer(self.clock, level, "solve"):
+                c = mg.coarse(visits)
+        with timer(self.clock, level, "scatter"):
+            self._scatter(c, buf.c[:buf.n])
         self.gathered_seconds += time.perf_counter() - t0
 
     def _visit(self, j: int) -> None:
@@ -132,9 +137,10 @@ class PartMultigrid:
         ghosts swapped after every change of the iterate."""
         pl, b, h, ub, o = self.plevels[j], self.bufs[j], self.halos[j], self.bufs[j + 1], self.opt
         self._relax(j)
-        galerkin.from_coarse(b.c, b.data, b.rhs, b.lam, b.sm, b.sl, pl.indptr, pl.indices, pl.tpos,
-                             _NO_AGG, pl.up_members, pl.up_mptr, pl.up_indptr, pl.up_slots,
-                             *ub.equations)
+        with timer(self.clock, j + 1, "build"):
+            galerkin.from_coarse(b.c, b.data, b.rhs, b.lam, b.sm, b.sl, pl.indptr, pl.indices,
+                                 pl.tpos, _NO_AGG, pl.up_members, pl.up_mptr, pl.up_indptr,
+                                 pl.up_slots, *ub.equations)
         ub.c[:] = 1.0
         if j + 1 < self.distributed:
             self._share(j + 1)
@@ -142,22 +148,27 @@ class PartMultigrid:
                 self._visit(j + 1)
         else:
             self._gathered(ub, o.gamma_coarse)
-        galerkin.correct_coarse(b.c, ub.c, pl.up_members, pl.up_mptr, self.power)
-        h.nodes(b.c)
+        with timer(self.clock, j + 1, "correct"):
+            galerkin.correct_coarse(b.c, ub.c, pl.up_members, pl.up_mptr, self.power)
+        with timer(self.clock, j + 1, "swap"):
+            h.nodes(b.c)
         self._relax(j)
 
     def _relax(self, j: int) -> None:
         pl, b = self.plevels[j], self.bufs[j]
-        galerkin.gauss_seidel_lists(b.c, b.data, b.diag, b.rhs, pl.indptr, pl.indices,
-                                    b.rest, b.flow, self.opt.coarse_sweeps)
-        self.halos[j].nodes(b.c)
+        with timer(self.clock, j + 1, "relax"):
+            galerkin.gauss_seidel_lists(b.c, b.data, b.diag, b.rhs, pl.indptr, pl.indices,
+                                        b.rest, b.flow, self.opt.coarse_sweeps)
+        with timer(self.clock, j + 1, "swap"):
+            self.halos[j].nodes(b.c)
 
     def _share(self, j: int) -> None:
         """After relaxed level j's rows are built: its ghosts' masses and the
         transposed couplings its next build reads."""
         b, h = self.bufs[j], self.halos[j]
-        h.cross(b.data)
-        h.nodes(b.sm, b.sl)
+        with timer(self.clock, j + 1, "swap"):
+            h.cross(b.data)
+            h.nodes(b.sm, b.sl)
 
     def coarse_cycle(self) -> None:
         """The factors of level 1's own nodes into ``bufs[0].c``."""
@@ -224,15 +235,20 @@ class PartMultigrid:
         Returns this part's gap of the smoothing."""
         b, f = self.b, self.fine
         m, lev = b.fld.m, b.fld.lev
+        clock = self.clock
         if self.have_nodes:
             we, wd = b.weights
-            galerkin.from_fine(m, lev, b.links, we, wd, f.members, f.mptr, f.indptr, f.slots,
-                               f.leaks, *self.bufs[0].equations, 0, f.n, 0)
+            with timer(clock, 0, "restrict"):
+                galerkin.from_fine(m, lev, b.links, we, wd, f.members, f.mptr, f.indptr, f.slots,
+                                   f.leaks, *self.bufs[0].equations, 0, f.n, 0)
             self.coarse_cycle()
-            galerkin.correct_fine(m, lev, self.bufs[0].c, f.members, f.mptr, self.power, 0, f.n, 0)
-            self._exchange()
+            with timer(clock, 0, "prolong"):
+                galerkin.correct_fine(m, lev, self.bufs[0].c, f.members, f.mptr, self.power, 0,
+                                      f.n, 0)
+                self._exchange()
         between()
-        return self.smooth(between)
+        with timer(clock, 0, "smooth"):
+            return self.smooth(between)
 
     def smooth(self, between) -> float:
         """The four-colour sweep over the open cells (the halo as rbgs swaps it), the
