@@ -41,9 +41,8 @@ print('\n'.join(sorted({os.path.dirname(p) for b in bases for p in glob.glob(b +
 # solved directly, so the plan compiles no multigrid; without these each container
 # compiled them at every start, 55 s before the head was healthy).
 RUN harmonic-plan harmonic_mpi/data/office.map --start 3 3 --goal 90 60 --levels 3 --format json > /dev/null \
- && python3 -c "from harmonic_mpi.mpi.slave import warm_kernels; \
-from harmonic_mpi.multigrid.distributed import warm; from harmonic_mpi.mpi.master import warm_setup; \
-warm(warm_kernels()); warm_setup('multigrid')"
+ && python3 -c "from harmonic_mpi.mpi.slave import warm_slave; \
+from harmonic_mpi.mpi.master import warm_setup; warm_slave(); warm_setup('multigrid')"
 
 # controller.node.PORTS: planner, ssh, robot, link.
 EXPOSE 5555/tcp 22/tcp 7000/udp 7001/udp

@@ -220,6 +220,17 @@ def pinch_map(n=40, density=0.35, seed=0) -> np.ndarray:
     return b
 
 
+# the start of a probe run in a fresh interpreter: ``kernels_loaded()`` gives each of
+# harmonic_mpi's numba dispatchers loaded so far and its number of signatures, so a
+# probe can show that a warm-up left nothing to load (or compile) on a later path
+KERNELS_LOADED = """
+import sys, numba, numpy as np
+def kernels_loaded():
+    return {(m, k): len(v.signatures) for m in list(sys.modules) if m.startswith("harmonic_mpi")
+            for k, v in vars(sys.modules[m]).items() if isinstance(v, numba.core.dispatcher.Dispatcher)}
+"""
+
+
 def largest_component_cell(blocked: np.ndarray, seed: int = 0):
     """A free cell of the largest 4-connected component."""
     from harmonic_mpi.problem import components

@@ -12,6 +12,7 @@ from harmonic_mpi.maps import OccupancyGrid
 from harmonic_mpi.service import protocol as P
 from harmonic_mpi.service.engine import FieldEngine
 from harmonic_mpi.service.server import Service
+from conftest import KERNELS_LOADED
 from test_service_protocol import msg
 
 RES = 0.5                                       # metres per cell of the test map
@@ -185,15 +186,11 @@ def test_a_field_that_fits_no_frame_is_field_too_large():
     assert "get_field" not in ask(svc, "status")["requests"]
 
 
-WARM_PROBE = """
-import sys, numba, numpy as np
+WARM_PROBE = KERNELS_LOADED + """
 sys.path.insert(0, "tests")
 from test_service_handle import Service, FieldEngine, ask, centre, room
 def loaded():
-    mods = {m for m in sys.modules if not m.startswith(("numba", "llvmlite"))}
-    kernels = {(m, k): len(v.signatures) for m in list(sys.modules) if m.startswith("harmonic_mpi")
-               for k, v in vars(sys.modules[m]).items() if isinstance(v, numba.core.dispatcher.Dispatcher)}
-    return mods, kernels
+    return {m for m in sys.modules if not m.startswith(("numba", "llvmlite"))}, kernels_loaded()
 grid = room(40, 48)
 svc = Service(grid, FieldEngine(grid.blocked, window=WINDOW, levels=3, solver=SOLVER))
 svc.engine.warm_up()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from harmonic_mpi.service import protocol as P
-from conftest import OFFICE, tool
+from conftest import KERNELS_LOADED, OFFICE, tool
 from test_service import WINDOWED, dealer, receive
 
 pytestmark = pytest.mark.skipif(tool("mpiexec") is None, reason="no mpiexec on PATH or beside Python")
@@ -194,17 +194,14 @@ def test_a_lost_slave_ends_the_service_naming_it(planner):
                for ln in said), err
 
 
-SETUP_PROBE = """
-import sys, numba, numpy as np
+SETUP_PROBE = KERNELS_LOADED + """
 from harmonic_mpi.maps.synthetic import rooms
 from harmonic_mpi.mpi.config import ghost_depth
 from harmonic_mpi.mpi.decomposition import Decomposition
 from harmonic_mpi.mpi.master import warm_setup
 from harmonic_mpi.multigrid.distributed import master_parts
 from harmonic_mpi.problem import Problem
-def loaded():
-    return {(m, k): len(v.signatures) for m in list(sys.modules) if m.startswith("harmonic_mpi")
-            for k, v in vars(sys.modules[m]).items() if isinstance(v, numba.core.dispatcher.Dispatcher)}
+loaded = kernels_loaded
 blocked = rooms(256, seed=3)
 free = np.argwhere(~blocked)
 problem = Problem.build(blocked, [tuple(free[-1])])

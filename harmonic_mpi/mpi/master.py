@@ -32,9 +32,8 @@ def warm_setup(solver: str) -> None:
     ``solver``, on a tiny grid, so that no round's set-up is a compile."""
     if solver != "multigrid":
         return
-    from ..multigrid.distributed import master_parts
-    from ..problem import Problem
-    problem = Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])     # three levels
+    from ..multigrid.distributed import master_parts, scratch_problem
+    problem = scratch_problem()
     dec = Decomposition.strips(problem.links_p[1:-1, 1:-1] != 0, 2, even=True)
     master_parts(problem, dec, ghost_depth(solver, dec))
 
