@@ -249,6 +249,7 @@ def _draw_breakdown(ax, w) -> None:
         if h.any():
             ax.bar(levels, h, bottom=bottom, color=colour, label=phase)
             bottom += h
+    ax.set_ylim(0, 1.1 * bottom.max())
     ax.set_xlabel("level (0: the grid)")
     ax.set_ylabel("work units a cycle")
     ax.set_title(f"{w['kind']} {w['n']}^2: {w['breakdown']['units_per_cycle']:.1f} units a cycle, "
