@@ -26,8 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# a level is relaxed on the slaves while it has at least this many nodes a part:
-# below, its rows are too short for a sweep to pay for the exchange of its ghosts
+# a level is relaxed on the slaves while it has at least this many nodes a part.
+# Not yet chosen by measurement: at 4096^2 with two slaves it relaxes 5 levels,
+# whose ghost swaps took 0.18 s of a 2.25 s cycle, and the gathered level 6 (~4100
+# nodes) 83 ms; the threshold that minimises the two is still to be measured
 DISTRIBUTE_ABOVE = 2048
 
 
