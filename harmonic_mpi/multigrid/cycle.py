@@ -96,10 +96,11 @@ class Backoff:
 
 
 class CoarseSolver:
-    """Levels >= 1 and their buffers, and the coarse cycles that solve level 1's
-    equations (in ``bufs[0]``) for its nodes' factors.  It never touches the fine
-    field: one process's ``Multigrid`` adds that, and under mpiexec the coarse rank
-    runs this alone on the gathered level 1 (``distributed``)."""
+    """Coarse levels and their buffers, and the coarse cycles that solve the first
+    one's equations (in ``bufs[0]``) for its nodes' factors.  It never touches the
+    fine field: one process's ``Multigrid`` adds that (its levels are 1 and below),
+    and under mpiexec the coarse rank runs this alone on the level it gathers and
+    those below it (``part``).  ``levels[k]`` is the first level + k."""
 
     def __init__(self, levels, options: Options | None = None, clock: CycleClock | None = None):
         self.levels, self.clock = levels, clock
