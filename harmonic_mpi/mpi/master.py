@@ -114,6 +114,8 @@ class Master:
         groups = assign_groups([a.sum() for a in actives], self.slaves, job.sharing)
         self.levels = []
         from ..multigrid.hierarchy import HierarchyError
+        if job.balance != "none" and self.rates is None:
+            self.rates = self.calibrate()        # once a job, and not part of the solve
         t0 = time.perf_counter()                 # multigrid's hierarchy is part of its solve
         hierarchies, relaxed = [], []
         for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
