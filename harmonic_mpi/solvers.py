@@ -148,7 +148,16 @@ def solve_direct(problem, tol=1e-6, max_sweeps=1_000, estimate="corridor", backe
     from . import direct                    # scipy: only for this solver
     kb = get_backend(backend)
     fld = initial_field(problem, estimate)
-    log_v, factorisations = direct.solve_scaled(problem, fld.to_log())
+    try:
+        log_v, factorisations = direct.solve_scaled(problem, fld.to_log())
+    except (MemoryError, RuntimeError) as exc:
+        # the fill-in of an LU of millions of cells: numpy's MemoryError, or SuperLU's
+        # own "SUPERLU_MALLOC fails" (a RuntimeError, as its singular factor is)
+        if isinstance(exc, RuntimeError) and "MALLOC" not in str(exc):
+            raise
+        cells = int(np.count_nonzero(problem.links_p))
+        raise SolverFailed(f"direct: the sparse LU of {cells} relaxing cells needs more "
+                           "memory than this process may use") from None
     fld = ExtField.from_log(log_v)
     we, wd = problem.weights
 

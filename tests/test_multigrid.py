@@ -197,3 +197,41 @@ def test_the_clock_takes_every_level_and_phase_and_changes_no_bit():
         assert rows[k, "relax"]["calls"] == 2 * rows[k, "build"]["calls"]
     assert rows[depth, "solve"]["calls"] == cycles * 2 ** (depth - 1)
     assert 0 < clock.total(setup=False) < clock.total() < timed.seconds
+
+
+OUT_OF_MEMORY = """
+import json, resource, numpy as np
+from harmonic_mpi.maps.synthetic import rooms
+from harmonic_mpi.problem import Problem
+from harmonic_mpi.solvers import solve
+tiny = Problem.build(np.zeros((40, 40), dtype=bool), [(0, 0)])
+solve(tiny, "direct"); solve(tiny, "multigrid", direct_below=0)      # imports and kernels loaded
+b = rooms(1024, seed=0)
+free = np.argwhere(~b)
+p = Problem.build(b, [tuple(int(v) for v in free[-1][::-1])])
+vm = int(open("/proc/self/status").read().split("VmSize:")[1].split()[0]) * 1024
+resource.setrlimit(resource.RLIMIT_AS, (vm + (EXTRA << 20), resource.RLIM_INFINITY))
+res = solve(p, "direct")
+print(json.dumps({"solver": res.solver, "converged": res.converged, "notes": res.notes}))
+"""
+
+
+@pytest.mark.slow                      # a 1024^2 LU that cannot fit, then the cycles: ~15 s
+@pytest.mark.parametrize("extra_mib", [350, 700])
+def test_a_direct_solve_out_of_memory_falls_back_to_the_cycles_with_a_note(extra_mib):
+    """Issue 21: ``--solver direct`` at 4096^2 died with SuperLU's MemoryError.  Here a
+    real one: the process may grow by only ``extra_mib`` MiB (RLIMIT_AS), far less
+    than the LU of a million cells needs and enough for the cycles.  Wherever the
+    limit bites (numpy's MemoryError, or SuperLU's own "SUPERLU_MALLOC fails", a
+    RuntimeError, which the first run at 700 MiB met), it is one note, and the
+    multigrid fallback solves the map."""
+    import json
+    import subprocess
+    import sys
+    code = OUT_OF_MEMORY.replace("EXTRA", str(extra_mib))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["solver"] == "multigrid" and out["converged"], out
+    assert out["notes"] == ["direct: the sparse LU of 1006547 relaxing cells needs more memory "
+                            "than this process may use"], out["notes"]
