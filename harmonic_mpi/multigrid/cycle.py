@@ -52,6 +52,16 @@ def open_links(problem, narrow: np.ndarray) -> np.ndarray:
     return np.where(narrow, 0, problem.links_p).astype(np.uint8)
 
 
+def node_keys(key, share, members, mptr):
+    """Each node's key (the highest of its members') and share of narrow members
+    (their mean), from its members' (``members``, by node with ``mptr``)."""
+    if len(mptr) < 2:
+        return np.zeros(0), np.zeros(0)
+    starts = mptr[:-1]
+    return (np.maximum.reduceat(key[members], starts),
+            np.add.reduceat(share[members], starts) / np.diff(mptr))
+
+
 class Buffers:
     """A coarse level's equations and iterate: ``n`` nodes, ``entries`` couplings.
     Under mpiexec a relaxed level's part also holds ``ghosts`` nodes of its
@@ -69,6 +79,12 @@ class Buffers:
         self.c = np.ones(n + ghosts)
         self.flow = np.arange(n)                        # nodes swept in flow order
         self.rest = np.zeros(0, dtype=np.int64)         # the others, in their order
+
+    def order(self, key, share) -> None:
+        """The nodes with a flow (at least half narrow) swept in bands of ``key``,
+        then the others, in their order."""
+        self.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
+        self.rest = np.flatnonzero(share < 0.5)
 
     @property
     def equations(self) -> tuple:
@@ -125,10 +141,8 @@ class CoarseSolver:
         are at least half narrow."""
         for k, (lv, b) in enumerate(zip(self.levels, self.bufs)):
             if k:
-                key = np.maximum.reduceat(key[lv.members], lv.mptr[:-1])
-                share = np.add.reduceat(share[lv.members], lv.mptr[:-1]) / np.diff(lv.mptr)
-            b.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), key, BAND)
-            b.rest = np.flatnonzero(share < 0.5)
+                key, share = node_keys(key, share, lv.members, lv.mptr)
+            b.order(key, share)
 
     def _gs(self, k: int, sweeps: int) -> None:
         lv, b = self.levels[k], self.bufs[k]
@@ -194,9 +208,8 @@ class Multigrid(CoarseSolver):
         self.links_open = open_links(self.problem, narrow)
         if self.levels:
             lv = self.levels[0]
-            share = narrow.reshape(-1)[lv.members].astype(np.float64)
-            self.coarse_order(np.maximum.reduceat(key[lv.members], lv.mptr[:-1]),
-                              np.add.reduceat(share, lv.mptr[:-1]) / np.diff(lv.mptr))
+            self.coarse_order(*node_keys(key, narrow.reshape(-1).astype(np.float64),
+                                         lv.members, lv.mptr))
 
     def cycle(self, fld) -> float:
         """One cycle on the fine field ``fld`` (in place); the last sweep's gap."""

@@ -22,7 +22,7 @@ from ..mpi.tags import TAG_GATHER, TAG_SCATTER
 from ..mpi.wire import SLAVE_POLL, SLAVE_SPIN
 from . import galerkin
 from .clock import CycleClock, timer
-from .cycle import BAND, Backoff, Buffers, Options
+from .cycle import BAND, Backoff, Buffers, Options, node_keys
 from .gather import ENTRY, NODE
 from .node_halo import NodeHalo
 
@@ -38,14 +38,6 @@ class FinePart:
         self.indptr, self.slots, self.leaks = indptr, slots, leaks
         self.n = len(mptr) - 1 if mptr is not None else 0
         self.total = total             # level-1 nodes in all (the same on every slave)
-
-
-def _level_keys(key, share, pl):
-    """The next level's node keys and narrow shares from this level's (own nodes)."""
-    if len(pl.up_mptr) < 2:
-        return np.zeros(0), np.zeros(0)
-    m, ptr = pl.up_members, pl.up_mptr[:-1]
-    return np.maximum.reduceat(key[m], ptr), np.add.reduceat(share[m], ptr) / np.diff(pl.up_mptr)
 
 
 class PartMultigrid:
@@ -99,15 +91,10 @@ class PartMultigrid:
         if not self.have_nodes:
             return
         # each node's key and share of narrow cells, as ``Multigrid.set_order`` takes them
-        nkey, share = np.zeros(f.n), np.zeros(f.n)
-        if f.n:
-            nkey = np.maximum.reduceat(key[f.members], f.mptr[:-1])
-            share = np.add.reduceat(narrow.reshape(-1)[f.members].astype(np.float64),
-                                    f.mptr[:-1]) / np.diff(f.mptr)
+        nkey, share = node_keys(key, narrow.reshape(-1).astype(np.float64), f.members, f.mptr)
         for pl, buf in zip(self.plevels, self.bufs):
-            buf.flow = galerkin.band_order(np.flatnonzero(share >= 0.5), nkey, BAND)
-            buf.rest = np.flatnonzero(share < 0.5)
-            nkey, share = _level_keys(nkey, share, pl)
+            buf.order(nkey, share)
+            nkey, share = node_keys(nkey, share, pl.up_members, pl.up_mptr)
         full = [np.empty(self.mg.levels[0].n) if self.mg else None for _ in range(2)]
         self._gather([nkey, share], full, [NODE, NODE])
         if self.mg is not None:
