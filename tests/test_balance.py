@@ -14,7 +14,8 @@ import pytest
 
 from conftest import ROOT, tool
 from harmonic_mpi.maps.synthetic import rooms
-from harmonic_mpi.mpi.balance import neighbour_cuts, predicted_seconds, weighted_split, worth_moving
+from harmonic_mpi.mpi.balance import (MG_DRIFT, neighbour_cuts, predicted_seconds, split_shares,
+                                      weighted_split, worth_moving)
 from harmonic_mpi.mpi.decomposition import Decomposition
 
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -82,11 +83,36 @@ def test_moved_cuts_stay_between_neighbours():
     assert again[0][1] > new[0][1]
 
 
+def test_multigrid_cuts_move_on_whole_blocks_of_nodes():
+    """A multigrid part's cuts stay on multiples of the step (its relaxed levels'
+    blocks), inside their neighbours."""
+    w = np.ones(256)
+    old = [(0, 128), (128, 256)]
+    new = neighbour_cuts(w, old, [3.0, 1.0], min_rows=32, step=16)
+    assert new[0][1] % 16 == 0 and new == [(0, 192), (192, 256)]
+    assert neighbour_cuts(w, old, [1.0, 3.0], min_rows=32, step=16) == [(0, 64), (64, 256)]
+    # the far end of the slow strip bounds the cut: 256 - 32, a multiple of 16
+    assert neighbour_cuts(w, old, [100.0, 1.0], min_rows=32, step=16)[0][1] == 224
+
+
+def test_multigrid_splits_by_the_calibration_only_where_a_move_would():
+    # 15% apart (calibration noise on an even machine): even for multigrid, not for rbgs
+    assert split_shares([1.15, 1.0], "multigrid") is None
+    assert split_shares([1.15, 1.0], "rbgs") == [1.15, 1.0]
+    # a host held to half: its slowest part 33% faster split than even, over MG_DRIFT
+    assert split_shares([1.0, 0.5], "multigrid") == [1.0, 0.5]
+    assert split_shares([1.0, 1.0, 0.85], "multigrid") is None      # 2.85 / (3 x 0.85) = 1.12
+    assert split_shares([1.0, 1.0, 0.6], "multigrid") == [1.0, 1.0, 0.6]   # 1.44
+
+
 def test_a_move_must_pay():
     w = np.ones(100)
     old = [(0, 50), (50, 100)]
     assert worth_moving(w, old, [(0, 67), (67, 100)], [2.0, 1.0])
     assert not worth_moving(w, old, [(0, 52), (52, 100)], [1.05, 1.0])     # under DRIFT
+    # multigrid's bar (a move rebuilds its levels): 19% faster is not enough
+    assert worth_moving(w, old, [(0, 58), (58, 100)], [1.4, 1.0])
+    assert not worth_moving(w, old, [(0, 58), (58, 100)], [1.4, 1.0], drift=MG_DRIFT)
     assert not worth_moving(w, old, old, [2.0, 1.0])
     assert np.allclose(predicted_seconds(w, old, [2.0, 1.0]), [25.0, 50.0])
 
@@ -210,11 +236,11 @@ def test_blocks_follow_the_calibration(hosts, scene, even, tmp_path):
     assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(ref_field))
 
 
-def _setup_seconds(hosts, argv) -> float:
+def _setup_seconds(hosts, argv, sweeps=1000) -> float:
     """How long this job takes to reach its loop here (start, calibration, blocks; a
     fresh tree's compiles show up as well): a short run's wall time less its loop."""
     t0 = time.time()
-    got = hosts.job(3, [*argv, "--max-sweeps", 1000], timeout=240)
+    got = hosts.job(3, [*argv, "--max-sweeps", sweeps], timeout=240)
     assert got.returncode in (0, 3), got.stderr
     log = json.loads(got.stdout)["balance"]["log"]
     assert log, "the short run logged no rate exchange"
@@ -263,6 +289,23 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, even, tmp_path):
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(even(sweeps=6000)[1]))
 
 
+def _held_after(hosts, argv, delay, share, timeout) -> dict:
+    """A 3-rank job whose second slave's host is held to ``share`` ``delay`` s after
+    it starts (after the calibration, so the cuts must move); its JSON."""
+    proc = hosts.start(3, argv)
+    try:
+        time.sleep(delay)
+        hosts.limit(hosts.names[2], share)
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        hosts.limit(hosts.names[2], None)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode in (0, 3), err
+    return json.loads(out)
+
+
 @pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["jacobi", "sor"])
@@ -273,19 +316,8 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, even, solver, tmp_pat
     _, args, _ = scene
     extra = ["--solver", solver, "--levels", 2]
     setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"])
-    proc = hosts.start(3, [PLAN, *args, *extra, "--max-sweeps", 2000, "--balance", "dynamic",
-                           "--save-field", tmp_path / "b.npy"])
-    try:
-        time.sleep(setup + 0.5)
-        hosts.limit(hosts.names[2], 0.4)
-        out, err = proc.communicate(timeout=180)
-    finally:
-        hosts.limit(hosts.names[2], None)
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode in (0, 3), err
-    got = json.loads(out)
+    got = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", 2000, "--balance", "dynamic",
+                              "--save-field", tmp_path / "b.npy"], setup + 0.5, 0.4, 180)
     ref, ref_field = even(*extra, sweeps=2000)
     assert got["balance"]["repartitions"] >= 1 and got["balance"]["shares"][1] < 0.45, got["balance"]
     assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(ref_field))
@@ -293,6 +325,31 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, even, solver, tmp_pat
     # each level reports its own balance; the finest one is the top-level one
     assert [lv["balance"]["mode"] for lv in got["levels"]] == ["dynamic", "dynamic"]
     assert got["levels"][0]["balance"] == got["balance"] and "balance" not in ref
+
+
+@pytest.mark.exclusive
+@pytest.mark.slow
+def test_multigrid_moves_its_cuts_between_cycles_and_keeps_the_field(hosts, scene, even, tmp_path):
+    """A host held after the calibration: multigrid's parts move their cuts between
+    cycles (rank 0 rebuilds their levels, ``multigrid.replan``), work leaves the
+    held host, and the field is the even split's to round-off, with the same path."""
+    _, args, _ = scene
+    extra = ["--solver", "multigrid"]
+    cycles = 250                          # tol 0: every run does the same cycles
+    setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"], sweeps=40)
+    got = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", cycles, "--balance", "dynamic",
+                              "--save-field", tmp_path / "b.npy"], setup + 0.5, HOLD, 240)
+    ref, ref_field = even(*extra, sweeps=cycles)
+    b = got["balance"]
+    assert b["repartitions"] >= 1 and b["shares"][1] < 0.42, b
+    assert all(c % 2 ** (got["decomposition"]["relaxed_levels"] + 1) == 0
+               for e in b["log"] for c in e["cuts"]), b["log"]
+    field, want = np.load(tmp_path / "b.npy"), np.load(ref_field)
+    open_ = np.isfinite(want)
+    assert np.array_equal(np.isfinite(field), open_)
+    assert np.max(np.abs(field[open_] - want[open_])) < 1e-7
+    assert got["sweeps"] == ref["sweeps"] == cycles
+    assert got["path"] == ref["path"]
 
 
 def test_the_hosts_cgroups_and_namespaces_are_removed():

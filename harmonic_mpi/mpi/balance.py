@@ -25,6 +25,9 @@ BALANCE_MODES = ("none", "static", "dynamic")
 CALIBRATE_SECONDS = 0.3     # long enough to span a few CFS periods of a throttled host
 WINDOW_SECONDS = 0.5        # a rate is measured over at least this much of the loop
 DRIFT = 0.10                # repartition when the slowest strip is 10% over the balance
+# multigrid's move rebuilds every part's levels on rank 0 (``multigrid.replan``) while
+# the slaves wait, a cycle's worth at 4096^2: only a large imbalance pays for that
+MG_DRIFT = 0.25
 LOG_ENTRIES = 256           # balance exchanges a level logs (time, cuts, rates)
 
 
@@ -63,16 +66,31 @@ def weighted_split(weights, shares, pair: bool = False, min_lines: int = 1, step
     return [(a, b) for a, b in zip(cuts, cuts[1:])]
 
 
-def neighbour_cuts(row_weights, old: list, rates, min_rows: int) -> list:
+def split_shares(rates, solver: str):
+    """The speeds a level's first split follows (None: even).  The calibration times
+    the strip kernel for 0.3 s: on an even machine its rates differed by up to 15%
+    (4096^2, where multigrid's own rates then agreed within 2%), so multigrid's split
+    follows it only where a move between cycles would: its slowest part ``MG_DRIFT``
+    faster than on the even split."""
+    rates = [float(r) for r in rates]
+    if solver == "multigrid" and sum(rates) < (1 + MG_DRIFT) * len(rates) * min(rates):
+        return None
+    return rates
+
+
+def neighbour_cuts(row_weights, old: list, rates, min_rows: int, step: int = 1) -> list:
     """New strip ranges in proportion to ``rates``, each cut kept inside the two
     strips it separates (``min_rows`` from their far ends), so that every moved row
-    comes from an adjacent strip: one exchange with each neighbour moves it."""
-    want = weighted_split(row_weights, rates, min_lines=min_rows)
+    comes from an adjacent strip: one exchange with each neighbour moves it.
+    ``step``: cuts on its multiples only (multigrid's blocks of nodes)."""
+    want = weighted_split(row_weights, rates, min_lines=min_rows, step=step)
     cuts = [0]
     for k in range(1, len(old)):
         lo = max(old[k - 1][0] + min_rows, cuts[-1] + min_rows)
         hi = old[k][1] - min_rows
-        cuts.append(int(min(max(want[k][0], lo), hi)))
+        lo, hi = -(-lo // step) * step, hi // step * step
+        cut = min(max(want[k][0], lo), hi) if lo <= hi else old[k][0]
+        cuts.append(int(cut))
     cuts.append(old[-1][1])
     return [(a, b) for a, b in zip(cuts, cuts[1:])]
 
@@ -84,13 +102,13 @@ def predicted_seconds(row_weights, ranges, rates) -> np.ndarray:
     return work / np.maximum(np.asarray(rates, dtype=float), 1e-9)
 
 
-def worth_moving(row_weights, old, new, rates) -> bool:
-    """The slowest strip would be more than ``DRIFT`` faster after the move."""
+def worth_moving(row_weights, old, new, rates, drift: float = DRIFT) -> bool:
+    """The slowest strip would be more than ``drift`` faster after the move."""
     if new == old:
         return False
     before = predicted_seconds(row_weights, old, rates).max()
     after = predicted_seconds(row_weights, new, rates).max()
-    return after < before / (1 + DRIFT)
+    return after < before / (1 + drift)
 
 
 def calibrate(kb, seconds: float = CALIBRATE_SECONDS, n: int = 256) -> float:

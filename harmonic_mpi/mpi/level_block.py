@@ -14,7 +14,7 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
-from .balance import LOG_ENTRIES, LOG_WIDTH, RateMeter, neighbour_cuts, worth_moving
+from .balance import LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, RateMeter, neighbour_cuts, worth_moving
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -34,13 +34,15 @@ def _nothing():
 class LevelBlock:
     """A slave's strip or block of one level: the local arrays, their halos, one sweep."""
 
-    def __init__(self, world, comm, lv: LevelConfig, part: int, timeout: float):
+    def __init__(self, world, comm, lv: LevelConfig, part: int, timeout: float, level: int = 0):
         self.world, self.comm, self.part, self.timeout = world, comm, part, timeout
+        self.level = level              # its index among the round's levels
         self.dec = lv.decomposition
         self.depth = lv.depth
         self.weights = lv.weights
         self.line_cells = lv.line_cells
         self.group = lv.group
+        self.relaxed_levels = lv.relaxed    # multigrid: its cuts lie on multiples of 2^(it + 1)
         r0, r1, c0, c1 = self.dec.extent(part)
         self.origin = (r0 + 1 - self.depth, c0)   # padded coordinates of the block's [0, 0]
         shape = (r1 - r0 + 2 * self.depth, c1 - c0 + 2)
@@ -62,6 +64,9 @@ class LevelBlock:
         self.estimate = None            # the parts' averaged rates (the same on every part)
         self.moves = 0
         self.migrate_seconds = 0.0
+        self.balance_due = False        # the parts exchange their rates at this check
+        self.move = None                # multigrid: a move asked of rank 0 (``replan.Move``)
+        self.move_ready = False         # ... whose levels every part has: make it now
         self._count_cells()
 
     def run_rate(self) -> float:
@@ -247,28 +252,70 @@ class LevelBlock:
 
     # -- moving rows between the strips (dynamic balance, see ``balance``) ----------
 
+    def _move_rules(self) -> tuple:
+        """(step, fewest rows, drift) of a move: a multigrid part keeps its cuts on
+        whole blocks of its relaxed levels' nodes and two blocks of rows
+        (``partition.choose_distributed``), and moves only for a large imbalance."""
+        if self.stepper is None:
+            return 1, MIN_ROWS, None
+        step = 2 ** (self.relaxed_levels + 1)
+        return step, max(MIN_ROWS, 2 * step), MG_DRIFT
+
     def can_move(self) -> bool:
-        """Strips of the relaxation solvers (multigrid's level-1 slices are fixed by
-        the master's hierarchy), each of at least ``MIN_ROWS``."""
-        return (self.stepper is None and self.dec.dims[1] == 1 and self.dec.parts > 1
-                and bool(self.line_cells) and self.initial.min_rows() >= MIN_ROWS)
+        """Strips (the master sends ``line_cells`` only for a level that may move),
+        each of at least the fewest rows a move keeps."""
+        return (self.dec.dims[1] == 1 and self.dec.parts > 1 and bool(self.line_cells)
+                and self.initial.min_rows() >= self._move_rules()[1])
 
     def rebalance(self, since: float) -> bool:
-        """Every part of the level calls this at the same check: the window's rates are
-        gathered, logged, and the cuts moved when that pays (``worth_moving``)."""
+        """Every part of the level calls this at the same check: a multigrid move whose
+        levels have come is made; the window's rates are gathered, logged, and the
+        cuts moved when that pays (``worth_moving``) and no move is under way."""
+        moved = False
+        if self.move_ready:
+            self._finish_move()
+            moved = True
+        if not self.balance_due:
+            self._log(since, 1.0, self.estimate)
+            return moved
         rates = np.zeros(self.dec.parts)
         req = self.comm.Iallgather(np.array([self.meter.take()]), rates)
         wait([req], self.timeout, "lost rank (rate exchange)")
         # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
-        # follow an average that halves the weight of each older window
-        self.estimate = rates if self.estimate is None else 0.5 * (self.estimate + rates)
-        old = self.dec.row_ranges
-        new = neighbour_cuts(self.line_cells, old, self.estimate, MIN_ROWS)
-        moved = worth_moving(self.line_cells, old, new, self.estimate)
-        if moved:
-            self.migrate(new)
+        # follow an average that halves the weight of each older window.  A multigrid
+        # window is a whole cycle, steady to a few per cent (measured at 4096^2), and
+        # a move is rare and dear: its cuts follow the newest window, all at once
+        if self.estimate is None or self.stepper is not None:
+            self.estimate = rates
+        else:
+            self.estimate = 0.5 * (self.estimate + rates)
+        if not moved and self.move is None:
+            old = self.dec.row_ranges
+            step, rows, drift = self._move_rules()
+            new = neighbour_cuts(self.line_cells, old, self.estimate, rows, step)
+            if worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else [])):
+                if self.stepper is not None:
+                    from ..multigrid.replan import Move
+                    self.move = Move(self.stepper, new)   # rank 0 builds; the cycles go on
+                else:
+                    self.migrate(new)
+                    moved = True
         self._log(since, float(moved), rates)
         return moved
+
+    def _finish_move(self, go_on: bool = True):
+        t0, spent = time.perf_counter(), self.migrate_seconds
+        self.stepper = self.move.finish(go_on)            # the field moves with it
+        self.move, self.move_ready = None, False
+        # the move's waits are neither relaxing nor slowness
+        self.migrate_seconds = spent + time.perf_counter() - t0
+        self._stolen_mark = guard.stolen[0]
+
+    def end_move(self):
+        """The loop is over with a move asked: rank 0's levels for it are taken (its
+        sends must complete), and the parts then go back to the first layout."""
+        if self.move is not None:
+            self._finish_move(go_on=False)
 
     def _log(self, since, moved, rates):
         if len(self.log) < LOG_ENTRIES - 1 or moved < 0:
@@ -348,9 +395,12 @@ class LevelBlock:
         """The reduced gap of the last sweep; the true residual once it is under tol.
         Every part of the level takes the same decision (the values are reduced); a
         stop asked of any part (the service's new round) ends the level on all."""
-        raw, stop_any, due = self._allmax(gap, float(stop), float(balance and self.meter.ready()))
+        waiting = self.move is not None and not self.move.arrived()
+        raw, stop_any, due, waits = self._allmax(gap, float(stop), float(balance and self.meter.ready()),
+                                                 float(waiting))
         self.raw = float(raw)
         self.balance_due = bool(due)            # some part's rate window is full: all exchange
+        self.move_ready = self.move is not None and not waits
         rule = StopRule(cfg.tol, self.true_residual)     # the one-process rule, on reduced values
         self.converged = rule.check(float(raw))
         g = rule.monitored

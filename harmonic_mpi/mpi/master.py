@@ -17,7 +17,7 @@ from .decomposition import Decomposition
 from .env import local_ranks
 from .guard import wait
 from .round import Round
-from .balance import CALIBRATE_SECONDS
+from .balance import CALIBRATE_SECONDS, split_shares
 from .tags import TAG_BLOCK, TAG_CMD, TAG_REPLY
 from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_TIMEOUT, STATUS_BYTES,
                    Calibrate, Exit, Ping, send_config)
@@ -48,6 +48,7 @@ class Master:
         self.rates: list | None = None       # each slave's cells per second (balance), latest first
         self.calibrated: list | None = None  # the calibration's rates, as measured
         self.balance_mode = "none"
+        self.replanner = None                # multigrid's moving cuts (multigrid.replan)
         # Waiting for a slave's answer: spin where every rank of this host has a core
         # of its own (measured at 512^2: p50 0.48 ms against 1.0 ms sleeping); sleep
         # where they share cores, or the spin takes the slaves' time (p50 7.4 ms).
@@ -84,7 +85,7 @@ class Master:
             return None
         if self.rates is None:
             self.rates = self.calibrate()
-        return [self.rates[s] for s in group]
+        return split_shares([self.rates[s] for s in group], job.solver)
 
     def _decompose(self, job, p, active, group):
         """A level's decomposition; for multigrid also its hierarchy and how many of
@@ -117,7 +118,7 @@ class Master:
         if job.balance != "none" and self.rates is None:
             self.rates = self.calibrate()        # once a job, and not part of the solve
         t0 = time.perf_counter()                 # multigrid's hierarchy is part of its solve
-        hierarchies, relaxed = [], []
+        hierarchies = []
         for k, (p, active, group) in enumerate(zip(problems, actives, groups)):
             try:
                 dec, levels, d = self._decompose(job, p, active, group)
@@ -133,17 +134,24 @@ class Master:
                     self.fail(msg, exit_code=1)
                 return None, msg
             hierarchies.append(levels)
-            relaxed.append(d)
-            moving = (job.balance == "dynamic" and not job.persistent and job.solver != "multigrid"
+            moving = (job.balance == "dynamic" and not job.persistent
                       and job.decomposition == "strips" and len(group) > 1)
             line_cells = tuple(int(c) for c in active.sum(axis=1)) if moving else ()
             self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights,
                                            line_cells, d))
-        parts = []
+        parts, plans = [], {}
         if job.solver == "multigrid":            # each part's levels (see multigrid.distributed)
-            from ..multigrid.distributed import master_parts
-            parts = [master_parts(p, lv.decomposition, lv.depth, h, d)
-                     for lv, p, h, d in zip(self.levels, problems, hierarchies, relaxed)]
+            from ..multigrid.distributed import master_parts, narrow_links
+            for k, (lv, p, h) in enumerate(zip(self.levels, problems, hierarchies)):
+                narrow = narrow_links(p)
+                if lv.line_cells and h:          # its cuts may move: rank 0 keeps what it rebuilds from
+                    plans[k] = (p, h, narrow)
+                parts.append(master_parts(p, lv.decomposition, lv.depth, h, lv.relaxed, narrow))
+            del narrow
+        self.replanner = None
+        if plans:
+            from ..multigrid.replan import Replanner
+            self.replanner = Replanner(comm, self.levels, plans, self.timeout)
         send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
         from mpi4py import MPI
         comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
@@ -170,6 +178,8 @@ class Master:
         go = np.array([0 if bad else 1], dtype=np.int64)
         wait([comm.Ibcast(go, root=0)], self.timeout, "go signal", sleep=POLL)
         if bad:
+            if self.replanner is not None:
+                self.replanner.close()
             rank, msg = bad[0]
             return None, f"rank {rank} on {self.hosts[rank]}: {msg}"
         return Round(self, t0, job.persistent), None

@@ -166,6 +166,8 @@ class Round:
         if self.finished:
             return True
         MPI, comm, now = self._MPI, self.comm, time.monotonic()
+        if self.master.replanner is not None:
+            self.master.replanner.poll()         # a level's new cuts: its parts wait for them
         for r, req in self.heart_reqs.items():
             while req.Test():
                 self.seen[r] = now
@@ -203,6 +205,8 @@ class Round:
 
     def _close(self):
         self.finished = True
+        if self.master.replanner is not None:
+            self.master.replanner.close()
         if self.cpu is None:
             self.cpu = time.process_time() - self.cpu0
             self.wall = time.perf_counter() - self.wall0

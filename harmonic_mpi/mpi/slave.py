@@ -68,7 +68,7 @@ class Slave:
             cart = sub.Create_cart(list(lv.decomposition.dims), periods=[False, False],
                                    reorder=False)
             sub.Free()
-            self.blocks[k] = LevelBlock(comm, cart, lv, lv.group.index(me), self.timeout)
+            self.blocks[k] = LevelBlock(comm, cart, lv, lv.group.index(me), self.timeout, k)
             if cfg.job.solver == "multigrid":
                 from ..multigrid.distributed import receive_part
                 # oversubscribed, the slaves waiting for the coarse rank must yield its core
@@ -183,7 +183,7 @@ class Slave:
                                     balance=dynamic and b.can_move()))
                 if b.stepper is not None:
                     b.stepper.observe(b.raw)
-                if b.balance_due and not b.done:
+                if (b.balance_due or b.move_ready) and not b.done:
                     b.rebalance(t0)
                 checked = True
                 if b.done and self.persistent:
@@ -196,6 +196,7 @@ class Slave:
             b.final_cells = b.cells
             if b.line_cells:
                 b.log_end(t0)
+            b.end_move()
             if b.dec is not b.initial:              # the master gathers the layout it made
                 b.migrate(b.initial.row_ranges)
             if not b.converged:

@@ -63,15 +63,17 @@ def decompose(make, levels):
     return dec, 0
 
 
-def master_parts(problem, dec, depth, levels=None, distributed: int = 0):
+def master_parts(problem, dec, depth, levels=None, distributed: int = 0, narrow=None):
     """Rank 0's side of the set-up: per part the header, the arrays to send (open
     links, its nodes' members as flat indices of the part's own padded block, mptr
     and indptr of its rows put end to end, and its blocks of slots and leaks) and its
-    pickled plan of the relaxed levels; for the coarse rank a manifest (pickled:
-    shapes and dtypes) of the arrays of the levels from ``distributed`` on and of
-    where each part's nodes sit among them, which travel as raw buffers.  Level 1's
-    per-cell arrays go only in blocks.  ``levels``: the hierarchy, if built."""
-    open_links_ = narrow_links(problem)        # first: its distance map is gone before the build
+    plan of the relaxed levels; for the coarse rank the arrays of the levels from
+    ``distributed`` on and where each part's nodes sit among them.  Plans and levels
+    travel as ``pack`` makes them (their arrays as raw buffers).  Level 1's
+    per-cell arrays go only in blocks.  ``levels``: the hierarchy, if built;
+    ``narrow``: ``narrow_links(problem)``, if made."""
+    # first: its distance map is gone before the build
+    open_links_ = narrow_links(problem) if narrow is None else narrow
     if levels is None:
         levels = build(problem.links_p)
     hp, wp = problem.links_p.shape
@@ -92,7 +94,7 @@ def master_parts(problem, dec, depth, levels=None, distributed: int = 0):
                        dec.block(lv.leaks.reshape(hp, wp), s, depth)]
             head = [len(ids), int(mptr[-1]), int(indptr[-1]), lv.n, distributed]
             if distributed:
-                blob = np.frombuffer(pickle.dumps(plans[s]["levels"], protocol=5), dtype=np.uint8)
+                blob = pack(plans[s]["levels"])
         parts.append((np.array(head, dtype=np.int64), arrays, blob))
     coarse = [[getattr(lv, f) for f in (ABOVE if k else FIRST)]
               for k, lv in enumerate(levels[distributed:])]
@@ -101,47 +103,55 @@ def master_parts(problem, dec, depth, levels=None, distributed: int = 0):
         starts = np.zeros(dec.parts + 1, dtype=np.int64)
         np.cumsum([len(ids) for ids in order], out=starts[1:])
         coarse.append([np.concatenate(order).astype(np.int64), starts])
-    manifest = pickle.dumps([[(a.dtype.str, a.shape) for a in arrays] for arrays in coarse])
-    manifest = np.frombuffer(manifest, dtype=np.uint8)
-    return parts, (coarse, manifest, np.array([manifest.size], dtype=np.int64))
+    return parts, (pack(coarse) if coarse else [])
 
 
 def master_sends(comm, prepared, group):
     """Send every slave of ``group`` (0-based, part s on ``group[s]``) its part of
     ``master_parts``; returns the requests (the caller keeps ``prepared`` alive)."""
-    parts, (coarse, manifest, size) = prepared
+    parts, coarse = prepared
     reqs = []
     for s, (head, arrays, blob) in enumerate(parts):
         dest = group[s] + 1
         reqs.append(comm.Isend(head, dest=dest, tag=TAG_MG_HEAD))
         reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_ARRAY) for a in arrays]
         if blob is not None:
-            reqs += [comm.Isend(np.array([blob.size], dtype=np.int64), dest=dest, tag=TAG_MG_PLAN),
-                     comm.Isend(blob, dest=dest, tag=TAG_MG_PLAN)]
-    if coarse:                            # some level-1 node: the coarse rank solves
-        dest = group[0] + 1
-        reqs += [comm.Isend(size, dest=dest, tag=TAG_MG_LEVELS),
-                 comm.Isend(manifest, dest=dest, tag=TAG_MG_LEVELS)]
-        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_LEVELS) for arrays in coarse for a in arrays]
+            reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_PLAN) for a in blob]
+    # some level-1 node: the coarse rank solves
+    reqs += [comm.Isend(a, dest=group[0] + 1, tag=TAG_MG_LEVELS) for a in coarse]
     return reqs
 
 
-def _receive_blob(world, wait, timeout, tag):
+def pack(obj) -> list:
+    """``obj`` pickled with its arrays' buffers out of band (protocol 5), as the
+    messages that carry it: [pickle's size, buffers], the buffers' sizes, the
+    pickle, each buffer.  In band, a 4096^2 part's plan (about 400 MB) took 1 s to
+    pickle on rank 0 and 1 to 2 s to come and load on the slave."""
+    buffers = []
+    data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
+    raw = [np.frombuffer(b.raw(), dtype=np.uint8) for b in buffers]
+    sizes = np.array([r.size for r in raw], dtype=np.int64)
+    return [np.array([len(data), len(raw)], dtype=np.int64), sizes,
+            np.frombuffer(data, dtype=np.uint8), *raw]
+
+
+def _receive_packed(world, wait, timeout, tag):
+    """The other side of ``pack``: each buffer is received in place, not copied."""
     what = "lost rank 0 (multigrid set-up)"
-    size = np.zeros(1, dtype=np.int64)
-    wait([world.Irecv(size, source=0, tag=tag)], timeout, what)
-    data = np.empty(int(size[0]), dtype=np.uint8)
-    wait([world.Irecv(data, source=0, tag=tag)], timeout, what)
-    return pickle.loads(data.tobytes())
+    head = np.zeros(2, dtype=np.int64)
+    wait([world.Irecv(head, source=0, tag=tag)], timeout, what)
+    sizes = np.zeros(int(head[1]), dtype=np.int64)
+    wait([world.Irecv(sizes, source=0, tag=tag)], timeout, what)
+    data = np.empty(int(head[0]), dtype=np.uint8)
+    buffers = [np.empty(int(n), dtype=np.uint8) for n in sizes]
+    wait([world.Irecv(a, source=0, tag=tag) for a in [data, *buffers]], timeout, what)
+    return pickle.loads(data.tobytes(), buffers=buffers)
 
 
 def _receive_levels(world, wait, timeout):
     """The coarse rank's side of ``master_sends``: the levels from D on as
     ``Level``s, and the ``Layout`` of the parts' level-D nodes."""
-    manifest = _receive_blob(world, wait, timeout, TAG_MG_LEVELS)
-    got = [[np.empty(shape, dtype=np.dtype(t)) for t, shape in specs] for specs in manifest]
-    wait([world.Irecv(a, source=0, tag=TAG_MG_LEVELS) for arrays in got for a in arrays], timeout,
-         "lost rank 0 (multigrid set-up)")
+    got = _receive_packed(world, wait, timeout, TAG_MG_LEVELS)
     (order, starts), got = got[-1], got[:-1]
     levels = []
     for k, arrays in enumerate(got):
@@ -170,7 +180,7 @@ def receive_part(world, block, wait, timeout, sleep=0.0) -> PartMultigrid:
                    np.empty(cells, dtype=np.uint8)]
     wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout, what)
     fine = FinePart(*arrays, total) if total else FinePart(arrays[0], None, None, None, None, None, 0)
-    plevels = _receive_blob(world, wait, timeout, TAG_MG_PLAN) if distributed else []
+    plevels = _receive_packed(world, wait, timeout, TAG_MG_PLAN) if distributed else []
     coarse = layout = None
     if block.part == 0 and total:
         levels, layout = _receive_levels(world, wait, timeout)

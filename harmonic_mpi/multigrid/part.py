@@ -48,7 +48,7 @@ class PartMultigrid:
                  clock: CycleClock | None = None):
         self.b, self.fine, self.plevels, self.clock = block, fine, plevels, clock
         self.mg, self.layout = coarse, layout          # on the coarse rank only
-        self.timeout, self._guard = timeout, wait
+        self.timeout, self._guard, self.sleep_arg = timeout, wait, sleep
         # oversubscribed, a slave waiting for the coarse rank yields its core at once;
         # else it spins a moment first, as the cells' halo does
         self.sleep, self.spin = (sleep, 0.0) if sleep else (SLAVE_POLL, SLAVE_SPIN)
@@ -254,6 +254,13 @@ class PartMultigrid:
             gap = max(gap, b.kb.ordered_pass(b.fld.m, b.fld.lev, b.links, self.flow, we, wd, 1.0))
         self._exchange()
         return gap
+
+    def carry(self, old: "PartMultigrid") -> None:
+        """After a move of the cuts (``replan``): the back-off, the clock and the
+        waits counted so far go on from the part it replaces."""
+        self.opt, self.backoff, self.power = old.opt, old.backoff, old.power
+        self.clock = old.clock if old.clock is not None else self.clock
+        self.gathered_seconds = old.coarse_seconds
 
     def observe(self, gap: float) -> None:
         """The one-process back-off of the over-correction, on the gap reduced over
