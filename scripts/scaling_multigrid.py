@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from balance_multigrid import bench_mg_balance, mg_balance_target
 from benchlib import log
 from harmonic_mpi.multigrid.distributed import CLOCK_ENV
 from scaling_common import MEM_POLL_SECONDS, NOISY_OTHER_CPU, fmt, last_json, run_cmd, tail
@@ -316,6 +317,9 @@ def bench_multigrid(tmp: Path, pp, quick: bool) -> dict:
                              if (r.get("other_cpu_seconds") or 0) > NOISY_OTHER_CPU * r["wall_seconds"]]
     big = max(out["maps"], key=lambda mm: mm["n"])
     out["model"] = mg_model(out["runs"], pp, big["free_cells"] / big["n"] ** 2)
+    log("  balance: the second slave's host held to 50% mid-solve ...")
+    out["balance"] = bench_mg_balance(tmp, quick, shutil.which("harmonic-plan"),
+                                      shutil.which("mpiexec"), mg_map)
     return out
 
 
@@ -354,6 +358,8 @@ def mg_targets(mg: dict) -> list:
                            "on its own part's work (the cells' halo waits; the ghost nodes' swaps, the "
                            "gather, the coarse rank's solve or the wait for it, the scatter); each "
                            "fraction is the largest over the slaves" if s2 else "run missing")})
+    if "balance" in mg:
+        out.append(mg_balance_target(mg["balance"]))
     return out
 
 

@@ -22,9 +22,13 @@ arrives after the part's own entries (the *cross* values), and ``tpos`` points t
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..jit import njit
 
 # a level is relaxed on the slaves while it has at least this many nodes a part.
 # Not yet chosen by measurement: at 4096^2 with two slaves it relaxes 5 levels,
@@ -71,8 +75,19 @@ def segments(ptr, ids):
     lens = np.diff(ptr)[ids]
     out = np.zeros(len(ids) + 1, dtype=np.int64)
     np.cumsum(lens, out=out[1:])
-    at = np.repeat(ptr[ids] - out[:-1], lens) + np.arange(out[-1], dtype=np.int64)
+    at = np.empty(out[-1], dtype=np.int64)
+    _fill_segments(np.ascontiguousarray(ptr, dtype=np.int64), np.ascontiguousarray(ids, dtype=np.int64), at)
     return out, at
+
+
+@njit(cache=True, nogil=True)
+def _fill_segments(ptr, ids, at):
+    # numpy's repeat-and-arange took 1 s of rank 0's 3.7 s set-up of two parts at 4096^2
+    k = 0
+    for r in range(len(ids)):
+        for x in range(ptr[ids[r]], ptr[ids[r] + 1]):
+            at[k] = x
+            k += 1
 
 
 @dataclass
@@ -128,55 +143,75 @@ def _positions(index_sets, size):
     part over all the entries cost 2 s at 2048^2."""
     pos = np.zeros(size, dtype=np.int64)
     for ids in index_sets:
-        pos[ids] = np.arange(len(ids))
+        _number(np.ascontiguousarray(ids, dtype=np.int64), pos)
     return pos
+
+
+@njit(cache=True, nogil=True)
+def _number(ids, pos):
+    for k in range(len(ids)):
+        pos[ids[k]] = k
+
+
+def _part_level(levels, j, owners, owns, rows, s, node_at, entry_at) -> PartLevel:
+    """Part s's ``PartLevel`` of relaxed level j (its send lists still filed under
+    the receiver: ``plan_levels`` hands them over)."""
+    lv, up, owner = levels[j], levels[j + 1], owners[j]
+    own = owns[j][s]
+    indptr, at, tgt, outside, ghosts = rows
+    n_own = len(own)
+    local = node_at[tgt]
+    # the ghosts are sorted by (owner, id): a ghost's place by that key
+    key_g = owner[ghosts] * lv.n + ghosts
+    far = tgt[outside]
+    local[outside] = n_own + np.searchsorted(key_g, owner[far] * lv.n + far)
+    tpos = entry_at[lv.tpos[at]]
+    neighbours = []
+    cross_at = 0
+    ghost_at = n_own
+    peers = np.unique(owner[ghosts]) if len(ghosts) else np.zeros(0, dtype=np.int64)
+    for q in peers:
+        q = int(q)
+        mine = np.flatnonzero(outside & (owner[tgt] == q))       # our entries to q's nodes
+        send_entries = tpos[mine].copy()                         # in q's numbering
+        tpos[mine] = len(at) + cross_at + np.arange(len(mine))
+        g = ghosts[owner[ghosts] == q]
+        neighbours.append(Neighbour(q, ghost_at - n_own, len(g), node_at[g], cross_at,
+                                    len(mine), send_entries))
+        cross_at += len(mine)
+        ghost_at += len(g)
+    pl = PartLevel(n_own, len(ghosts), indptr, local.astype(np.int32), tpos, neighbours)
+    up_own = owns[j + 1][s]
+    pl.up_mptr, m_at = segments(up.mptr, up_own)
+    pl.up_members = node_at[up.members[m_at]]
+    pl.up_indptr, _ = segments(up.indptr, up_own)
+    pl.up_slots = up.slots[at]
+    return pl
 
 
 def plan_levels(levels, dec, distributed: int) -> list[dict]:
     """Per part: the structure of every relaxed level (``PartLevel``), and the own
     nodes (ascending ids) of level 1 and of the gathered level ``distributed``:
-    ``{"levels": [...], "first": ids, "gathered": ids}``."""
+    ``{"levels": [...], "first": ids, "gathered": ids}``.  The parts' rows of a level
+    are built side by side on threads (numpy's gathers and numba's loops let go of
+    the GIL): at 4096^2 this is most of rank 0's set-up of two parts, and rank 0's
+    cores are otherwise idle while the slaves wait for their parts."""
     parts = dec.parts
     owners = [node_owner(dec, levels[j], j) for j in range(distributed + 1)]
     owns = [[np.flatnonzero(ow == s) for s in range(parts)] for ow in owners]
     plans = [{"levels": [], "first": owns[0][s], "gathered": owns[distributed][s]}
              for s in range(parts)]
-    for j in range(distributed):
-        lv, up, owner = levels[j], levels[j + 1], owners[j]
-        rows = [_part_rows(lv, owner, s, owns[j][s]) for s in range(parts)]
-        node_at = _positions(owns[j], lv.n)                      # a node's id in its owner's numbering
-        entry_at = _positions([r[1] for r in rows], lv.indices.shape[0])
-        for s in range(parts):
-            own = owns[j][s]
-            indptr, at, tgt, outside, ghosts = rows[s]
-            n_own = len(own)
-            local = node_at[tgt]
-            # the ghosts are sorted by (owner, id): a ghost's place by that key
-            key_g = owner[ghosts] * lv.n + ghosts
-            far = tgt[outside]
-            local[outside] = n_own + np.searchsorted(key_g, owner[far] * lv.n + far)
-            tpos = entry_at[lv.tpos[at]]
-            neighbours = []
-            cross_at = 0
-            ghost_at = n_own
-            peers = np.unique(owner[ghosts]) if len(ghosts) else np.zeros(0, dtype=np.int64)
-            for q in peers:
-                q = int(q)
-                mine = np.flatnonzero(outside & (owner[tgt] == q))       # our entries to q's nodes
-                send_entries = tpos[mine].copy()                         # in q's numbering
-                tpos[mine] = len(at) + cross_at + np.arange(len(mine))
-                g = ghosts[owner[ghosts] == q]
-                neighbours.append(Neighbour(q, ghost_at - n_own, len(g), node_at[g], cross_at,
-                                            len(mine), send_entries))
-                cross_at += len(mine)
-                ghost_at += len(g)
-            pl = PartLevel(n_own, len(ghosts), indptr, local.astype(np.int32), tpos, neighbours)
-            up_own = owns[j + 1][s]
-            pl.up_mptr, m_at = segments(up.mptr, up_own)
-            pl.up_members = node_at[up.members[m_at]]
-            pl.up_indptr, _ = segments(up.indptr, up_own)
-            pl.up_slots = up.slots[at]
-            plans[s]["levels"].append(pl)
+    workers = max(1, min(parts, len(os.sched_getaffinity(0))))
+    with ThreadPoolExecutor(workers) as pool:
+        for j in range(distributed):
+            lv, owner = levels[j], owners[j]
+            rows = list(pool.map(lambda s: _part_rows(lv, owner, s, owns[j][s]), range(parts)))
+            node_at = _positions(owns[j], lv.n)          # a node's id in its owner's numbering
+            entry_at = _positions([r[1] for r in rows], lv.indices.shape[0])
+            made = pool.map(lambda s: _part_level(levels, j, owners, owns, rows[s], s, node_at,
+                                                  entry_at), range(parts))
+            for s, pl in enumerate(made):
+                plans[s]["levels"].append(pl)
     # the send lists above are in the sender's numbering, but were filed under the
     # receiver: hand each to the part that sends it
     for j in range(distributed):

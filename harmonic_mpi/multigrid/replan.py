@@ -30,7 +30,8 @@ import numpy as np
 
 from ..mpi.decomposition import Decomposition
 from ..mpi.guard import wait
-from ..mpi.tags import TAG_MG_REPLAN, TAG_MG_TAKING
+from ..mpi.tags import TAG_MG_REPLAN
+from ..mpi.wire import POLL
 from .distributed import master_parts, master_sends, receive_part
 
 
@@ -68,11 +69,6 @@ class Move:
         complete)."""
         part, b = self.part, self.b
         part._wait([self._ready], "lost rank 0 (multigrid move)")
-        # rank 0 polls with sleeps, and a large message moves only as fast as both
-        # sides call MPI: told that this part is receiving, it waits on its sends at
-        # full speed (measured at 4096^2: the levels took 1.8 s to come, polled)
-        part._wait([b.world.Isend(self._word, dest=0, tag=TAG_MG_TAKING)],
-                   "lost rank 0 (multigrid move)")
         b.migrate(self.ranges)
         new = receive_part(b.world, b, part._guard, part.timeout, part.sleep_arg)
         new.carry(part)
@@ -84,8 +80,7 @@ class Move:
 class Replanner:
     """Rank 0's side: one standing receive per slave for a move request; each one
     answered with the level's parts for its new cuts, then the word (sent without
-    waiting, so rank 0 goes on polling; once a part says it is taking them, at full
-    speed).  ``plans``: per level that may move, its problem, hierarchy and narrow
+    waiting, so rank 0 goes on polling).  ``plans``: per level that may move, its problem, hierarchy and narrow
     links, kept from the set-up."""
 
     def __init__(self, comm, levels, plans: dict, timeout: float):
@@ -93,7 +88,7 @@ class Replanner:
         size = comm.Get_size()
         self.bufs = np.zeros((size, request_words(size)), dtype=np.int64)
         self.reqs = {r: self._listen(r) for r in range(1, size)}
-        self.sending = []       # (the sends, the arrays they send, the parts' "taking")
+        self.sending = []                       # (the sends, the arrays they send)
         self.moves, self.seconds = 0, 0.0       # rank 0's time building the new parts
 
     def _listen(self, r):
@@ -105,15 +100,7 @@ class Replanner:
             if req.Test():
                 self._answer(self.bufs[r].copy())
                 self.reqs[r] = self._listen(r)
-        going = []
-        for reqs, keep, taking in self.sending:
-            sent = MPI.Request.Testall(reqs)
-            if not sent and any(r.Test() for r in taking):   # its parts are receiving
-                wait(reqs, self.timeout, "lost rank (multigrid move)")   # at full speed
-                sent = True
-            if not (sent and MPI.Request.Testall(taking)):
-                going.append((reqs, keep, taking))
-        self.sending = going
+        self.sending = [(reqs, keep) for reqs, keep in self.sending if not MPI.Request.Testall(reqs)]
 
     def _answer(self, msg) -> None:
         t0 = time.perf_counter()
@@ -127,10 +114,7 @@ class Replanner:
         reqs = master_sends(self.comm, prepared, lv.group)
         word = np.ones(1, dtype=np.int64)          # after the sends: a part that sees it finds them
         reqs += [self.comm.Isend(word, dest=s + 1, tag=TAG_MG_REPLAN) for s in lv.group]
-        taken = np.zeros(len(lv.group), dtype=np.int64)
-        taking = [self.comm.Irecv(taken[i:i + 1], source=s + 1, tag=TAG_MG_TAKING)
-                  for i, s in enumerate(lv.group)]
-        self.sending.append((reqs, (prepared, word, taken), taking))
+        self.sending.append((reqs, (prepared, word)))
         self.moves += 1
         self.seconds += time.perf_counter() - t0
 
@@ -139,6 +123,6 @@ class Replanner:
         for req in self.reqs.values():
             req.Cancel()
             req.Wait()
-        for reqs, _, taking in self.sending:
-            wait(reqs + taking, self.timeout, "lost rank (multigrid move)")
+        for reqs, _ in self.sending:
+            wait(reqs, self.timeout, "lost rank (multigrid move)", sleep=POLL)
         self.sending = []
