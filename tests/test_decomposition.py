@@ -99,7 +99,7 @@ def test_multigrid_rows_of_a_part_are_the_global_rows(dims, depth):
     galerkin.correct_cells(fixed.m, fixed.lev, e, lv.agg, 1.4)
 
     dec = Decomposition.blocks(p.links_p[1:-1, 1:-1] != 0, dims[0] * dims[1], dims, even=True)
-    parts, (coarse, _, _) = master_parts(p, dec, depth)
+    parts, (coarse, _) = master_parts(p, dec, depth)
     order, starts = coarse[-1]
     layout = Layout(order, starts, coarse[0][0])
     assert np.array_equal(np.sort(order), np.arange(lv.n))       # every node in one part

@@ -68,8 +68,9 @@ def master_parts(problem, dec, depth, levels=None, distributed: int = 0, narrow=
     links, its nodes' members as flat indices of the part's own padded block, mptr
     and indptr of its rows put end to end, and its blocks of slots and leaks) and its
     plan of the relaxed levels; for the coarse rank the arrays of the levels from
-    ``distributed`` on and where each part's nodes sit among them.  Plans and levels
-    travel as ``pack`` makes them (their arrays as raw buffers).  Level 1's
+    ``distributed`` on and where each part's nodes sit among them, as they are and
+    as they travel.  Plans and levels travel as ``pack`` makes them (their arrays
+    as raw buffers).  Level 1's
     per-cell arrays go only in blocks.  ``levels``: the hierarchy, if built;
     ``narrow``: ``narrow_links(problem)``, if made."""
     # first: its distance map is gone before the build
@@ -103,13 +104,13 @@ def master_parts(problem, dec, depth, levels=None, distributed: int = 0, narrow=
         starts = np.zeros(dec.parts + 1, dtype=np.int64)
         np.cumsum([len(ids) for ids in order], out=starts[1:])
         coarse.append([np.concatenate(order).astype(np.int64), starts])
-    return parts, (pack(coarse) if coarse else [])
+    return parts, (coarse, pack(coarse) if coarse else [])
 
 
 def master_sends(comm, prepared, group):
     """Send every slave of ``group`` (0-based, part s on ``group[s]``) its part of
     ``master_parts``; returns the requests (the caller keeps ``prepared`` alive)."""
-    parts, coarse = prepared
+    parts, (_, coarse) = prepared
     reqs = []
     for s, (head, arrays, blob) in enumerate(parts):
         dest = group[s] + 1
