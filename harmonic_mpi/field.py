@@ -13,10 +13,22 @@ from .kernels.layout import LEVEL_BITS, LN2
 _LEVEL_LOG = LEVEL_BITS * LN2
 
 
+_ROWS = 256             # rows of ``lev`` widened to float64 at a time
+
+
 def log_of(m: np.ndarray, lev: np.ndarray) -> np.ndarray:
-    """log V of mantissas and levels (any slice of a field): -inf where m is 0."""
+    """log V of mantissas and levels (any slice of a field): -inf where m is 0.
+    The levels are added a band of rows at a time: widened whole, they cost a second
+    float64 array the size of the field, and at the end of a solve that was the
+    process's peak (8 of its 165 B a cell at 4096^2)."""
     with np.errstate(divide="ignore"):
-        return np.log(m) + lev.astype(np.float64) * _LEVEL_LOG
+        out = np.log(m)
+    if out.ndim == 0:
+        return out + float(lev) * _LEVEL_LOG
+    for a in range(0, out.shape[0], _ROWS):
+        band = out[a:a + _ROWS]
+        band += lev[a:a + _ROWS] * _LEVEL_LOG
+    return out
 
 
 class ExtField:

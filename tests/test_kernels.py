@@ -142,3 +142,23 @@ def test_extended_exponent_corridor_far_below_float64():
     got = f.to_log()[1, 2:n + 2]
     assert got[-1] < -1800
     assert np.allclose(got, exact, rtol=1e-10, atol=1e-9)
+
+
+def test_log_of_in_bands_is_the_whole_formula_and_round_trips():
+    """log_of adds the levels a band of rows at a time (to spare a field-sized
+    float64); it must give the one-expression formula's bits, -inf where m is 0, on
+    fields taller than a band, on strided slices and on one cell."""
+    from harmonic_mpi.field import _LEVEL_LOG, _ROWS, log_of
+    rng = np.random.default_rng(4)
+    h = 2 * _ROWS + 37
+    log_v = np.where(rng.random((h, 9)) < 0.1, -np.inf, -3000.0 * rng.random((h, 9)))
+    f = ExtField.from_log(log_v)
+    with np.errstate(divide="ignore"):
+        whole = np.log(f.m) + f.lev.astype(np.float64) * _LEVEL_LOG
+    assert np.array_equal(log_of(f.m, f.lev), whole)
+    got = f.to_log()
+    assert np.array_equal(np.isneginf(got), np.isneginf(log_v))
+    ok = np.isfinite(log_v)
+    assert np.max(np.abs(got[ok] - log_v[ok])) < 1e-9
+    assert np.array_equal(log_of(f.m[1::3, 2:], f.lev[1::3, 2:]), whole[1::3, 2:])
+    assert log_of(f.m[5, 3], f.lev[5, 3]) == whole[5, 3]
