@@ -151,6 +151,26 @@ def test_a_wall_through_a_block_splits_its_node():
         assert (np.diff(lv.mptr) > 0).all()
 
 
+def test_the_hierarchy_built_on_threads_is_the_one_built_on_one(monkeypatch):
+    """The level-1 rows, slots and transposes are built in runs of nodes on threads
+    (each with its own marker); every array must be the one-thread build's, bit for
+    bit, whatever the runs' cuts."""
+    b = rooms(160, seed=3)
+    p = Problem.build(b, [largest_component_cell(b)])
+    one = hierarchy.build(p.links_p, 2, 4)
+    monkeypatch.setattr(hierarchy, "RUN_MIN", 97)
+    monkeypatch.setattr(hierarchy, "_cores", lambda: 3)
+    assert len(hierarchy._ranges(one[0].n)) == 3
+    many = hierarchy.build(p.links_p, 2, 4)
+    assert len(many) == len(one) > 2
+    for a, c in zip(one, many):
+        for f in ("n", "indptr", "indices", "members", "mptr", "slots", "agg", "leaks", "tpos"):
+            u, v = getattr(a, f), getattr(c, f)
+            assert (u is None) == (v is None), f
+            if u is not None:
+                assert np.array_equal(u, v) and np.asarray(u).dtype == np.asarray(v).dtype, f
+
+
 def test_a_solver_that_gives_up_falls_back_with_a_note():
     b = rooms(128, seed=2)
     p = Problem.build(b, [largest_component_cell(b)])

@@ -12,6 +12,8 @@ field and are rebuilt every cycle (``galerkin``).
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +24,7 @@ from ..kernels.layout import DI, DJ
 INTERNAL = 255      # slot of a coupling inside one aggregate
 DIRICHLET = 254     # slot of a coupling to a held cell (goal, patch border)
 MAX_ROW = 253       # couplings of one coarse node, at most
+RUN_MIN = 65536     # items a thread takes at least (fewer: one thread does all)
 
 
 @njit(cache=True)
@@ -150,18 +153,20 @@ def coarse_aggregates(n, posi, posj, indptr, indices):
     return agg, members[:nm], mptr[:nid + 1], qi[:nid], qj[:nid]
 
 
-@njit(cache=True)
-def _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots, counting):
-    """One pass over the level-1 nodes' couplings.  ``counting``: each node's number of
-    distinct neighbours into ``indptr[node + 1]`` (``indices``: scratch of n + 1);
-    else fill ``indices`` from the row starts ``indptr``, and ``slots``.  Returns
-    whether a row outgrew MAX_ROW.  The slot lookup is written out in the loop: as
-    a compiled helper returning (slot, count) it was not inlined, and its calls
-    made this pass 11 times slower (0.31 s against 0.028 s at 1024^2)."""
+@njit(cache=True, nogil=True)
+def _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots, counting,
+               lo, hi):
+    """One pass over the couplings of level-1 nodes ``lo`` to ``hi``.  ``counting``:
+    each node's number of distinct neighbours into ``indptr[node + 1]`` (``indices``:
+    scratch of n + 1); else fill ``indices`` from the row starts ``indptr``, and
+    ``slots``.  Returns whether a row outgrew MAX_ROW.  The slot lookup is written
+    out in the loop: as a compiled helper returning (slot, count) it was not inlined,
+    and its calls made this pass 11 times slower (0.31 s against 0.028 s at 1024^2).
+    ``marker`` and ``where`` are the caller's, one pair per thread."""
     wp = links.shape[1]
     off = DI * wp + DJ
     bad = False
-    for node in range(mptr.shape[0] - 1):
+    for node in range(lo, hi):
         c = 0
         row = 0 if counting else indptr[node]
         for t in range(mptr[node], mptr[node + 1]):
@@ -189,33 +194,57 @@ def _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots,
     return bad
 
 
+def _cores() -> int:
+    return len(os.sched_getaffinity(0))
+
+
+def _ranges(n: int) -> list:
+    """``n`` items cut into one run per usable core (at least ``RUN_MIN`` a run)."""
+    k = max(1, min(_cores(), n // RUN_MIN))
+    cuts = [n * i // k for i in range(k + 1)]
+    return list(zip(cuts[:-1], cuts[1:]))
+
+
+def _spread(fn, n: int) -> list:
+    """``fn(lo, hi)`` over ``_ranges(n)``, side by side on threads (the loops are
+    numba's with the GIL let go); the results in order."""
+    runs = _ranges(n)
+    if len(runs) == 1:
+        return [fn(*runs[0])]
+    with ThreadPoolExecutor(len(runs)) as pool:
+        return list(pool.map(lambda r: fn(*r), runs))
+
+
 def fine_pattern(links, agg, members, mptr):
     """CSR sparsity of level 1 and each fine coupling's slot in its node's row
-    (counted, then filled, by the same pass)."""
+    (counted, then filled, by the same pass, each over runs of nodes on threads)."""
     n = len(mptr) - 1
-    marker = np.full(n, -1, dtype=np.int64)
-    where = np.zeros(n, dtype=np.int64)
+    runs = _ranges(n)
+    # per thread: marker, where, and the counting pass's row (a level-1 node has at
+    # most 4 cells of 8 couplings, so at most 32 neighbours)
+    scratch = [(np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.int64),
+                np.empty(33, dtype=np.int64)) for _ in runs]
     indptr = np.zeros(n + 1, dtype=np.int64)
     slots = np.full((links.size, 8), DIRICHLET, dtype=np.uint8)
-    _fine_rows(links, agg, members, mptr, marker, where, indptr, np.empty(n + 1, dtype=np.int64),
-               slots, True)
+
+    def rows(lo, hi, indices, counting):
+        marker, where, row = scratch[runs.index((lo, hi))]
+        return _fine_rows(links, agg, members, mptr, marker, where, indptr,
+                          row if counting else indices, slots, counting, lo, hi)
+    _spread(lambda lo, hi: rows(lo, hi, None, True), n)
     indptr = np.cumsum(indptr)
     indices = np.empty(indptr[-1], dtype=np.int64)
-    marker[:] = -1
-    bad = _fine_rows(links, agg, members, mptr, marker, where, indptr, indices, slots, False)
+    for marker, _, _ in scratch:
+        marker[:] = -1
+    bad = any(_spread(lambda lo, hi: rows(lo, hi, indices, False), n))
     return indptr, indices, slots, bad
 
 
-@njit(cache=True)
-def fine_slots(links, agg, mptr, members, indptr, slots):
-    """Each fine coupling's slot as an index into its node's row extended by two:
-    [0, len) the off-diagonal entries, len what stays inside the node (and the
-    uncoupled directions, which add 0), len + 1 what goes to a held cell.  Lets
-    ``galerkin.from_fine`` add every coupling without a branch."""
-    hp, wp = links.shape
+@njit(cache=True, nogil=True)
+def _fine_slots(links, agg, mptr, members, indptr, slots, xs, lo, hi):
+    wp = links.shape[1]
     off = DI * wp + DJ
-    xs = np.zeros(hp * wp * 8, dtype=np.uint8)
-    for node in range(mptr.shape[0] - 1):
+    for node in range(lo, hi):
         ln = indptr[node + 1] - indptr[node]
         for t in range(mptr[node], mptr[node + 1]):
             c = members[t]
@@ -229,6 +258,17 @@ def fine_slots(links, agg, mptr, members, indptr, slots):
                     xs[c * 8 + k] = ln + 1
                 else:
                     xs[c * 8 + k] = slots[c, k]
+
+
+def fine_slots(links, agg, mptr, members, indptr, slots):
+    """Each fine coupling's slot as an index into its node's row extended by two:
+    [0, len) the off-diagonal entries, len what stays inside the node (and the
+    uncoupled directions, which add 0), len + 1 what goes to a held cell.  Lets
+    ``galerkin.from_fine`` add every coupling without a branch.  Flat, one byte a
+    coupling; a held cell's stay 0.  Runs of nodes on threads."""
+    xs = np.zeros(links.size * 8, dtype=np.uint8)
+    _spread(lambda lo, hi: _fine_slots(links, agg, mptr, members, indptr, slots, xs, lo, hi),
+            mptr.shape[0] - 1)
     return xs
 
 
@@ -299,11 +339,9 @@ def coarse_pattern(indptr, indices, agg, members, mptr):
     return cptr, cind, slots, bad
 
 
-@njit(cache=True)
-def transpose_positions(indptr, indices):
-    """For each entry (a, b), the position of (b, a): the pattern is symmetric."""
-    tpos = np.empty(indices.shape[0], dtype=np.int64)
-    for a in range(indptr.shape[0] - 1):
+@njit(cache=True, nogil=True)
+def _transpose_rows(indptr, indices, tpos, lo, hi):
+    for a in range(lo, hi):
         for e in range(indptr[a], indptr[a + 1]):
             b = indices[e]
             tpos[e] = -1
@@ -311,6 +349,13 @@ def transpose_positions(indptr, indices):
                 if indices[f] == a:
                     tpos[e] = f
                     break
+
+
+def transpose_positions(indptr, indices):
+    """For each entry (a, b), the position of (b, a): the pattern is symmetric.
+    Runs of rows on threads."""
+    tpos = np.empty(indices.shape[0], dtype=np.int64)
+    _spread(lambda lo, hi: _transpose_rows(indptr, indices, tpos, lo, hi), indptr.shape[0] - 1)
     return tpos
 
 
