@@ -14,7 +14,7 @@ import pytest
 
 from conftest import ROOT, tool
 from harmonic_mpi.maps.synthetic import rooms
-from harmonic_mpi.mpi.balance import (MG_DRIFT, neighbour_cuts, predicted_seconds, split_shares,
+from harmonic_mpi.mpi.balance import (MG_DRIFT, Lean, neighbour_cuts, predicted_seconds, split_shares,
                                       weighted_split, worth_moving)
 from harmonic_mpi.mpi.decomposition import Decomposition
 
@@ -115,6 +115,26 @@ def test_a_move_must_pay():
     assert not worth_moving(w, old, [(0, 58), (58, 100)], [1.4, 1.0], drift=MG_DRIFT)
     assert not worth_moving(w, old, old, [2.0, 1.0])
     assert np.allclose(predicted_seconds(w, old, [2.0, 1.0]), [25.0, 50.0])
+
+
+def test_a_multigrid_move_waits_for_two_windows_that_lean_alike():
+    """One window's dip must not move multigrid's cuts: the next must lean the same
+    way; one that would not move, or leans the other way, starts the count again."""
+    old = [(0, 64), (64, 128)]
+    down, up = [(0, 96), (96, 128)], [(0, 32), (32, 128)]
+    lean = Lean()
+    assert not lean.agrees(old, down)
+    assert lean.agrees(old, [(0, 80), (80, 128)])          # the same way, not as far
+    lean.forget()
+    assert not lean.agrees(old, down)
+    assert not lean.agrees(old, up)                       # the other way: count again
+    assert lean.agrees(old, up)
+    lean.forget()
+    assert not lean.agrees(old, up)
+    three = [(0, 40), (40, 80), (80, 128)]
+    assert not lean.agrees(three, [(0, 48), (48, 72), (72, 128)])
+    assert not lean.agrees(three, [(0, 48), (48, 88), (88, 128)])   # the second cut turned
+    assert lean.agrees(three, [(0, 48), (48, 96), (96, 128)])
 
 
 def test_balance_is_an_option_with_a_one_line_error():

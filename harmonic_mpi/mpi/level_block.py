@@ -14,7 +14,7 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
-from .balance import LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, RateMeter, neighbour_cuts, worth_moving
+from .balance import LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, Lean, RateMeter, neighbour_cuts, worth_moving
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -67,6 +67,7 @@ class LevelBlock:
         self.balance_due = False        # the parts exchange their rates at this check
         self.move = None                # multigrid: a move asked of rank 0 (``replan.Move``)
         self.move_ready = False         # ... whose levels every part has: make it now
+        self.lean = Lean()              # multigrid: a move is asked when two windows agree
         self._count_cells()
 
     def run_rate(self) -> float:
@@ -283,8 +284,9 @@ class LevelBlock:
         wait([req], self.timeout, "lost rank (rate exchange)")
         # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
         # follow an average that halves the weight of each older window.  A multigrid
-        # window is a whole cycle, steady to a few per cent (measured at 4096^2), and
-        # a move is rare and dear: its cuts follow the newest window, all at once
+        # window is a whole cycle and a move is rare and dear: its cuts follow the
+        # newest window, all at once, but only when the window before leaned the same
+        # way (``balance.Lean``), since one cycle's rate can dip by a third
         if self.estimate is None or self.stepper is not None:
             self.estimate = rates
         else:
@@ -293,13 +295,15 @@ class LevelBlock:
             old = self.dec.row_ranges
             step, rows, drift = self._move_rules()
             new = neighbour_cuts(self.line_cells, old, self.estimate, rows, step)
-            if worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else [])):
-                if self.stepper is not None:
-                    from ..multigrid.replan import Move
-                    self.move = Move(self.stepper, new)   # rank 0 builds; the cycles go on
-                else:
-                    self.migrate(new)
-                    moved = True
+            if not worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else [])):
+                self.lean.forget()
+            elif self.stepper is None:
+                self.migrate(new)
+                moved = True
+            elif self.lean.agrees(old, new):
+                from ..multigrid.replan import Move
+                self.move = Move(self.stepper, new)       # rank 0 builds; the cycles go on
+                self.lean.forget()
         self._log(since, float(moved), rates)
         return moved
 
