@@ -17,28 +17,18 @@ import numpy as np
 from balance_multigrid import bench_mg_balance, mg_balance_target
 from benchlib import log
 from harmonic_mpi.multigrid.distributed import CLOCK_ENV
+from harmonic_mpi.multigrid.partition import DISTRIBUTE_ABOVE
 from scaling_common import MEM_POLL_SECONDS, NOISY_OTHER_CPU, fmt, last_json, run_cmd, tail
-from scaling_model import BYTES_PER_CELL, networks
-from scaling_pingpong import used_fit
+from scaling_mg_model import MODEL_SIZES, mg_model
 
 MG_SIZES = [1024, 2048, 4096]
 MG_SIZES_QUICK = [512, 1024]
 MG_TARGET_N = 4096                         # the targets' size (--quick: its largest size)
-MG_MODEL_SIZES = [4096, 8192]
-MG_MODEL_HOSTS = list(range(1, 65))
 MG_PLOT_HOSTS = [1, 2, 4, 8, 16, 32, 64]
 MG_CALL_TIMEOUT = 600.0                    # 4096^2 takes about 2 minutes a run here
 MG_MPI_TIMEOUT = 120                       # --mpi-timeout: a loaded 2-core host is slow, not lost
 MG_SEED = 1
 MG_WARMUP_N = 320                          # 99000 free cells: above one process's direct solve
-# the distributed cycle (docs/mpi.md, "The multigrid round"), per cycle:
-MG_EXCHANGES = 3                           # after the correction, in the sweep, after the narrow pass
-MG_GHOST_ROWS = 2                          # config.ghost_depth: strips of four rows or more
-MG_GATHER_DOUBLES = 14                     # per level-1 node: ~9 operator entries + diag rhs lam sm sl
-MG_GATHER_MESSAGES = 6                     # arrays each slave sends the coarse rank (tags 200-205)
-MG_SCATTER_BYTES = 8                       # one float64 factor per level-1 node
-MG_REDUCTIONS = 2                          # the reduced gap, then the true residual
-MG_NODES_PER_CELL = 0.25                   # level 1: one node per 2x2 block (more where walls split one)
 MG_SPEEDUP_MIN = 1.7                       # issue 21: two slaves against one, rooms 4096^2
 MG_SPEEDUP_2048_MIN = 1.6                  # and at 2048^2
 MG_ONE_PROCESS_MIN = 1.6                   # two slaves against one process, 4096^2
@@ -135,120 +125,11 @@ def mg_run(m: dict, ranks) -> dict:
     return rec
 
 
-def mg_transfers(n: int, nodes1: float, hosts: int, net: dict) -> dict:
-    """Seconds per cycle in communication on ``hosts`` slaves (one a host), by term."""
-    if hosts < 2:
-        return {"halo": 0.0, "gather": 0.0, "scatter": 0.0, "reduce": 0.0}
-    a, bw = net["alpha_s"], net["bandwidth_Bps"]
-    halo_bytes = min(2, hosts - 1) * MG_GHOST_ROWS * (n + 2) * BYTES_PER_CELL
-    if net["shared"]:
-        halo_bytes *= hosts                 # every slave's halo crosses the one medium
-    away = nodes1 * (hosts - 1) / hosts     # the level-1 nodes not on the coarse rank
-    # the gather and the scatter all go through the coarse rank's link, one message
-    # after the other, so they are serial there on any network
-    return {"halo": MG_EXCHANGES * (a + halo_bytes / bw),
-            "gather": MG_GATHER_MESSAGES * (hosts - 1) * a + MG_GATHER_DOUBLES * 8 * away / bw,
-            "scatter": (hosts - 1) * a + MG_SCATTER_BYTES * away / bw,
-            "reduce": MG_REDUCTIONS * math.ceil(math.log2(hosts)) * a}
-
-
-def mg_predict(fit: dict, n: int, cells: float, hosts: int, net: dict) -> dict:
-    nodes1 = cells * MG_NODES_PER_CELL
-    tr = mg_transfers(n, nodes1, hosts, net)
-    fine = fit["c_f_seconds_per_cell"] * cells / hosts
-    coarse = fit["t_coarse_seconds_per_node"] * nodes1
-    return {"seconds": fine + coarse + sum(tr.values()), "fine": fine, "coarse": coarse, **tr}
-
-
-def mg_fit(points: list, pp) -> dict:
-    """c_f and t_coarse from the one- and two-slave runs at the largest n that has both."""
-    alpha, bw = used_fit(pp)
-    here = {"alpha_s": alpha, "bandwidth_Bps": bw, "shared": False} if alpha is not None else None
-    sizes = sorted({p["n"] for p in points if p.get("slaves") == 1 and p.get("seconds_per_cycle")}
-                   & {p["n"] for p in points if p.get("slaves") == 2 and p.get("seconds_per_cycle")})
-    if not sizes:
-        return {"error": "no n with both a one-slave and a two-slave multigrid run"}
-    per_n = {}
-    for n in sizes:
-        est = []
-        for h in (1, 2):
-            p = next(q for q in points if q["n"] == n and q.get("slaves") == h and q.get("seconds_per_cycle"))
-            t, cf, hf = p["seconds_per_cycle"], p["coarse_fraction"] or 0.0, p["halo_fraction"] or 0.0
-            cells = p["cells"]
-            nodes1 = cells * MG_NODES_PER_CELL
-            gs = 0.0
-            if here is not None:
-                tr = mg_transfers(n, nodes1, h, here)
-                gs = tr["gather"] + tr["scatter"]
-            est.append({"slaves": h, "seconds_per_cycle": t, "coarse_fraction": cf, "halo_fraction": hf,
-                        "c_f_seconds_per_cell": (1 - cf - hf) * t * h / cells,
-                        "t_coarse_seconds_per_node": max(0.0, cf * t - gs) / nodes1,
-                        "modelled_gather_scatter_seconds": gs})
-        per_n[n] = est
-    n = max(sizes)
-    est = per_n[n]
-    cells = next(q["cells"] for q in points if q["n"] == n)
-    # least squares of the smoothing part, fine(H) = c_f N / H, over H = 1, 2
-    xs = [cells / e["slaves"] for e in est]
-    ys = [(1 - e["coarse_fraction"] - e["halo_fraction"]) * e["seconds_per_cycle"] for e in est]
-    c_f = sum(x * y for x, y in zip(xs, ys)) / sum(x * x for x in xs)
-    t_c = float(np.mean([e["t_coarse_seconds_per_node"] for e in est]))
-    fit = {"n": n, "cells": cells, "c_f_seconds_per_cell": c_f, "t_coarse_seconds_per_node": t_c,
-           "from": est, "per_n": {str(k): v for k, v in per_n.items()},
-           "method": "c_f: least squares of (1 - coarse_fraction - halo_fraction) x seconds per "
-                     "cycle = c_f N / H over the one- and two-slave runs; t_coarse: the mean over "
-                     "both runs of (coarse_fraction x seconds per cycle - the modelled gather and "
-                     "scatter on this machine's ping-pong network) / level-1 nodes"}
-    if here is not None:
-        fit["check_this_machine"] = [
-            {"slaves": e["slaves"], "measured": e["seconds_per_cycle"],
-             "predicted": mg_predict(fit, n, cells, e["slaves"], here)["seconds"]} for e in est]
-    return fit
-
-
-def mg_model(points: list, pp, free_share: float) -> dict:
-    fit = mg_fit(points, pp)
-    if "error" in fit:
-        return fit
-    tables = []
-    for net in networks(pp):
-        for n in MG_MODEL_SIZES:
-            cells = free_share * n * n
-            pred = [mg_predict(fit, n, cells, h, net) for h in MG_MODEL_HOSTS]
-            t = [p["seconds"] for p in pred]
-            best = int(np.argmin(t))
-            serial = pred[0]["coarse"]
-            tables.append({"network": net["name"], "n": n, "cells": cells, "hosts": MG_MODEL_HOSTS,
-                           "seconds_per_cycle": t, "speedup_vs_1": [t[0] / x for x in t],
-                           "best_hosts": MG_MODEL_HOSTS[best], "best_seconds": t[best],
-                           "best_speedup": t[0] / t[best],
-                           "best_at_range_edge": best == len(MG_MODEL_HOSTS) - 1,
-                           "coarse_share_at_1": serial / t[0], "amdahl_limit": t[0] / serial,
-                           "terms_at_best": pred[best],
-                           "terms_at_64": pred[-1]})
-    return {"formula": "t(H) = c_f N / H + t_coarse N1 + E (alpha + halo bytes / bw) "
-                       "+ (6 (H-1) alpha + 14 x 8 B x N1 (H-1)/H / bw) "
-                       "+ ((H-1) alpha + 8 B x N1 (H-1)/H / bw) + 2 ceil(log2 H) alpha, per cycle",
-            "terms": {"N": "relaxing cells (the map's free cells; for 8192 the 4096 map's free share "
-                           "x n^2)",
-                      "N1": f"level-1 nodes, {MG_NODES_PER_CELL} N (one per 2x2 block)",
-                      "fine": "c_f N / H: each slave's level-1 build, correction and smoothing of "
-                              "its strip",
-                      "coarse": "t_coarse N1: the coarse rank's serial solve of levels >= 1 (the "
-                                "others wait); assumed linear in N1",
-                      "halo": f"E = {MG_EXCHANGES} exchanges a cycle of {MG_GHOST_ROWS} ghost rows x "
-                              f"(n + 2) x {BYTES_PER_CELL} B to each of min(2, H - 1) neighbours, "
-                              "both at once (full duplex); x H on the shared medium",
-                      "gather": f"{MG_GATHER_MESSAGES} messages from each of the H - 1 other slaves "
-                                f"(serial at the coarse rank) and {MG_GATHER_DOUBLES} doubles per "
-                                "level-1 node not on the coarse rank through its link",
-                      "scatter": "one message to each other slave, 8 B per level-1 node",
-                      "reduce": f"{MG_REDUCTIONS} reductions a cycle (gap, true residual), "
-                                "ceil(log2 H) latencies each"},
-            "amdahl_limit": "t(1) / (t_coarse N1) = 1 / the coarse share of a one-slave cycle: the "
-                            "speed-up no H can pass while the coarse solve stays on one rank",
-            "fit": fit, "networks": networks(pp), "hosts": MG_MODEL_HOSTS, "sizes": MG_MODEL_SIZES,
-            "free_share": free_share, "tables": tables}
+def mg_level_nodes(m: dict) -> list:
+    """The nodes of each coarse level of the map ``m`` (``hierarchy.build``), for the model."""
+    from harmonic_mpi.multigrid.hierarchy import build
+    from harmonic_mpi.problem import Problem
+    return [lv.n for lv in build(Problem.build(np.load(m["path"]), [m["goal"]]).links_p)]
 
 
 def bench_multigrid(tmp: Path, pp, quick: bool) -> dict:
@@ -309,6 +190,8 @@ def bench_multigrid(tmp: Path, pp, quick: bool) -> dict:
                     f"coarse {fmt(rec.get('coarse_fraction'))}  halo {fmt(rec.get('halo_fraction'))}  "
                     f"rss {fmt(rec['peak_rss_sum_MiB'], '.0f')} MiB  wall {rec['wall_seconds']:.1f} s  "
                     f"other cpu {fmt(rec['other_cpu_seconds'], '.1f')} s")
+        if n == max(sizes):
+            out["level_nodes"] = mg_level_nodes(m)
         m["path"].unlink(missing_ok=True)
     out["loadavg_after"] = list(os.getloadavg())
     out["failed"] = [r["error"] for r in out["runs"] if "error" in r]
@@ -316,7 +199,8 @@ def bench_multigrid(tmp: Path, pp, quick: bool) -> dict:
                               "wall_seconds": r["wall_seconds"]} for r in out["runs"]
                              if (r.get("other_cpu_seconds") or 0) > NOISY_OTHER_CPU * r["wall_seconds"]]
     big = max(out["maps"], key=lambda mm: mm["n"])
-    out["model"] = mg_model(out["runs"], pp, big["free_cells"] / big["n"] ** 2)
+    out["model"] = mg_model(out["runs"], pp, big["free_cells"] / big["n"] ** 2, out.get("level_nodes"),
+                            DISTRIBUTE_ABOVE)
     log("  balance: the second slave's host held to 50% mid-solve ...")
     out["balance"] = bench_mg_balance(tmp, quick, shutil.which("harmonic-plan"),
                                       shutil.which("mpiexec"), mg_map)
@@ -358,6 +242,8 @@ def mg_targets(mg: dict) -> list:
                            "on its own part's work (the cells' halo waits; the ghost nodes' swaps, the "
                            "gather, the coarse rank's solve or the wait for it, the scatter); each "
                            "fraction is the largest over the slaves" if s2 else "run missing")})
+    if "target" in mg.get("model", {}):
+        out.append(mg["model"]["target"])
     if "balance" in mg:
         out.append(mg_balance_target(mg["balance"]))
     return out
@@ -386,21 +272,20 @@ def draw_multigrid(mg: dict, a, b) -> None:
         return
     colours = {}
     for tab in model["tables"]:
-        ls = "-" if tab["n"] == MG_MODEL_SIZES[0] else "--"
+        ls = "-" if tab["n"] == MODEL_SIZES[0] else "--"
         kw = {"color": colours[tab["network"]]} if tab["network"] in colours else {}
         line, = b.plot(tab["hosts"], tab["speedup_vs_1"], ls, label=f"{tab['network']}, n={tab['n']}", **kw)
         colours[tab["network"]] = line.get_color()
         b.plot([tab["best_hosts"]], [tab["best_speedup"]], "*", color=line.get_color(), markersize=12,
                markeredgecolor="k")
-    lim = model["tables"][0]["amdahl_limit"]
-    b.axhline(lim, color="gray", ls=":", label=f"Amdahl limit of the serial coarse solve ({lim:.2f})")
+    b.plot(MG_PLOT_HOSTS, MG_PLOT_HOSTS, ":", color="gray", label="ideal (H)")
     fit = model["fit"]
     s1, s2 = mg_point(mg, fit["n"], 1), mg_point(mg, fit["n"], 2)
     if s1 and s2:
         b.plot([2], [s1["seconds_per_cycle"] / s2["seconds_per_cycle"]], "kx", markersize=10, mew=2,
                label=f"measured here, n={fit['n']}")
-    b.set(title=f"alpha-beta model of a multigrid cycle (fitted at n={fit['n']}):\n"
-                "speed-up over one slave (star: best H)",
+    b.set(title=f"alpha-beta model of a multigrid cycle, coarse levels distributed\n(fitted at "
+                f"n={fit['n']}): speed-up over one slave (star: best H)",
           xlabel="hosts H (one slave each)", ylabel="speed-up per cycle", xscale="log", yscale="log")
     b.set_xticks(MG_PLOT_HOSTS, [str(h) for h in MG_PLOT_HOSTS])
     b.set_xticks([], minor=True)
@@ -426,16 +311,19 @@ def print_multigrid(mg) -> None:
         print(f"  model: {mod.get('error')}")
         return
     f = mod["fit"]
-    print(f"  model (fit at n={f['n']}): c_f {f['c_f_seconds_per_cell'] * 1e9:.1f} ns/cell, t_coarse "
-          f"{f['t_coarse_seconds_per_node'] * 1e9:.1f} ns per level-1 node; Amdahl limit "
-          f"{mod['tables'][0]['amdahl_limit']:.2f}x")
+    k = ", ".join(f"{x * 1e9:.0f}" for x in f["k_seconds_per_node_visit"])
+    print(f"  model (fit at n={f['n']}): c_f {f['c_f_seconds_per_cell'] * 1e9:.1f} ns/cell, k_l [{k}] ns "
+          f"per node visit, the gathered solve {f['c_gathered_seconds_per_node_visit'] * 1e9:.1f} ns "
+          f"(one slave's {f['c_one_slave_seconds_per_node_visit'] * 1e9:.1f} ns)")
     for c in f.get("check_this_machine", []):
         print(f"    S={c['slaves']}: measured {c['measured']:.4f} s/cycle, model {c['predicted']:.4f}")
-    print(f"  {'network':38s} " + " ".join(f"{'n=' + str(n) + ' best H (x)':>22}" for n in MG_MODEL_SIZES))
+    print(f"  {'network':38s} " + " ".join(f"{'n=' + str(n) + ' best H (x); at 64':>30}" for n in MODEL_SIZES))
     for net in mod["networks"]:
         cells = []
-        for n in MG_MODEL_SIZES:
+        for n in MODEL_SIZES:
             t = next(t for t in mod["tables"] if t["network"] == net["name"] and t["n"] == n)
-            c = f"{t['best_hosts']} ({t['best_speedup']:.2f}x, {t['best_seconds']:.3g} s)"
-            cells.append(f"{c:>22}")
+            c = f"{t['best_hosts']} ({t['best_speedup']:.1f}x); {t['speedup_vs_1'][-1]:.1f}x"
+            cells.append(f"{c:>30}")
         print(f"  {net['name']:38s} " + " ".join(cells))
+    tg = mod["target"]
+    print(f"  {tg['name']}: {fmt(tg['measured'], '.1f')}x ({tg['limit']})")

@@ -14,7 +14,7 @@ import pytest
 
 from conftest import ROOT, tool
 from harmonic_mpi.maps.synthetic import rooms
-from harmonic_mpi.mpi.balance import (MG_DRIFT, Lean, neighbour_cuts, predicted_seconds, split_shares,
+from harmonic_mpi.mpi.balance import (MG_DRIFT, leans_alike, neighbour_cuts, predicted_seconds, split_shares,
                                       weighted_split, worth_moving)
 from harmonic_mpi.mpi.decomposition import Decomposition
 
@@ -117,24 +117,17 @@ def test_a_move_must_pay():
     assert np.allclose(predicted_seconds(w, old, [2.0, 1.0]), [25.0, 50.0])
 
 
-def test_a_multigrid_move_waits_for_two_windows_that_lean_alike():
-    """One window's dip must not move multigrid's cuts: the next must lean the same
-    way; one that would not move, or leans the other way, starts the count again."""
+def test_a_multigrid_move_is_confirmed_by_a_window_that_leans_alike():
+    """One window's dip must not move multigrid's cuts: the move it asks for is made
+    only if the next window would move every cut the same way (not as far, maybe)."""
     old = [(0, 64), (64, 128)]
     down, up = [(0, 96), (96, 128)], [(0, 32), (32, 128)]
-    lean = Lean()
-    assert not lean.agrees(old, down)
-    assert lean.agrees(old, [(0, 80), (80, 128)])          # the same way, not as far
-    lean.forget()
-    assert not lean.agrees(old, down)
-    assert not lean.agrees(old, up)                       # the other way: count again
-    assert lean.agrees(old, up)
-    lean.forget()
-    assert not lean.agrees(old, up)
+    assert leans_alike(old, down, [(0, 80), (80, 128)])
+    assert not leans_alike(old, down, up)
+    assert not leans_alike(old, down, old)                # the next window would not move
     three = [(0, 40), (40, 80), (80, 128)]
-    assert not lean.agrees(three, [(0, 48), (48, 72), (72, 128)])
-    assert not lean.agrees(three, [(0, 48), (48, 88), (88, 128)])   # the second cut turned
-    assert lean.agrees(three, [(0, 48), (48, 96), (96, 128)])
+    assert leans_alike(three, [(0, 48), (48, 72), (72, 128)], [(0, 56), (56, 76), (76, 128)])
+    assert not leans_alike(three, [(0, 48), (48, 72), (72, 128)], [(0, 48), (48, 88), (88, 128)])
 
 
 def test_balance_is_an_option_with_a_one_line_error():
@@ -362,6 +355,7 @@ def test_multigrid_moves_its_cuts_between_cycles_and_keeps_the_field(hosts, scen
     ref, ref_field = even(*extra, sweeps=cycles)
     b = got["balance"]
     assert b["repartitions"] >= 1 and b["shares"][1] < 0.42, b
+    assert b["moves_asked"] >= b["repartitions"], b          # a dropped move is asked, not made
     assert all(c % 2 ** (got["decomposition"]["relaxed_levels"] + 1) == 0
                for e in b["log"] for c in e["cuts"]), b["log"]
     field, want = np.load(tmp_path / "b.npy"), np.load(ref_field)

@@ -216,3 +216,60 @@ def test_lost_slave_ends_the_job_naming_it(kind, extra):
     assert got.returncode != 0
     assert "lost rank 2" in got.stderr, got.stderr
     assert time.monotonic() - t < 60
+
+
+_DROP = r"""
+import sys
+import numpy as np
+from mpi4py import MPI
+from harmonic_mpi.maps.synthetic import rooms
+from harmonic_mpi.mpi.decomposition import Decomposition
+from harmonic_mpi.mpi.guard import wait
+from harmonic_mpi.mpi.tags import TAG_MG_HEAD
+from harmonic_mpi.multigrid.distributed import HEAD, decompose, master_parts, master_sends, take_part
+from harmonic_mpi.multigrid.hierarchy import build
+from harmonic_mpi.multigrid.replan import moved_shape
+from harmonic_mpi.problem import Problem
+
+comm = MPI.COMM_WORLD
+b = rooms(256, seed=2)
+free = np.argwhere(~b)
+p = Problem.build(b, [tuple(int(v) for v in free[-1][::-1])])
+levels = build(p.links_p)
+active = p.links_p[1:-1, 1:-1] != 0
+first, d = decompose(lambda a: Decomposition.strips(active, 2, align=a), levels)
+step = 2 ** (d + 1)
+cut = first.row_ranges[0][1] + 2 * step                 # the move: part 0 takes two blocks more
+moved = Decomposition(first.shape, first.dims, [(0, cut), (cut, 256)], first.col_ranges)
+depth = 2
+if comm.rank == 0:
+    prepared = master_parts(p, moved, depth, levels, d)
+    reqs = master_sends(comm, prepared, [0, 1])
+    after = np.full(HEAD, 42, dtype=np.int64)      # what comes next must match next
+    reqs += [comm.Isend(after, dest=r, tag=TAG_MG_HEAD) for r in (1, 2)]
+    wait(reqs, 60, "sends")
+else:
+    s = comm.rank - 1
+    old = first.block(p.links_p, s, depth).shape
+    shape = moved_shape(old, first.row_ranges[s], moved.row_ranges[s])
+    assert shape == moved.block(p.links_p, s, depth).shape, (shape, old)
+    take_part(comm, shape, s, wait, 60)
+    got = np.zeros(HEAD, dtype=np.int64)
+    wait([comm.Irecv(got, source=0, tag=TAG_MG_HEAD)], 60, "the next message")
+    assert (got == 42).all(), got
+    print(f"part {s}: drained {d} relaxed levels, next message matched", flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_a_dropped_move_takes_every_message_rank_0_sent_for_it():
+    """A multigrid move the next window does not confirm is dropped (``Move.drop``):
+    each part receives what rank 0 sent for the new cuts, plans and coarse levels
+    included, and lets it go, so that the next message on the same tags is the next
+    one sent, not a leftover of the move."""
+    r = subprocess.run([MPIEXEC, "-n", "3", sys.executable, "-c", _DROP], capture_output=True,
+                       text=True, timeout=120, env=ENV)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = sorted(line for line in r.stdout.splitlines() if line.startswith("part "))
+    assert len(lines) == 2 and all("next message matched" in x for x in lines), r.stdout
+    assert "drained 0 " not in r.stdout          # the plans of relaxed levels were in the move

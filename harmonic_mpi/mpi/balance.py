@@ -27,9 +27,9 @@ WINDOW_SECONDS = 0.5        # a rate is measured over at least this much of the 
 DRIFT = 0.10                # repartition when the slowest strip is 10% over the balance
 # multigrid's move rebuilds every part's levels on rank 0 (``multigrid.replan``) and
 # costs each part a switch of 1.4 to 1.6 s at 4096^2: only a large imbalance pays for
-# that, and only one seen in two windows in a row (``Lean``): one cycle's rates on this
-# 2-core VM dipped by 30 to 40% now and then, and a move made on such a dip split two
-# equal slaves 62/38 (bench_scaling, 2026-12-22: 40.7 s against 34 to 38 s even)
+# that, and only one that the next window confirms (``leans_alike``): one cycle's rates
+# on this 2-core VM dipped by 30 to 40% now and then, and a move made on such a dip
+# split two equal slaves 62/38 (bench_scaling, 2026-12-22: 40.7 s against 34 to 38 s)
 MG_DRIFT = 0.25
 LOG_ENTRIES = 256           # balance exchanges a level logs (time, cuts, rates)
 
@@ -114,23 +114,13 @@ def worth_moving(row_weights, old, new, rates, drift: float = DRIFT) -> bool:
     return after < before / (1 + drift)
 
 
-class Lean:
-    """Which way a window would move the cuts, remembered for the next window: a
-    move that must be seen twice is made when two windows in a row lean the same
-    way (each of its cuts up, down or kept alike)."""
-
-    def __init__(self):
-        self.way = None
-
-    def agrees(self, old, new) -> bool:
-        """This window would move ``old`` to ``new``: did the one before lean so too?"""
-        way = tuple(int(np.sign(b[0] - a[0])) for a, b in zip(old, new))
-        seen, self.way = self.way == way, way
-        return seen
-
-    def forget(self) -> None:
-        """A window that would not move, or a move made: start again."""
-        self.way = None
+def leans_alike(old, a, b) -> bool:
+    """Would cuts ``a`` and ``b`` both move ``old``'s the same way (each cut up, down
+    or kept, alike)?  A multigrid move is made only when the window after the one
+    that asked for it leans as it did (``replan.Move.sure``)."""
+    def way(new):
+        return [int(np.sign(y[0] - x[0])) for x, y in zip(old, new)]
+    return way(a) == way(b)
 
 
 def calibrate(kb, seconds: float = CALIBRATE_SECONDS, n: int = 256) -> float:

@@ -14,7 +14,8 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
-from .balance import LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, Lean, RateMeter, neighbour_cuts, worth_moving
+from .balance import (LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, RateMeter, leans_alike, neighbour_cuts,
+                      worth_moving)
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -67,7 +68,7 @@ class LevelBlock:
         self.balance_due = False        # the parts exchange their rates at this check
         self.move = None                # multigrid: a move asked of rank 0 (``replan.Move``)
         self.move_ready = False         # ... whose levels every part has: make it now
-        self.lean = Lean()              # multigrid: a move is asked when two windows agree
+        self.dropped = 0                # multigrid: moves the next window did not confirm
         self._count_cells()
 
     def run_rate(self) -> float:
@@ -273,9 +274,12 @@ class LevelBlock:
         levels have come is made; the window's rates are gathered, logged, and the
         cuts moved when that pays (``worth_moving``) and no move is under way."""
         moved = False
-        if self.move_ready:
-            self._finish_move()
-            moved = True
+        if self.move_ready and self.move.sure is not None:
+            if self.move.sure:
+                self._finish_move()
+                moved = True
+            else:
+                self._drop_move()
         if not self.balance_due:
             self._log(since, 1.0, self.estimate)
             return moved
@@ -285,25 +289,25 @@ class LevelBlock:
         # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
         # follow an average that halves the weight of each older window.  A multigrid
         # window is a whole cycle and a move is rare and dear: its cuts follow the
-        # newest window, all at once, but only when the window before leaned the same
-        # way (``balance.Lean``), since one cycle's rate can dip by a third
+        # newest window, all at once, and are made only when the next window leans
+        # the same way (``Move.sure``), since one cycle's rate can dip by a third
         if self.estimate is None or self.stepper is not None:
             self.estimate = rates
         else:
             self.estimate = 0.5 * (self.estimate + rates)
-        if not moved and self.move is None:
+        if not moved and (self.move is None or self.move.sure is None):
             old = self.dec.row_ranges
             step, rows, drift = self._move_rules()
             new = neighbour_cuts(self.line_cells, old, self.estimate, rows, step)
-            if not worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else [])):
-                self.lean.forget()
-            elif self.stepper is None:
+            pays = worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else []))
+            if self.move is not None:                     # this window confirms it, or not
+                self.move.sure = pays and leans_alike(old, new, self.move.ranges)
+            elif pays and self.stepper is None:
                 self.migrate(new)
                 moved = True
-            elif self.lean.agrees(old, new):
+            elif pays:
                 from ..multigrid.replan import Move
                 self.move = Move(self.stepper, new)       # rank 0 builds; the cycles go on
-                self.lean.forget()
         self._log(since, float(moved), rates)
         return moved
 
@@ -315,11 +319,19 @@ class LevelBlock:
         self.migrate_seconds = spent + time.perf_counter() - t0
         self._stolen_mark = guard.stolen[0]
 
+    def _drop_move(self):
+        t0 = time.perf_counter()
+        self.move.drop()
+        self.move, self.move_ready = None, False
+        self.dropped += 1
+        self.migrate_seconds += time.perf_counter() - t0
+        self._stolen_mark = guard.stolen[0]
+
     def end_move(self):
-        """The loop is over with a move asked: rank 0's levels for it are taken (its
-        sends must complete), and the parts then go back to the first layout."""
+        """The loop is over with a move asked: rank 0's levels for it are taken and let
+        go (its sends must complete)."""
         if self.move is not None:
-            self._finish_move(go_on=False)
+            self._drop_move()
 
     def _log(self, since, moved, rates):
         if len(self.log) < LOG_ENTRIES - 1 or moved < 0:

@@ -50,11 +50,13 @@ class Balance:
     move_seconds: float
     log: list
     loop_end_unix: float | None = None           # when the level's loop ended (with a log)
+    asked: int = 0                               # multigrid: moves asked of rank 0 (some dropped)
 
     def fields(self) -> dict:
         return {"mode": self.mode, "ranks": self.ranks, "shares": self.shares, "rates": self.rates,
                 "calibrated_rates": self.calibrated, "repartitions": self.repartitions,
                 "move_seconds": self.move_seconds, "loop_end_unix": self.loop_end_unix,
+                "moves_asked": self.asked,
                 "log": [{"t": t, "unix": unix, "sweeps": sweeps, "moved": moved, "cuts": cuts,
                          "rates": rates} for t, unix, sweeps, moved, cuts, rates in self.log]}
 
@@ -274,7 +276,8 @@ class Round:
         cal = self.master.calibrated
         return Balance(mode, lv.ranks, [float(c / max(cells.sum(), 1)) for c in cells], rates,
                        [cal[s] for s in lv.group] if cal else None, int(rows["moves"].max()),
-                       float(rows["migrate_seconds"].max()), log, end)
+                       float(rows["migrate_seconds"].max()), log, end,
+                       self.master.replanner.asked.get(k, 0) if self.master.replanner else 0)
 
     # -- the persistent round's commands ----------------------------------------------
 

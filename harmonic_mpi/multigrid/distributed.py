@@ -168,11 +168,30 @@ def receive_part(world, block, wait, timeout, sleep=0.0) -> PartMultigrid:
     ``PartMultigrid`` that runs it.  With ``HARMONIC_MG_CLOCK`` set (a folder; the
     benchmarks set it) the part times its cycle by level and phase and writes
     the rows there at the end of the round (``write_clock``)."""
+    fine, plevels, got = _receive(world, block.links.shape, block.part, wait, timeout)
+    coarse = layout = None
+    if got is not None:
+        levels, layout = got
+        coarse = CoarseSolver(levels)
+    clock = CycleClock() if os.environ.get(CLOCK_ENV) else None
+    return PartMultigrid(block, fine, plevels, coarse, layout, timeout, wait, sleep, clock)
+
+
+def take_part(world, shape, part: int, wait, timeout) -> None:
+    """A part's messages from ``master_sends``, for a block of ``shape``, received and
+    let go: a move that was not confirmed (``replan.Move.drop``) still takes rank
+    0's sends, so that they complete and the next ones match."""
+    _receive(world, shape, part, wait, timeout)
+
+
+def _receive(world, shape, part: int, wait, timeout):
+    """The messages of ``master_sends`` for part ``part`` whose block has ``shape``:
+    its ``FinePart``, its relaxed levels' plans, and for the coarse rank the levels
+    from D on with their ``Layout`` (else None)."""
     what = "lost rank 0 (multigrid set-up)"
     head = np.zeros(HEAD, dtype=np.int64)
     wait([world.Irecv(head, source=0, tag=TAG_MG_HEAD)], timeout, what)
     n, nm, ne, total, distributed = (int(v) for v in head)
-    shape = block.links.shape
     arrays = [np.empty(shape, dtype=np.uint8)]
     if total:
         cells = shape[0] * shape[1]
@@ -182,12 +201,8 @@ def receive_part(world, block, wait, timeout, sleep=0.0) -> PartMultigrid:
     wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout, what)
     fine = FinePart(*arrays, total) if total else FinePart(arrays[0], None, None, None, None, None, 0)
     plevels = _receive_packed(world, wait, timeout, TAG_MG_PLAN) if distributed else []
-    coarse = layout = None
-    if block.part == 0 and total:
-        levels, layout = _receive_levels(world, wait, timeout)
-        coarse = CoarseSolver(levels)
-    clock = CycleClock() if os.environ.get(CLOCK_ENV) else None
-    return PartMultigrid(block, fine, plevels, coarse, layout, timeout, wait, sleep, clock)
+    got = _receive_levels(world, wait, timeout) if part == 0 and total else None
+    return fine, plevels, got
 
 
 def write_clock(part: PartMultigrid, rank: int) -> None:

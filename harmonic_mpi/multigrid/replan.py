@@ -11,10 +11,15 @@ rank 0 seconds at 4096^2.  So a move goes in two steps:
    and then a word to each part that they are there (``Replanner``).  Meanwhile
    the parts go on cycling on the old cuts: the build costs them nothing where rank
    0 has a core of its own.
-2. At the first check where every part has that word (``Move.arrived``, reduced
-   with the check), each part moves its cells' field and links to the new strips
-   (``migrate``), receives its levels, and goes on from the moved field with the
-   back-off, the clock and the waits it had (``PartMultigrid.carry``).
+2. The next window's rates confirm the move or not (``Move.sure``): one cycle's
+   rate can dip by a third, and a move made on such a dip split two equal slaves
+   62/38.  The build takes longer than a window, so waiting for it costs nothing.
+3. At the first check where every part has that word (``Move.arrived``, reduced
+   with the check) and the move is confirmed, each part moves its cells' field and
+   links to the new strips (``migrate``), receives its levels, and goes on from the
+   moved field with the back-off, the clock and the waits it had
+   (``PartMultigrid.carry``).  A move that was not confirmed is dropped: its
+   levels are received and let go (``Move.drop``).
 
 The cycle is rebuilt, not the field: the iterate after the move is the one
 before, and the solve converges to the same field (within tol) as any other
@@ -32,7 +37,7 @@ from ..mpi.decomposition import Decomposition
 from ..mpi.guard import wait
 from ..mpi.tags import TAG_MG_REPLAN
 from ..mpi.wire import POLL
-from .distributed import master_parts, master_sends, receive_part
+from .distributed import master_parts, master_sends, receive_part, take_part
 
 
 def request_words(world_size: int) -> int:
@@ -48,6 +53,7 @@ class Move:
     def __init__(self, part, ranges):
         b = self.b = part.b
         self.part, self.ranges = part, [tuple(r) for r in ranges]
+        self.sure = None            # the next window: True, it confirms the move; False, drop it
         world = b.world
         self._word = np.zeros(1, dtype=np.int64)
         self._ready = world.Irecv(self._word, source=0, tag=TAG_MG_REPLAN)
@@ -77,6 +83,20 @@ class Move:
         return new
 
 
+    def drop(self) -> None:
+        """Rank 0's levels for this move, received and let go: the cuts stay."""
+        part, b = self.part, self.b
+        part._wait([self._ready], "lost rank 0 (multigrid move)")
+        shape = moved_shape(b.links.shape, b.dec.row_ranges[b.part], self.ranges[b.part])
+        take_part(b.world, shape, b.part, part._guard, part.timeout)
+
+
+def moved_shape(shape, old, new) -> tuple:
+    """A strip's padded block shape once its rows ``old`` become ``new``: the ghost
+    rows and the columns stay."""
+    return (shape[0] - (old[1] - old[0]) + (new[1] - new[0]), shape[1])
+
+
 class Replanner:
     """Rank 0's side: one standing receive per slave for a move request; each one
     answered with the level's parts for its new cuts, then the word (sent without
@@ -90,6 +110,7 @@ class Replanner:
         self.reqs = {r: self._listen(r) for r in range(1, size)}
         self.sending = []                       # (the sends, the arrays they send)
         self.moves, self.seconds = 0, 0.0       # rank 0's time building the new parts
+        self.asked = {}                         # per level, the moves asked (confirmed or dropped)
 
     def _listen(self, r):
         return self.comm.Irecv(self.bufs[r], source=r, tag=TAG_MG_REPLAN)
@@ -116,6 +137,7 @@ class Replanner:
         reqs += [self.comm.Isend(word, dest=s + 1, tag=TAG_MG_REPLAN) for s in lv.group]
         self.sending.append((reqs, (prepared, word)))
         self.moves += 1
+        self.asked[k] = self.asked.get(k, 0) + 1
         self.seconds += time.perf_counter() - t0
 
     def close(self) -> None:
