@@ -117,9 +117,9 @@ def test_a_move_must_pay():
     assert np.allclose(predicted_seconds(w, old, [2.0, 1.0]), [25.0, 50.0])
 
 
-def test_a_multigrid_move_is_confirmed_by_a_window_that_leans_alike():
-    """One window's dip must not move multigrid's cuts: the move it asks for is made
-    only if the next window would move every cut the same way (not as far, maybe)."""
+def test_a_multigrid_move_needs_two_windows_that_lean_alike():
+    """One window's dip must not move multigrid's cuts: a move is asked only when the
+    window before would have moved every cut the same way (not as far, maybe)."""
     old = [(0, 64), (64, 128)]
     down, up = [(0, 96), (96, 128)], [(0, 32), (32, 128)]
     assert leans_alike(old, down, [(0, 80), (80, 128)])
@@ -355,7 +355,7 @@ def test_multigrid_moves_its_cuts_between_cycles_and_keeps_the_field(hosts, scen
     ref, ref_field = even(*extra, sweeps=cycles)
     b = got["balance"]
     assert b["repartitions"] >= 1 and b["shares"][1] < 0.42, b
-    assert b["moves_asked"] >= b["repartitions"], b          # a dropped move is asked, not made
+    assert b["moves_asked"] >= 1, b              # rank 0 built the parts' levels for it
     assert all(c % 2 ** (got["decomposition"]["relaxed_levels"] + 1) == 0
                for e in b["log"] for c in e["cuts"]), b["log"]
     field, want = np.load(tmp_path / "b.npy"), np.load(ref_field)

@@ -27,7 +27,7 @@ WINDOW_SECONDS = 0.5        # a rate is measured over at least this much of the 
 DRIFT = 0.10                # repartition when the slowest strip is 10% over the balance
 # multigrid's move rebuilds every part's levels on rank 0 (``multigrid.replan``) and
 # costs each part a switch of 1.4 to 1.6 s at 4096^2: only a large imbalance pays for
-# that, and only one that the next window confirms (``leans_alike``): one cycle's rates
+# that, and only one that two windows in a row show (``leans_alike``): one cycle's rates
 # on this 2-core VM dipped by 30 to 40% now and then, and a move made on such a dip
 # split two equal slaves 62/38 (bench_scaling, 2026-12-22: 40.7 s against 34 to 38 s)
 MG_DRIFT = 0.25
@@ -116,8 +116,8 @@ def worth_moving(row_weights, old, new, rates, drift: float = DRIFT) -> bool:
 
 def leans_alike(old, a, b) -> bool:
     """Would cuts ``a`` and ``b`` both move ``old``'s the same way (each cut up, down
-    or kept, alike)?  A multigrid move is made only when the window after the one
-    that asked for it leans as it did (``replan.Move.sure``)."""
+    or kept, alike)?  A multigrid move is asked only when two windows in a row lean
+    alike (``LevelBlock.rebalance``)."""
     def way(new):
         return [int(np.sign(y[0] - x[0])) for x, y in zip(old, new)]
     return way(a) == way(b)

@@ -68,7 +68,8 @@ class LevelBlock:
         self.balance_due = False        # the parts exchange their rates at this check
         self.move = None                # multigrid: a move asked of rank 0 (``replan.Move``)
         self.move_ready = False         # ... whose levels every part has: make it now
-        self.dropped = 0                # multigrid: moves the next window did not confirm
+        self.leaned = None              # multigrid: the cuts the last window would have moved to
+        self.dropped = 0                # multigrid: moves asked and let go (at the loop's end)
         self._count_cells()
 
     def run_rate(self) -> float:
@@ -274,12 +275,9 @@ class LevelBlock:
         levels have come is made; the window's rates are gathered, logged, and the
         cuts moved when that pays (``worth_moving``) and no move is under way."""
         moved = False
-        if self.move_ready and self.move.sure is not None:
-            if self.move.sure:
-                self._finish_move()
-                moved = True
-            else:
-                self._drop_move()
+        if self.move_ready:
+            self._finish_move()
+            moved = True
         if not self.balance_due:
             self._log(since, 1.0, self.estimate)
             return moved
@@ -289,25 +287,28 @@ class LevelBlock:
         # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
         # follow an average that halves the weight of each older window.  A multigrid
         # window is a whole cycle and a move is rare and dear: its cuts follow the
-        # newest window, all at once, and are made only when the next window leans
-        # the same way (``Move.sure``), since one cycle's rate can dip by a third
+        # newest window, all at once, and it is asked only when the window before
+        # leaned the same way (``balance.leans_alike``), since one cycle's rate can dip
+        # by a third.  (Asking at once and letting the next window confirm or drop the
+        # move was tried: rank 0's builds for the asks then shared the slaves' cores
+        # here, skewed the confirming windows, and 10 of 12 asks were dropped)
         if self.estimate is None or self.stepper is not None:
             self.estimate = rates
         else:
             self.estimate = 0.5 * (self.estimate + rates)
-        if not moved and (self.move is None or self.move.sure is None):
+        if not moved and self.move is None:
             old = self.dec.row_ranges
             step, rows, drift = self._move_rules()
             new = neighbour_cuts(self.line_cells, old, self.estimate, rows, step)
             pays = worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else []))
-            if self.move is not None:                     # this window confirms it, or not
-                self.move.sure = pays and leans_alike(old, new, self.move.ranges)
-            elif pays and self.stepper is None:
+            leaned, self.leaned = self.leaned, (new if pays else None)
+            if pays and self.stepper is None:
                 self.migrate(new)
                 moved = True
-            elif pays:
+            elif pays and leaned is not None and leans_alike(old, leaned, new):
                 from ..multigrid.replan import Move
                 self.move = Move(self.stepper, new)       # rank 0 builds; the cycles go on
+                self.leaned = None
         self._log(since, float(moved), rates)
         return moved
 

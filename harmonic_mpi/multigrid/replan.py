@@ -5,21 +5,19 @@ A relaxation solver's strips move rows between neighbours and go on
 (``partition.plan_levels``), which only rank 0 has whole, and building them takes
 rank 0 seconds at 4096^2.  So a move goes in two steps:
 
-1. At a check where the parts agree that a move pays (``balance.MG_DRIFT``), the
-   level's first part sends rank 0 the new cuts (``Move``).  Rank 0 builds every
+1. At a check where the parts agree that a move pays (``balance.MG_DRIFT``) and the
+   window before leaned the same way (``balance.leans_alike``), the level's first
+   part sends rank 0 the new cuts (``Move``).  Rank 0 builds every
    part's levels for them (``master_parts``), sends them as at the round's set-up
    and then a word to each part that they are there (``Replanner``).  Meanwhile
    the parts go on cycling on the old cuts: the build costs them nothing where rank
    0 has a core of its own.
-2. The next window's rates confirm the move or not (``Move.sure``): one cycle's
-   rate can dip by a third, and a move made on such a dip split two equal slaves
-   62/38.  The build takes longer than a window, so waiting for it costs nothing.
-3. At the first check where every part has that word (``Move.arrived``, reduced
-   with the check) and the move is confirmed, each part moves its cells' field and
-   links to the new strips (``migrate``), receives its levels, and goes on from the
-   moved field with the back-off, the clock and the waits it had
-   (``PartMultigrid.carry``).  A move that was not confirmed is dropped: its
-   levels are received and let go (``Move.drop``).
+2. At the first check where every part has that word (``Move.arrived``, reduced
+   with the check), each part moves its cells' field and links to the new strips
+   (``migrate``), receives its levels, and goes on from the moved field with the
+   back-off, the clock and the waits it had (``PartMultigrid.carry``).  A move
+   still under way when the loop ends is dropped: its levels are received and let
+   go (``Move.drop``), so that rank 0's sends complete.
 
 The cycle is rebuilt, not the field: the iterate after the move is the one
 before, and the solve converges to the same field (within tol) as any other
@@ -53,7 +51,6 @@ class Move:
     def __init__(self, part, ranges):
         b = self.b = part.b
         self.part, self.ranges = part, [tuple(r) for r in ranges]
-        self.sure = None            # the next window: True, it confirms the move; False, drop it
         world = b.world
         self._word = np.zeros(1, dtype=np.int64)
         self._ready = world.Irecv(self._word, source=0, tag=TAG_MG_REPLAN)
