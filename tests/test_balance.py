@@ -229,6 +229,29 @@ def test_a_host_slow_from_the_start_gets_less_and_the_field_is_the_same(hosts, s
 
 @pytest.mark.exclusive
 @pytest.mark.slow
+def test_multigrid_starts_even_under_dynamic_and_follows_the_calibration_under_static(hosts, scene):
+    """The calibration's 0.3 s can time equal slaves far apart, so multigrid under
+    ``dynamic`` starts from even cuts and leaves a slow host to its moves; under
+    ``static`` the calibration is all the balance there is, and its split is kept."""
+    slow = hosts.names[2]
+    hosts.limit(slow, HOLD)
+    try:
+        got = {mode: _plan(hosts, scene, "--solver", "multigrid", "--balance", mode, sweeps=4)
+               for mode in ("dynamic", "static")}
+    finally:
+        hosts.limit(slow, None)
+    for mode, out in got.items():
+        cal = out["balance"]["calibrated_rates"]
+        assert cal[1] < 0.75 * cal[0], (mode, cal)        # the calibration saw the held host
+    dyn = got["dynamic"]                     # four cycles: too few for a move
+    assert dyn["balance"]["repartitions"] == 0, dyn["balance"]
+    assert dyn["decomposition"]["rows"] == [[0, N // 2], [N // 2, N]], dyn["decomposition"]
+    assert got["static"]["balance"]["shares"][1] < 0.42, got["static"]["balance"]
+    assert got["static"]["decomposition"]["rows"][0][1] > N // 2
+
+
+@pytest.mark.exclusive
+@pytest.mark.slow
 def test_blocks_follow_the_calibration(hosts, scene, even, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
     the same bits; blocks never move their cuts mid-run."""

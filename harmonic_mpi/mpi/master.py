@@ -85,6 +85,13 @@ class Master:
             return None
         if self.rates is None:
             self.rates = self.calibrate()
+        if job.solver == "multigrid" and job.balance == "dynamic" and self.rates is self.calibrated:
+            # the calibration's 0.3 s timed two equal slaves 56% apart here, and its split
+            # then held the whole solve back (bench_scaling: 1024^2 cut at 384 of 1024,
+            # 2048^2 at 1312 of 2048, in one run); multigrid's cuts move when two cycles
+            # show a slow host, so its first split is even.  A round's own rates (the
+            # service's next round) are whole loops, and are followed
+            return None
         return split_shares([self.rates[s] for s in group], job.solver)
 
     def _decompose(self, job, p, active, group):
