@@ -31,9 +31,11 @@ import numpy as np
 from ..jit import njit
 
 # a level is relaxed on the slaves while it has at least this many nodes a part.
-# Not yet chosen by measurement: at 4096^2 with two slaves it relaxes 5 levels,
-# whose ghost swaps took 0.18 s of a 2.25 s cycle, and the gathered level 6 (~4100
-# nodes) 83 ms; the threshold that minimises the two is still to be measured
+# Measured (scripts/mg_threshold.py, rooms 4096^2, two slaves, best of two runs):
+# 512 -> 7 relaxed levels, 38.7 s; 1024 -> 6, 42.0 s; 2048 -> 5, 34.7 s; 8192 -> 4,
+# 35.6 s.  Below ~2048 nodes a part a level's visits (2^(l-1) a cycle, each with
+# three ghost swaps) cost more in waits and per-visit overhead than its serial
+# solve on the coarse rank would
 DISTRIBUTE_ABOVE = 2048
 
 
