@@ -8,6 +8,7 @@ The commands run as ``python -m harmonic_mpi.cli.plan`` with this tree first on 
 path, so that they test this tree whatever harmonic-plan is installed."""
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -270,6 +271,7 @@ def test_a_dropped_move_takes_every_message_rank_0_sent_for_it():
     r = subprocess.run([MPIEXEC, "-n", "3", sys.executable, "-c", _DROP], capture_output=True,
                        text=True, timeout=120, env=ENV)
     assert r.returncode == 0, r.stderr[-2000:]
-    lines = sorted(line for line in r.stdout.splitlines() if line.startswith("part "))
-    assert len(lines) == 2 and all("next message matched" in x for x in lines), r.stdout
-    assert "drained 0 " not in r.stdout          # the plans of relaxed levels were in the move
+    # mpiexec forwards the ranks' output in chunks: two lines can come joined
+    got = re.findall(r"part (\d): drained (\d+) relaxed levels, next message matched", r.stdout)
+    assert sorted(p for p, _ in got) == ["0", "1"], r.stdout
+    assert all(int(d) > 0 for _, d in got), r.stdout    # the relaxed levels' plans were in the move
