@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -31,7 +32,6 @@ WRAP = ("import sys; import harmonic_mpi.multigrid.partition as P; "
 
 
 def one(m: dict, ranks: int, above: int) -> dict:
-    import os
     plan = [str(m["path"]), "--start", *map(str, m["start"]), "--goal", *map(str, m["goal"]),
             "--solver", "multigrid", "--format", "json", "--mpi-timeout", str(MG_MPI_TIMEOUT)]
     cmd = [shutil.which("mpiexec") or "mpiexec", "-n", str(ranks), sys.executable, "-c", WRAP,

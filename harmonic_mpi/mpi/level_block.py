@@ -14,8 +14,8 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
-from .balance import (LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, RateMeter, leans_alike, neighbour_cuts,
-                      worth_moving)
+from .balance import (DRIFT, LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, RateMeter, leans_alike,
+                      neighbour_cuts, worth_moving)
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -69,7 +69,6 @@ class LevelBlock:
         self.move = None                # multigrid: a move asked of rank 0 (``replan.Move``)
         self.move_ready = False         # ... whose levels every part has: make it now
         self.leaned = None              # multigrid: the cuts the last window would have moved to
-        self.dropped = 0                # multigrid: moves asked and let go (at the loop's end)
         self._count_cells()
 
     def run_rate(self) -> float:
@@ -260,7 +259,7 @@ class LevelBlock:
         whole blocks of its relaxed levels' nodes and two blocks of rows
         (``partition.choose_distributed``), and moves only for a large imbalance."""
         if self.stepper is None:
-            return 1, MIN_ROWS, None
+            return 1, MIN_ROWS, DRIFT
         step = 2 ** (self.relaxed_levels + 1)
         return step, max(MIN_ROWS, 2 * step), MG_DRIFT
 
@@ -300,7 +299,7 @@ class LevelBlock:
             old = self.dec.row_ranges
             step, rows, drift = self._move_rules()
             new = neighbour_cuts(self.line_cells, old, self.estimate, rows, step)
-            pays = worth_moving(self.line_cells, old, new, self.estimate, *([drift] if drift else []))
+            pays = worth_moving(self.line_cells, old, new, self.estimate, drift)
             leaned, self.leaned = self.leaned, (new if pays else None)
             if pays and self.stepper is None:
                 self.migrate(new)
@@ -312,27 +311,23 @@ class LevelBlock:
         self._log(since, float(moved), rates)
         return moved
 
-    def _finish_move(self, go_on: bool = True):
+    def _finish_move(self, make: bool = True):
+        """The move asked of rank 0 made (``make``) or dropped; its waits are neither
+        relaxing nor slowness."""
         t0, spent = time.perf_counter(), self.migrate_seconds
-        self.stepper = self.move.finish(go_on)            # the field moves with it
+        if make:
+            self.stepper = self.move.finish()             # the field moves with it
+        else:
+            self.move.drop()
         self.move, self.move_ready = None, False
-        # the move's waits are neither relaxing nor slowness
         self.migrate_seconds = spent + time.perf_counter() - t0
-        self._stolen_mark = guard.stolen[0]
-
-    def _drop_move(self):
-        t0 = time.perf_counter()
-        self.move.drop()
-        self.move, self.move_ready = None, False
-        self.dropped += 1
-        self.migrate_seconds += time.perf_counter() - t0
         self._stolen_mark = guard.stolen[0]
 
     def end_move(self):
         """The loop is over with a move asked: rank 0's levels for it are taken and let
         go (its sends must complete)."""
         if self.move is not None:
-            self._drop_move()
+            self._finish_move(make=False)
 
     def _log(self, since, moved, rates):
         if len(self.log) < LOG_ENTRIES - 1 or moved < 0:

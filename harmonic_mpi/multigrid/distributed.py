@@ -179,8 +179,8 @@ def receive_part(world, block, wait, timeout, sleep=0.0) -> PartMultigrid:
 
 def take_part(world, shape, part: int, wait, timeout) -> None:
     """A part's messages from ``master_sends``, for a block of ``shape``, received and
-    let go: a move that was not confirmed (``replan.Move.drop``) still takes rank
-    0's sends, so that they complete and the next ones match."""
+    let go: a move still under way when the loop ends (``replan.Move.drop``) still
+    takes rank 0's sends, so that they complete and the next ones match."""
     _receive(world, shape, part, wait, timeout)
 
 

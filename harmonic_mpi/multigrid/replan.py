@@ -27,8 +27,6 @@ made.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..mpi.decomposition import Decomposition
@@ -65,20 +63,16 @@ class Move:
         """Rank 0 has sent this part its levels for the new cuts."""
         return bool(self._ready.Test())
 
-    def finish(self, go_on: bool = True):
+    def finish(self):
         """Every part of the level calls this at the same check: the field moves to
-        the new cuts, and the ``PartMultigrid`` for them is returned (``go_on``
-        False: the loop is over, the levels are taken only so that rank 0's sends
-        complete)."""
+        the new cuts, and the ``PartMultigrid`` for them is returned."""
         part, b = self.part, self.b
         part._wait([self._ready], "lost rank 0 (multigrid move)")
         b.migrate(self.ranges)
         new = receive_part(b.world, b, part._guard, part.timeout, part.sleep_arg)
         new.carry(part)
-        if go_on:
-            new.begin()
+        new.begin()
         return new
-
 
     def drop(self) -> None:
         """Rank 0's levels for this move, received and let go: the cuts stay."""
@@ -106,8 +100,7 @@ class Replanner:
         self.bufs = np.zeros((size, request_words(size)), dtype=np.int64)
         self.reqs = {r: self._listen(r) for r in range(1, size)}
         self.sending = []                       # (the sends, the arrays they send)
-        self.moves, self.seconds = 0, 0.0       # rank 0's time building the new parts
-        self.asked = {}                         # per level, the moves asked (confirmed or dropped)
+        self.asked = {}                         # per level, the moves built (made, or dropped at the end)
 
     def _listen(self, r):
         return self.comm.Irecv(self.bufs[r], source=r, tag=TAG_MG_REPLAN)
@@ -121,7 +114,6 @@ class Replanner:
         self.sending = [(reqs, keep) for reqs, keep in self.sending if not MPI.Request.Testall(reqs)]
 
     def _answer(self, msg) -> None:
-        t0 = time.perf_counter()
         k, parts = int(msg[0]), int(msg[1])
         lv = self.levels[k]
         problem, levels, open_links = self.plans[k]
@@ -133,9 +125,7 @@ class Replanner:
         word = np.ones(1, dtype=np.int64)          # after the sends: a part that sees it finds them
         reqs += [self.comm.Isend(word, dest=s + 1, tag=TAG_MG_REPLAN) for s in lv.group]
         self.sending.append((reqs, (prepared, word)))
-        self.moves += 1
         self.asked[k] = self.asked.get(k, 0) + 1
-        self.seconds += time.perf_counter() - t0
 
     def close(self) -> None:
         """The round is over: no request is left to come, every answer went."""
