@@ -4,12 +4,14 @@ office map (0.1 m cells, a 48-cell window): answers before and after convergence
 obstacle events, a flood of bad messages, the field, exits, arguments and CURVE."""
 import json
 import math
+import os
 import re
 import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -89,13 +91,51 @@ def angle(a, b):
 START, GOAL = (10, 24), (30, 29)          # a room, then down through its door to the hallway
 
 
+def queued_bytes(port: int) -> int:
+    """Bytes waiting in the receive queues of the connections accepted on ``port``
+    (Linux's /proc/net/tcp{,6}: rx_queue of each socket whose local port is ``port``)."""
+    total = 0
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if int(f[1].rsplit(":", 1)[1], 16) == port and f[3] == "01":    # ESTABLISHED
+                total += int(f[4].split(":")[1], 16)
+    return total
+
+
+def queued_together(p, sock, messages, timeout=10.0):
+    """Send ``messages`` on ``sock`` while the planner is held (SIGSTOP), and let it go
+    only once all their bytes wait in its TCP queue: its I/O thread then reads them in
+    one go and its loop finds the three queued together, as a pipelining client meant.
+    Without the hold, a client descheduled for a few ms between two sends lets the
+    planner converge (3 steps, 6 ms on the office window) before the last one arrives."""
+    port = int(p.endpoint.rsplit(":", 1)[1])
+    # one round trip first: the ZMTP handshake must not wait on the held planner
+    sock.send(P.encode(P.request("status", 99)))
+    assert [r["type"] for r in receive(sock, 1)] == ["status_ok"]
+    size = sum(2 + len(m) for m in messages)          # ZMTP short frames: flags, length
+    assert all(len(m) < 256 for m in messages)
+    before = queued_bytes(port)
+    os.kill(p.proc.pid, signal.SIGSTOP)
+    try:
+        for m in messages:
+            sock.send(m)
+        deadline = time.monotonic() + timeout
+        while queued_bytes(port) < before + size:
+            assert time.monotonic() < deadline, "the requests never reached the planner"
+            time.sleep(0.005)
+    finally:
+        os.kill(p.proc.pid, signal.SIGCONT)
+
+
 def test_command_before_and_after_convergence_follows_the_route(served, grid, capsys):
     p, c = served
     s = dealer(p.endpoint)
     try:   # pipelined: the get_command is queued behind set_goal, answered before sweeping
-        for i, (kind, fields) in enumerate([("set_robot", {**at(grid, *START), "theta": 0.0}),
-                                            ("set_goal", at(grid, *GOAL)), ("get_command", {})]):
-            s.send(P.encode(P.request(kind, 100 + i, **fields)))
+        queued_together(p, s, [P.encode(P.request(kind, 100 + i, **fields)) for i, (kind, fields)
+                               in enumerate([("set_robot", {**at(grid, *START), "theta": 0.0}),
+                                             ("set_goal", at(grid, *GOAL)),
+                                             ("get_command", {})])])
         replies = receive(s, 3)
     finally:
         s.close()
