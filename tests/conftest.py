@@ -117,10 +117,11 @@ _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 # hands each worker two files at the start, then one more as it runs low): the long
 # files first, longest first, so that none is left running alone at the end; the
 # drives with exclusive tests last, where the tests the other worker has in hand are
-# short, so that an exclusive test waits little for the machine.  Measured in
+# short, so that an exclusive test waits little for the machine; the compose file
+# after four others, by when .ci/run's build of its image ahead is done.  Measured in
 # docs/testing.md.
-FIRST = ("test_compose_run.py", "test_mpi.py", "test_mpi_multigrid.py", "test_install.py",
-         "test_controller.py", "test_cli.py", "test_netns_demo.py", "test_service_mpi.py")
+FIRST = ("test_mpi.py", "test_mpi_multigrid.py", "test_install.py", "test_controller.py",
+         "test_compose_run.py", "test_cli.py", "test_netns_demo.py", "test_service_mpi.py")
 LAST = ("test_balance.py", "test_view.py", "test_record.py", "test_loop_faults.py", "test_demo.py")
 
 

@@ -13,6 +13,7 @@ import os
 import shutil
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 
@@ -22,6 +23,9 @@ BASE = "python:3.11-slim-bookworm"
 BUILD_TIMEOUT = 600              # cold: the dependencies and the kernels' compile, minutes
 UP_TIMEOUT = 300                 # the build cached: the containers' start and the drive
 DOWN_TIMEOUT = 120
+# .ci/run builds the image ahead, while its demo drives, and names the file it writes
+# the build's status to once done ("none": no build was started)
+PREBUILD = os.environ.get("SPOTT_IMAGE_PREBUILD")
 
 
 def _ok(argv, timeout=30) -> bool:
@@ -56,6 +60,19 @@ WHY = why_not()
 pytestmark = pytest.mark.slow
 
 
+def _wait_for_prebuild(limit: float) -> str:
+    """How the build ahead ended ("no build ahead" without one), waiting ``limit`` at
+    most for its status file."""
+    if not PREBUILD:
+        return "no build ahead"
+    status, deadline = Path(PREBUILD), time.monotonic() + limit
+    while not status.exists():
+        if time.monotonic() > deadline:
+            return f"gave up after {limit:.0f} s"
+        time.sleep(0.5)
+    return f"status {status.read_text().strip()}"
+
+
 class Project:
     """One compose project, named for this test run, always taken down."""
 
@@ -69,10 +86,13 @@ class Project:
 
     def build(self):
         """The image, as `up --build` would build it: here, so that a cold build (minutes)
-        has its own bound and its own message, and each `up` finds every layer cached."""
+        has its own bound and its own message, and each `up` finds every layer cached.
+        A build ahead (.ci/run's) is waited for first: a second build beside it would
+        build the same layers again.  Ours then checks that every layer is in place."""
         t0 = time.monotonic()
+        waited = _wait_for_prebuild(BUILD_TIMEOUT)
         got = self.run("build", "-q", timeout=BUILD_TIMEOUT)
-        return got, time.monotonic() - t0
+        return got, time.monotonic() - t0, waited
 
     def up(self, *extra):
         t0 = time.monotonic()
@@ -115,9 +135,9 @@ def project():
     if WHY:
         pytest.skip(WHY)
     p = Project()
-    got, took = p.build()
+    got, took, waited = p.build()
     assert got.returncode == 0, f"the image did not build: {got.stderr[-3000:]}"
-    print(f"\nthe image built in {took:.0f} s")
+    print(f"\nthe image built in {took:.0f} s ({waited} for the build ahead)")
     yield p
     p.down()
 
