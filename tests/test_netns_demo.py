@@ -43,7 +43,6 @@ def _namespaces() -> set:
 
 
 def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
-    before = _namespaces()
     log = tmp_path / "controller.json"
     r = subprocess.run([str(SCRIPT), str(log)], cwd=ROOT, capture_output=True, text=True,
                        timeout=400, env={**os.environ, "SPOTT_TIMEOUT": "240",   # the script's
@@ -63,7 +62,11 @@ def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
     head, *slaves = final["hosts"]
     assert head.endswith("head") and sorted(h[-2:] for h in slaves) == ["w1", "w2"]
     assert len({h[:-2] for h in slaves} | {head[:-4]}) == 1       # this run's hosts
-    assert _namespaces() <= before                      # everything made was removed
+    # everything the script made was removed (its names: its tag, then the role; the
+    # other worker's namespace hosts, scripts/nshosts.py's, may come and go meanwhile)
+    tag = head[:-4]
+    made = {tag + role for role in ("br", "head", "w1", "w2", "robot", "link", "ctrl")}
+    assert not made & _namespaces(), sorted(made & _namespaces())
 
 
 def test_the_script_refuses_clearly_without_spott_node(tmp_path):
