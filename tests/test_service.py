@@ -4,14 +4,12 @@ office map (0.1 m cells, a 48-cell window): answers before and after convergence
 obstacle events, a flood of bad messages, the field, exits, arguments and CURVE."""
 import json
 import math
-import os
 import re
 import shutil
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -23,6 +21,8 @@ from harmonic_mpi.cli.plan import main as plan_main
 from harmonic_mpi.maps import load_map
 from harmonic_mpi.service import protocol as P
 from harmonic_mpi.service.client import Curve, PlannerClient, PlannerError, PlannerTimeout
+from harmonic_mpi.service.engine import FieldEngine
+from harmonic_mpi.service.server import Service, serve
 from harmonic_mpi.window import SlidingWindow
 from conftest import OFFICE, PLANNER_START_S as START_S, start_planner, tool
 
@@ -91,57 +91,43 @@ def angle(a, b):
 START, GOAL = (10, 24), (30, 29)          # a room, then down through its door to the hallway
 
 
-def queued_bytes(port: int) -> int:
-    """Bytes waiting in the receive queues of the connections accepted on ``port``
-    (Linux's /proc/net/tcp{,6}: rx_queue of each socket whose local port is ``port``)."""
-    total = 0
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        for line in Path(table).read_text().splitlines()[1:]:
-            f = line.split()
-            if int(f[1].rsplit(":", 1)[1], 16) == port and f[3] == "01":    # ESTABLISHED
-                total += int(f[4].split(":")[1], 16)
-    return total
-
-
-def queued_together(p, sock, messages, timeout=10.0):
-    """Send ``messages`` on ``sock`` while the planner is held (SIGSTOP), and let it go
-    only once all their bytes wait in its TCP queue: its I/O thread then reads them in
-    one go and its loop finds the three queued together, as a pipelining client meant.
-    Without the hold, a client descheduled for a few ms between two sends lets the
-    planner converge (3 steps, 6 ms on the office window) before the last one arrives."""
-    port = int(p.endpoint.rsplit(":", 1)[1])
-    # one round trip first: the ZMTP handshake must not wait on the held planner
-    sock.send(P.encode(P.request("status", 99)))
-    assert [r["type"] for r in receive(sock, 1)] == ["status_ok"]
-    size = sum(2 + len(m) for m in messages)          # ZMTP short frames: flags, length
-    assert all(len(m) < 256 for m in messages)
-    before = queued_bytes(port)
-    os.kill(p.proc.pid, signal.SIGSTOP)
+def test_a_command_pipelined_behind_set_goal_is_answered_before_the_field_converges(grid):
+    """The real ``serve`` loop and Service, over ZeroMQ in process: set_robot, set_goal,
+    get_command and shutdown queued together (inproc delivers at send), so the command
+    is answered from the initial estimate with at most the one step a long burst
+    allows, where the office window needs 3 to converge.  A planner in a subprocess
+    cannot be made to find them queued together: a client descheduled for 6 ms between
+    two sends is answered after the field converged (run S), rightly."""
+    svc = Service(grid, FieldEngine(grid.blocked, window=WINDOW, levels=3))
+    router = zmq.Context.instance().socket(zmq.ROUTER)
+    router.linger = 0
+    router.bind("inproc://pipelined")
+    s = dealer("inproc://pipelined")
     try:
-        for m in messages:
-            sock.send(m)
-        deadline = time.monotonic() + timeout
-        while queued_bytes(port) < before + size:
-            assert time.monotonic() < deadline, "the requests never reached the planner"
-            time.sleep(0.005)
+        for i, (kind, fields) in enumerate([("set_robot", {**at(grid, *START), "theta": 0.0}),
+                                            ("set_goal", at(grid, *GOAL)), ("get_command", {}),
+                                            ("shutdown", {})]):
+            s.send(P.encode(P.request(kind, 100 + i, **fields)))
+        serve(svc, router)                              # returns once shutdown is served
+        replies = receive(s, 4)
     finally:
-        os.kill(p.proc.pid, signal.SIGCONT)
+        s.close()
+        router.close()
+    assert [r["type"] for r in replies] == ["set_robot_ok", "set_goal_ok", "get_command_ok",
+                                            "shutdown_ok"]
+    early = replies[2]
+    assert not early["converged"] and early["direction"] is not None and early["age"] >= 0
+    assert math.isclose(math.hypot(*early["direction"]), 1.0)
+    served_steps = svc.engine.steps       # a burst past BURST_S sweeps once before the next
+    while svc.engine.iterating:
+        svc.tick()
+    assert served_steps <= 2 and svc.engine.steps >= 3      # the command came before the 2nd
 
 
 def test_command_before_and_after_convergence_follows_the_route(served, grid, capsys):
     p, c = served
-    s = dealer(p.endpoint)
-    try:   # pipelined: the get_command is queued behind set_goal, answered before sweeping
-        queued_together(p, s, [P.encode(P.request(kind, 100 + i, **fields)) for i, (kind, fields)
-                               in enumerate([("set_robot", {**at(grid, *START), "theta": 0.0}),
-                                             ("set_goal", at(grid, *GOAL)),
-                                             ("get_command", {})])])
-        replies = receive(s, 3)
-    finally:
-        s.close()
-    assert [r["type"] for r in replies] == ["set_robot_ok", "set_goal_ok", "get_command_ok"]
-    early = replies[2]
-    assert not early["converged"] and early["direction"] is not None and early["age"] >= 0
+    c.request("set_robot", **at(grid, *START), theta=0.0)
+    c.request("set_goal", **at(grid, *GOAL))
     cmd = converge(c)
     assert cmd["level"] == 0 and not cmd["at_goal"]
     assert math.isclose(math.hypot(*cmd["direction"]), 1.0)
