@@ -66,7 +66,8 @@ def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
     # other worker's namespace hosts, scripts/nshosts.py's, may come and go meanwhile)
     tag = head[:-4]
     made = {tag + role for role in ("br", "head", "w1", "w2", "robot", "link", "ctrl")}
-    assert not made & _namespaces(), sorted(made & _namespaces())
+    left = made & _namespaces()
+    assert not left, sorted(left)
 
 
 def test_the_script_refuses_clearly_without_spott_node(tmp_path):

@@ -121,7 +121,7 @@ def test_a_command_pipelined_behind_set_goal_is_answered_before_the_field_conver
     served_steps = svc.engine.steps       # a burst past BURST_S sweeps once before the next
     while svc.engine.iterating:
         svc.tick()
-    assert served_steps <= 2 and svc.engine.steps >= 3      # the command came before the 2nd
+    assert served_steps <= 2 and svc.engine.steps >= 3      # the early answer is not vacuous
 
 
 def test_command_before_and_after_convergence_follows_the_route(served, grid, capsys):
