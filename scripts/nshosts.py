@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,6 +90,9 @@ class NsHosts:
     def _make(self):
         net = 10 + os.getpid() % 240
         for ns in [self.bridge] + self.names:
+            # A name taken already was left by a process that had this id and died
+            # before its close: no live process can hold a name with our id in it.
+            _sh("ip", "netns", "del", ns, check=False)
             _sh("ip", "netns", "add", ns)
             self.made.append(ns)
         _sh("ip", "-n", self.bridge, "link", "add", "br0", "type", "bridge")
@@ -104,10 +108,18 @@ class NsHosts:
         root = _cgroup_root()
         self.v1 = root == CGROUP_V1
         self.mount = Path(f"/run/{self.tag}-cpu")
-        self.mount.mkdir()
+        if self.mount.is_mount():
+            _sh("umount", self.mount, check=False)
+        self.mount.mkdir(exist_ok=True)
         _sh("mount", "-t", "cgroup", "-o", "cpu", "none", self.mount) if self.v1 else \
             _sh("mount", "-t", "cgroup2", "none", self.mount)
         self.cgroup = self.mount / self.tag
+        # The cpu hierarchy outlives every process: a group of this name was left by an
+        # earlier process with our id (a CI machine met one), so clear it, not fail on it.
+        if self.cgroup.exists():
+            for cg in sorted(self.cgroup.iterdir()) + [self.cgroup]:
+                if cg.is_dir() and not _remove_group(cg, self.mount):
+                    raise RuntimeError(f"{cg} is left from an earlier run and cannot be removed")
         self.cgroup.mkdir()
         # The hosts' parent group weighs as one task against each busy task outside it:
         # at the default weight, two busy loops (or another test's MPI job) beside it left
@@ -160,12 +172,7 @@ class NsHosts:
         self.made = []
         if self.cgroup is not None and self.cgroup.exists():
             for cg in [self.cgroup / ns for ns in self.names] + [self.cgroup]:
-                if cg.exists():
-                    _move_out(cg, self.mount)
-                    try:
-                        cg.rmdir()
-                    except OSError:
-                        pass
+                _remove_group(cg, self.mount)
         self.cgroup = None
         if self.mount is not None:
             _sh("umount", self.mount, check=False)
@@ -174,6 +181,22 @@ class NsHosts:
             except OSError:
                 pass
             self.mount = None
+
+
+def _remove_group(cg: Path, root: Path, wait: float = 10.0) -> bool:
+    """Empty ``cg`` and remove it; True once it is gone.  A task that is still exiting
+    (or a launcher that is still placing one) keeps the group busy for a moment, and a
+    single try left groups behind that a later process with the same id then met."""
+    deadline = time.monotonic() + wait
+    while cg.exists():
+        _move_out(cg, root)
+        try:
+            cg.rmdir()
+        except OSError:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+    return True
 
 
 def _move_out(cg: Path, root: Path):

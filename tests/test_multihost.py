@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from conftest import OFFICE, ROOT, tool
 
 MPIEXEC, PLAN = tool("mpiexec"), tool("harmonic-plan")
 sys.path.insert(0, str(ROOT / "scripts"))
-from nshosts import NsHosts, why_not  # noqa: E402
+from nshosts import NsHosts, _cgroup_root, why_not  # noqa: E402
 
 WHY = why_not(MPIEXEC, PLAN)
 pytestmark = [pytest.mark.skipif(bool(WHY), reason=WHY or "ok"), pytest.mark.slow]
@@ -61,3 +62,20 @@ def test_slave_lost_on_another_host_is_named(hosts):
     assert got.returncode != 0
     assert "lost rank 1" in got.stderr, got.stderr
     assert time.monotonic() - t < 60
+
+
+def test_hosts_are_made_over_what_a_dead_process_with_the_same_id_left():
+    """The cpu hierarchy and the namespace names outlive a process: a CI run met a
+    group that an earlier process with its id had left, and every balance test failed."""
+    tag = f"ht{os.getpid() % 100000}"
+    root = _cgroup_root()
+    # what a process killed before its close leaves: a namespace and a group with a child
+    subprocess.run(["ip", "netns", "add", f"{tag}h1"], check=True, timeout=30)
+    (root / tag / f"{tag}h2").mkdir(parents=True)
+    with NsHosts(2, tag=tag) as hosts:
+        hosts.limit(f"{tag}h2", 0.5)
+        got = hosts.job(1, ["hostname"], mpiexec=MPIEXEC, timeout=60)
+        assert got.returncode == 0 and got.stdout.strip() == f"{tag}h1", got.stderr
+    assert not (root / tag).exists() and not Path(f"/run/{tag}-cpu").exists()
+    names = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=30)
+    assert not [n for n in names.stdout.split() if n.startswith(tag)]
