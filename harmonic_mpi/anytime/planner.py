@@ -233,6 +233,18 @@ class AnytimePlanner:
         estimate = ESTIMATES[self.estimate](p)
         return np.where(bad, estimate, phi), estimate
 
+    def start_of(self, k: int):
+        """The log V that level k, not yet solved, starts from when another solver
+        relaxes it (the MPI service's slaves): its start (a warm restart), else the
+        coarser solution refined, with the estimate where that has no value; goal
+        cells 0 and unreachable ones -inf, as every start."""
+        lev = self.levels[k]
+        p = lev.problem
+        phi = lev.start if lev.start is not None else self._from_coarser(k)[0]
+        phi = np.where(p.reach, phi, -np.inf)
+        phi[p.goal] = 0.0
+        return phi
+
     def _coarsest_unconverged(self):
         todo = [k for k, lev in enumerate(self.levels) if not lev.converged]
         return todo[-1] if todo else None

@@ -19,7 +19,7 @@ from .guard import wait
 from .round import Round
 from .balance import CALIBRATE_SECONDS, split_shares
 from .tags import TAG_BLOCK, TAG_CMD, TAG_REPLY
-from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_TIMEOUT, STATUS_BYTES,
+from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_POLL, SETUP_TIMEOUT, STATUS_BYTES,
                    Calibrate, Exit, Ping, send_config)
 
 # a slave loads its kernels before it times them: from an empty numba cache that is a
@@ -172,18 +172,18 @@ class Master:
             from ..multigrid.distributed import master_sends
             for lv, part in zip(self.levels, parts):
                 sends += master_sends(comm, part, lv.group)
-        wait(sends, self.timeout, "sending the blocks", sleep=POLL)
+        wait(sends, self.timeout, "sending the blocks", sleep=SETUP_POLL)
         del parts
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
         # the slaves load (or, in a fresh tree, compile) their kernels first: set-up time
         wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)],
-             max(self.timeout, SETUP_TIMEOUT), "set-up status of the slaves", sleep=POLL)
+             max(self.timeout, SETUP_TIMEOUT), "set-up status of the slaves", sleep=SETUP_POLL)
         self.hosts = [socket.gethostname()] + [bytes(row[:HOST_BYTES]).rstrip(b"\0").decode(errors="replace")
                                                for row in status[1:]]
         bad = [(r, bytes(status[r, HOST_BYTES:]).rstrip(b"\0").decode(errors="replace"))
                for r in range(1, self.slaves + 1) if status[r, HOST_BYTES:].any()]
         go = np.array([0 if bad else 1], dtype=np.int64)
-        wait([comm.Ibcast(go, root=0)], self.timeout, "go signal", sleep=POLL)
+        wait([comm.Ibcast(go, root=0)], self.timeout, "go signal", sleep=SETUP_POLL)
         if bad:
             if self.replanner is not None:
                 self.replanner.close()

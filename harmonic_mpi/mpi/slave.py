@@ -27,7 +27,7 @@ from .guard import LostRank, abort, wait
 from .level_block import LevelBlock
 from .tags import TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP
 from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, HEART_INTERVAL, HEART_SLOTS,
-                   HOST_BYTES, POLL, SETUP_TIMEOUT, STATUS_BYTES, Calibrate, Exit, Ping,
+                   HOST_BYTES, POLL, SETUP_POLL, SETUP_TIMEOUT, STATUS_BYTES, Calibrate, Exit, Ping,
                    final_buffer, final_record, recv_config)
 
 
@@ -323,7 +323,7 @@ def _slave_round(comm, cfg: RoundSetup) -> int:
     setup = max(cfg.timeout, SETUP_TIMEOUT)        # the go waits for the slowest slave's set-up
     wait([comm.Igather(status, None, root=0)], setup, "lost rank 0 (set-up)")
     go = np.zeros(1, dtype=np.int64)
-    wait([comm.Ibcast(go, root=0)], setup, "lost rank 0 (go signal)", sleep=POLL)
+    wait([comm.Ibcast(go, root=0)], setup, "lost rank 0 (go signal)", sleep=SETUP_POLL)
     if not go[0]:                                      # some slave could not start
         if slave.cmd_req is not None:
             slave.cmd_req.Cancel()

@@ -41,6 +41,10 @@ POLL = 0.002                    # the master's polling sleep (s)
 # SLAVE_SPIN s, then sleeps SLAVE_POLL s between polls: a host that is busy or held
 # to a CPU share (balance) then spends its share relaxing, not spinning
 SLAVE_SPIN, SLAVE_POLL = 2e-4, 5e-5
+# A round's set-up is a chain of handshakes (configuration, blocks, status, go), each
+# polled on both sides: at POLL they cost a service restart ~50 ms of sleeps before the
+# slaves relaxed (measured, 512² windows under mpiexec -n 3); the set-up is short.
+SETUP_POLL = 1e-4
 PATCH_POLL = 1e-4               # rank 0's sleep while a patch is on its way, if oversubscribed
 HEART_SLOTS = 4                 # heartbeats a slave may have in flight
 HEART_INTERVAL = 0.25           # s between a slave's heartbeats (and a tenth of the timeout)
@@ -70,13 +74,13 @@ def send_config(comm, message, timeout: float):
     non-blocking so that a rank waiting for it can give up."""
     data = np.frombuffer(pickle.dumps(message), dtype=np.uint8)
     size = np.array([data.size], dtype=np.int64)
-    wait([comm.Ibcast(size, root=0)], timeout, "configuration size", sleep=POLL)
-    wait([comm.Ibcast(data.copy(), root=0)], timeout, "configuration", sleep=POLL)
+    wait([comm.Ibcast(size, root=0)], timeout, "configuration size", sleep=SETUP_POLL)
+    wait([comm.Ibcast(data.copy(), root=0)], timeout, "configuration", sleep=SETUP_POLL)
 
 
 def recv_config(comm, timeout: float):
     size = np.zeros(1, dtype=np.int64)
     wait([comm.Ibcast(size, root=0)], timeout, "lost rank 0 (no configuration)", sleep=POLL)
     data = np.empty(int(size[0]), dtype=np.uint8)
-    wait([comm.Ibcast(data, root=0)], timeout, "lost rank 0 (no configuration)", sleep=POLL)
+    wait([comm.Ibcast(data, root=0)], timeout, "lost rank 0 (no configuration)", sleep=SETUP_POLL)
     return pickle.loads(data.tobytes())

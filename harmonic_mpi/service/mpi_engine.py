@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..field import ExtField
 from ..mpi.config import JobConfig
 from ..mpi.guard import LostRank
 from ..mpi.master import warm_setup
@@ -53,7 +54,12 @@ class MpiEngine(FieldEngine):
     def __init__(self, master, blocked, window=None, levels: int = 3, solver: str = "multigrid",
                  tol: float = 1e-6, sharing: str = "shared", check_every: int = 8,
                  balance: str = "dynamic"):
-        super().__init__(blocked, window, levels=levels, solver="rbgs", tol=tol)
+        # Rank 0's levels are kept as one process's multigrid planner keeps them: a
+        # restart computes no estimate for the finer levels (they start from the
+        # coarser solution, or the previous field).  As rbgs levels every restart paid
+        # for three corridor estimates before the first reply (15-30 ms of a 512²
+        # window's 25-55), which the slaves' multigrid did not need.
+        super().__init__(blocked, window, levels=levels, solver="multigrid", tol=tol)
         self.master = master
         steps = MAX_CYCLES if solver == "multigrid" else MAX_SWEEPS
         # rounds never move their cuts (the master's patches need a fixed owner): each
@@ -200,6 +206,12 @@ class MpiEngine(FieldEngine):
 
     def _start(self):
         levels = self._levels()[:self._slave_levels()]
+        for k in reversed(range(len(levels))):  # coarsest first: each starts from the coarser
+            lev = levels[k]
+            if lev.field is None:
+                lev.field = ExtField.from_log(self.planner.planner.start_of(k))
+                lev.start = None
+                lev.changed()
         rnd, error = self.master.start_levels([lev.problem for lev in levels],
                                               [lev.field for lev in levels], self.job)
         self.contact = time.monotonic()
