@@ -79,8 +79,15 @@ def scaled_system(problem, phi: np.ndarray):
     return a, rhs, (ai, aj)
 
 
+# SuperLU's panel of columns factored together (its default is 10).  These grids' LU
+# factors faster in narrow panels: 20 to 28% less time at 2 on every map measured,
+# from 4,368 to 57,371 unknowns (a 128² coarse level, ost003d, den520d, a 512² window);
+# the supernode relaxation made no difference.
+PANEL = 2
+
+
 def _lu_solve(a, rhs):
-    lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+    lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, panel_size=PANEL,
                    options=dict(SymmetricMode=True))
     return lu.solve(rhs)
 
