@@ -18,19 +18,28 @@ from .kernels.layout import DI, DJ, kernel_weights
 def move_bits(free_padded: np.ndarray) -> np.ndarray:
     """Byte per cell: bit k set where a step to neighbour k is legal (both cells free;
     for a diagonal also both orthogonal neighbours, i.e. no corner cutting)."""
-    f = free_padded
+    return _move_bits(np.ascontiguousarray(free_padded, dtype=np.bool_))
+
+
+@njit(cache=True)
+def _move_bits(f):
+    # one pass, not numpy's eight masked passes over the grid: 0.3 ms, not 1.5, on a
+    # 512² window, paid by every goal or obstacle change before the first reply
     h, w = f.shape
     bits = np.zeros((h, w), dtype=np.uint8)
-    core = (slice(1, h - 1), slice(1, w - 1))
-
-    def nb(k):
-        return f[1 + DI[k]:h - 1 + DI[k], 1 + DJ[k]:w - 1 + DJ[k]]
-
-    for k in range(4):
-        bits[core] |= (f[core] & nb(k)).astype(np.uint8) << k
-    for k, (a, b) in zip(range(4, 8), ((0, 1), (1, 2), (2, 3), (3, 0))):
-        ok = f[core] & nb(k) & nb(a) & nb(b)
-        bits[core] |= ok.astype(np.uint8) << k
+    for i in range(1, h - 1):
+        for j in range(1, w - 1):
+            if not f[i, j]:
+                continue
+            b = 0
+            for k in range(4):
+                if f[i + DI[k], j + DJ[k]]:
+                    b |= 1 << k
+            for k in range(4, 8):                # a diagonal: both orthogonal steps legal
+                a, c = k - 4, (k - 3) % 4
+                if (b >> a) & 1 and (b >> c) & 1 and f[i + DI[k], j + DJ[k]]:
+                    b |= 1 << k
+            bits[i, j] = b
     return bits
 
 
