@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .descent import best_step, bilinear_gradient
+from .descent import best_step
 from .jit import njit
 from .kernels.layout import DI, DJ
 
@@ -73,13 +73,23 @@ def descend(problem, log_v, start) -> list:
 
 
 def _segment_free(blocked, a, b, step=0.1) -> bool:
-    n = max(1, int(math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / step)))
-    t = np.linspace(0.0, 1.0, n + 1)
-    xs = np.rint(a[0] + t * (b[0] - a[0])).astype(int)
-    ys = np.rint(a[1] + t * (b[1] - a[1])).astype(int)
+    return bool(_free(blocked, a[0], a[1], b[0], b[1], step))
+
+
+@njit(cache=True)
+def _free(blocked, ax, ay, bx, by, step):
+    """The segment a-b sampled every ``step`` lies on free cells of the grid (samples
+    at i/n of the way, as numpy's linspace puts them, each rounded to its cell)."""
+    n = max(1, int(math.ceil(math.hypot(bx - ax, by - ay) / step)))
     h, w = blocked.shape
-    inside = (xs >= 0) & (ys >= 0) & (xs < w) & (ys < h)
-    return bool(inside.all() and not blocked[ys, xs].any())
+    dt = 1.0 / n
+    for i in range(n + 1):
+        t = 1.0 if i == n else i * dt
+        x = int(np.rint(ax + t * (bx - ax)))
+        y = int(np.rint(ay + t * (by - ay)))
+        if x < 0 or y < 0 or x >= w or y >= h or blocked[y, x]:
+            return False
+    return True
 
 
 def smooth_path(problem, log_v, start, h=0.3, max_points=None) -> list:
@@ -87,38 +97,64 @@ def smooth_path(problem, log_v, start, h=0.3, max_points=None) -> list:
     interpolant is undefined (next to an obstacle) or a step would leave free space
     or fail to climb, take the discrete steepest step instead; so the path is
     collision-free and always arrives."""
-    blocked, goal = problem.blocked, problem.goal
-    px, py = float(start[0]), float(start[1])
-    pts = [[px, py]]
     limit = max_points or 4 * problem.blocked.size
-    while len(pts) < limit:
-        cx, cy = int(round(px)), int(round(py))
+    pts = _smooth(log_v, problem.blocked, problem.goal, problem.moves_p,
+                  float(start[0]), float(start[1]), h, limit)
+    return pts.tolist()
+
+
+@njit(cache=True)
+def _smooth(log_v, blocked, goal, moves_p, px, py, h, limit):
+    # compiled: in Python this walk was half of a plan's time on ost003d (31 of 67 ms),
+    # as much as the solve
+    hh, ww = blocked.shape
+    xs, ys = [px], [py]
+    while len(xs) < limit:
+        cx, cy = int(np.rint(px)), int(np.rint(py))
         if goal[cy, cx]:
             break
-        nxt = None
-        g = bilinear_gradient(log_v, px, py)
-        if g is not None and (g[0] or g[1]):
-            norm = math.hypot(*g)
-            cand = (px + h * g[0] / norm, py + h * g[1] / norm)
-            ccx, ccy = int(round(cand[0])), int(round(cand[1]))
-            if (_segment_free(blocked, (px, py), cand)
-                    and 0 <= ccx < blocked.shape[1] and 0 <= ccy < blocked.shape[0]
-                    and log_v[ccy, ccx] >= log_v[cy, cx]):
-                nxt = cand
-        if nxt is None:
-            k = best_step(log_v, problem.moves_p[cy + 1, cx + 1], cy, cx)
+        moved = False
+        ok, gx, gy = _gradient(log_v, px, py)
+        if ok and (gx != 0.0 or gy != 0.0):
+            norm = math.hypot(gx, gy)
+            qx, qy = px + h * gx / norm, py + h * gy / norm
+            qcx, qcy = int(np.rint(qx)), int(np.rint(qy))
+            if (_free(blocked, px, py, qx, qy, 0.1) and 0 <= qcx < ww and 0 <= qcy < hh
+                    and log_v[qcy, qcx] >= log_v[cy, cx]):
+                px, py, moved = qx, qy, True
+        if not moved:
+            k = best_step(log_v, moves_p[cy + 1, cx + 1], cy, cx)
             if k < 0:
                 break
-            target = (float(cx + DJ[k]), float(cy + DI[k]))
-            if not _segment_free(blocked, (px, py), target):
-                target = (float(cx), float(cy))      # back to the centre first
-            nxt = target
-        px, py = nxt
-        pts.append([px, py])
-    gx, gy = int(round(px)), int(round(py))
-    if goal[gy, gx] and (px, py) != (gx, gy):
-        pts.append([float(gx), float(gy)])
-    return pts
+            tx, ty = float(cx + DJ[k]), float(cy + DI[k])
+            if not _free(blocked, px, py, tx, ty, 0.1):
+                tx, ty = float(cx), float(cy)          # back to the centre first
+            px, py = tx, ty
+        xs.append(px)
+        ys.append(py)
+    gx_, gy_ = int(np.rint(px)), int(np.rint(py))
+    if goal[gy_, gx_] and (px != gx_ or py != gy_):
+        xs.append(float(gx_))
+        ys.append(float(gy_))
+    out = np.empty((len(xs), 2))
+    for i in range(len(xs)):
+        out[i, 0], out[i, 1] = xs[i], ys[i]
+    return out
+
+
+@njit(cache=True)
+def _gradient(log_v, px, py):
+    """``descent.bilinear_gradient`` compiled: (defined, gx, gy)."""
+    x0, y0 = int(math.floor(px)), int(math.floor(py))
+    h, w = log_v.shape
+    if x0 < 0 or y0 < 0 or x0 + 1 >= w or y0 + 1 >= h:
+        return False, 0.0, 0.0
+    a, b = log_v[y0, x0], log_v[y0, x0 + 1]
+    c, d = log_v[y0 + 1, x0], log_v[y0 + 1, x0 + 1]
+    if not (np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)):
+        return False, 0.0, 0.0
+    fx, fy = px - x0, py - y0
+    return True, (1 - fy) * (b - a) + fy * (d - c), (1 - fx) * (c - a) + fx * (d - b)
 
 
 def plan(problem, log_v, start) -> Plan:
