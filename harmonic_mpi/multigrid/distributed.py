@@ -90,7 +90,7 @@ def master_parts(problem, dec, depth, levels=None, distributed: int = 0, narrow=
             mptr, at = segments(lv.mptr, ids)
             indptr, _ = segments(lv.indptr, ids)
             gi, gj = np.divmod(lv.members[at], wp)
-            local = (gi - (r0 + 1 - depth)) * (c1 - c0 + 2) + (gj - c0)
+            local = ((gi - (r0 + 1 - depth)) * (c1 - c0 + 2) + (gj - c0)).astype(np.int32)
             arrays += [local, mptr, indptr, dec.block(lv.slots.reshape(hp, wp, 8), s, depth),
                        dec.block(lv.leaks.reshape(hp, wp), s, depth)]
             head = [len(ids), int(mptr[-1]), int(indptr[-1]), lv.n, distributed]
@@ -195,7 +195,7 @@ def _receive(world, shape, part: int, wait, timeout):
     arrays = [np.empty(shape, dtype=np.uint8)]
     if total:
         cells = shape[0] * shape[1]
-        arrays += [np.empty(nm, dtype=np.int64), np.empty(n + 1, dtype=np.int64),
+        arrays += [np.empty(nm, dtype=np.int32), np.empty(n + 1, dtype=np.int64),
                    np.empty(n + 1, dtype=np.int64), np.empty(cells * 8, dtype=np.uint8),
                    np.empty(cells, dtype=np.uint8)]
     wait([world.Irecv(a, source=0, tag=TAG_MG_ARRAY) for a in arrays], timeout, what)

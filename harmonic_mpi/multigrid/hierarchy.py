@@ -25,6 +25,9 @@ INTERNAL = 255      # slot of a coupling inside one aggregate
 DIRICHLET = 254     # slot of a coupling to a held cell (goal, patch border)
 MAX_ROW = 253       # couplings of one coarse node, at most
 RUN_MIN = 65536     # items a thread takes at least (fewer: one thread does all)
+# INDEX: members, block positions and transpose positions are int32, not int64: at
+# 4096² they were 31 of the hierarchy's 68 B a cell, and int32 holds a padded grid's
+# flat index, and a level's entries, up to about 46,000² cells.
 
 
 @njit(cache=True)
@@ -43,11 +46,11 @@ def fine_aggregates(links, row0, col0):
     hp, wp = links.shape
     h, w = hp - 2, wp - 2
     agg = np.full(hp * wp, -1, dtype=np.int32)
-    members = np.empty(hp * wp, dtype=np.int64)
+    members = np.empty(hp * wp, dtype=np.int32)            # INDEX, above
     nmax = ((h + 3) // 2) * ((w + 3) // 2) * 2 + 1
     mptr = np.zeros(nmax + 1, dtype=np.int64)
-    posi = np.empty(nmax, dtype=np.int64)
-    posj = np.empty(nmax, dtype=np.int64)
+    posi = np.empty(nmax, dtype=np.int32)
+    posj = np.empty(nmax, dtype=np.int32)
     ci = np.empty(4, dtype=np.int64)
     cj = np.empty(4, dtype=np.int64)
     lab = np.empty(4, dtype=np.int64)
@@ -127,10 +130,10 @@ def coarse_aggregates(n, posi, posj, indptr, indices):
                 ra, rb = _find(lab, a), _find(lab, b)
                 lab[max(ra, rb)] = min(ra, rb)
     agg = np.full(n, -1, dtype=np.int32)
-    members = np.empty(n, dtype=np.int64)
+    members = np.empty(n, dtype=np.int32)
     mptr = np.zeros(n + 1, dtype=np.int64)
-    qi = np.empty(n, dtype=np.int64)
-    qj = np.empty(n, dtype=np.int64)
+    qi = np.empty(n, dtype=np.int32)
+    qj = np.empty(n, dtype=np.int32)
     nid = 0
     nm = 0
     for blk in range(nblk):
@@ -354,7 +357,7 @@ def _transpose_rows(indptr, indices, tpos, lo, hi):
 def transpose_positions(indptr, indices):
     """For each entry (a, b), the position of (b, a): the pattern is symmetric.
     Runs of rows on threads."""
-    tpos = np.empty(indices.shape[0], dtype=np.int64)
+    tpos = np.empty(indices.shape[0], dtype=np.int32)
     _spread(lambda lo, hi: _transpose_rows(indptr, indices, tpos, lo, hi), indptr.shape[0] - 1)
     return tpos
 

@@ -182,7 +182,8 @@ def _part_level(levels, j, owners, owns, rows, s, node_at, entry_at) -> PartLeve
                                     len(mine), send_entries))
         cross_at += len(mine)
         ghost_at += len(g)
-    pl = PartLevel(n_own, len(ghosts), indptr, local.astype(np.int32), tpos, neighbours)
+    pl = PartLevel(n_own, len(ghosts), indptr, local.astype(np.int32), tpos.astype(np.int32),
+                   neighbours)
     up_own = owns[j + 1][s]
     pl.up_mptr, m_at = segments(up.mptr, up_own)
     pl.up_members = node_at[up.members[m_at]]
