@@ -77,7 +77,7 @@ def segments(ptr, ids):
     lens = np.diff(ptr)[ids]
     out = np.zeros(len(ids) + 1, dtype=np.int64)
     np.cumsum(lens, out=out[1:])
-    at = np.empty(out[-1], dtype=np.int64)
+    at = np.empty(out[-1], dtype=np.int32)      # positions of entries: as hierarchy.INDEX
     _fill_segments(np.ascontiguousarray(ptr, dtype=np.int64), np.ascontiguousarray(ids, dtype=np.int64), at)
     return out, at
 
@@ -132,7 +132,7 @@ def _part_rows(lv, owner, s, own):
     global ids of the entries and of their targets, which targets are ghosts, and
     the ghosts sorted by (owner, id)."""
     indptr, at = segments(lv.indptr, own)
-    tgt = lv.indices[at].astype(np.int64)
+    tgt = lv.indices[at]
     outside = owner[tgt] != s
     ghosts = np.unique(tgt[outside])
     ghosts = ghosts[np.lexsort((ghosts, owner[ghosts]))]
@@ -143,9 +143,9 @@ def _positions(index_sets, size):
     """For disjoint sets of ids (each part's own nodes, or its rows' entries): each
     id's position in its own set.  One array serves every part, where a search per
     part over all the entries cost 2 s at 2048^2."""
-    pos = np.zeros(size, dtype=np.int64)
+    pos = np.zeros(size, dtype=np.int32)         # one per entry of level 1: int32, as INDEX
     for ids in index_sets:
-        _number(np.ascontiguousarray(ids, dtype=np.int64), pos)
+        _number(np.ascontiguousarray(ids, dtype=np.int32), pos)
     return pos
 
 
