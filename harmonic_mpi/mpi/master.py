@@ -146,46 +146,34 @@ class Master:
             line_cells = tuple(int(c) for c in active.sum(axis=1)) if moving else ()
             self.levels.append(LevelConfig(dec, ghost_depth(job.solver, dec), group, p.weights,
                                            line_cells, d))
-        send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
-        from mpi4py import MPI
-        comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
-        # level by level, as each slave takes them (a level's blocks, then its parts)
-        plans = {}
-        for k, (lv, p, init) in enumerate(zip(self.levels, problems, initials)):
-            sends = [comm.Isend(lv.decomposition.block(arr, s, lv.depth), dest=slave + 1, tag=TAG_BLOCK)
-                     for s, slave in enumerate(lv.group) for arr in (p.links_p, init.m, init.lev)]
-            wait(sends, self.timeout, "sending the blocks", sleep=SETUP_POLL)
-            del sends                           # their copies go before the parts are built
-            if job.solver == "multigrid":
-                self._send_parts(lv, p, hierarchies[k], k, plans)
+        parts, plans = [], {}
+        if job.solver == "multigrid":            # each part's levels (see multigrid.distributed)
+            from ..multigrid.distributed import master_parts, narrow_links
+            for k, (lv, p, h) in enumerate(zip(self.levels, problems, hierarchies)):
+                narrow = narrow_links(p)
+                if lv.line_cells and h:          # its cuts may move: rank 0 keeps what it rebuilds from
+                    plans[k] = (p, h, narrow)
+                parts.append(master_parts(p, lv.decomposition, lv.depth, h, lv.relaxed, narrow))
+            del narrow
         self.replanner = None
         if plans:
             from ..multigrid.replan import Replanner
             self.replanner = Replanner(comm, self.levels, plans, self.timeout)
-        return self._go(job, t0)
-
-    def _send_parts(self, lv, p, h, k, plans):
-        """A level's multigrid parts (see multigrid.distributed), built and sent one
-        part at a time: at 4096² rank 0 peaked at 2.5 GB holding every part's
-        messages at once.  A level whose cuts may move keeps in ``plans`` what rank 0
-        rebuilds its parts from."""
-        from ..multigrid.distributed import Parts, narrow_links, send_coarse, send_part
-        narrow = narrow_links(p)
-        if lv.line_cells and h:
-            plans[k] = (p, h, narrow)
-        made = Parts(p, lv.decomposition, lv.depth, h, lv.relaxed, narrow)
-        del narrow
-        for s, slave in enumerate(lv.group):
-            wait(send_part(self.comm, made.part(s), slave + 1), self.timeout,
-                 "sending the multigrid parts", sleep=SETUP_POLL)
-            made.drop(s)
-        wait(send_coarse(self.comm, made.coarse, lv.group[0] + 1), self.timeout,
-             "sending the multigrid parts", sleep=SETUP_POLL)
-
-    def _go(self, job, t0):
-        """The slaves' set-up status, then the go (or not); the round's clock began at
-        ``t0``."""
-        comm = self.comm
+        send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
+        from mpi4py import MPI
+        comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
+        sends = []
+        for lv, p, init in zip(self.levels, problems, initials):
+            for s, slave in enumerate(lv.group):
+                for arr in (p.links_p, init.m, init.lev):
+                    sends.append(comm.Isend(lv.decomposition.block(arr, s, lv.depth),
+                                            dest=slave + 1, tag=TAG_BLOCK))
+        if parts:
+            from ..multigrid.distributed import master_sends
+            for lv, part in zip(self.levels, parts):
+                sends += master_sends(comm, part, lv.group)
+        wait(sends, self.timeout, "sending the blocks", sleep=SETUP_POLL)
+        del parts
         status = np.zeros((self.slaves + 1, STATUS_BYTES), dtype=np.uint8)
         # the slaves load (or, in a fresh tree, compile) their kernels first: set-up time
         wait([comm.Igather(np.zeros(STATUS_BYTES, np.uint8), status, root=0)],

@@ -70,83 +70,57 @@ def master_parts(problem, dec, depth, levels=None, distributed: int = 0, narrow=
     plan of the relaxed levels; for the coarse rank the arrays of the levels from
     ``distributed`` on and where each part's nodes sit among them, as they are and
     as they travel.  Plans and levels travel as ``pack`` makes them (their arrays
-    as raw buffers).  Level 1's per-cell arrays go only in blocks.  ``levels``: the
-    hierarchy, if built; ``narrow``: ``narrow_links(problem)``, if made.  All parts
-    at once; ``Parts`` makes them one at a time."""
-    made = Parts(problem, dec, depth, levels, distributed, narrow)
-    return [made.part(s) for s in range(dec.parts)], made.coarse
-
-
-class Parts:
-    """``master_parts`` one part at a time: ``part(s)`` builds part s's messages, and
-    ``drop(s)`` lets go of its plan once they are sent.  Rank 0 held every part's
-    messages at once before the first went, and at 4096² that was its peak."""
-
-    def __init__(self, problem, dec, depth, levels=None, distributed: int = 0, narrow=None):
-        # first: its distance map is gone before the build
-        self.open_links = narrow_links(problem) if narrow is None else narrow
-        if levels is None:
-            levels = build(problem.links_p)
-        self.levels, self.dec, self.depth, self.distributed = levels, dec, depth, distributed
-        self.hp, self.wp = problem.links_p.shape
-        self.plans = plan_levels(levels, dec, distributed) if levels else []
-        coarse = [[getattr(lv, f) for f in (ABOVE if k else FIRST)]
-                  for k, lv in enumerate(levels[distributed:])]
-        if levels:
-            order = [self.plans[s]["gathered"] for s in range(dec.parts)]
-            starts = np.zeros(dec.parts + 1, dtype=np.int64)
-            np.cumsum([len(ids) for ids in order], out=starts[1:])
-            coarse.append([np.concatenate(order).astype(np.int64), starts])
-        self.coarse = (coarse, pack(coarse) if coarse else [])
-
-    def part(self, s: int):
-        dec, depth, levels = self.dec, self.depth, self.levels
+    as raw buffers).  Level 1's
+    per-cell arrays go only in blocks.  ``levels``: the hierarchy, if built;
+    ``narrow``: ``narrow_links(problem)``, if made."""
+    # first: its distance map is gone before the build
+    open_links_ = narrow_links(problem) if narrow is None else narrow
+    if levels is None:
+        levels = build(problem.links_p)
+    hp, wp = problem.links_p.shape
+    plans = plan_levels(levels, dec, distributed) if levels else []
+    parts = []
+    for s in range(dec.parts):
         r0, r1, c0, c1 = dec.extent(s)
-        arrays = [dec.block(self.open_links, s, depth)]
+        arrays = [dec.block(open_links_, s, depth)]
         head = [0, 0, 0, 0, 0]
         blob = None
         if levels:
-            lv, ids = levels[0], self.plans[s]["first"]
+            lv, ids = levels[0], plans[s]["first"]
             mptr, at = segments(lv.mptr, ids)
             indptr, _ = segments(lv.indptr, ids)
-            gi, gj = np.divmod(lv.members[at], self.wp)
+            gi, gj = np.divmod(lv.members[at], wp)
             local = ((gi - (r0 + 1 - depth)) * (c1 - c0 + 2) + (gj - c0)).astype(np.int32)
-            hp, wp = self.hp, self.wp
             arrays += [local, mptr, indptr, dec.block(lv.slots.reshape(hp, wp, 8), s, depth),
                        dec.block(lv.leaks.reshape(hp, wp), s, depth)]
-            head = [len(ids), int(mptr[-1]), int(indptr[-1]), lv.n, self.distributed]
-            if self.distributed:
-                blob = pack(self.plans[s]["levels"])
-        return np.array(head, dtype=np.int64), arrays, blob
-
-    def drop(self, s: int) -> None:
-        if self.plans:
-            self.plans[s] = None
+            head = [len(ids), int(mptr[-1]), int(indptr[-1]), lv.n, distributed]
+            if distributed:
+                blob = pack(plans[s]["levels"])
+        parts.append((np.array(head, dtype=np.int64), arrays, blob))
+    coarse = [[getattr(lv, f) for f in (ABOVE if k else FIRST)]
+              for k, lv in enumerate(levels[distributed:])]
+    if levels:
+        order = [plans[s]["gathered"] for s in range(dec.parts)]
+        starts = np.zeros(dec.parts + 1, dtype=np.int64)
+        np.cumsum([len(ids) for ids in order], out=starts[1:])
+        coarse.append([np.concatenate(order).astype(np.int64), starts])
+    return parts, (coarse, pack(coarse) if coarse else [])
 
 
 def master_sends(comm, prepared, group):
     """Send every slave of ``group`` (0-based, part s on ``group[s]``) its part of
     ``master_parts``; returns the requests (the caller keeps ``prepared`` alive)."""
-    parts, coarse = prepared
+    parts, (_, coarse) = prepared
     reqs = []
-    for s, part in enumerate(parts):
-        reqs += send_part(comm, part, group[s] + 1)
-    return reqs + send_coarse(comm, coarse, group[0] + 1)
-
-
-def send_part(comm, part, dest) -> list:
-    """One part's messages (``Parts.part``) to world rank ``dest``; the requests."""
-    head, arrays, blob = part
-    reqs = [comm.Isend(head, dest=dest, tag=TAG_MG_HEAD)]
-    reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_ARRAY) for a in arrays]
-    if blob is not None:
-        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_PLAN) for a in blob]
+    for s, (head, arrays, blob) in enumerate(parts):
+        dest = group[s] + 1
+        reqs.append(comm.Isend(head, dest=dest, tag=TAG_MG_HEAD))
+        reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_ARRAY) for a in arrays]
+        if blob is not None:
+            reqs += [comm.Isend(a, dest=dest, tag=TAG_MG_PLAN) for a in blob]
+    # some level-1 node: the coarse rank solves
+    reqs += [comm.Isend(a, dest=group[0] + 1, tag=TAG_MG_LEVELS) for a in coarse]
     return reqs
-
-
-def send_coarse(comm, coarse, dest) -> list:
-    """The levels the coarse rank solves (some level-1 node: the coarse rank solves)."""
-    return [comm.Isend(a, dest=dest, tag=TAG_MG_LEVELS) for a in coarse[1]]
 
 
 def pack(obj) -> list:
