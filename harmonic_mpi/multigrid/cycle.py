@@ -25,6 +25,8 @@ from .hierarchy import build
 
 BAND = 0.1               # log V per band of the flow order
 NARROW = 2.5            # a cell nearer than this (octile cells) to a wall has a flow
+# Backoff: the over-correction once the gap is under RAMP_GAP, and a slow cycle there
+RAMP_GAP, FAST_POWER, SLOW = 1.0, 1.6, 0.6
 
 
 @dataclass
@@ -93,17 +95,29 @@ class Buffers:
 
 
 class Backoff:
-    """The watch of the over-correction: it speeds a cycle 2 to 4 times, but on some
-    maps (diagonal corridors) it overshoots, so whenever three cycles bring no
-    progress in the gap it is halved (``options.power`` is changed in place)."""
+    """The watch of the over-correction (``options.power``, changed in place).
+    Over-correcting speeds a cycle 2 to 4 times, but far from the solution it
+    overshoots: at power 1.6 the gap of rooms 4096² grew from 250 to 630 in the
+    first cycles, and the solve took 36 cycles where 1.4 took 24.  So a solve starts
+    at ``options.power`` and, whenever three cycles bring no progress against the
+    best gap, halves its excess; once the gap is under ``RAMP_GAP`` it goes to
+    ``FAST_POWER`` (the smooth error the piecewise-constant factors undershoot is
+    then what is left), and from there a cycle that cuts the gap by less than
+    ``SLOW`` is no progress (a steady crawl at 0.62 a cycle, AR0205SR at 1.6, passed
+    for progress against the best gap every other cycle)."""
 
     def __init__(self, options: Options):
-        self.opt, self._best, self._stale = options, np.inf, 0
+        self.opt, self._best, self._last, self._stale = options, np.inf, np.inf, 0
+        self.fast = False
 
     def observe(self, gap: float) -> None:
         r = gap if np.isfinite(gap) else np.inf
-        if r < 0.9 * self._best:
-            self._best, self._stale = r, 0
+        last, self._last = self._last, r
+        if not self.fast and r < RAMP_GAP and self.opt.power < FAST_POWER:
+            self.fast, self.opt.power, self._stale = True, FAST_POWER, 0
+            return
+        if r < (SLOW * last if self.fast else 0.9 * self._best):
+            self._best, self._stale = min(r, self._best), 0
         else:
             self._stale += 1
             if self._stale >= 3:
