@@ -33,14 +33,20 @@ def best_step(log_v, bits, y, x):
 def bilinear_gradient(log_v, px, py):
     """Gradient of the bilinear interpolant of log V at (px, py), or None where a
     corner of the interpolation square is blocked or unreachable."""
+    ok, gx, gy = gradient_at(log_v, float(px), float(py))
+    return (gx, gy) if ok else None
+
+
+@njit(cache=True)
+def gradient_at(log_v, px, py):
+    """``bilinear_gradient`` for compiled callers (the smooth path): (defined, gx, gy)."""
     x0, y0 = int(math.floor(px)), int(math.floor(py))
     h, w = log_v.shape
     if x0 < 0 or y0 < 0 or x0 + 1 >= w or y0 + 1 >= h:
-        return None
-    q = log_v[y0:y0 + 2, x0:x0 + 2]
-    if not np.isfinite(q).all():
-        return None
+        return False, 0.0, 0.0
+    a, b = log_v[y0, x0], log_v[y0, x0 + 1]
+    c, d = log_v[y0 + 1, x0], log_v[y0 + 1, x0 + 1]
+    if not (np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)):
+        return False, 0.0, 0.0
     fx, fy = px - x0, py - y0
-    gx = (1 - fy) * (q[0, 1] - q[0, 0]) + fy * (q[1, 1] - q[1, 0])
-    gy = (1 - fx) * (q[1, 0] - q[0, 0]) + fx * (q[1, 1] - q[0, 1])
-    return gx, gy
+    return True, (1 - fy) * (b - a) + fy * (d - c), (1 - fx) * (c - a) + fx * (d - b)

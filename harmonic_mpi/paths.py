@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .descent import best_step
+from .descent import best_step, gradient_at
 from .jit import njit
 from .kernels.layout import DI, DJ
 
@@ -114,7 +114,7 @@ def _smooth(log_v, blocked, goal, moves_p, px, py, h, limit):
         if goal[cy, cx]:
             break
         moved = False
-        ok, gx, gy = _gradient(log_v, px, py)
+        ok, gx, gy = gradient_at(log_v, px, py)
         if ok and (gx != 0.0 or gy != 0.0):
             norm = math.hypot(gx, gy)
             qx, qy = px + h * gx / norm, py + h * gy / norm
@@ -140,21 +140,6 @@ def _smooth(log_v, blocked, goal, moves_p, px, py, h, limit):
     for i in range(len(xs)):
         out[i, 0], out[i, 1] = xs[i], ys[i]
     return out
-
-
-@njit(cache=True)
-def _gradient(log_v, px, py):
-    """``descent.bilinear_gradient`` compiled: (defined, gx, gy)."""
-    x0, y0 = int(math.floor(px)), int(math.floor(py))
-    h, w = log_v.shape
-    if x0 < 0 or y0 < 0 or x0 + 1 >= w or y0 + 1 >= h:
-        return False, 0.0, 0.0
-    a, b = log_v[y0, x0], log_v[y0, x0 + 1]
-    c, d = log_v[y0 + 1, x0], log_v[y0 + 1, x0 + 1]
-    if not (np.isfinite(a) and np.isfinite(b) and np.isfinite(c) and np.isfinite(d)):
-        return False, 0.0, 0.0
-    fx, fy = px - x0, py - y0
-    return True, (1 - fy) * (b - a) + fy * (d - c), (1 - fx) * (c - a) + fx * (d - b)
 
 
 def plan(problem, log_v, start) -> Plan:
