@@ -119,14 +119,14 @@ _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 # drives with exclusive tests last, where the tests the other worker has in hand are
 # short, so that an exclusive test waits little for the machine, and no drive of a
 # minute or two is left to one worker while the other has nothing (test_demo's 118 s
-# did that at the end: run X); the compose file after six others, by when .ci/run's
-# build of its image ahead is done.  test_balance.py (150 to 170 s, mostly exclusive)
-# is among the first: taken last, it and two drives fell to one worker (runs AC, AE).
-# Measured in docs/testing.md.
-FIRST = ("test_mpi.py", "test_mpi_multigrid.py", "test_balance.py", "test_demo.py",
-         "test_install.py", "test_controller.py", "test_compose_run.py", "test_cli.py",
-         "test_netns_demo.py", "test_service_mpi.py")
-LAST = ("test_view.py", "test_loop_faults.py", "test_record.py")
+# did that at the end: run X); the compose file after five others, by when .ci/run's
+# build of its image ahead is done.  test_balance.py stays last: among the first, its
+# exclusive tests waited on the other worker's long MPI tests (run AF).  Measured in
+# docs/testing.md.
+FIRST = ("test_mpi.py", "test_mpi_multigrid.py", "test_demo.py", "test_install.py",
+         "test_controller.py", "test_compose_run.py", "test_cli.py", "test_netns_demo.py",
+         "test_service_mpi.py")
+LAST = ("test_balance.py", "test_view.py", "test_loop_faults.py", "test_record.py")
 
 
 def _file_rank(item) -> int:
