@@ -207,10 +207,8 @@ class AnytimePlanner:
         p = lev.problem
         if from_estimate:
             phi = ESTIMATES[self.estimate](p)
-        elif lev.start is not None:
-            phi = lev.start
-        elif lev.field is None:
-            phi, _ = self._from_coarser(k)
+        elif lev.start is not None or lev.field is None:
+            phi = self.start_of(k)
         else:
             phi = lev.field.to_log()
         phi = np.where(p.reach, phi, -np.inf)
