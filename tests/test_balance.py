@@ -14,8 +14,8 @@ import pytest
 
 from conftest import ROOT, tool
 from harmonic_mpi.maps.synthetic import rooms
-from harmonic_mpi.mpi.balance import (MG_DRIFT, leans_alike, neighbour_cuts, predicted_seconds, split_shares,
-                                      weighted_split, worth_moving)
+from harmonic_mpi.mpi.balance import (MG_DRIFT, RateMeter, leans_alike, neighbour_cuts, predicted_seconds,
+                                      split_shares, strip_estimate, weighted_split, worth_moving)
 from harmonic_mpi.mpi.decomposition import Decomposition
 
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -128,6 +128,26 @@ def test_a_multigrid_move_needs_two_windows_that_lean_alike():
     three = [(0, 40), (40, 80), (80, 128)]
     assert leans_alike(three, [(0, 48), (48, 72), (72, 128)], [(0, 56), (56, 76), (76, 128)])
     assert not leans_alike(three, [(0, 48), (48, 72), (72, 128)], [(0, 48), (48, 88), (88, 128)])
+
+
+def test_a_rate_is_the_process_s_over_all_its_levels():
+    """A host's hold slows the process: two levels' windows both see the cells and
+    relaxing seconds of both, whichever level's sweep a pause fell in."""
+    fine, coarse = RateMeter(), RateMeter()
+    fine.add(3000, 1.0)
+    coarse.add(1000, 3.0)           # mostly waits on its neighbour: most pauses fell here
+    assert fine.take() == coarse.take() == 1000.0
+    fine.add(500, 1.0)              # a new window starts at the take
+    assert fine.take() == 500.0
+
+
+def test_one_outlying_window_moves_no_strip_cut():
+    """A held host given less work than its quota runs unthrottled for a window: the
+    median of three windows ignores it; two such windows in a row are followed."""
+    held = [[60.0, 22.0], [61.0, 23.0], [62.0, 70.0]]
+    assert strip_estimate(held).tolist() == [61.0, 23.0]
+    assert strip_estimate([*held, [60.0, 68.0]]).tolist() == [61.0, 68.0]
+    assert strip_estimate([[60.0, 20.0]]).tolist() == [60.0, 20.0]
 
 
 def test_balance_is_an_option_with_a_one_line_error():

@@ -24,6 +24,7 @@ import numpy as np
 BALANCE_MODES = ("none", "static", "dynamic")
 CALIBRATE_SECONDS = 0.3     # long enough to span a few CFS periods of a throttled host
 WINDOW_SECONDS = 0.5        # a rate is measured over at least this much of the loop
+WINDOWS_KEPT = 3            # a strip's cuts follow the median of this many windows' rates
 DRIFT = 0.10                # repartition when the slowest strip is 10% over the balance
 # multigrid's move rebuilds every part's levels on rank 0 (``multigrid.replan``) and
 # costs each part a switch of 1.4 to 1.6 s at 4096^2: only a large imbalance pays for
@@ -123,6 +124,12 @@ def leans_alike(old, a, b) -> bool:
     return way(a) == way(b)
 
 
+def strip_estimate(windows) -> np.ndarray:
+    """The rates a strip's cuts follow: each part's median over its last windows
+    (``WINDOWS_KEPT``), so that one window's outlier moves nothing."""
+    return np.median(np.asarray(windows[-WINDOWS_KEPT:], dtype=float), axis=0)
+
+
 def calibrate(kb, seconds: float = CALIBRATE_SECONDS, n: int = 256) -> float:
     """This host's rate, cells per second, of the strip kernel on an open n x n block,
     measured over ``seconds`` of wall time (a throttled host's pauses count)."""
@@ -142,20 +149,32 @@ def calibrate(kb, seconds: float = CALIBRATE_SECONDS, n: int = 256) -> float:
             return cells / spent
 
 
+# This process's cells relaxed and relaxing seconds, over all its levels: a host's
+# hold or load slows the process, not one level.  A level's own window of them was
+# tried first: a throttled slave's pauses fell in whichever level's sweep or wait was
+# running, so its small level (mostly waiting on its neighbour) took most of them,
+# its rate fell as its strip shrank, and the cuts ran off to 2% of it on that host,
+# while the large level looked unheld in some windows and moved its cuts back
+_PROCESS = [0.0, 0.0]
+
+
 class RateMeter:
-    """A part's cells relaxed and kernel seconds since the window opened."""
+    """A part's window onto this process's cells relaxed and relaxing seconds (every
+    level's: ``add`` adds to the process's totals, ``take`` gives the rate since the
+    part's window opened)."""
 
     def __init__(self):
-        self.cells, self.seconds, self.opened = 0.0, 0.0, time.perf_counter()
+        self.cells, self.seconds = _PROCESS
+        self.opened = time.perf_counter()
 
     def add(self, cells: float, seconds: float):
-        self.cells += cells
-        self.seconds += seconds
+        _PROCESS[0] += cells
+        _PROCESS[1] += seconds
 
     def ready(self) -> bool:
-        return time.perf_counter() - self.opened >= WINDOW_SECONDS and self.seconds > 0
+        return time.perf_counter() - self.opened >= WINDOW_SECONDS and _PROCESS[1] > self.seconds
 
     def take(self) -> float:
-        rate = self.cells / self.seconds if self.seconds > 0 else 0.0
+        cells, seconds = _PROCESS[0] - self.cells, _PROCESS[1] - self.seconds
         self.__init__()
-        return rate
+        return cells / seconds if seconds > 0 else 0.0

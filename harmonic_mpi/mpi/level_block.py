@@ -14,8 +14,8 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
-from .balance import (DRIFT, LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, RateMeter, leans_alike,
-                      neighbour_cuts, worth_moving)
+from .balance import (DRIFT, LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, WINDOWS_KEPT, RateMeter, leans_alike,
+                      neighbour_cuts, strip_estimate, worth_moving)
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -60,9 +60,11 @@ class LevelBlock:
         self.stepper = None             # multigrid: a PartMultigrid, whose cycle is a "sweep"
         self.initial = self.dec         # the master's layout: the parts go back to it at the end
         self.meter = RateMeter()        # this part's cells relaxed per kernel second
+        self._stolen_outside = 0.0      # taken from this part in its checks since its last sweep
         self.kernel_seconds, self.relaxed = 0.0, 0
         self.log = []                   # dynamic balance: (t, cuts..., rates...) per exchange
-        self.estimate = None            # the parts' averaged rates (the same on every part)
+        self.estimate = None            # the parts' rates the cuts follow (the same on every part)
+        self.windows = []               # strips: the last WINDOWS_KEPT windows' rates
         self.moves = 0
         self.migrate_seconds = 0.0
         self.balance_due = False        # the parts exchange their rates at this check
@@ -138,7 +140,6 @@ class LevelBlock:
     def begin(self, kb, solver: str, omega):
         """Halos and omega; multigrid smooths as rbgs does (its cycle: ``stepper``)."""
         self.kb, self.solver = kb, solver
-        self._stolen_mark = guard.stolen[0]
         self._make_halos()
         self.adapt = AdaptiveOmega(fixed=1.0 if solver in ("rbgs", "multigrid") else omega)
         if self.stepper is not None:
@@ -161,7 +162,7 @@ class LevelBlock:
     def sweep(self, between=_nothing) -> float:
         """One sweep; ``between()`` runs between its Gauss-Seidel passes (the slave
         answers the master there, so a request waits for a pass, not a sweep)."""
-        t0, waits = time.perf_counter(), self._wait_seconds()
+        t0, waits, stolen0 = time.perf_counter(), self._wait_seconds(), guard.stolen[0]
         if self.stepper is not None:
             gap = self.stepper.cycle(between)
         elif self.solver == "jacobi":
@@ -172,12 +173,13 @@ class LevelBlock:
             gap = self.relax(between)
         self.sweeps += 1
         # relaxing time: the sweep less its waits, plus what the host took from this
-        # process inside any wait since the last sweep (the checks' too): throttled or
-        # preempted there, the part was slow, not waiting
-        stolen = guard.stolen[0]
+        # process inside this level's own waits (its sweep's and its checks'):
+        # throttled or preempted there, the part was slow, not waiting.  Only its own:
+        # a slave's other levels count theirs (one count over all the levels charged
+        # every pause to each, and a small level's rate fell toward nothing)
         spent = (time.perf_counter() - t0 - (self._wait_seconds() - waits)
-                 + stolen - self._stolen_mark)
-        self._stolen_mark = stolen
+                 + guard.stolen[0] - stolen0 + self._stolen_outside)
+        self._stolen_outside = 0.0
         self.kernel_seconds += spent
         self.relaxed += self.cells
         self.meter.add(self.cells, spent)
@@ -283,18 +285,23 @@ class LevelBlock:
         rates = np.zeros(self.dec.parts)
         req = self.comm.Iallgather(np.array([self.meter.take()]), rates)
         wait([req], self.timeout, "lost rank (rate exchange)")
-        # a window's rates are noisy (caches, a throttled host's CFS periods): the cuts
-        # follow an average that halves the weight of each older window.  A multigrid
-        # window is a whole cycle and a move is rare and dear: its cuts follow the
-        # newest window, all at once, and it is asked only when the window before
-        # leaned the same way (``balance.leans_alike``), since one cycle's rate can dip
-        # by a third.  (Asking at once and letting the next window confirm or drop the
-        # move was tried: rank 0's builds for the asks then shared the slaves' cores
-        # here, skewed the confirming windows, and 10 of 12 asks were dropped)
-        if self.estimate is None or self.stepper is not None:
+        # a window's rates are noisy (caches, a throttled host's CFS periods): a strip's
+        # cuts follow each part's median over the last three windows.  (An average
+        # that halved each older window's weight was moved by one window alone: a
+        # held host given less work than its quota runs unthrottled for a window, and
+        # one such window took the cuts from 0.22 of the rows back to 0.5, in CI.)
+        # A multigrid window is a whole cycle and a move is rare and dear: its cuts
+        # follow the newest window, all at once, and it is asked only when the window
+        # before leaned the same way (``balance.leans_alike``), since one cycle's rate
+        # can dip by a third.  (Asking at once and letting the next window confirm or
+        # drop the move was tried: rank 0's builds for the asks then shared the
+        # slaves' cores here, skewed the confirming windows, and 10 of 12 asks were
+        # dropped)
+        if self.stepper is not None:
             self.estimate = rates
         else:
-            self.estimate = 0.5 * (self.estimate + rates)
+            self.windows = [*self.windows[1 - WINDOWS_KEPT:], rates]
+            self.estimate = strip_estimate(self.windows)
         if not moved and self.move is None:
             old = self.dec.row_ranges
             step, rows, drift = self._move_rules()
@@ -321,7 +328,6 @@ class LevelBlock:
             self.move.drop()
         self.move, self.move_ready = None, False
         self.migrate_seconds = spent + time.perf_counter() - t0
-        self._stolen_mark = guard.stolen[0]
 
     def end_move(self):
         """The loop is over with a move asked: rank 0's levels for it are taken and let
@@ -399,7 +405,9 @@ class LevelBlock:
         from mpi4py import MPI
         out = np.zeros(len(values))
         req = self.comm.Iallreduce(np.array(values, dtype=float), out, op=MPI.MAX)
+        stolen0 = guard.stolen[0]
         wait([req], self.timeout, "lost rank (residual reduction)", sleep=SLAVE_POLL, spin=SLAVE_SPIN)
+        self._stolen_outside += guard.stolen[0] - stolen0
         return out
 
     def check(self, gap: float, cfg: JobConfig, since: float, every: int, stop: bool = False,
