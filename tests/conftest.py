@@ -7,6 +7,7 @@ import queue
 import re
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -77,34 +78,61 @@ def pytest_make_collect_report(collector):
 # -- two workers (pytest-xdist), and the tests that need the machine to themselves ----------
 
 def pytest_xdist_auto_num_workers(config):
-    """``-n auto`` (pyproject's addopts): two workers where there are two cores or more.
-    Most of the suite's time is real processes waiting on each other (a robot driving
-    in real time, services answering), which a second worker fills; more than two would
-    put MPI jobs of up to four ranks each side by side and oversubscribe the cores."""
-    return min(2, len(os.sched_getaffinity(0)))
+    """``-n auto`` (pyproject's addopts): three workers where there are two cores or
+    more.  Two take the CPU-bound tests (MPI jobs of up to four ranks each, solves),
+    and never more than two of those run at once (``MachineLock.cpu``); the third fills
+    the cores' idle time with a real-time drive (``LIGHT``), whose processes mostly
+    wait on each other: a drive file used 37 to 39% of a core over its wall time."""
+    return 3 if len(os.sched_getaffinity(0)) >= 2 else 1
+
+
+CPU_SLOTS = 2          # CPU-bound tests at once: one a core, as with two workers
+SLOT_WAIT_S = 1800.0   # a slot frees when a test ends, and a test has pytest-timeout's 900 s
 
 
 class MachineLock:
     """A fair readers-writer lock between the xdist workers of one run (flock on two
     files): every test holds it shared, an ``exclusive`` one alone.  The turnstile
     (taken briefly by everyone, and by a writer until it has the lock) keeps new
-    readers out while a writer waits, so that a writer is not starved."""
+    readers out while a writer waits, so that a writer is not starved.  A CPU-bound
+    test also holds one of ``CPU_SLOTS`` slots (taken after the shared lock, so that a
+    writer waits only for tests that run or will run as soon as a slot frees)."""
 
     def __init__(self, run_id: str):
         base = Path(tempfile.gettempdir()) / f"spott-tests-{run_id}"
         self.turnstile = open(f"{base}.turnstile", "a")
         self.lock = open(f"{base}.lock", "a")
+        self.slots = [open(f"{base}.cpu{k}", "a") for k in range(CPU_SLOTS)]
+        self.slot = None
         self.held_alone = False
 
-    def hold(self, exclusive: bool):
+    def hold(self, exclusive: bool, cpu: bool = False):
         fcntl.flock(self.turnstile, fcntl.LOCK_EX)
         try:
             fcntl.flock(self.lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
         finally:
             fcntl.flock(self.turnstile, fcntl.LOCK_UN)
         self.held_alone = exclusive
+        if cpu and not exclusive:
+            self._take_slot()
+
+    def _take_slot(self):
+        deadline = time.monotonic() + SLOT_WAIT_S
+        while time.monotonic() < deadline:
+            for f in self.slots:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    continue
+                self.slot = f
+                return
+            time.sleep(0.02)
+        raise RuntimeError(f"no CPU slot came free within {SLOT_WAIT_S:g} s")
 
     def release(self):
+        if self.slot is not None:
+            fcntl.flock(self.slot, fcntl.LOCK_UN)
+            self.slot = None
         fcntl.flock(self.lock, fcntl.LOCK_UN)
         self.held_alone = False
 
@@ -113,20 +141,26 @@ _RUN_ID = os.environ.get("PYTEST_XDIST_TESTRUNUID")     # set in every worker of
 _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 
 
-# The order the two workers take the files in (a file goes whole to one worker; xdist
-# hands each worker two files at the start, then one more as it runs low): the long
-# files first, longest first, so that none is left running alone at the end; the
-# drives with exclusive tests last, where the tests the other worker has in hand are
-# short, so that an exclusive test waits little for the machine, and no drive of a
-# minute or two is left to one worker while the other has nothing (test_demo's 118 s
-# did that at the end: run X); the compose file after five others, by when .ci/run's
-# build of its image ahead is done.  test_balance.py stays last: among the first, its
-# exclusive tests waited on the other worker's long MPI tests (run AF).  Measured in
-# docs/testing.md.
+# The order the workers take the files in (a file goes whole to one worker; xdist
+# deals the first files round the workers, then one more to a worker as it runs low):
+# the long files first, longest first, so that none is left running alone at the end,
+# with a drive (LIGHT) every third, so that the third worker starts on one; the
+# compose file after five others, by when .ci/run's build of its image ahead is done.
+# The file with exclusive tests, then drives, last: an exclusive test waits for the
+# tests the others have in hand, short ones there, and no drive of a minute or two is
+# left to one worker while the others have nothing (test_demo's 118 s did that at the
+# end: run X).  test_balance.py stays last: among the first, its exclusive tests
+# waited on the other worker's long MPI tests (run AF).  Measured in docs/testing.md.
 FIRST = ("test_mpi.py", "test_mpi_multigrid.py", "test_demo.py", "test_install.py",
-         "test_controller.py", "test_compose_run.py", "test_cli.py", "test_netns_demo.py",
-         "test_service_mpi.py")
+         "test_cli.py", "test_controller.py", "test_service_mpi.py", "test_multigrid.py",
+         "test_compose_run.py", "test_netns_demo.py")
 LAST = ("test_balance.py", "test_view.py", "test_loop_faults.py", "test_record.py")
+# The real-time drives: their processes mostly wait on each other (a robot driving in
+# real time, a planner answering it), 37 to 50% of a core over their wall time (run
+# alone, `/usr/bin/time`; test_record 70%), so they take no CPU slot.  They were green
+# beside two busy loops (Chance failures, docs/testing.md), the load two slots add.
+LIGHT = ("test_demo.py", "test_controller.py", "test_compose_run.py", "test_netns_demo.py",
+         "test_view.py", "test_loop_faults.py", "test_record.py")
 
 
 def _file_rank(item) -> int:
@@ -154,7 +188,7 @@ def pytest_runtest_protocol(item, nextitem):
         yield
         return
     if not _MACHINE.held_alone:
-        _MACHINE.hold(exclusive=_exclusive(item))
+        _MACHINE.hold(exclusive=_exclusive(item), cpu=item.path.name not in LIGHT)
     try:
         yield
     finally:
