@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import msgpack
@@ -286,6 +287,32 @@ def test_bad_arguments_exit_1_with_one_line(args, words):
     assert len(lines) == 1 and lines[0].startswith("harmonic-planner: error:") and words in lines[0]
 
 
+def _wait_refused(sock, timeout=10.0):
+    """Until ``sock`` has no peer to send to: the service refused its CURVE handshake,
+    and the DEALER is no longer writable."""
+    deadline = time.monotonic() + timeout
+    while sock.poll(0, zmq.POLLOUT):
+        if time.monotonic() > deadline:
+            pytest.fail(f"the service did not refuse the handshake within {timeout:g} s")
+        time.sleep(0.01)
+
+
+def _asks(client, kind: str, timeout: float) -> list:
+    """``client.request(kind)`` in a thread: what it raised or returned, or nothing if
+    it had not come back within ``timeout`` s (a hang fails the test, not the run)."""
+    out = []
+
+    def ask():
+        try:
+            out.append(client.request(kind))
+        except Exception as e:                    # noqa: BLE001 (what it raised is the answer)
+            out.append(e)
+    t = threading.Thread(target=ask, daemon=True)
+    t.start()
+    t.join(timeout)
+    return out
+
+
 def test_curve_admits_only_authorised_clients(tmp_path, planner):
     keys, clients = tmp_path / "keys", tmp_path / "keys" / "clients"
     clients.mkdir(parents=True)
@@ -305,6 +332,13 @@ def test_curve_admits_only_authorised_clients(tmp_path, planner):
                 with pytest.raises(PlannerTimeout):
                     other.request("status")
         assert c.request("status")["requests"]["status"] == seen + 1   # only alice's got in
+        # a refused client that asks only once its handshake has failed: its socket has
+        # no peer left, and a plain send there blocked for good (once in CI, by chance)
+        late = p.client(curve=mallory, timeout=0.3, retries=2)
+        _wait_refused(late.sock)
+        got = _asks(late, "status", timeout=10.0)
+        assert got and isinstance(got[0], PlannerTimeout), got or "the request hung"
+        late.close()
         c.close()
     finally:
         p.stop()

@@ -93,14 +93,27 @@ class PlannerClient:
             if attempt:                  # Lazy Pirate: a fresh socket, then resend
                 self.sock.close(linger=0)
                 self._open()
-            self.sock.send(payload)
-            reply = self._wait(rid, time.monotonic() + self.timeout)
+            deadline = time.monotonic() + self.timeout
+            reply = self._wait(rid, deadline) if self._send(payload, deadline) else None
             if reply is not None:
                 if reply.get("type") == "error":
                     raise PlannerError(reply)
                 return reply
         raise PlannerTimeout(f"no reply from {self.endpoint} to {kind!r} after {self.retries} "
                              f"tries of {self.timeout:g} s")
+
+    def _send(self, payload, deadline) -> bool:
+        """Send within the try's time.  A DEALER with no peer blocks a plain send:
+        one whose CURVE handshake the service refused has none, and a refused client's
+        retry waited there for good (seen in CI, with the machine loaded)."""
+        left = deadline - time.monotonic()
+        if left <= 0 or not self.sock.poll(math.ceil(left * 1e3), zmq.POLLOUT):
+            return False
+        try:
+            self.sock.send(payload, zmq.NOBLOCK)
+        except zmq.Again:
+            return False
+        return True
 
     def _wait(self, rid, deadline):
         while (left := deadline - time.monotonic()) > 0:
