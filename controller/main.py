@@ -21,6 +21,7 @@ import zmq
 from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
 from harmonic_mpi.geometry import wrap_angle
+from harmonic_mpi.lines import write_line
 
 from . import tr
 from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
@@ -442,7 +443,7 @@ class Controller:
         out["planner_hosts"] = self._planner_hosts()
         if self.stopping:
             out["signal"] = self.stopping
-        print(json.dumps(out), flush=True)
+        write_line(json.dumps(out))
         if self.args.json:
             full = {**out, "started_unix": self.started_unix, "goals": self.goals,
                     "view_obstacles": self.user_rects,

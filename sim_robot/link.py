@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
+from harmonic_mpi.lines import write_line
 
 DIRECTIONS = ("controller_to_robot", "robot_to_controller")
 COUNTERS = ("received", "forwarded", "lost", "duplicated", "reordered", "overflow", "bytes",
@@ -196,7 +197,7 @@ class LinkEmulator:
                     break
                 self._send_due(now)
                 if now >= next_stats:
-                    print(json.dumps(self.stats()), file=stats_out or sys.stderr, flush=True)
+                    write_line(json.dumps(self.stats()), stats_out or sys.stderr)
                     next_stats = max(next_stats + stats_every, now)   # no burst after a stall
                 wake = min(end, next_stats, now + POLL,
                            self._heap[0][0] if self._heap else math.inf)
@@ -345,10 +346,10 @@ def main(argv=None) -> int:
     with link:
         ready = {"listen": _fmt(link.listen_address), "robot": _fmt(link.robot),
                  "radio": _fmt(link.radio_address)}
-        print(json.dumps({"ready": ready}), file=sys.stderr, flush=True)
+        write_line(json.dumps({"ready": ready}), sys.stderr)
         counters = link.run(stop, duration=args.duration, stats_every=args.stats_every)
     try:
-        print(json.dumps(counters), flush=True)
+        write_line(json.dumps(counters))
     except BrokenPipeError:
         pass                                # nobody is reading; the exit is still clean
     return 0

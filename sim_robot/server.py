@@ -19,6 +19,7 @@ from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
 from sim_robot.link import parse_address
 from harmonic_mpi.radio import Codec, RadioError, load_key
+from harmonic_mpi.lines import write_line
 from sim_robot.robot import Robot, World
 
 ROBOT_ID = 2                   # the controller is 1
@@ -263,7 +264,7 @@ def main(argv=None) -> int:
         server.sock.close()
     final = {"exit": server.stop_reason, "wall_s": round(time.monotonic() - started, 3),
              **server.counters()}
-    print(json.dumps(final), flush=True)
+    write_line(json.dumps(final))
     return 0
 
 

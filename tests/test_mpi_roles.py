@@ -75,12 +75,13 @@ def test_a_killed_rank_is_named_in_one_write_by_the_program_that_runs(prog):
 
 def test_abort_says_why_in_one_write_naming_the_program(monkeypatch):
     writes, aborted = [], []
-    monkeypatch.setattr(guard.os, "write", lambda fd, data: writes.append((fd, data)) or len(data))
+    from harmonic_mpi import lines
+    monkeypatch.setattr(lines.os, "write", lambda fd, data: writes.append((fd, data)) or len(data))
 
     class Comm:
         def Abort(self, code):
             aborted.append(code)
 
     guard.abort(Comm(), "harmonic-planner", "rank 1: lost rank 2 (halo exchange)", code=4)
-    assert writes == [(2, b"harmonic-planner: error: rank 1: lost rank 2 (halo exchange)\n")]
+    assert writes == [(sys.stderr.fileno(), b"harmonic-planner: error: rank 1: lost rank 2 (halo exchange)\n")]
     assert aborted == [4]

@@ -26,6 +26,7 @@ from ..problem import Problem
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 from ..window import SlidingWindow
 from ..windowed import window_goals
+from ..lines import write_line
 
 # numba, scipy and mpi4py are imported where a kernel, a direct solve or an MPI job
 # first runs, and matplotlib only for --png: the start-up of a small plan is mostly
@@ -432,7 +433,7 @@ def _write(fn, path):
 
 def _print(out, fmt):
     if fmt == "json":
-        print(json.dumps(out))
+        write_line(json.dumps(out))
         return
     if not out["reachable"]:
         print(f"no path: start {tuple(out['start'])} is not connected to goal {tuple(out['goal'])}")

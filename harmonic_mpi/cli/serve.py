@@ -22,6 +22,7 @@ from ..mpi.balance import BALANCE_MODES
 from ..mpi.config import LEVEL_RANKS      # loads no MPI: mpi4py only under mpiexec
 from ..service import protocol as P
 from ..service.server import GRACE_S, Service, serve
+from ..lines import write_line
 
 DEMO_MAP = data.path(data.DEMO_FLOOR)
 LOCAL_SOLVERS = ("multigrid", "rbgs", "direct")      # the first is the default
@@ -226,7 +227,7 @@ def _serve_main(args, master, distributed: bool) -> int:
               f"{' with CURVE' if keys else ''}", file=sys.stderr, flush=True)
         serve(service, sock, args.grace_ms / 1e3)
         service.engine.close()
-        print(json.dumps(service._status()), flush=True)
+        write_line(json.dumps(service._status()))
         return 0
     finally:
         if sock is not None:

@@ -2,9 +2,10 @@
 with a message naming it instead of hanging it."""
 from __future__ import annotations
 
-import os
 import sys
 import time
+
+from ..lines import write_line
 
 
 # Time taken from this process inside waits: a poll that comes back much later than
@@ -47,10 +48,7 @@ def say(prog: str, message: str):
     """``prog: error: message`` on stderr in one write: the ranks share mpiexec's
     stream, and a line written in pieces (``print`` writes the text, then the
     newline, each at once when Python runs unbuffered) runs into another rank's."""
-    sys.stderr.flush()
-    data = f"{prog}: error: {message}\n".encode(errors="replace")
-    while data:
-        data = data[os.write(2, data):]
+    write_line(f"{prog}: error: {message}", sys.stderr)
 
 
 ABORT_GRACE = 0.5      # seconds for the proxy to forward the message before Abort
