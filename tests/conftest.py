@@ -145,15 +145,15 @@ _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 # deals the first files round the workers, then one more to a worker as it runs low):
 # the long files first, longest first, so that none is left running alone at the end,
 # with a drive (LIGHT) every third, so that the third worker starts on one; the
-# compose file after five others, by when .ci/run's build of its image ahead is done.
+# compose file after eight others, by when .ci/run's build of its image ahead is done.
 # The file with exclusive tests, then drives, last: an exclusive test waits for the
 # tests the others have in hand, short ones there, and no drive of a minute or two is
 # left to one worker while the others have nothing (test_demo's 118 s did that at the
 # end: run X).  test_balance.py stays last: among the first, its exclusive tests
 # waited on the other worker's long MPI tests (run AF).  Measured in docs/testing.md.
-FIRST = ("test_mpi.py", "test_mpi_multigrid.py", "test_demo.py", "test_install.py",
-         "test_cli.py", "test_controller.py", "test_service_mpi.py", "test_multigrid.py",
-         "test_compose_run.py", "test_netns_demo.py")
+FIRST = ("test_mpi_strips.py", "test_mpi_multigrid.py", "test_demo.py", "test_mpi.py",
+         "test_install.py", "test_controller.py", "test_cli.py", "test_service_mpi.py",
+         "test_compose_run.py", "test_multigrid.py", "test_netns_demo.py")
 LAST = ("test_balance.py", "test_view.py", "test_loop_faults.py", "test_record.py")
 # The real-time drives: their processes mostly wait on each other (a robot driving in
 # real time, a planner answering it), 37 to 50% of a core over their wall time (run

@@ -1,6 +1,6 @@
 """The distributed job as users run it: ``mpiexec -n P harmonic-plan``.  The same
-field at any P (bit for bit), strips and blocks, faults that end the job naming the
-lost rank, bad input that every rank leaves cleanly."""
+field at any P (bit for bit) with blocks (strips: test_mpi_strips.py), faults that end
+the job naming the lost rank, bad input that every rank leaves cleanly."""
 import json
 import socket
 import subprocess
@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import OFFICE, movingai, tool
+from conftest import OFFICE, tool
 
 MPIEXEC = tool("mpiexec")
 PLAN = tool("harmonic-plan")
@@ -24,43 +24,6 @@ def mpirun(p, *args, env=None, timeout=120):
 
 def single(*args):
     return subprocess.run([PLAN] + [str(a) for a in args], capture_output=True, text=True, timeout=120)
-
-
-def _maps():
-    return [("office", OFFICE, (3, 3), (90, 60)),
-            ("maze-32-32-2", None, None, None),
-            ("random-64-64-20", None, None, None)]
-
-
-def _endpoints(name, path, start, goal):
-    if path is not None:
-        return path, start, goal
-    from harmonic_mpi.maps import load_map
-    from conftest import largest_component_cell
-    path = movingai(name)
-    b = load_map(path).blocked
-    return path, largest_component_cell(b, 1), largest_component_cell(b, 2)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("solver", ["jacobi", "rbgs"])
-@pytest.mark.parametrize("mapspec", _maps(), ids=lambda m: m[0])
-def test_same_field_at_any_p_strips(tmp_path, solver, mapspec):
-    path, start, goal = _endpoints(*mapspec)
-    common = [path, "--start", *start, "--goal", *goal, "--solver", solver, "--tol", 0,
-              "--max-sweeps", 150]
-    ref = single(*common, "--save-field", tmp_path / "ref.npy")
-    assert ref.returncode in (0, 3), ref.stderr
-    want = np.load(tmp_path / "ref.npy")
-    for p in (1, 2, 3, 4):
-        f = tmp_path / f"p{p}.npy"
-        got = mpirun(p, *common, "--save-field", f)
-        assert got.returncode == ref.returncode, got.stderr
-        assert np.array_equal(np.load(f), want), f"P={p}: field differs"
-        if p > 1:
-            out = json.loads(got.stdout)
-            assert out["ranks"] == p and out["sweeps"] == 150
-            assert len(out["decomposition"]["rows"]) == p - 1
 
 
 @pytest.mark.slow
