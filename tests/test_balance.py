@@ -224,6 +224,25 @@ def _share(cells_per_row, cuts, part):
     return (cum[cuts[part + 1]] - cum[cuts[part]]) / cum[-1]
 
 
+# The even splits the tests below compare with, (options, sweeps) as each test asks
+# for them: made first, beside other tests (their bits do not depend on the hosts'
+# speeds), so that the exclusive tests, during which nothing else runs, only time
+BLOCKS = ["--decomposition", "blocks", "--blocks", 1, 2]
+REFERENCES = [([], SWEEPS), (BLOCKS, 600), ([], 6000), (["--solver", "multigrid"], 250),
+              *[(["--solver", s, "--levels", 2], 2000) for s in ("jacobi", "sor")]]
+
+
+@pytest.mark.slow
+def test_even_splits_cut_the_rows_in_halves_and_report_no_balance(hosts, scene, even):
+    for extra, sweeps in REFERENCES:
+        out, _ = even(*extra, sweeps=sweeps)
+        assert "balance" not in out and out["ranks"] == 3, (extra, out)
+        if extra is BLOCKS:
+            assert out["decomposition"]["dims"] == [1, 2], out["decomposition"]
+        else:
+            assert out["decomposition"]["rows"] == [[0, N // 2], [N // 2, N]], (extra, out["decomposition"])
+
+
 @pytest.mark.exclusive
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["static", "dynamic"])
@@ -276,7 +295,7 @@ def test_blocks_follow_the_calibration(hosts, scene, even, tmp_path):
     """1x2 blocks (a grid of columns): the held host's column is narrower, the field
     the same bits; blocks never move their cuts mid-run."""
     slow = hosts.names[2]
-    extra = ["--decomposition", "blocks", "--blocks", 1, 2]
+    extra = BLOCKS
     _, ref_field = even(*extra, sweeps=600)
     hosts.limit(slow, HOLD)
     try:
