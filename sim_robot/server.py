@@ -18,8 +18,8 @@ import time
 from harmonic_mpi.errors import UserError
 from harmonic_mpi.errors import ArgumentParser as _Parser
 from sim_robot.link import parse_address
-from harmonic_mpi.radio import Codec, RadioError, load_key
 from harmonic_mpi.lines import write_line
+from harmonic_mpi.radio import Codec, RadioError, load_key
 from sim_robot.robot import Robot, World
 
 ROBOT_ID = 2                   # the controller is 1

@@ -18,6 +18,7 @@ from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..anytime.planner import EXACT
 from ..errors import ArgumentParser as _Parser, UserError
 from ..estimate import ESTIMATES
+from ..lines import write_line
 from ..maps import inflate, load_map
 from ..mpi.balance import BALANCE_MODES
 from ..mpi.config import LEVEL_RANKS        # loads no MPI: mpi4py only under mpiexec
@@ -26,7 +27,6 @@ from ..problem import Problem
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 from ..window import SlidingWindow
 from ..windowed import window_goals
-from ..lines import write_line
 
 # numba, scipy and mpi4py are imported where a kernel, a direct solve or an MPI job
 # first runs, and matplotlib only for --png: the start-up of a small plan is mostly

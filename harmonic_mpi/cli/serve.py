@@ -18,11 +18,11 @@ import zmq
 
 from .. import data
 from ..errors import ArgumentParser as _Parser, UserError
+from ..lines import write_line
 from ..mpi.balance import BALANCE_MODES
 from ..mpi.config import LEVEL_RANKS      # loads no MPI: mpi4py only under mpiexec
 from ..service import protocol as P
 from ..service.server import GRACE_S, Service, serve
-from ..lines import write_line
 
 DEMO_MAP = data.path(data.DEMO_FLOOR)
 LOCAL_SOLVERS = ("multigrid", "rbgs", "direct")      # the first is the default
