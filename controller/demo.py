@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ranks", type=_finite(int, 1), default=1, metavar="P",
                    help="planner processes: 1 (default) runs it alone; P >= 2 runs "
                         "mpiexec -n P harmonic-planner (rank 0 serves, P-1 relax)")
+    p.add_argument("--supervise", action="store_true",
+                   help="run the planner under harmonic-supervise: a job that fails (a rank "
+                        "lost) is started again on the same endpoint, and the robot, stopped "
+                        "meanwhile, carries on (docs/service.md)")
     p.add_argument("--window", type=_finite(int, 3), metavar="W",
                    help="the planner's field covers W x W cells around the robot and slides "
                         "with it; a far goal is projected onto its border (default: the whole map)")
@@ -128,6 +132,8 @@ def summary(ctrl: dict | None, link: dict | None, robot: dict | None) -> dict:
             # what a run that fell short spent its ticks on, and whether the planner was lost
             "rules": dict(ctrl.get("rules") or {}),
             "planner_reconnects": int(ctrl.get("planner_reconnects", 0)),
+            # under --supervise: the job's restarts and the last cause (its status at the end)
+            "planner_supervisor": ctrl.get("planner_supervisor"),
             "planner_errors": dict(ctrl.get("planner_errors") or {}),
             "no_direction": dict(ctrl.get("no_direction") or {}),
             "goal": ctrl.get("goal"), "loop_ms": ctrl.get("loop_ms")}
@@ -214,7 +220,7 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
     options = ["--map", args.map, *PLANNER_OPTIONS]
     options += ["--window", str(args.window)] if args.window else []
     # port 0: the planner binds a port of its own choosing and names it when serving
-    planner = PlannerProcess(options, ranks=args.ranks, prog=PROG)
+    planner = PlannerProcess(options, ranks=args.ranks, prog=PROG, supervise=args.supervise)
     children.append(planner)
 
     def start_robot(bind, peer=None):

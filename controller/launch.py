@@ -189,13 +189,14 @@ def _chosen_port(endpoint: str) -> bool:
 
 class PlannerProcess(Child):
     """``harmonic-planner --bind ENDPOINT OPTIONS`` (``mpiexec -n RANKS`` before it for
-    ranks > 1) on a loopback port of its choosing unless ``endpoint`` is given; ``curve`` (a
+    ranks > 1; ``harmonic-supervise --`` before that with ``supervise``) on a loopback
+    port of its choosing unless ``endpoint`` is given; ``curve`` (a
     service.client.Curve) for one started with --curve-dir; ``command`` in place of
     the harmonic-planner found by ``tool`` (``[python, "-m", module]``, say)."""
 
     def __init__(self, options, *, endpoint: str | None = None, ranks: int = 1,
                  env: dict | None = None, prog: str = "spott-demo", curve=None,
-                 command: list[str] | None = None):
+                 command: list[str] | None = None, supervise: bool = False):
         # port 0 by default: the planner binds a port of its choosing and names it in its
         # serving line, so no port is reserved, closed and raced for
         self.bind = endpoint or "tcp://127.0.0.1:0"
@@ -205,6 +206,8 @@ class PlannerProcess(Child):
                 *map(str, options)]
         if ranks > 1:
             argv = [tool("mpiexec"), "-n", str(ranks), *argv]
+        if supervise:            # started again when it fails, on the port it first took
+            argv = [tool("harmonic-supervise"), "--", *argv]
         super().__init__("harmonic-planner", argv, prog=prog, env=env)
 
     def wait_endpoint(self, timeout: float) -> str:

@@ -426,21 +426,23 @@ class Controller:
     def summary(self, reached) -> dict:
         return run_summary(self, reached)
 
-    def _planner_hosts(self):
-        """The planner's hosts (rank 0's, then each slave's) from one status request on
-        a socket of its own, or None when it does not answer within half a second: a
-        run's summary says where its field was relaxed."""
+    def _planner_status(self) -> dict:
+        """The planner's status from one request on a socket of its own, or {} when it
+        does not answer within half a second: a run's summary says where its field was
+        relaxed (rank 0's host, then each slave's) and how often its job restarted."""
         from harmonic_mpi.service.client import ClientError, PlannerClient
         try:
             with PlannerClient(self.args.planner, timeout=0.5, retries=1, curve=self.curve,
                                context=self.ctx) as c:
-                return c.request("status").get("hosts")
+                return c.request("status")
         except (ClientError, zmq.ZMQError):
-            return None
+            return {}
 
     def finish(self, reached):
         out = self.summary(reached)
-        out["planner_hosts"] = self._planner_hosts()
+        status = self._planner_status()
+        out["planner_hosts"] = status.get("hosts")
+        out["planner_supervisor"] = status.get("supervisor")
         if self.stopping:
             out["signal"] = self.stopping
         write_line(json.dumps(out))

@@ -240,17 +240,69 @@ def test_full_run_over_a_lossy_link_reaches_the_goal(tmp_path):
     assert s["replans"] > 0, s                        # the crate was found on the way
 
 
+def _rank_pid(tag: str, rank: int, timeout: float = 30.0) -> int:
+    """The process doing rank ``rank``'s MPI work in this run's job (``tag`` in its
+    environment, which mpiexec passes on): the child of the rank's sentinel
+    (``mpi.sentinel``), which inherits its PMI_RANK."""
+    want = {f"SPOTT_TEST_TAG={tag}".encode(), f"PMI_RANK={rank}".encode()}
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = []
+        for d in Path("/proc").iterdir():
+            try:
+                if d.name.isdigit() and want <= set((d / "environ").read_bytes().split(b"\0")):
+                    found.append(int(d.name))
+            except OSError:
+                continue
+        workers = [p for p in found if _parent(p) in found]   # the sentinel's child does the work
+        if len(workers) == 1:
+            return workers[0]
+        time.sleep(0.1)
+    raise AssertionError(f"no single rank {rank} of the job tagged {tag} within {timeout:g} s")
+
+
+def _parent(pid: int) -> int:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return -1
+
+
 @pytest.mark.slow
-def test_full_run_in_a_sliding_window_under_mpiexec(tmp_path):
-    """--window 64 --ranks 3: mpiexec runs the planner, rank 0 serving and two slaves
-    relaxing the levels of a field that covers 6.4 x 6.4 m around the robot.  The goal,
-    17 m away, starts outside it and is projected onto the window's border along the
-    room graph, and the window slides with the robot (its route spans 170 cells) until
-    the goal is inside; the finest level steers in the end.  (The whole floor's field
-    under mpiexec is the README's demo, .ci/run's, and the namespace hosts' drive.)"""
+def test_full_run_in_a_sliding_window_under_mpiexec_heals_a_killed_slave(tmp_path):
+    """--window 64 --ranks 3 --supervise: mpiexec runs the planner under
+    harmonic-supervise, rank 0 serving and two slaves relaxing the levels of a field
+    that covers 6.4 x 6.4 m around the robot.  The goal, 17 m away, starts outside it
+    and is projected onto the window's border along the room graph, and the window
+    slides with the robot (its route spans 170 cells) until the goal is inside; the
+    finest level steers in the end.  Mid-drive a slave is killed (SIGKILL): the job
+    is started again on the same endpoint, the controller resends what it knew, and
+    the robot reaches the goal with no collision.  (The whole floor's field under
+    mpiexec is the README's demo, .ci/run's, and the namespace hosts' drive.)"""
     out_json, png = tmp_path / "demo.json", tmp_path / "demo.png"
-    r = _run(["--window", "64", "--ranks", "3", "--json", str(out_json), "--png", str(png),
-              "--timeout", "120"], timeout=240)
+    tag = os.urandom(8).hex()
+    p = read_lines(subprocess.Popen(
+        DEMO + ["--window", "64", "--ranks", "3", "--supervise", "--json", str(out_json),
+                "--png", str(png), "--timeout", "150"],
+        cwd=ROOT, env={**_env(), "SPOTT_TEST_TAG": tag}, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True))
+    err = []
+    try:
+        while not err or "running to" not in err[-1]:      # the whole loop runs
+            line = p.lines.get(timeout=120)
+            assert line is not None, "".join(err)
+            err.append(line)
+        time.sleep(4.0)                                     # mid-drive
+        victim = _rank_pid(tag, 2)
+        os.kill(victim, signal.SIGKILL)
+        out, _ = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    while (line := p.lines.get(timeout=10)) is not None:
+        err.append(line)
+    r = subprocess.CompletedProcess(p.args, p.returncode, out, "".join(err))
     assert r.returncode == 0, _why(r, out_json)
     pids = _pids(r.stderr)
     assert "harmonic-planner" in pids
@@ -258,6 +310,8 @@ def test_full_run_in_a_sliding_window_under_mpiexec(tmp_path):
     s = json.loads(out_json.read_text())
     assert s["reached"] is True, s
     assert s["collisions"] == 0, s
+    sup = s["planner_supervisor"]             # the planner's status at the end
+    assert sup["restarts"] == 1 and sup["last_cause"].startswith(f"lost rank 2 (pid {victim} on "), sup
     assert s["distance_m"] > 17.0, s
     assert s["replans"] > 0, s
     assert s["levels_used"].get("0", 0) > 0, s        # the finest level steered

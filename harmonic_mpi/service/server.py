@@ -16,7 +16,7 @@ from collections import Counter
 import zmq
 
 from ..mpi.guard import LostRank
-from . import protocol as P
+from . import protocol as P, supervisor
 from .protocol import ProtocolError
 from .state import ServiceState
 
@@ -33,6 +33,7 @@ class Service:
     def __init__(self, grid, engine, max_frame: int = P.MAX_FRAME, radius_cells: float = 0.0):
         self.state, self.engine, self.max_frame = ServiceState(grid, radius_cells), engine, max_frame
         self.endpoint = None                # the bound endpoint, once bound (status shows it)
+        self.supervisor = supervisor.from_env()     # restarts so far, under harmonic-supervise
         self.requests, self.errors = Counter(), Counter()
         self.started = time.monotonic()
         self.stopping = self.shutdown_asked = False
@@ -210,7 +211,7 @@ class Service:
                 "note": eng.note,
                 "hosts": eng.hosts(), "balance": eng.balance_status(), "rounds": eng.round_count(),
                 "window": None if window is None else list(window),
-                "endpoint": self.endpoint}
+                "endpoint": self.endpoint, "supervisor": self.supervisor}
 
     def _shutdown(self, req):
         self.stopping = self.shutdown_asked = True

@@ -1,0 +1,219 @@
+"""The planner job's supervisor (``harmonic-supervise``, docs/service.md): it starts
+the ``mpiexec`` job, and when the job ends abnormally (a rank lost, killed, hung) it
+starts it again at once, with back-off, on the same endpoint, so that clients
+reconnect by themselves (their Lazy Pirate retries).  MPI has no repair without
+ULFM: a job that lost a rank is restarted, not mended, as Kubernetes' and Docker's
+restart policies do for a container, with a bound on the restarts in a window.
+
+Each restart is one line on stderr naming its cause (the job's own last error
+line, and mpiexec's report of the rank: its host and its signal).  The job learns
+its restart count and the last cause from ``SPOTT_SUPERVISOR`` (JSON), and its
+``status`` reply gives them under ``supervisor``."""
+from __future__ import annotations
+
+import collections
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+from ..lines import write_line
+
+ENV = "SPOTT_SUPERVISOR"          # the job's restart count and last cause (JSON)
+TAIL_LINES = 40                   # of the job's stderr, kept for the cause
+STOP_GRACE_S = 10.0               # a stopped job's time to exit before SIGKILL
+
+# A killed rank names itself: its sentinel (``mpi.sentinel``) says "harmonic-planner:
+# error: lost rank 2 (pid 1234 on w2): killed by SIGKILL" on stderr.  Hydra's own
+# report, on stdout, names a pid of its choosing (in a run here, rank 0's, for a
+# killed rank 2), so only its signal is kept, for a job that said nothing.
+_SIGNAL = re.compile(r"KILLED BY SIGNAL: (\d+)|\(signal (\d+)\)")
+_ERROR = re.compile(r"^(harmonic-planner|harmonic-plan): error: (.*)$")
+
+
+@dataclass
+class Policy:
+    """At most ``max_restarts`` restarts within any ``window_s`` seconds; the n-th
+    restart in a row waits ``backoff_s * 2**(n-1)``, at most ``max_backoff_s``."""
+    max_restarts: int = 5
+    window_s: float = 60.0
+    backoff_s: float = 0.25
+    max_backoff_s: float = 8.0
+
+    def __post_init__(self):
+        if self.max_restarts < 0 or not self.window_s > 0 or self.backoff_s < 0:
+            raise ValueError("--max-restarts must be at least 0, --window positive and "
+                             "--backoff at least 0")
+
+
+@dataclass
+class History:
+    """The restarts so far: their times (for the window) and the last cause."""
+    policy: Policy
+    times: collections.deque = field(default_factory=collections.deque)
+    count: int = 0
+    last_cause: str | None = None
+
+    def allow(self, now: float) -> bool:
+        while self.times and now - self.times[0] > self.policy.window_s:
+            self.times.popleft()
+        return len(self.times) < self.policy.max_restarts
+
+    def record(self, now: float, cause: str) -> float:
+        """Count a restart; the back-off before it."""
+        self.times.append(now)
+        self.count += 1
+        self.last_cause = cause
+        p = self.policy
+        return min(p.backoff_s * 2 ** (len(self.times) - 1), p.max_backoff_s)
+
+    def env(self) -> str:
+        return json.dumps({"restarts": self.count, "last_cause": self.last_cause})
+
+
+def cause_of(returncode: int, tail: list) -> str:
+    """One line: the job's last error line (a lost rank names itself, its host and its
+    signal) or else mpiexec's word on the signal, then the exit status."""
+    errors = [m.group(2) for m in map(_ERROR.match, tail) if m]
+    sig = _SIGNAL.search("\n".join(tail))
+    parts = errors[-1:]
+    if not errors and sig:
+        num = int(sig.group(1) or sig.group(2))
+        try:
+            parts.append(f"a rank was killed by {signal.Signals(num).name}")
+        except ValueError:
+            parts.append(f"a rank was killed by signal {num}")
+    if returncode < 0:
+        parts.append(f"mpiexec killed by {signal.Signals(-returncode).name}")
+    else:
+        parts.append(f"exit status {returncode}")
+    return "; ".join(parts)
+
+
+class Supervisor:
+    """Runs ``argv`` (the job) until it ends cleanly, is stopped, or fails more often
+    than the policy allows.  ``run`` gives the exit status: 0 after a clean end or a
+    stop, 1 after giving up."""
+
+    def __init__(self, argv: list, policy: Policy, prog: str = "harmonic-supervise",
+                 out=None, err=None):
+        self.argv, self.policy, self.prog = list(argv), policy, prog
+        self.out, self.err = out or sys.stdout, err or sys.stderr
+        self.history = History(policy)
+        self.proc = None
+        self.stopping = False
+        self._lock = threading.Lock()
+
+    def stop(self, *_):
+        """SIGTERM or SIGINT: the job is stopped and not restarted."""
+        self.stopping = True
+        with self._lock:
+            proc = self.proc
+        if proc is not None and proc.poll() is None:
+            try:
+                proc.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+    def _say(self, text: str):
+        write_line(f"{self.prog}: {text}", self.err)
+
+    def _start(self):
+        """The job, and threads that pass its stdout and stderr on line by line and
+        keep their last lines (hydra reports a dead rank on stdout, the job its errors
+        on stderr)."""
+        env = {**os.environ, ENV: self.history.env()}
+        # in the supervisor's own process group, so that whoever stops the group (a
+        # terminal's Ctrl-C, spott-demo's stop) stops the job too; and told to go with
+        # the supervisor, should it be killed alone
+        proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, errors="replace", env=env,
+                                preexec_fn=_die_with_parent)
+        tail = collections.deque(maxlen=TAIL_LINES)
+
+        def relay(stream, out):
+            for line in stream:
+                line = line.rstrip("\n")
+                tail.append(line)
+                write_line(line, out)
+        readers = [threading.Thread(target=relay, args=(proc.stdout, self.out), daemon=True),
+                   threading.Thread(target=relay, args=(proc.stderr, self.err), daemon=True)]
+        for t in readers:
+            t.start()
+        with self._lock:
+            self.proc = proc
+        return proc, readers, tail
+
+    def _wait(self, proc) -> int:
+        """The job's exit status; a stop gives it STOP_GRACE_S, then SIGKILL."""
+        while True:
+            try:
+                return proc.wait(timeout=0.2)
+            except subprocess.TimeoutExpired:
+                pass
+            if self.stopping:
+                try:
+                    return proc.wait(timeout=STOP_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    return proc.wait()
+
+    def run(self) -> int:
+        while True:
+            try:
+                proc, readers, tail = self._start()
+            except OSError as e:
+                self._say(f"error: cannot start {self.argv[0]}: {e.strerror or e}")
+                return 1
+            code = self._wait(proc)
+            for t in readers:
+                t.join(timeout=5.0)
+            if code == 0 or self.stopping:          # a clean end, or stopped: no restart
+                return 0
+            cause = cause_of(code, list(tail))
+            now = time.monotonic()
+            if not self.history.allow(now):
+                p = self.policy
+                self._say(f"error: gave up after {len(self.history.times)} restarts within "
+                          f"{p.window_s:g} s; the last cause: {cause}")
+                return 1
+            delay = self.history.record(now, cause)
+            self._say(f"restart {self.history.count} in {delay:g} s: {cause}")
+            deadline = time.monotonic() + delay
+            while not self.stopping and time.monotonic() < deadline:
+                time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+            if self.stopping:
+                return 0
+
+
+def _prctl():
+    try:
+        import ctypes
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None                      # not Linux: the group's signals still reach the job
+
+
+_PRCTL = _prctl()          # looked up here: the child after fork only calls it
+
+
+def _die_with_parent():
+    """The job gets SIGTERM when the supervisor dies (Linux's PR_SET_PDEATHSIG)."""
+    if _PRCTL is not None:
+        _PRCTL(1, int(signal.SIGTERM), 0, 0, 0)
+
+
+def from_env() -> dict | None:
+    """The supervisor's word to the job (``status``'s ``supervisor``), or None."""
+    try:
+        got = json.loads(os.environ.get(ENV) or "null")
+        restarts = int(got["restarts"])
+    except (ValueError, TypeError, KeyError):
+        return None
+    cause = got.get("last_cause")
+    return {"restarts": restarts, "last_cause": cause if isinstance(cause, str) else None}

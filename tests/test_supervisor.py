@@ -1,0 +1,195 @@
+"""harmonic-supervise: the planner job started again when it fails, on the same
+endpoint, within a bound; a clean end not restarted; the causes named."""
+import os
+import signal
+import subprocess
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from conftest import OFFICE, read_lines, tool
+from harmonic_mpi.service.client import PlannerClient, PlannerTimeout
+from harmonic_mpi.service.supervisor import History, Policy, cause_of
+
+SUPERVISE = tool("harmonic-supervise")
+PLANNER = tool("harmonic-planner")
+MPIEXEC = tool("mpiexec")
+needs = pytest.mark.skipif(not (SUPERVISE and PLANNER), reason="the installed harmonic-supervise "
+                                                              "or harmonic-planner is missing")
+
+
+# -- the policy and the causes ---------------------------------------------------------
+
+def test_the_restarts_in_a_window_are_bounded_and_back_off():
+    h = History(Policy(max_restarts=3, window_s=10.0, backoff_s=0.5, max_backoff_s=1.5))
+    delays = []
+    for t in (0.0, 1.0, 2.0):
+        assert h.allow(t)
+        delays.append(h.record(t, f"cause {t}"))
+    assert delays == [0.5, 1.0, 1.5] and h.count == 3 and h.last_cause == "cause 2.0"
+    assert not h.allow(5.0)                  # three within 10 s: give up
+    assert h.allow(10.5)                     # the first has left the window
+    assert h.record(10.5, "later") == 1.5    # still two in the window: the back-off stays up
+
+
+def test_a_cause_names_the_lost_rank_its_host_and_the_signal():
+    """A killed rank's sentinel names it on stderr; hydra's banner (stdout) names a pid
+    of its choosing, so only its signal counts, where the job said nothing."""
+    banner = ["=" * 83, "=   BAD TERMINATION OF ONE OF YOUR APPLICATION PROCESSES",
+              "=   PID 4240 RUNNING AT w2", "=   EXIT CODE: 9",
+              "YOUR APPLICATION TERMINATED WITH THE EXIT STRING: Killed (signal 9)"]
+    said = ["harmonic-planner: serving office.map on tcp://127.0.0.1:5555 with 2 relaxing ranks",
+            "harmonic-planner: error: lost rank 2 (pid 4242 on w2): killed by SIGKILL"]
+    assert cause_of(9, said + banner) == \
+        "lost rank 2 (pid 4242 on w2): killed by SIGKILL; exit status 9"
+    assert cause_of(9, banner) == "a rank was killed by SIGKILL; exit status 9"
+    assert cause_of(-15, []) == "mpiexec killed by SIGTERM"
+    assert cause_of(1, ["harmonic-planner: error: --map x.map: no such file"]) == \
+        "--map x.map: no such file; exit status 1"
+
+
+@pytest.mark.parametrize("args, words", [
+    ([], "after --"),
+    (["--"], "after --"),
+    (["--window", "0", "--", "true"], "--window positive"),
+    (["--max-restarts", "x", "--", "true"], "--max-restarts"),
+    (["--bogus", "--", "true"], "unrecognized arguments"),
+])
+@needs
+def test_bad_arguments_are_one_line_and_exit_1(args, words):
+    r = subprocess.run([SUPERVISE, *args], capture_output=True, text=True, timeout=30)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1, r.stderr
+    assert lines[0].startswith("harmonic-supervise: error:") and words in lines[0]
+
+
+# -- real jobs -------------------------------------------------------------------------
+
+@needs
+def test_a_job_that_fails_at_set_up_every_time_gives_up_after_the_bound(tmp_path):
+    missing = tmp_path / "nowhere.map"
+    r = subprocess.run([SUPERVISE, "--max-restarts", "2", "--window", "60", "--backoff", "0.05",
+                        "--", PLANNER, "--map", str(missing), "--bind", "tcp://127.0.0.1:0"],
+                       capture_output=True, text=True, timeout=120)
+    lines = r.stderr.strip().splitlines()
+    own = [x for x in lines if x.startswith("harmonic-supervise:")]
+    assert r.returncode == 1, r.stderr
+    assert [x.split(" in ")[0] for x in own[:2]] == ["harmonic-supervise: restart 1",
+                                                      "harmonic-supervise: restart 2"]
+    assert len(own) == 3 and own[2].startswith("harmonic-supervise: error: gave up after 2 "
+                                               "restarts within 60 s; the last cause: ")
+    assert str(missing) in own[2] and own[2].endswith("exit status 1")
+    # the job ran three times, and its own error lines came through
+    assert sum(x.startswith("harmonic-planner: error:") for x in lines) == 3
+
+
+def _start(tmp_path, *job, tag):
+    env = {**os.environ, "SPOTT_TEST_TAG": tag}
+    proc = subprocess.Popen([SUPERVISE, "--backoff", "0.05", "--", *map(str, job)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    proc.seen = []
+    return read_lines(proc)
+
+
+def _end(proc) -> list:
+    """Every line the supervisor wrote on stderr, once it has exited (killed if not)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    while (line := proc.lines.get(timeout=5)) is not None:
+        proc.seen.append(line)
+    return proc.seen
+
+
+def _serving(proc, timeout=120.0) -> str:
+    """The endpoint of the job's next serving line (relayed by the supervisor); the
+    lines read on the way are kept in ``proc.seen``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            line = proc.lines.get(timeout=max(0.1, deadline - time.monotonic()))
+        except Exception:                         # queue.Empty: keep to the deadline
+            continue
+        if line is None:
+            pytest.fail(f"the supervisor exited with {proc.wait()} before the job served")
+        proc.seen.append(line)
+        if " serving " in line:
+            return line.split(" on ")[1].split()[0]
+    pytest.fail(f"no serving line within {timeout:g} s")
+
+
+def _status(endpoint, timeout=60.0) -> dict:
+    deadline = time.monotonic() + timeout
+    with PlannerClient(endpoint, timeout=0.5, retries=1) as c:
+        while True:
+            try:
+                return c.request("status")
+            except PlannerTimeout:
+                if time.monotonic() > deadline:
+                    raise
+
+
+@needs
+def test_a_clean_shutdown_is_not_restarted(tmp_path):
+    proc = _start(tmp_path, PLANNER, "--map", OFFICE, "--bind", "tcp://127.0.0.1:0",
+                  tag=uuid.uuid4().hex)
+    try:
+        endpoint = _serving(proc)
+        assert not endpoint.endswith(":0")       # the supervisor gave it a port of its own
+        st = _status(endpoint)
+        assert st["supervisor"] == {"restarts": 0, "last_cause": None}
+        with PlannerClient(endpoint, timeout=2.0, retries=1) as c:
+            c.request("shutdown")
+        assert proc.wait(timeout=30) == 0
+    finally:
+        said = _end(proc)
+    assert not any(x.startswith("harmonic-supervise:") for x in said), said
+
+
+def _worker_of_rank(tag: str, rank: int) -> int:
+    """The process doing rank ``rank``'s MPI work in this test's job (its tag in the
+    environment): the child of the rank's sentinel (``mpi.sentinel``), which inherits
+    its PMI_RANK."""
+    found = {}
+    for d in Path("/proc").iterdir():
+        try:
+            env = (d / "environ").read_bytes().split(b"\0")
+            parent = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if f"SPOTT_TEST_TAG={tag}".encode() in env and f"PMI_RANK={rank}".encode() in env:
+            found[int(d.name)] = parent
+    workers = [p for p, parent in found.items() if parent in found]
+    assert len(workers) == 1, found
+    return workers[0]
+
+
+@pytest.mark.slow
+@needs
+@pytest.mark.skipif(not MPIEXEC, reason="no mpiexec on PATH or beside Python")
+def test_a_killed_slave_brings_the_job_back_on_the_same_endpoint(tmp_path):
+    tag = uuid.uuid4().hex
+    proc = _start(tmp_path, MPIEXEC, "-n", 3, PLANNER, "--map", OFFICE, "--bind",
+                  "tcp://127.0.0.1:0", "--mpi-timeout", 10, tag=tag)
+    try:
+        endpoint = _serving(proc)
+        st = _status(endpoint)
+        assert st["supervisor"]["restarts"] == 0 and len(st["hosts"]) == 3
+        victim = _worker_of_rank(tag, 2)
+        os.kill(victim, signal.SIGKILL)
+        assert _serving(proc) == endpoint        # the new job, on the same endpoint
+        st = _status(endpoint)
+        sup = st["supervisor"]
+        assert sup["restarts"] == 1, sup
+        assert sup["last_cause"].startswith(f"lost rank 2 (pid {victim} on "), sup
+        assert sup["last_cause"].endswith("killed by SIGKILL; exit status 9"), sup
+        assert len(st["hosts"]) == 3 and _worker_of_rank(tag, 2) != victim
+        proc.send_signal(signal.SIGTERM)         # stopped: not restarted
+        assert proc.wait(timeout=60) == 0
+    finally:
+        said = _end(proc)
+    own = [x for x in said if x.startswith("harmonic-supervise:")]
+    assert len(own) == 1 and own[0].startswith("harmonic-supervise: restart 1 in "), said
+    assert "SIGKILL" in own[0]
