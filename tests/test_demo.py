@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = [sys.executable, "-m", "controller.demo"]
 SUMMARY_KEYS = {"reached", "seconds", "distance_m", "collisions", "commands", "levels_used",
                 "link", "replans", "deadline_misses", "ticks", "goal", "loop_ms", "rules",
-                "planner_reconnects", "planner_errors", "no_direction"}
+                "planner_reconnects", "planner_supervisor", "planner_errors", "no_direction"}
 
 # A stand-in for spott-controller in the tests of the launcher's process handling
 # (signals, a child that dies): it checks its CLI and sleeps. The summary is tested
