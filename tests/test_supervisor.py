@@ -54,6 +54,7 @@ def test_a_cause_names_the_lost_rank_its_host_and_the_signal():
     ([], "after --"),
     (["--"], "after --"),
     (["--window", "0", "--", "true"], "--window positive"),
+    (["--backoff", "nan", "--", "true"], "--backoff at least 0"),
     (["--max-restarts", "x", "--", "true"], "--max-restarts"),
     (["--bogus", "--", "true"], "unrecognized arguments"),
 ])

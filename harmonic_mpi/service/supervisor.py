@@ -6,13 +6,14 @@ ULFM: a job that lost a rank is restarted, not mended, as Kubernetes' and Docker
 restart policies do for a container, with a bound on the restarts in a window.
 
 Each restart is one line on stderr naming its cause (the job's own last error
-line, and mpiexec's report of the rank: its host and its signal).  The job learns
+line: a lost rank's sentinel names the rank, its host and the signal).  The job learns
 its restart count and the last cause from ``SPOTT_SUPERVISOR`` (JSON), and its
 ``status`` reply gives them under ``supervisor``."""
 from __future__ import annotations
 
 import collections
 import json
+import math
 import os
 import re
 import signal
@@ -25,7 +26,7 @@ from dataclasses import dataclass, field
 from ..lines import write_line
 
 ENV = "SPOTT_SUPERVISOR"          # the job's restart count and last cause (JSON)
-TAIL_LINES = 40                   # of the job's stderr, kept for the cause
+TAIL_LINES = 40                   # of the job's output, kept for the cause
 STOP_GRACE_S = 10.0               # a stopped job's time to exit before SIGKILL
 
 # A killed rank names itself: its sentinel (``mpi.sentinel``) says "harmonic-planner:
@@ -46,9 +47,10 @@ class Policy:
     max_backoff_s: float = 8.0
 
     def __post_init__(self):
-        if self.max_restarts < 0 or not self.window_s > 0 or self.backoff_s < 0:
+        if (self.max_restarts < 0 or not 0 < self.window_s < math.inf
+                or not 0 <= self.backoff_s < math.inf):
             raise ValueError("--max-restarts must be at least 0, --window positive and "
-                             "--backoff at least 0")
+                             "--backoff at least 0, both finite")
 
 
 @dataclass
