@@ -33,6 +33,7 @@ TRAJECTORY_STEP_M = 0.05       # a pose joins the trajectory this far from the l
 MAX_TRAJECTORY = 1000          # then every other pose goes: a long run keeps small messages
 FRAME_SKIP = ("kind", "unix", "pose", "sonar", "bearings", "echoes")   # not for /controller/rule
 OCCUPIED = 100                 # /map: 0 free, 100 blocked (as nav_msgs/OccupancyGrid)
+FLUSH_S = 1.0                  # a chunk is finished at least this often: a SIGKILL loses less
 
 RULE_SCHEMA = {"title": "spott.Rule", "type": "object",
                "description": "One controller tick: the TR rule fired, its state and command"}
@@ -104,6 +105,7 @@ class Recorder:
         self.map_info = None
         self.trajectory, self._trajectory_ns, self._trajectory_dirty = [], None, False
         self._last_ns = None
+        self._flushed_ns, self._dirty = None, False
         self._fields = {}                   # level -> what was written last (unchanged: skipped)
         self._warned = set()
         self.closed = False
@@ -138,6 +140,27 @@ class Recorder:
                       f"({type(e).__name__}: {e})", file=sys.stderr)
             return
         self._last_ns = ns if self._last_ns is None else max(self._last_ns, ns)
+        self._dirty = True
+        if self._flushed_ns is None:
+            self._flushed_ns = ns
+        elif ns - self._flushed_ns >= FLUSH_S * 1e9:
+            self.flush()
+
+    def flush(self) -> None:
+        """Finish the chunk in hand and write it out.  A controller killed with SIGKILL
+        leaves a file without its summary, which a linear reader (``mcap``'s
+        NonSeekingReader, spott-replay) reads up to the last chunk finished: without
+        this, a run's first megabyte (about a minute of the demo) would be lost whole."""
+        if self.closed or not self._dirty:
+            return
+        self._dirty = False
+        self._flushed_ns = self._last_ns
+        try:
+            self._writer.flush()
+        except Exception as e:          # a full disk: the run goes on, and close() says it
+            if "flush" not in self._warned:
+                self._warned.add("flush")
+                print(f"spott-controller: --record: {self.path}: {e}", file=sys.stderr)
 
     def close(self) -> None:
         if self.closed:
@@ -303,7 +326,14 @@ class InThread:
             self.dropped += 1
 
     def _run(self):
-        while (msg := self._q.get()) is not None:
+        while True:
+            try:
+                msg = self._q.get(timeout=FLUSH_S)
+            except queue.Empty:         # a quiet spell: what was written goes to disk
+                self.sink.flush()
+                continue
+            if msg is None:
+                return
             self.sink.send(msg)
 
     def close(self, timeout: float = 30.0) -> None:

@@ -208,6 +208,56 @@ def read_lines(proc):
     threading.Thread(target=read, daemon=True).start()
     return proc
 
+def _tagged(tag: str, marks: tuple) -> dict:
+    """{pid: parent pid} of the processes with ``SPOTT_TEST_TAG=tag`` and every one of
+    ``marks`` (bytes such as ``b"PMI_RANK=2"``) in their environment."""
+    want = {f"SPOTT_TEST_TAG={tag}".encode(), *marks}
+    found = {}
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and want <= set((d / "environ").read_bytes().split(b"\0")):
+                found[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue                    # gone meanwhile, or not ours to read
+    return found
+
+
+def rank_worker(tag: str, rank: int, timeout: float = 30.0) -> int:
+    """The process doing rank ``rank``'s MPI work in the job whose environment holds
+    ``SPOTT_TEST_TAG=tag`` (mpiexec passes it on): the child of the rank's sentinel
+    (``mpi.sentinel``), which inherits its PMI_RANK.  Waits for exactly one."""
+    end = time.monotonic() + timeout
+    while True:
+        found = _tagged(tag, (f"PMI_RANK={rank}".encode(),))
+        workers = [p for p, parent in found.items() if parent in found]
+        if len(workers) == 1:
+            return workers[0]
+        if time.monotonic() > end:
+            raise AssertionError(f"no single rank {rank} in the job tagged {tag} "
+                                 f"within {timeout:g} s: {found}")
+        time.sleep(0.1)
+
+
+def tagged_process(tag: str, program: str, timeout: float = 30.0) -> int:
+    """The one process with ``SPOTT_TEST_TAG=tag`` whose command line names
+    ``program`` (a console script such as spott-controller, by path or by name)."""
+    end = time.monotonic() + timeout
+    while True:
+        pids = []
+        for pid in _tagged(tag, ()):
+            try:
+                argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if any(Path(a.decode(errors="replace")).name == program for a in argv[:2]):
+                pids.append(pid)
+        if len(pids) == 1:
+            return pids[0]
+        if time.monotonic() > end:
+            raise AssertionError(f"no single {program} tagged {tag} within {timeout:g} s: {pids}")
+        time.sleep(0.1)
+
+
 @pytest.fixture
 def free_port():
     """``free_port()`` (TCP) or ``free_port(socket.SOCK_DGRAM)``: a free loopback port."""

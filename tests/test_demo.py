@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import read_lines
+from conftest import rank_worker, read_lines
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = [sys.executable, "-m", "controller.demo"]
@@ -240,34 +240,6 @@ def test_full_run_over_a_lossy_link_reaches_the_goal(tmp_path):
     assert s["replans"] > 0, s                        # the crate was found on the way
 
 
-def _rank_pid(tag: str, rank: int, timeout: float = 30.0) -> int:
-    """The process doing rank ``rank``'s MPI work in this run's job (``tag`` in its
-    environment, which mpiexec passes on): the child of the rank's sentinel
-    (``mpi.sentinel``), which inherits its PMI_RANK."""
-    want = {f"SPOTT_TEST_TAG={tag}".encode(), f"PMI_RANK={rank}".encode()}
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        found = []
-        for d in Path("/proc").iterdir():
-            try:
-                if d.name.isdigit() and want <= set((d / "environ").read_bytes().split(b"\0")):
-                    found.append(int(d.name))
-            except OSError:
-                continue
-        workers = [p for p in found if _parent(p) in found]   # the sentinel's child does the work
-        if len(workers) == 1:
-            return workers[0]
-        time.sleep(0.1)
-    raise AssertionError(f"no single rank {rank} of the job tagged {tag} within {timeout:g} s")
-
-
-def _parent(pid: int) -> int:
-    try:
-        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
-    except (OSError, IndexError, ValueError):
-        return -1
-
-
 @pytest.mark.slow
 def test_full_run_in_a_sliding_window_under_mpiexec_heals_a_killed_slave(tmp_path):
     """--window 64 --ranks 3 --supervise: mpiexec runs the planner under
@@ -293,7 +265,7 @@ def test_full_run_in_a_sliding_window_under_mpiexec_heals_a_killed_slave(tmp_pat
             assert line is not None, "".join(err)
             err.append(line)
         time.sleep(4.0)                                     # mid-drive
-        victim = _rank_pid(tag, 2)
+        victim = rank_worker(tag, 2)
         os.kill(victim, signal.SIGKILL)
         out, _ = p.communicate(timeout=300)
     finally:

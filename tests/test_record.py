@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import read_lines, tagged_process
 
 from controller import frames, replay
 from controller.record import Recorder, unix_ns
@@ -259,6 +261,54 @@ def test_pose_scan_paths_and_json(recording):
     assert got["/planner/status"][0][2]["status"]["sweeps"] == 1
 
 
+def _read_linear(path, times=False):
+    """The rules' ``seq`` (with ``times``: and log times in seconds) read in order from
+    a file that may lack its summary, as spott-replay reads it: up to where it ends."""
+    from mcap.reader import NonSeekingReader
+    seqs = []
+    if not Path(path).exists():         # not yet created
+        return seqs
+    with open(path, "rb") as f:
+        try:
+            for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                if channel.topic == "/controller/rule":
+                    seq = json.loads(message.data)["seq"]
+                    seqs.append((seq, message.log_time / 1e9) if times else seq)
+        except Exception:               # the file ends inside a record: the reader stops
+            pass
+    return seqs
+
+
+def test_a_recording_never_closed_holds_all_but_its_last_second(tmp_path):
+    """What a SIGKILL leaves: the recorder finishes a chunk every FLUSH_S of the run,
+    so an unclosed file holds every tick older than that, in order."""
+    from controller.record import FLUSH_S
+    path = tmp_path / "open.mcap"
+    rec = Recorder(path)
+    frames_sent = [m for m in synthetic_run(80) if (rec.send(m) or True) and m["kind"] == "frame"]
+    seqs = _read_linear(path)             # rec is not closed: as a killed controller left it
+    last_unix = frames_sent[-1]["unix"]
+    held = [m["seq"] for m in frames_sent if m["unix"] <= last_unix - FLUSH_S]
+    assert seqs[: len(held)] == held and len(held) >= 60, (seqs, len(held))
+    rec.close()
+    assert _read_linear(path) == [m["seq"] for m in frames_sent]
+
+
+def test_a_quiet_recorder_thread_writes_what_it_has(tmp_path):
+    """No new message for FLUSH_S: the thread finishes the chunk, so a controller that
+    hangs and is then killed leaves its last ticks on disk too."""
+    from controller.record import FLUSH_S, InThread
+    path = tmp_path / "quiet.mcap"
+    queued = InThread(Recorder(path))
+    for m in synthetic_run(8):
+        queued.send(m)
+    deadline = time.monotonic() + 10 * FLUSH_S + 20
+    while _read_linear(path) != list(range(8)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _read_linear(path) == list(range(8))
+    queued.close()
+
+
 def test_an_unwritable_path_is_an_oserror(tmp_path):
     with pytest.raises(OSError) as e:
         Recorder(tmp_path / "no-such-dir" / "run.mcap")
@@ -431,6 +481,43 @@ def _env():
 
 
 DEMO = [sys.executable, "-m", "controller.demo"]
+
+
+@pytest.mark.slow
+def test_a_demo_whose_controller_is_killed_leaves_a_readable_recording(tmp_path):
+    """spott-demo --record, its controller SIGKILLed mid-drive: the demo says so in one
+    line, and the MCAP, without its summary, holds every tick from the first up to at
+    most a few seconds before the kill, in order (the recorder finishes a chunk every
+    FLUSH_S; before, a run's first megabyte, about a minute, stayed in memory)."""
+    from controller.record import FLUSH_S
+    run = tmp_path / "run.mcap"
+    tag = os.urandom(8).hex()
+    p = read_lines(subprocess.Popen(DEMO + ["--record", str(run), "--timeout", "120"],
+                                    cwd=ROOT, env={**_env(), "SPOTT_TEST_TAG": tag},
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    try:
+        victim = tagged_process(tag, "spott-controller", timeout=120)
+        end = time.monotonic() + 120
+        while not _read_linear(run) and time.monotonic() < end:     # the first chunk is out
+            assert p.poll() is None, p.returncode
+            time.sleep(0.2)
+        assert _read_linear(run), "no tick on disk within 120 s"
+        time.sleep(4 * FLUSH_S)       # longer than a chunk's time: the next ones are out too
+        killed = time.time()
+        os.kill(victim, signal.SIGKILL)
+        assert p.wait(timeout=60) == 1
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    err = []
+    while (line := p.lines.get(timeout=10)) is not None:
+        err.append(line)
+    assert err[-1] == "spott-demo: error: spott-controller exited with status -9\n", err[-3:]
+    ticks = _read_linear(run, times=True)
+    # every tick from the first (seq 1), in order
+    assert [seq for seq, _ in ticks] == list(range(1, len(ticks) + 1)), ticks
+    assert ticks[-1][1] >= killed - 3 * FLUSH_S, (killed, ticks[-1])
 
 
 @pytest.mark.exclusive

@@ -5,11 +5,10 @@ import signal
 import subprocess
 import time
 import uuid
-from pathlib import Path
 
 import pytest
 
-from conftest import OFFICE, read_lines, tool
+from conftest import OFFICE, rank_worker, read_lines, tool
 from harmonic_mpi.service.client import PlannerClient, PlannerTimeout
 from harmonic_mpi.service.supervisor import History, Policy, cause_of
 
@@ -149,24 +148,6 @@ def test_a_clean_shutdown_is_not_restarted(tmp_path):
     assert not any(x.startswith("harmonic-supervise:") for x in said), said
 
 
-def _worker_of_rank(tag: str, rank: int) -> int:
-    """The process doing rank ``rank``'s MPI work in this test's job (its tag in the
-    environment): the child of the rank's sentinel (``mpi.sentinel``), which inherits
-    its PMI_RANK."""
-    found = {}
-    for d in Path("/proc").iterdir():
-        try:
-            env = (d / "environ").read_bytes().split(b"\0")
-            parent = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        if f"SPOTT_TEST_TAG={tag}".encode() in env and f"PMI_RANK={rank}".encode() in env:
-            found[int(d.name)] = parent
-    workers = [p for p, parent in found.items() if parent in found]
-    assert len(workers) == 1, found
-    return workers[0]
-
-
 @pytest.mark.slow
 @needs
 @pytest.mark.skipif(not MPIEXEC, reason="no mpiexec on PATH or beside Python")
@@ -178,7 +159,7 @@ def test_a_killed_slave_brings_the_job_back_on_the_same_endpoint(tmp_path):
         endpoint = _serving(proc)
         st = _status(endpoint)
         assert st["supervisor"]["restarts"] == 0 and len(st["hosts"]) == 3
-        victim = _worker_of_rank(tag, 2)
+        victim = rank_worker(tag, 2)
         os.kill(victim, signal.SIGKILL)
         assert _serving(proc) == endpoint        # the new job, on the same endpoint
         st = _status(endpoint)
@@ -186,7 +167,7 @@ def test_a_killed_slave_brings_the_job_back_on_the_same_endpoint(tmp_path):
         assert sup["restarts"] == 1, sup
         assert sup["last_cause"].startswith(f"lost rank 2 (pid {victim} on "), sup
         assert sup["last_cause"].endswith("killed by SIGKILL; exit status 9"), sup
-        assert len(st["hosts"]) == 3 and _worker_of_rank(tag, 2) != victim
+        assert len(st["hosts"]) == 3 and rank_worker(tag, 2) != victim
         proc.send_signal(signal.SIGTERM)         # stopped: not restarted
         assert proc.wait(timeout=60) == 0
     finally:
