@@ -120,6 +120,9 @@ def _serving(proc, timeout=120.0) -> str:
     pytest.fail(f"no serving line within {timeout:g} s")
 
 
+TICK_S = 0.02            # a process's creation is known to the kernel's tick (10 ms), floored
+
+
 def _status(endpoint, timeout=60.0) -> dict:
     deadline = time.monotonic() + timeout
     with PlannerClient(endpoint, timeout=0.5, retries=1) as c:
@@ -138,8 +141,17 @@ def test_a_clean_shutdown_is_not_restarted(tmp_path):
     try:
         endpoint = _serving(proc)
         assert not endpoint.endswith(":0")       # the supervisor gave it a port of its own
+        before = time.time()
         st = _status(endpoint)
-        assert st["supervisor"] == {"restarts": 0, "last_cause": None}
+        sup = st["supervisor"]
+        assert {k: sup[k] for k in ("restarts", "last_cause", "last_exit")} == \
+            {"restarts": 0, "last_cause": None, "last_exit": None}
+        # the job's start-up, in order, after the supervisor started it
+        marks = st["startup"]
+        assert list(marks) == ["process", "main", "map", "warm", "serving"], marks
+        times = list(marks.values())
+        assert times == sorted(times) and times[-1] <= before, marks
+        assert sup["started"] - TICK_S <= marks["process"], (sup, marks)
         with PlannerClient(endpoint, timeout=2.0, retries=1) as c:
             c.request("shutdown")
         assert proc.wait(timeout=30) == 0
@@ -160,11 +172,13 @@ def test_a_killed_slave_brings_the_job_back_on_the_same_endpoint(tmp_path):
         st = _status(endpoint)
         assert st["supervisor"]["restarts"] == 0 and len(st["hosts"]) == 3
         victim = rank_worker(tag, 2)
+        killed = time.time()
         os.kill(victim, signal.SIGKILL)
         assert _serving(proc) == endpoint        # the new job, on the same endpoint
         st = _status(endpoint)
         sup = st["supervisor"]
         assert sup["restarts"] == 1, sup
+        assert killed < sup["last_exit"] < sup["started"] < st["startup"]["process"], (sup, st)
         assert sup["last_cause"].startswith(f"lost rank 2 (pid {victim} on "), sup
         assert sup["last_cause"].endswith("killed by SIGKILL; exit status 9"), sup
         assert len(st["hosts"]) == 3 and rank_worker(tag, 2) != victim
@@ -175,3 +189,29 @@ def test_a_killed_slave_brings_the_job_back_on_the_same_endpoint(tmp_path):
     own = [x for x in said if x.startswith("harmonic-supervise:")]
     assert len(own) == 1 and own[0].startswith("harmonic-supervise: restart 1 in "), said
     assert "SIGKILL" in own[0]
+
+
+@pytest.mark.slow
+@needs
+@pytest.mark.skipif(not MPIEXEC, reason="no mpiexec on PATH or beside Python")
+def test_the_recovery_benchmark_splits_a_kill_into_its_phases(tmp_path):
+    """scripts/bench_recovery.py --kills 1: one SIGKILL of the last slave, and the time
+    to the new job's first command laid out in phases that follow each other."""
+    import json
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    out, png = tmp_path / "recovery.json", tmp_path / "recovery.png"
+    r = subprocess.run([sys.executable, str(root / "scripts" / "bench_recovery.py"), "--kills", "1",
+                        "--json", str(out), "--png", str(png)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(out.read_text())
+    (kill,) = got["kills"]
+    phases = ["notice", "restart", "launch", "imports", "map", "kernels", "bind", "goal", "field"]
+    assert all(kill[p] >= -TICK_S for p in phases), kill        # in order, each after the last
+    assert abs(sum(kill[p] for p in phases) - kill["total"]) < 1e-6, kill
+    assert kill["restart"] >= 0.25 and kill["cause"].startswith("lost rank 2 "), kill
+    t = got["targets"]["recovery_s"]
+    assert t["target"] == 5.0 and t["pass"] == (t["max"] <= 5.0), t
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -184,6 +184,8 @@ def _serve_master(args, master) -> int:
 
 
 def _serve_main(args, master, distributed: bool) -> int:
+    from ..service import startup
+    startup.mark("main")
     stop = _Stop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, stop)
@@ -192,8 +194,10 @@ def _serve_main(args, master, distributed: bool) -> int:
         _check(args, distributed)
         keys = _curve_keys(args.curve_dir) if args.curve_dir else None
         service = _load(args, master)
+        startup.mark("map")
         # before serving, so that no request waits for it; rank 0 under mpiexec never sweeps
         service.engine.warm_up(sweep=master is None)
+        startup.mark("warm")
     except UserError as e:
         print(f"harmonic-planner: error: {e}", file=sys.stderr)
         if master is not None:
@@ -220,6 +224,7 @@ def _serve_main(args, master, distributed: bool) -> int:
                 master.fail(None, exit_code=1)
             return 1
         service.endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)   # port 0 or *: the one taken
+        startup.mark("serving")
         stop.service = service
         service.stopping |= stop.early
         ranks = "" if master is None else f" with {master.slaves} relaxing ranks"

@@ -16,7 +16,7 @@ from collections import Counter
 import zmq
 
 from ..mpi.guard import LostRank
-from . import protocol as P, supervisor
+from . import protocol as P, startup, supervisor
 from .protocol import ProtocolError
 from .state import ServiceState
 
@@ -103,7 +103,9 @@ class Service:
     # -- the requests ---------------------------------------------------------------
 
     def _set_goal(self, req):
-        return {"changed": self.state.set_goal(req["x"], req["y"]), **self._sync()}
+        out = {"changed": self.state.set_goal(req["x"], req["y"]), **self._sync()}
+        startup.mark("goal")
+        return out
 
     def _unset_goal(self, req):
         return {"changed": self.state.unset_goal(), **self._sync()}
@@ -139,6 +141,8 @@ class Service:
         escape = self._escape() if blocked else None
         if escape is not None:
             escape, direction = escape
+        if direction is not None:
+            startup.mark("command")
         out = {"direction": direction,
                "level": level, "focus": eng.focus and not blocked, "converged": eng.converged,
                "map_version": st.version,
@@ -211,7 +215,8 @@ class Service:
                 "note": eng.note,
                 "hosts": eng.hosts(), "balance": eng.balance_status(), "rounds": eng.round_count(),
                 "window": None if window is None else list(window),
-                "endpoint": self.endpoint, "supervisor": self.supervisor}
+                "endpoint": self.endpoint, "supervisor": self.supervisor,
+                "startup": startup.marks()}
 
     def _shutdown(self, req):
         self.stopping = self.shutdown_asked = True

@@ -55,27 +55,31 @@ class Policy:
 
 @dataclass
 class History:
-    """The restarts so far: their times (for the window) and the last cause."""
+    """The restarts so far: their times (for the window), the last cause, and when the
+    last failed job's exit was seen (unix seconds)."""
     policy: Policy
     times: collections.deque = field(default_factory=collections.deque)
     count: int = 0
     last_cause: str | None = None
+    last_exit: float | None = None
 
     def allow(self, now: float) -> bool:
         while self.times and now - self.times[0] > self.policy.window_s:
             self.times.popleft()
         return len(self.times) < self.policy.max_restarts
 
-    def record(self, now: float, cause: str) -> float:
+    def record(self, now: float, cause: str, exit_unix: float | None = None) -> float:
         """Count a restart; the back-off before it."""
         self.times.append(now)
         self.count += 1
-        self.last_cause = cause
+        self.last_cause, self.last_exit = cause, exit_unix
         p = self.policy
         return min(p.backoff_s * 2 ** (len(self.times) - 1), p.max_backoff_s)
 
-    def env(self) -> str:
-        return json.dumps({"restarts": self.count, "last_cause": self.last_cause})
+    def env(self, started: float | None = None) -> str:
+        """What the job is told (``status.supervisor``): ``started`` is when it was."""
+        return json.dumps({"restarts": self.count, "last_cause": self.last_cause,
+                           "last_exit": self.last_exit, "started": started})
 
 
 def cause_of(returncode: int, tail: list) -> str:
@@ -129,7 +133,7 @@ class Supervisor:
         """The job, and threads that pass its stdout and stderr on line by line and
         keep their last lines (hydra reports a dead rank on stdout, the job its errors
         on stderr)."""
-        env = {**os.environ, ENV: self.history.env()}
+        env = {**os.environ, ENV: self.history.env(time.time())}
         # in the supervisor's own process group, so that whoever stops the group (a
         # terminal's Ctrl-C, spott-demo's stop) stops the job too; and told to go with
         # the supervisor, should it be killed alone
@@ -173,6 +177,7 @@ class Supervisor:
                 self._say(f"error: cannot start {self.argv[0]}: {e.strerror or e}")
                 return 1
             code = self._wait(proc)
+            exit_unix = time.time()
             for t in readers:
                 t.join(timeout=5.0)
             if code == 0 or self.stopping:          # a clean end, or stopped: no restart
@@ -184,7 +189,7 @@ class Supervisor:
                 self._say(f"error: gave up after {len(self.history.times)} restarts within "
                           f"{p.window_s:g} s; the last cause: {cause}")
                 return 1
-            delay = self.history.record(now, cause)
+            delay = self.history.record(now, cause, exit_unix)
             self._say(f"restart {self.history.count} in {delay:g} s: {cause}")
             deadline = time.monotonic() + delay
             while not self.stopping and time.monotonic() < deadline:
@@ -218,4 +223,8 @@ def from_env() -> dict | None:
     except (ValueError, TypeError, KeyError):
         return None
     cause = got.get("last_cause")
-    return {"restarts": restarts, "last_cause": cause if isinstance(cause, str) else None}
+    out = {"restarts": restarts, "last_cause": cause if isinstance(cause, str) else None}
+    for key in ("last_exit", "started"):          # unix seconds (scripts/bench_recovery.py)
+        value = got.get(key)
+        out[key] = float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+    return out

@@ -1,0 +1,218 @@
+"""How long the planner job takes to heal: from a slave's SIGKILL to the first
+command of the job the supervisor starts in its place, split into its phases.
+
+    python scripts/bench_recovery.py --json FILE [--png FILE] [--kills N] [--ranks P]
+                                     [--map FILE] [--window W]
+
+``harmonic-supervise -- mpiexec -n P harmonic-planner`` serves the demo floor with the
+demo's options (as ``spott-demo --ranks P --supervise``).  A client plays the
+controller at 20 Hz: ``set_robot`` and ``get_command``, and ``set_goal`` again when a
+reply says no goal is set (a new job knows nothing), reconnecting after a timeout.
+The first job's start loads numba's cache (a cold cache compiles there, outside
+the timings).  Then, N times (default 3), once the job steers, the last slave's worker
+is killed with SIGKILL, and the new job's ``status`` gives the times of its
+start-up (``status.startup``, rank 0's marks) and the supervisor's
+(``status.supervisor``: when the lost job's exit was seen, when the new one was
+started).  The phases, in order:
+
+``notice``    the kill to the supervisor seeing mpiexec exit: the lost rank's sentinel
+              tells rank 0, which ends the job (``mpi.sentinel``)
+``restart``   the supervisor's back-off: 0.25 s, each kill a first restart (``--window 1``;
+              the kills are seconds apart)
+``launch``    mpiexec and hydra start the ranks, up to rank 0's process creation
+``imports``   Python's start and the planner's imports, up to its ``main``
+``map``       the map read, inflated and the engine's levels built
+``kernels``   numba's cached kernels loaded (``FieldEngine.warm_up``) and the slaves'
+              calibration, which waits for theirs
+``bind``      the socket bound and the serving line
+``goal``      the client's reconnect and its ``set_goal``
+``field``     the first round on the slaves, to the first ``get_command`` with a direction
+
+The JSON has each kill's phases and total, their medians, the target (at most 5 s
+on one host) and the machine.  The PNG stacks the phases of each kill.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+
+from benchlib import check_outputs, descendants, log, machine_info, write_outputs
+
+from controller.launch import PLANNER_OPTIONS, SERVING, Child, LaunchError, tool
+from harmonic_mpi import data
+from harmonic_mpi.service.client import PlannerClient, PlannerError, PlannerTimeout
+
+PROG = "bench_recovery"
+PHASES = ("notice", "restart", "launch", "imports", "map", "kernels", "bind", "goal", "field")
+TARGET_S = 5.0                   # one host, warm cache (issue 22)
+START = (1.0, 6.0, 0.0)          # the demo's start and goal (controller/demo.py)
+GOAL = (18.0, 3.0)
+HZ = 20.0
+STEER_TIMEOUT_S = 120.0          # the first job, from a cold numba cache, compiles
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", required=True, metavar="FILE")
+    ap.add_argument("--png", metavar="FILE", help="the phases of each kill, stacked")
+    ap.add_argument("--kills", type=int, default=3, metavar="N")
+    ap.add_argument("--ranks", type=int, default=3, metavar="P", help="mpiexec -n P (at least 2)")
+    ap.add_argument("--map", default=str(data.path(data.DEMO_FLOOR)))
+    ap.add_argument("--window", type=int, metavar="W", help="the planner's --window")
+    return ap
+
+
+class Driver(threading.Thread):
+    """The controller's side: at HZ, the robot's pose and a get_command; the goal set
+    again whenever a reply shows the service has none."""
+
+    def __init__(self, endpoint: str):
+        super().__init__(daemon=True)
+        self.endpoint, self.stop, self.steered = endpoint, threading.Event(), 0.0
+        self.timeouts = self.goals = 0
+
+    def run(self):
+        with PlannerClient(self.endpoint, timeout=0.25, retries=1) as c:
+            while not self.stop.wait(1 / HZ):
+                try:
+                    c.request("set_robot", x=START[0], y=START[1], theta=START[2])
+                    reply = c.request("get_command")
+                    if reply.get("goal") is None:
+                        c.request("set_goal", x=GOAL[0], y=GOAL[1])
+                        self.goals += 1
+                    elif reply.get("direction") is not None:
+                        self.steered = time.time()
+                except PlannerTimeout:
+                    self.timeouts += 1
+                except PlannerError as e:
+                    raise SystemExit(f"{PROG}: the planner refused a request: {e}") from None
+
+
+def _status(endpoint: str, timeout: float = 30.0) -> dict:
+    end = time.monotonic() + timeout
+    with PlannerClient(endpoint, timeout=0.5, retries=1) as c:
+        while True:
+            try:
+                return c.request("status")
+            except PlannerTimeout:
+                if time.monotonic() > end:
+                    raise LaunchError(f"the planner did not answer status within {timeout:g} s")
+
+
+def _env(pid: int) -> set:
+    try:
+        return set(Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"))
+    except OSError:
+        return set()
+
+
+def rank_worker(root: int, rank: int) -> int | None:
+    """The process doing ``rank``'s work below ``root``: the child of its sentinel."""
+    want = f"PMI_RANK={rank}".encode()
+    tree = [(p, parent) for p, parent in descendants(root) if want in _env(p)]
+    ours = {p for p, _ in tree}
+    workers = [p for p, parent in tree if parent in ours]
+    return workers[0] if len(workers) == 1 else None
+
+
+def _wait(cond, timeout: float, what: str):
+    end = time.monotonic() + timeout
+    while not (got := cond()):
+        if time.monotonic() > end:
+            raise LaunchError(f"{what} within {timeout:g} s")
+        time.sleep(0.05)
+    return got
+
+
+def phases(killed: float, st: dict) -> dict:
+    sup, m = st["supervisor"], st["startup"]
+    times = [killed, sup["last_exit"], sup["started"], m["process"], m["main"], m["map"],
+             m["warm"], m["serving"], m.get("goal"), m.get("command")]
+    if any(t is None for t in times):
+        raise LaunchError(f"the new job's status lacks a time: {sup} {m}")
+    out = {name: b - a for name, a, b in zip(PHASES, times, times[1:])}
+    out["total"] = times[-1] - killed
+    return out
+
+
+def measure(args) -> dict:
+    argv = [tool("harmonic-supervise"), "--max-restarts", str(args.kills + 1), "--window", "1",
+            "--", tool("mpiexec"), "-n", str(args.ranks), tool("harmonic-planner"),
+            "--bind", "tcp://127.0.0.1:0", "--map", args.map, *PLANNER_OPTIONS,
+            *(["--window", str(args.window)] if args.window else [])]
+    job = Child("harmonic-supervise", argv, prog=PROG)
+    driver = None
+    try:
+        endpoint = SERVING.match(job.wait_line(SERVING.match, STEER_TIMEOUT_S)).group(1)
+        driver = Driver(endpoint)
+        driver.start()
+        kills = []
+        for k in range(1, args.kills + 1):
+            _wait(lambda: driver.steered > time.time() - 1.0, STEER_TIMEOUT_S, "no direction")
+            victim = _wait(lambda: rank_worker(job.pid, args.ranks - 1), 30, "no worker of the last rank")
+            killed = time.time()
+            os.kill(victim, signal.SIGKILL)
+            st = _wait(lambda: (s := _status(endpoint))["supervisor"]["restarts"] == k
+                       and "command" in s["startup"] and s, 120, f"restart {k} did not steer")
+            kills.append({"victim": victim, "cause": st["supervisor"]["last_cause"],
+                          "client_timeouts": driver.timeouts, **phases(killed, st)})
+            log(f"{PROG}: kill {k}: {kills[-1]['total']:.2f} s ("
+                + ", ".join(f"{p} {kills[-1][p]:.2f}" for p in PHASES) + ")")
+    finally:
+        if driver is not None:
+            driver.stop.set()
+            driver.join(5.0)
+        job.stop()
+    med = {p: statistics.median(k[p] for k in kills) for p in (*PHASES, "total")}
+    return {"kills": kills, "median": med,
+            "targets": {"recovery_s": {"target": TARGET_S, "median": med["total"],
+                                       "max": max(k["total"] for k in kills),
+                                       "pass": max(k["total"] for k in kills) <= TARGET_S}},
+            "setup": {"ranks": args.ranks, "map": args.map, "window": args.window,
+                      "options": PLANNER_OPTIONS, "client_hz": HZ},
+            "machine": machine_info()}
+
+
+def draw(result: dict, path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    kills = result["kills"]
+    fig, ax = plt.subplots(figsize=(9, 1.4 + 0.4 * len(kills)))
+    left = [0.0] * len(kills)
+    for name in PHASES:
+        widths = [k[name] for k in kills]
+        ax.barh(range(len(kills)), widths, left=left, label=name)
+        left = [a + b for a, b in zip(left, widths)]
+    ax.axvline(TARGET_S, color="k", ls="--", lw=1)
+    ax.set_yticks(range(len(kills)), [f"kill {i + 1}" for i in range(len(kills))])
+    ax.set_xlabel("seconds from the SIGKILL")
+    ax.set_title(f"recovery from a slave's SIGKILL, {result['setup']['ranks']} ranks "
+                 f"(target {TARGET_S:g} s, dashed)", fontsize=9)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.kills < 1 or args.ranks < 2:
+        print(f"{PROG}: error: --kills must be at least 1 and --ranks at least 2", file=sys.stderr)
+        return 1
+    check_outputs(PROG, args)
+    try:
+        result = measure(args)
+    except LaunchError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
+    return write_outputs(PROG, result, args.json, args.png, lambda p: draw(result, p))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
