@@ -16,6 +16,13 @@ if [ -z "$host" ] || [ $# -eq 0 ]; then
     echo "netns_launcher: usage: netns_launcher.sh [ssh options] HOST COMMAND..." >&2
     exit 2
 fi
+# A host whose network is down (its eth0 not up, or no such namespace) is unreachable,
+# as ssh finds it: exit 255.  A test takes a host down so, and the job's supervisor,
+# asking the launcher, drops it (harmonic-supervise --probe-exec).
+if ! ip -n "$host" -o link show eth0 2>/dev/null | grep -q '[<,]UP[,>]'; then
+    echo "ssh: connect to host $host port 22: Network is unreachable" >&2
+    exit 255
+fi
 # NETNS_CGROUP (scripts/nshosts.py): the host's processes join its cgroup, where a
 # test may hold them to a share of a core
 if [ -n "$NETNS_CGROUP" ] && [ -d "$NETNS_CGROUP/$host" ]; then

@@ -145,6 +145,39 @@ class NsHosts:
             (cg / "cpu.max").write_text(f"max {PERIOD_US}" if share is None else
                                         f"{max(1000, int(share * PERIOD_US))} {PERIOD_US}")
 
+    def down(self, host: str) -> list:
+        """The host lost: its network down (the launcher then finds it unreachable, as
+        ssh would) and every process on it killed (SIGKILL).  The pids killed."""
+        _sh("ip", "-n", host, "link", "set", "eth0", "down")
+        return self.kill(host)
+
+    def kill(self, host: str) -> list:
+        """Every process on ``host`` killed (SIGKILL); its network stays up.  The pids."""
+        pids = [int(p) for p in _sh("ip", "netns", "pids", host).stdout.split()]
+        for pid in pids:
+            try:
+                os.kill(pid, 9)
+            except ProcessLookupError:
+                pass
+        return pids
+
+    def up(self, host: str):
+        """The host back: its network up again."""
+        _sh("ip", "-n", host, "link", "set", "eth0", "up")
+
+    def supervised(self, argv: list, options=(), mpiexec: str = "mpiexec",
+                   supervise: str = "harmonic-supervise", env=None) -> subprocess.Popen:
+        """``harmonic-supervise --hosts`` (all of them, asked through the launcher)
+        running mpiexec on the first host with one rank on each host that answers."""
+        inner = " ".join([supervise, "--hosts", ",".join(self.names), "--probe-exec",
+                          str(LAUNCHER), *map(str, options), "--", mpiexec, "-launcher", "ssh",
+                          "-launcher-exec", str(LAUNCHER), "-hosts", "{hosts}", "-iface", "eth0",
+                          "-n", "{n}"] + [str(a) for a in argv])
+        return subprocess.Popen(["ip", "netns", "exec", self.names[0], "unshare", "--uts", "sh",
+                                 "-c", f"hostname {self.names[0]}; exec {inner}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=self.env(env))
+
     def env(self, base=None) -> dict:
         """The environment mpiexec needs: the launcher puts each host's processes in
         ``$NETNS_CGROUP/<host>``."""

@@ -79,3 +79,60 @@ def test_hosts_are_made_over_what_a_dead_process_with_the_same_id_left():
     assert not (root / tag).exists() and not Path(f"/run/{tag}-cpu").exists()
     names = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=30)
     assert not [n for n in names.stdout.split() if n.startswith(tag)]
+
+
+def _supervised_status(endpoint, want, proc, timeout=120.0) -> dict:
+    """The job's status once ``want(status)`` holds (a restart takes a few seconds)."""
+    from harmonic_mpi.service.client import PlannerClient, PlannerTimeout
+    end, st = time.monotonic() + timeout, None
+    with PlannerClient(endpoint, timeout=0.5, retries=1) as c:
+        while time.monotonic() < end:
+            try:
+                st = c.request("status")
+                if want(st):
+                    return st
+            except PlannerTimeout:
+                pass
+            time.sleep(0.2)
+    said = []
+    while not proc.lines.empty():
+        said.append(proc.lines.get())
+    raise AssertionError(f"no such status within {timeout:g} s; the last: "
+                         f"{st and st['supervisor']}; said: {''.join(map(str, said))[-3000:]}")
+
+
+def test_a_lost_host_is_dropped_and_taken_back_once_it_answers(hosts, tmp_path):
+    """harmonic-supervise --hosts h1,h2,h3 --probe-exec (the launcher): h3 lost (its
+    network down, its processes killed) makes the job start again on h1 and h2; once
+    h3 answers again, the next restart (h2's rank killed) takes it back."""
+    from conftest import read_lines
+    endpoint = f"ipc://{tmp_path}/planner.sock"      # one file system: every namespace reaches it
+    proc = read_lines(hosts.supervised([tool("harmonic-planner"), "--map", OFFICE, "--bind", endpoint,
+                                        "--mpi-timeout", 10], ["--window", 1]))
+    h1, h2, h3 = hosts.names
+    try:
+        st = _supervised_status(endpoint, lambda s: True, proc)
+        assert st["supervisor"]["hosts"] == [h1, h2, h3] and st["supervisor"]["dropped"] == []
+        hosts.down(h3)
+        st = _supervised_status(endpoint, lambda s: s["supervisor"]["restarts"] == 1, proc)
+        sup = st["supervisor"]
+        assert sup["hosts"] == [h1, h2] and sup["dropped"] == [h3], sup
+        # the idle job heard nothing back from h3's rank (its sentinel died with it)
+        assert sup["last_cause"].startswith("rank 0: lost rank 2 (no answer to a ping"), sup
+        hosts.up(h3)
+        assert hosts.kill(h2)                     # h2's rank and its proxy: a restart
+        st = _supervised_status(endpoint, lambda s: s["supervisor"]["restarts"] == 2, proc)
+        assert st["supervisor"]["hosts"] == [h1, h2, h3] and st["supervisor"]["dropped"] == [], st
+        proc.terminate()
+        assert proc.wait(timeout=60) == 0
+    finally:
+        hosts.up(h3)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    said = []
+    while (line := proc.lines.get(timeout=10)) is not None:
+        said.append(line.rstrip("\n"))
+    own = [x for x in said if x.startswith("harmonic-supervise: hosts")]
+    assert own == [f"harmonic-supervise: hosts {h1}, {h2} ({h3} dropped (not answering))",
+                   f"harmonic-supervise: hosts {h1}, {h2}, {h3} ({h3} taken back)"], said

@@ -10,7 +10,7 @@ import pytest
 
 from conftest import OFFICE, rank_worker, read_lines, tool
 from harmonic_mpi.service.client import PlannerClient, PlannerTimeout
-from harmonic_mpi.service.supervisor import History, Policy, cause_of
+from harmonic_mpi.service.supervisor import History, HostPool, NoHosts, Policy, cause_of
 
 SUPERVISE = tool("harmonic-supervise")
 PLANNER = tool("harmonic-planner")
@@ -49,6 +49,26 @@ def test_a_cause_names_the_lost_rank_its_host_and_the_signal():
         "--map x.map: no such file; exit status 1"
 
 
+def test_a_host_pool_drops_a_silent_host_and_takes_it_back():
+    up = {"a", "b", "c"}
+    pool = HostPool(["a", "b", "c"], lambda h: h in up, least=2)
+    assert pool.pick() == (["a", "b", "c"], None) and pool.dropped == []
+    up.discard("b")
+    assert pool.pick() == (["a", "c"], "hosts a, c (b dropped (not answering))")
+    assert pool.dropped == ["b"]
+    assert pool.pick() == (["a", "c"], None) and pool.dropped == ["b"]     # still down: said once
+    up.discard("c")
+    with pytest.raises(NoHosts, match=r"^1 of the 2 hosts needed answer \(down: b, c\)$"):
+        pool.pick()
+    up.update({"b", "c"})
+    assert pool.pick() == (["a", "b", "c"], "hosts a, b, c (b taken back)")
+    assert pool.dropped == []
+    names = [["a"], ["a", "d"]]                  # a DNS name's addresses, changing
+    grown = HostPool(lambda: names.pop(0), lambda h: True)
+    assert grown.pick() == (["a"], None)
+    assert grown.pick() == (["a", "d"], "hosts a, d (d joined)")
+
+
 @pytest.mark.parametrize("args, words", [
     ([], "after --"),
     (["--"], "after --"),
@@ -56,6 +76,13 @@ def test_a_cause_names_the_lost_rank_its_host_and_the_signal():
     (["--backoff", "nan", "--", "true"], "--backoff at least 0"),
     (["--max-restarts", "x", "--", "true"], "--max-restarts"),
     (["--bogus", "--", "true"], "unrecognized arguments"),
+    (["--probe-exec", "ssh", "--", "true"], "need --hosts"),
+    (["--hosts", "a,b", "--", "mpiexec", "-n", "2"], "must name {hosts}"),
+    (["--hosts", ",", "--", "x", "{hosts}"], "at least one host"),
+    (["--hosts", "a", "--min-hosts", "0", "--", "x", "{hosts}"], "--min-hosts >= 1"),
+    (["--hosts", "a", "--probe-port", "70000", "--", "x", "{hosts}"], "1 to 65535"),
+    (["--hosts", "a", "--probe-exec", "ssh", "--probe-port", "22", "--", "x", "{hosts}"],
+     "not allowed with"),
 ])
 @needs
 def test_bad_arguments_are_one_line_and_exit_1(args, words):

@@ -3,6 +3,14 @@
 
     harmonic-supervise [--max-restarts N] [--window S] [--backoff S] -- \\
         mpiexec -n 3 harmonic-planner --bind tcp://127.0.0.1:5555 ...
+    harmonic-supervise --hosts h1,h2,h3 [--probe-exec CMD | --probe-port P] \\
+        [--min-hosts N] -- mpiexec -hosts {hosts} -n {n} harmonic-planner ...
+
+With ``--hosts``, each start first asks every host whether it answers (``CMD HOST
+true`` exits 0, or a TCP connection to port P; default: port 22, sshd's), and the
+job gets those that do: ``{hosts}`` becomes their comma list and ``{n}`` their
+count.  A host that does not answer is dropped from that start, and taken back at
+the first start where it answers again.
 
 A ``--bind`` on port 0 is given a free port first, so that every restart serves on
 the same endpoint.  Exit status 0 after the job ends cleanly (a ``shutdown``
@@ -10,12 +18,13 @@ request, SIGTERM) or the supervisor is stopped; 1 with one line on stderr after
 giving up, or for bad arguments."""
 from __future__ import annotations
 
+import shlex
 import signal
 import socket
 import sys
 
 from ..errors import ArgumentParser as _Parser, UserError
-from ..service.supervisor import Policy, Supervisor
+from ..service.supervisor import PROBE_S, HostPool, Policy, Supervisor, exec_probe, tcp_probe
 
 PROG = "harmonic-supervise"
 
@@ -30,7 +39,51 @@ def build_parser():
     p.add_argument("--backoff", type=float, default=Policy.backoff_s, metavar="S",
                    help=f"the first restart's wait, doubled for each restart in the window, "
                         f"at most {Policy.max_backoff_s:g} s (default {Policy.backoff_s:g})")
+    p.add_argument("--hosts", metavar="H1,H2,...",
+                   help="the hosts the job may use: {hosts} and {n} in its command become "
+                        "those that answer and their count")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--probe-exec", metavar="CMD",
+                     help="a host answers when CMD HOST true exits 0 within "
+                          f"{PROBE_S:g} s (mpiexec's launcher, say)")
+    how.add_argument("--probe-port", type=int, metavar="P",
+                     help="a host answers when it takes a TCP connection on port P "
+                          "(default 22, with --hosts)")
+    p.add_argument("--min-hosts", type=int, default=1, metavar="N",
+                   help="fewer answering is a failed start, retried as a failed job is "
+                        "(default 1)")
     return p
+
+
+def host_pool(args, job: list):
+    """The HostPool and the job's builder for ``--hosts``; (None, job) without it."""
+    if args.hosts is None:
+        if args.probe_exec or args.probe_port is not None:
+            raise UserError("--probe-exec and --probe-port need --hosts")
+        return None, job
+    hosts = [h.strip() for h in args.hosts.split(",") if h.strip()]
+    if not hosts:
+        raise UserError("--hosts: give at least one host")
+    if not any("{hosts}" in a for a in job):
+        raise UserError("--hosts: the job's command must name {hosts} (and {n} for its count)")
+    if args.probe_exec is not None:
+        command = shlex.split(args.probe_exec)
+        if not command:
+            raise UserError("--probe-exec: give a command")
+        probe = exec_probe(command)
+    else:
+        port = 22 if args.probe_port is None else args.probe_port
+        if not 0 < port < 65536:
+            raise UserError(f"--probe-port {port}: expected 1 to 65535")
+        probe = tcp_probe(port)
+    try:
+        pool = HostPool(hosts, probe, args.min_hosts)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+    def build(up: list) -> list:
+        return [a.replace("{hosts}", ",".join(up)).replace("{n}", str(len(up))) for a in job]
+    return pool, build
 
 
 def fixed_endpoint(argv: list) -> list:
@@ -57,6 +110,8 @@ def fixed_endpoint(argv: list) -> list:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if "--" not in argv and {"-h", "--help"} & set(argv):
+        build_parser().parse_args(["--help"])
     try:
         if "--" not in argv or argv.index("--") == len(argv) - 1:
             raise UserError("give the job's command after --, e.g. -- mpiexec -n 3 "
@@ -67,11 +122,11 @@ def main(argv=None) -> int:
             policy = Policy(args.max_restarts, args.window, args.backoff)
         except ValueError as e:
             raise UserError(str(e)) from None
-        job = fixed_endpoint(argv[cut + 1:])
+        pool, job = host_pool(args, fixed_endpoint(argv[cut + 1:]))
     except UserError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
-    sup = Supervisor(job, policy, PROG)
+    sup = Supervisor(job, policy, PROG, pool=pool)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, sup.stop)
     return sup.run()

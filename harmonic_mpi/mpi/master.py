@@ -15,10 +15,10 @@ import numpy as np
 from .config import JobConfig, LevelConfig, RoundSetup, assign_groups, ghost_depth
 from .decomposition import Decomposition
 from .env import local_ranks
-from .guard import wait
+from .guard import LostRank, wait
 from .round import Round
 from .balance import CALIBRATE_SECONDS, split_shares
-from .tags import TAG_BLOCK, TAG_CMD, TAG_REPLY
+from .tags import TAG_BLOCK, TAG_CMD, TAG_PONG, TAG_REPLY
 from .wire import (CMD_GRADIENT, CMD_STOP, HOST_BYTES, PATCH_POLL, POLL, SETUP_POLL, SETUP_TIMEOUT, STATUS_BYTES,
                    Calibrate, Exit, Ping, send_config)
 
@@ -49,6 +49,7 @@ class Master:
         self.calibrated: list | None = None  # the calibration's rates, as measured
         self.balance_mode = "none"
         self.replanner = None                # multigrid's moving cuts (multigrid.replan)
+        self._pongs = None                   # the last ping's answers: (deadline, requests)
         # Waiting for a slave's answer: spin where every rank of this host has a core
         # of its own (measured at 512^2: p50 0.48 ms against 1.0 ms sleeping); sleep
         # where they share cores, or the spin takes the slaves' time (p50 7.4 ms).
@@ -56,6 +57,7 @@ class Master:
 
     def fail(self, message, exit_code: int):
         """Nothing to relax (bad input, or no path): every rank is told and exits."""
+        self._drop_pings()
         send_config(self.comm, Exit(exit_code, message), self.timeout)
 
     def solve_levels(self, problems, initials, job: JobConfig):
@@ -71,6 +73,7 @@ class Master:
     def calibrate(self, seconds: float = CALIBRATE_SECONDS) -> list:
         """Every slave times the strip kernel for ``seconds`` (all at once, so a
         shared host's contention counts); their rates, cells per second."""
+        self.finish_pings()
         send_config(self.comm, Calibrate(seconds), self.timeout)
         rates = np.zeros(self.slaves + 1)
         wait([self.comm.Igather(np.zeros(1), rates, root=0)],
@@ -117,6 +120,7 @@ class Master:
         error message).  In a persistent job a level that cannot be decomposed is
         reported without ending the job."""
         comm = self.comm
+        self.finish_pings()
         self.balance_mode = job.balance
         actives = [p.links_p[1:-1, 1:-1] != 0 for p in problems]
         groups = assign_groups([a.sum() for a in actives], self.slaves, job.sharing)
@@ -192,8 +196,50 @@ class Master:
         return Round(self, t0, job.persistent), None
 
     def ping(self):
-        """Between rounds of the service: tell the waiting slaves rank 0 is alive."""
+        """Between rounds of the service: tell the waiting slaves rank 0 is alive, and
+        have each answer (``check_pings``).  A slave whose host is lost whole leaves no
+        sentinel to say so and its connection no reset, so only a missing answer shows
+        it; without one, an idle job kept serving on a host that was gone.  While the
+        last ping's answers are due, no other is sent: the service never waits here."""
+        if self._pongs is not None:
+            return
         send_config(self.comm, Ping(), self.timeout)
+        self._pongs = (time.monotonic() + self.timeout,
+                       [self.comm.Irecv(np.zeros(1), source=r, tag=TAG_PONG)
+                        for r in range(1, self.slaves + 1)])
+
+    def check_pings(self) -> None:
+        """LostRank for a slave that has not answered the last ping within the timeout."""
+        if self._pongs is None:
+            return
+        from mpi4py import MPI
+        deadline, reqs = self._pongs
+        if MPI.Request.Testall(reqs):
+            self._pongs = None
+        elif time.monotonic() > deadline:
+            silent = [r for r, q in enumerate(reqs, start=1) if not q.Test()]
+            raise LostRank(f"lost rank {', '.join(map(self._named, silent))} "
+                           f"(no answer to a ping within {self.timeout:g} s)")
+
+    def finish_pings(self) -> None:
+        """Before the next message to the slaves: the last ping answered, or LostRank."""
+        while self._pongs is not None:
+            self.check_pings()
+            if self._pongs is not None:
+                time.sleep(POLL)
+
+    def _drop_pings(self) -> None:
+        """Ending anyway: the answers still due are not waited for (cancelled)."""
+        if self._pongs is None:
+            return
+        for q in self._pongs[1]:
+            if not q.Test():
+                q.Cancel()
+                q.Wait()
+        self._pongs = None
+
+    def _named(self, rank: int) -> str:
+        return f"{rank}" if not self.hosts else f"{rank} on {self.hosts[rank]}"
 
     def owner(self, level: int, x: int, y: int) -> int:
         """The world rank of the slave that owns cell (x, y) of ``level``."""

@@ -25,7 +25,7 @@ from .config import RoundSetup
 from .env import local_ranks, world
 from .guard import LostRank, abort, wait
 from .level_block import LevelBlock
-from .tags import TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_REPLY, TAG_SNAP
+from .tags import TAG_BALANCE, TAG_CMD, TAG_EARLY, TAG_FINAL, TAG_HEART, TAG_PONG, TAG_REPLY, TAG_SNAP
 from .wire import (CMD_END, CMD_PATCH, CMD_SNAPSHOT, CMD_STOP, HEART_INTERVAL, HEART_SLOTS,
                    HOST_BYTES, POLL, SETUP_POLL, SETUP_TIMEOUT, STATUS_BYTES, Calibrate, Exit, Ping,
                    final_buffer, final_record, recv_config)
@@ -286,7 +286,8 @@ def slave_main(prog: str, timeout: float, persistent: bool = False) -> int:
             cfg = recv_config(comm, max(timeout, SETUP_TIMEOUT))
             if isinstance(cfg, Exit):
                 return cfg.code                        # rank 0 says why
-            if isinstance(cfg, Ping):
+            if isinstance(cfg, Ping):           # answered: rank 0 learns this rank is alive
+                wait([comm.Isend(np.zeros(1), dest=0, tag=TAG_PONG)], timeout, "lost rank 0 (ping)")
                 continue
             if isinstance(cfg, Calibrate):
                 from .balance import calibrate

@@ -19,7 +19,8 @@ before the round starts (as the one-process planner's first steps do), so that a
 cold start steers by a solved field within one solve's time (~10 ms at 128 x 128),
 not after the round's set-up.  The finest level always goes to the slaves.
 
-Between rounds rank 0 pings the idle slaves, so every wait keeps a deadline.
+Between rounds rank 0 pings the idle slaves and they answer, so every wait keeps a
+deadline on both sides, and a slave lost while the job idles is noticed too.
 """
 from __future__ import annotations
 
@@ -119,9 +120,11 @@ class MpiEngine(FieldEngine):
             self.dirty = False
             if self.planner is not None:
                 self._start()
-        elif self.running is None and time.monotonic() - self.contact > self.master.timeout / 4:
-            self.master.ping()
-            self.contact = time.monotonic()
+        elif self.running is None:
+            self.master.check_pings()
+            if time.monotonic() - self.contact > self.master.timeout / 4:
+                self.master.ping()
+                self.contact = time.monotonic()
 
     def _advance(self):
         """Take what the round has sent; end it if the levels changed; close it when over."""

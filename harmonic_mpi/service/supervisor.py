@@ -17,17 +17,20 @@ import math
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 from ..lines import write_line
 
 ENV = "SPOTT_SUPERVISOR"          # the job's restart count and last cause (JSON)
 TAIL_LINES = 40                   # of the job's output, kept for the cause
 STOP_GRACE_S = 10.0               # a stopped job's time to exit before SIGKILL
+PROBE_S = 5.0                     # a host that has not answered by then is down
 
 # A killed rank names itself: its sentinel (``mpi.sentinel``) says "harmonic-planner:
 # error: lost rank 2 (pid 1234 on w2): killed by SIGKILL" on stderr.  Hydra's own
@@ -76,10 +79,85 @@ class History:
         p = self.policy
         return min(p.backoff_s * 2 ** (len(self.times) - 1), p.max_backoff_s)
 
-    def env(self, started: float | None = None) -> str:
-        """What the job is told (``status.supervisor``): ``started`` is when it was."""
+    def env(self, started: float | None = None, hosts=None, dropped=None) -> str:
+        """What the job is told (``status.supervisor``): ``started`` is when it was;
+        with a host pool, the hosts it was given and those dropped."""
         return json.dumps({"restarts": self.count, "last_cause": self.last_cause,
-                           "last_exit": self.last_exit, "started": started})
+                           "last_exit": self.last_exit, "started": started,
+                           "hosts": hosts, "dropped": dropped})
+
+
+class NoStart(Exception):
+    """The job's command cannot be run at all: no restart can help."""
+
+
+class NoHosts(Exception):
+    """Fewer hosts answer than the job needs: a failed start, as a failed job is."""
+
+
+def tcp_probe(port: int, timeout: float = PROBE_S) -> Callable[[str], bool]:
+    """A host answers when it accepts a TCP connection on ``port`` (sshd's, say)."""
+    def probe(host: str) -> bool:
+        try:
+            with socket.create_connection((host, port), timeout=timeout):
+                return True
+        except OSError:
+            return False
+    return probe
+
+
+def exec_probe(command: list, timeout: float = PROBE_S) -> Callable[[str], bool]:
+    """A host answers when ``command HOST true`` exits 0 in time: the launcher mpiexec
+    uses (``ssh``, or ``scripts/netns_launcher.sh``), asked to do nothing."""
+    def probe(host: str) -> bool:
+        try:
+            return subprocess.run([*command, host, "true"], stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  timeout=timeout).returncode == 0
+        except (OSError, subprocess.TimeoutExpired):
+            return False
+    return probe
+
+
+class HostPool:
+    """The hosts a job may use, asked before each start which of them answer: a host
+    that does not is dropped from that start, and taken back at the first start it
+    answers again.  ``names``: a list, or a callable giving it anew each time (a DNS
+    name's addresses, which change as containers come and go)."""
+
+    def __init__(self, names, probe: Callable[[str], bool], least: int = 1):
+        if least < 1:
+            raise ValueError("at least one host must answer (--min-hosts >= 1)")
+        self._names, self.probe, self.least = names, probe, least
+        self.used: list | None = None           # the last start's hosts
+        self.dropped: list = []
+
+    def names(self) -> list:
+        return list(self._names() if callable(self._names) else self._names)
+
+    def pick(self) -> tuple[list, str | None]:
+        """The hosts that answer, in order, and a line on what changed since the last
+        start (None if nothing did); NoHosts when fewer than ``least`` answer."""
+        names = self.names()
+        up = [h for h in names if self.probe(h)]
+        down = [h for h in names if h not in up]
+        if len(up) < self.least:
+            raise NoHosts(f"{len(up)} of the {self.least} hosts needed answer"
+                          + (f" (down: {', '.join(down)})" if down else ""))
+        before, was_dropped = self.used, set(self.dropped)
+        self.used = up
+        self.dropped = sorted(set(self.dropped + down + [h for h in before or () if h not in up])
+                              - set(up))
+        if before is None:
+            return up, (None if not down else
+                        f"hosts {', '.join(up)} ({', '.join(down)} down: not used)")
+        gone = [h for h in before if h not in up]
+        back = [h for h in up if h not in before and h in was_dropped]
+        new = [h for h in up if h not in before and h not in was_dropped]
+        said = [f"{', '.join(gone)} dropped (not answering)"] if gone else []
+        said += [f"{', '.join(back)} taken back"] if back else []
+        said += [f"{', '.join(new)} joined"] if new else []
+        return up, (f"hosts {', '.join(up)} ({'; '.join(said)})" if said else None)
 
 
 def cause_of(returncode: int, tail: list) -> str:
@@ -103,12 +181,15 @@ def cause_of(returncode: int, tail: list) -> str:
 
 class Supervisor:
     """Runs ``argv`` (the job) until it ends cleanly, is stopped, or fails more often
-    than the policy allows.  ``run`` gives the exit status: 0 after a clean end or a
-    stop, 1 after giving up."""
+    than the policy allows.  With a ``pool``, each start first asks which hosts
+    answer and builds the job for them (``argv(hosts)``); too few is a failed start.
+    ``run`` gives the exit status: 0 after a clean end or a stop, 1 after giving up."""
 
-    def __init__(self, argv: list, policy: Policy, prog: str = "harmonic-supervise",
-                 out=None, err=None):
-        self.argv, self.policy, self.prog = list(argv), policy, prog
+    def __init__(self, argv, policy: Policy, prog: str = "harmonic-supervise",
+                 out=None, err=None, pool: HostPool | None = None):
+        # argv: the job's command, or with a pool a callable of the hosts that answer
+        self.job = argv if callable(argv) else (lambda hosts, fixed=list(argv): fixed)
+        self.policy, self.prog, self.pool = policy, prog, pool
         self.out, self.err = out or sys.stdout, err or sys.stderr
         self.history = History(policy)
         self.proc = None
@@ -129,15 +210,16 @@ class Supervisor:
     def _say(self, text: str):
         write_line(f"{self.prog}: {text}", self.err)
 
-    def _start(self):
+    def _start(self, argv: list, hosts: list | None):
         """The job, and threads that pass its stdout and stderr on line by line and
         keep their last lines (hydra reports a dead rank on stdout, the job its errors
         on stderr)."""
-        env = {**os.environ, ENV: self.history.env(time.time())}
+        dropped = None if self.pool is None else self.pool.dropped
+        env = {**os.environ, ENV: self.history.env(time.time(), hosts, dropped)}
         # in the supervisor's own process group, so that whoever stops the group (a
         # terminal's Ctrl-C, spott-demo's stop) stops the job too; and told to go with
         # the supervisor, should it be killed alone
-        proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, errors="replace", env=env,
                                 preexec_fn=_die_with_parent)
         tail = collections.deque(maxlen=TAIL_LINES)
@@ -169,20 +251,37 @@ class Supervisor:
                     proc.kill()
                     return proc.wait()
 
+    def _once(self) -> tuple[int | None, str, float]:
+        """Start the job and wait for it: its exit status (None: it could not start
+        for want of hosts), the cause of a failure, and when the exit was seen."""
+        hosts = None
+        if self.pool is not None:
+            try:
+                hosts, change = self.pool.pick()
+            except NoHosts as e:
+                return None, str(e), time.time()
+            if change:
+                self._say(change)
+        argv = self.job(hosts)
+        try:
+            proc, readers, tail = self._start(argv, hosts)
+        except OSError as e:
+            raise NoStart(f"cannot start {argv[0]}: {e.strerror or e}") from None
+        code = self._wait(proc)
+        exit_unix = time.time()
+        for t in readers:
+            t.join(timeout=5.0)
+        return code, cause_of(code, list(tail)), exit_unix
+
     def run(self) -> int:
         while True:
             try:
-                proc, readers, tail = self._start()
-            except OSError as e:
-                self._say(f"error: cannot start {self.argv[0]}: {e.strerror or e}")
+                code, cause, exit_unix = self._once()
+            except NoStart as e:
+                self._say(f"error: {e}")
                 return 1
-            code = self._wait(proc)
-            exit_unix = time.time()
-            for t in readers:
-                t.join(timeout=5.0)
             if code == 0 or self.stopping:          # a clean end, or stopped: no restart
                 return 0
-            cause = cause_of(code, list(tail))
             now = time.monotonic()
             if not self.history.allow(now):
                 p = self.policy
@@ -227,4 +326,7 @@ def from_env() -> dict | None:
     for key in ("last_exit", "started"):          # unix seconds (scripts/bench_recovery.py)
         value = got.get(key)
         out[key] = float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+    for key in ("hosts", "dropped"):              # with a host pool
+        value = got.get(key)
+        out[key] = [str(h) for h in value] if isinstance(value, list) else None
     return out
