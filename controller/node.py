@@ -10,13 +10,16 @@ planner-head makes the keys at start-up in $SPOTT_KEYS, a folder every host shar
 certificates of the planner and of the controller, and the radio key; the file
 READY appears once all are in place, and the other roles wait for it.  It then
 finds the workers ($SPOTT_WORKERS: a DNS name that resolves to every worker, or a
-comma list of hosts) and execs ``mpiexec -n 1+W harmonic-planner`` with rank 0
-on this host.  Each role ends by exec'ing its program, so signals reach it.
+comma list of hosts) and runs ``mpiexec -n 1+W harmonic-planner`` with rank 0 on
+this host, under the planner job's supervisor: a lost worker makes it start the
+job again on the workers that answer.  Every other role ends by exec'ing its
+program, so signals reach it.
 """
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import sys
 import tempfile
@@ -246,7 +249,35 @@ def planner_head():
         raise NodeError("SPOTT_WORKERS is empty: the planner needs at least one worker")
     print(f"{PROG}: planner-head on {socket.gethostname()}, workers {', '.join(workers)}",
           file=sys.stderr, flush=True)
-    _exec(planner_argv(workers))
+    # Supervised: a lost worker (a killed or stopped container, a host gone) ends the MPI
+    # job, and it starts again at once on the workers that answer; one that comes back
+    # joins at the next restart (docs/service.md, "The supervisor").
+    from harmonic_mpi.service.supervisor import HostPool, Policy, Supervisor
+    pool = HostPool(_worker_names(workers), _worker_probe(), least=_min_workers())
+    sup = Supervisor(planner_argv, Policy(), f"{PROG}: planner-head", pool=pool)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, sup.stop)
+    return sup.run()
+
+
+def _worker_names(first: list):
+    """The workers to ask before each start: a DNS name's addresses anew each time
+    (docker gives a replica that comes back a new one), or the comma list."""
+    given = [h.strip() for h in env("SPOTT_WORKERS").split(",") if h.strip()]
+    if len(given) == 1 and _uses_ssh():
+        return lambda: _addresses(given[0])
+    return list(first)
+
+
+def _worker_probe():
+    """How a worker is asked whether it answers: sshd's port, or mpiexec's own
+    launcher program asked to do nothing (an ssh stand-in, as netns_demo.sh uses)."""
+    from harmonic_mpi.service.supervisor import exec_probe, tcp_probe
+    if env("SPOTT_LAUNCHER_EXEC"):
+        return exec_probe([env("SPOTT_LAUNCHER_EXEC")])
+    if env("SPOTT_LAUNCHER") == "ssh":
+        return tcp_probe(PORTS["ssh"][0])
+    return lambda host: True                 # another launcher: mpiexec finds out itself
 
 
 def planner_worker():
@@ -362,11 +393,11 @@ def main(argv=None) -> int:
     if check:
         return 0 if healthy(role[0]) else 1
     try:
-        ROLE_RUNNERS[role[0]]()
+        # a role execs its program, so this returns only for planner-head (its supervisor)
+        return ROLE_RUNNERS[role[0]]() or 0
     except NodeError as e:
         print(f"{PROG}: error: {role[0]}: {e}", file=sys.stderr)
         return 1
-    return 0                                      # not reached: the role execs its program
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 command of the job the supervisor starts in its place, split into its phases.
 
     python scripts/bench_recovery.py --json FILE [--png FILE] [--kills N] [--ranks P]
-                                     [--map FILE] [--window W]
+                                     [--map FILE] [--window W] [--netns]
 
 ``harmonic-supervise -- mpiexec -n P harmonic-planner`` serves the demo floor with the
 demo's options (as ``spott-demo --ranks P --supervise``).  A client plays the
@@ -28,8 +28,13 @@ started).  The phases, in order:
 ``goal``      the client's reconnect and its ``set_goal``
 ``field``     the first round on the slaves, to the first ``get_command`` with a direction
 
+``--netns`` (root): the ranks on P namespace hosts (``scripts/nshosts.py``), one each,
+under ``harmonic-supervise --hosts`` asking the launcher, the client on an ipc
+endpoint; the last host's rank is killed.  The target there is 10 s.
+
 The JSON has each kill's phases and total, their medians, the target (at most 5 s
-on one host) and the machine.  The PNG stacks the phases of each kill.
+on one host, 10 s across namespace hosts) and the machine.  The PNG stacks the
+phases of each kill.
 """
 from __future__ import annotations
 
@@ -51,6 +56,7 @@ from harmonic_mpi.service.client import PlannerClient, PlannerError, PlannerTime
 PROG = "bench_recovery"
 PHASES = ("notice", "restart", "launch", "imports", "map", "kernels", "bind", "goal", "field")
 TARGET_S = 5.0                   # one host, warm cache (issue 22)
+TARGET_NETNS_S = 10.0            # across namespace hosts
 START = (1.0, 6.0, 0.0)          # the demo's start and goal (controller/demo.py)
 GOAL = (18.0, 3.0)
 HZ = 20.0
@@ -65,6 +71,8 @@ def build_parser():
     ap.add_argument("--ranks", type=int, default=3, metavar="P", help="mpiexec -n P (at least 2)")
     ap.add_argument("--map", default=str(data.path(data.DEMO_FLOOR)))
     ap.add_argument("--window", type=int, metavar="W", help="the planner's --window")
+    ap.add_argument("--netns", action="store_true",
+                    help="the ranks on namespace hosts, one each (root)")
     return ap
 
 
@@ -141,15 +149,42 @@ def phases(killed: float, st: dict) -> dict:
     return out
 
 
-def measure(args) -> dict:
-    argv = [tool("harmonic-supervise"), "--max-restarts", str(args.kills + 1), "--window", "1",
-            "--", tool("mpiexec"), "-n", str(args.ranks), tool("harmonic-planner"),
-            "--bind", "tcp://127.0.0.1:0", "--map", args.map, *PLANNER_OPTIONS,
-            *(["--window", str(args.window)] if args.window else [])]
-    job = Child("harmonic-supervise", argv, prog=PROG)
+class NetnsJob:
+    """The supervised job on namespace hosts, as ``Child`` gives the local one."""
+
+    def __init__(self, hosts, argv: list, policy: list):
+        import tempfile
+        self.hosts, self.dir = hosts, tempfile.mkdtemp(prefix="bench-recovery-")
+        self.endpoint = f"ipc://{self.dir}/planner.sock"
+        self.proc = hosts.supervised([*argv, "--bind", self.endpoint], policy,
+                                     mpiexec=tool("mpiexec"), supervise=tool("harmonic-supervise"))
+        self.pid = self.proc.pid
+        threading.Thread(target=self.proc.communicate, daemon=True).start()   # drain its pipes
+
+    def stop(self):
+        import shutil
+        self.proc.terminate()
+        try:
+            self.proc.wait(30)
+        except Exception:
+            self.proc.kill()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def measure(args, hosts=None) -> dict:
+    policy = ["--max-restarts", str(args.kills + 1), "--window", "1"]
+    planner = [tool("harmonic-planner"), "--map", args.map, *PLANNER_OPTIONS,
+               *(["--window", str(args.window)] if args.window else [])]
+    if hosts is None:
+        job = Child("harmonic-supervise", [tool("harmonic-supervise"), *policy, "--",
+                                           tool("mpiexec"), "-n", str(args.ranks), *planner,
+                                           "--bind", "tcp://127.0.0.1:0"], prog=PROG)
+    else:
+        job = NetnsJob(hosts, planner, policy)
     driver = None
     try:
-        endpoint = SERVING.match(job.wait_line(SERVING.match, STEER_TIMEOUT_S)).group(1)
+        endpoint = (SERVING.match(job.wait_line(SERVING.match, STEER_TIMEOUT_S)).group(1)
+                    if hosts is None else job.endpoint)
         driver = Driver(endpoint)
         driver.start()
         kills = []
@@ -170,11 +205,13 @@ def measure(args) -> dict:
             driver.join(5.0)
         job.stop()
     med = {p: statistics.median(k[p] for k in kills) for p in (*PHASES, "total")}
+    target = TARGET_S if hosts is None else TARGET_NETNS_S
     return {"kills": kills, "median": med,
-            "targets": {"recovery_s": {"target": TARGET_S, "median": med["total"],
+            "targets": {"recovery_s": {"target": target, "median": med["total"],
                                        "max": max(k["total"] for k in kills),
-                                       "pass": max(k["total"] for k in kills) <= TARGET_S}},
+                                       "pass": max(k["total"] for k in kills) <= target}},
             "setup": {"ranks": args.ranks, "map": args.map, "window": args.window,
+                      "hosts": None if hosts is None else list(hosts.names),
                       "options": PLANNER_OPTIONS, "client_hz": HZ},
             "machine": machine_info()}
 
@@ -190,11 +227,13 @@ def draw(result: dict, path: str) -> None:
         widths = [k[name] for k in kills]
         ax.barh(range(len(kills)), widths, left=left, label=name)
         left = [a + b for a, b in zip(left, widths)]
-    ax.axvline(TARGET_S, color="k", ls="--", lw=1)
+    target = result["targets"]["recovery_s"]["target"]
+    ax.axvline(target, color="k", ls="--", lw=1)
     ax.set_yticks(range(len(kills)), [f"kill {i + 1}" for i in range(len(kills))])
     ax.set_xlabel("seconds from the SIGKILL")
     ax.set_title(f"recovery from a slave's SIGKILL, {result['setup']['ranks']} ranks "
-                 f"(target {TARGET_S:g} s, dashed)", fontsize=9)
+                 f"{' on namespace hosts' if result['setup']['hosts'] else ''} "
+                 f"(target {target:g} s, dashed)", fontsize=9)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -207,7 +246,15 @@ def main(argv=None) -> int:
         return 1
     check_outputs(PROG, args)
     try:
-        result = measure(args)
+        if args.netns:
+            from nshosts import NsHosts, why_not
+            why = why_not(tool("mpiexec"), tool("harmonic-planner"), tool("harmonic-supervise"))
+            if why:
+                raise LaunchError(f"--netns: {why}")
+            with NsHosts(args.ranks) as hosts:
+                result = measure(args, hosts)
+        else:
+            result = measure(args)
     except LaunchError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1

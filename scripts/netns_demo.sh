@@ -11,7 +11,8 @@
 # controller's summary is printed at the end; JSON_FILE gets its JSON log.  Exit
 # status: the controller's (0: goal reached).  Everything made is removed on exit,
 # Ctrl-C included.  SPOTT_* variables (controller/node.py, ENV) pass through, and
-# NETNS_SUBNET (default 10.213.N, N from the process id) sets the bridge's /24.
+# NETNS_SUBNET (default 10.213.N, N from the process id) sets the bridge's /24, and
+# NETNS_LOSE_WORKER=S loses the worker W2 S seconds into the drive (below).
 set -eu
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
@@ -103,6 +104,20 @@ start "$LINK" radio-link SPOTT_ROBOT="$(addr "$ROBOT")"
 wait_for "$LINK" radio-link 30
 wait_for "$HEAD" planner-head 90
 echo "netns_demo: planner $(addr "$HEAD") on $HEAD (workers $W1, $W2), robot $(addr "$ROBOT"), link $(addr "$LINK"); controller on $CTRL" >&2
+
+# NETNS_LOSE_WORKER=S: S seconds into the drive the worker W2 is lost and stays lost:
+# its processes killed, then its network down.  planner-head's supervisor starts the
+# job again on the head and W1, and the robot carries on.
+if [ -n "${NETNS_LOSE_WORKER:-}" ]; then
+    (
+        sleep "$NETNS_LOSE_WORKER"
+        pids=$(ip netns pids "$W2" 2>/dev/null || true)
+        [ -n "$pids" ] && kill -KILL $pids 2>/dev/null
+        ip -n "$W2" link set eth0 down
+        echo "netns_demo: worker $W2 lost: its processes killed, its network down" >&2
+    ) &
+    PIDS="$PIDS $!"
+fi
 
 set +e
 run "$CTRL" controller SPOTT_PLANNER="$(addr "$HEAD")" SPOTT_LINK="$(addr "$LINK")" \

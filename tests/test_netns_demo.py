@@ -42,10 +42,14 @@ def _namespaces() -> set:
     return {line.split()[0] for line in out.splitlines() if line.strip()}
 
 
-def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
+def test_the_compose_topology_on_namespace_hosts_reaches_the_goal_with_a_worker_lost(tmp_path):
+    """The whole loop on namespace hosts; 8 s into the drive the worker w2 is lost for
+    good (its processes killed, its network down).  planner-head's supervisor starts
+    the job again on the head and w1, and the robot reaches the goal."""
     log = tmp_path / "controller.json"
     r = subprocess.run([str(SCRIPT), str(log)], cwd=ROOT, capture_output=True, text=True,
                        timeout=400, env={**os.environ, "SPOTT_TIMEOUT": "240",   # the script's
+                                         "NETNS_LOSE_WORKER": "8",
                                          "PATH": f"{os.path.dirname(tool('spott-node'))}{os.pathsep}"
                                                  f"{os.environ.get('PATH', '')}"})
     assert r.returncode == 0, r.stderr[-3000:]
@@ -57,14 +61,23 @@ def test_the_compose_topology_on_namespace_hosts_reaches_the_goal(tmp_path):
     assert summary["levels_used"].get("0", 0) > 0
     detail = json.loads(log.read_text())
     assert detail["reached"] is True
-    # the MPI job ran across the hosts: rank 0 on the head, one slave on each worker
-    assert "with 2 relaxing ranks with CURVE" in r.stderr, r.stderr[-3000:]
+    # the MPI job ran across the hosts: rank 0 on the head, one slave on each worker;
+    # then, w2 lost, again on the head and w1 only, started by the supervisor
+    said = r.stderr.splitlines()
+    first = said.index(next(x for x in said if x.endswith("with 2 relaxing ranks with CURVE")))
+    lost = said.index(next(x for x in said if x.startswith("netns_demo: worker ")))
+    dropped = [x for x in said if x.startswith("spott-node: planner-head: hosts ")]
+    again = [i for i, x in enumerate(said) if x.endswith("with 1 relaxing ranks with CURVE")]
+    assert first < lost < again[0] and len(again) == 1, r.stderr[-3000:]
+    assert len(dropped) == 1 and dropped[0].endswith("w2 dropped (not answering))"), dropped
     head, *slaves = final["hosts"]
-    assert head.endswith("head") and sorted(h[-2:] for h in slaves) == ["w1", "w2"]
-    assert len({h[:-2] for h in slaves} | {head[:-4]}) == 1       # this run's hosts
+    assert head.endswith("head") and [h[-2:] for h in slaves] == ["w1"], final["hosts"]
+    assert final["supervisor"]["restarts"] == 1 and final["supervisor"]["dropped"][0].endswith("w2")
+    assert summary["planner_supervisor"]["restarts"] == 1, summary
+    tag = head[:-4]
+    assert {h[:-2] for h in slaves} == {tag}                    # this run's hosts
     # everything the script made was removed (its names: its tag, then the role; the
     # other worker's namespace hosts, scripts/nshosts.py's, may come and go meanwhile)
-    tag = head[:-4]
     made = {tag + role for role in ("br", "head", "w1", "w2", "robot", "link", "ctrl")}
     left = made & _namespaces()
     assert not left, sorted(left)

@@ -45,6 +45,8 @@ def test_a_cause_names_the_lost_rank_its_host_and_the_signal():
         "lost rank 2 (pid 4242 on w2): killed by SIGKILL; exit status 9"
     assert cause_of(9, banner) == "a rank was killed by SIGKILL; exit status 9"
     assert cause_of(-15, []) == "mpiexec killed by SIGTERM"
+    assert cause_of(None, said) == \
+        "lost rank 2 (pid 4242 on w2): killed by SIGKILL; the job ended by the supervisor"
     assert cause_of(1, ["harmonic-planner: error: --map x.map: no such file"]) == \
         "--map x.map: no such file; exit status 1"
 
@@ -207,7 +209,9 @@ def test_a_killed_slave_brings_the_job_back_on_the_same_endpoint(tmp_path):
         assert sup["restarts"] == 1, sup
         assert killed < sup["last_exit"] < sup["started"] < st["startup"]["process"], (sup, st)
         assert sup["last_cause"].startswith(f"lost rank 2 (pid {victim} on "), sup
-        assert sup["last_cause"].endswith("killed by SIGKILL; exit status 9"), sup
+        # ended by hydra (the rank was on its host) or by the supervisor, whichever first
+        assert sup["last_cause"].endswith(("killed by SIGKILL; exit status 9",
+                                           "killed by SIGKILL; the job ended by the supervisor")), sup
         assert len(st["hosts"]) == 3 and rank_worker(tag, 2) != victim
         proc.send_signal(signal.SIGTERM)         # stopped: not restarted
         assert proc.wait(timeout=60) == 0

@@ -38,6 +38,9 @@ PROBE_S = 5.0                     # a host that has not answered by then is down
 # killed rank 2), so only its signal is kept, for a job that said nothing.
 _SIGNAL = re.compile(r"KILLED BY SIGNAL: (\d+)|\(signal (\d+)\)")
 _ERROR = re.compile(r"^(harmonic-planner|harmonic-plan): error: (.*)$")
+# a sentinel's word on its rank, killed: the job cannot go on (mpi.sentinel)
+_LOST = re.compile(r"^(harmonic-planner|harmonic-plan): error: lost rank \d+ \(pid \d+ on ")
+LOST_GRACE_S = 2.0                # a lost rank's job, ended here, before SIGKILL
 
 
 @dataclass
@@ -160,9 +163,10 @@ class HostPool:
         return up, (f"hosts {', '.join(up)} ({'; '.join(said)})" if said else None)
 
 
-def cause_of(returncode: int, tail: list) -> str:
+def cause_of(returncode: int | None, tail: list) -> str:
     """One line: the job's last error line (a lost rank names itself, its host and its
-    signal) or else mpiexec's word on the signal, then the exit status."""
+    signal) or else mpiexec's word on the signal, then the exit status (None: the
+    supervisor ended the job)."""
     errors = [m.group(2) for m in map(_ERROR.match, tail) if m]
     sig = _SIGNAL.search("\n".join(tail))
     parts = errors[-1:]
@@ -172,7 +176,9 @@ def cause_of(returncode: int, tail: list) -> str:
             parts.append(f"a rank was killed by {signal.Signals(num).name}")
         except ValueError:
             parts.append(f"a rank was killed by signal {num}")
-    if returncode < 0:
+    if returncode is None:
+        parts.append("the job ended by the supervisor")
+    elif returncode < 0:
         parts.append(f"mpiexec killed by {signal.Signals(-returncode).name}")
     else:
         parts.append(f"exit status {returncode}")
@@ -223,27 +229,41 @@ class Supervisor:
                                 stderr=subprocess.PIPE, text=True, errors="replace", env=env,
                                 preexec_fn=_die_with_parent)
         tail = collections.deque(maxlen=TAIL_LINES)
+        lost = threading.Event()
 
         def relay(stream, out):
             for line in stream:
                 line = line.rstrip("\n")
                 tail.append(line)
                 write_line(line, out)
+                if _LOST.match(line):
+                    lost.set()
         readers = [threading.Thread(target=relay, args=(proc.stdout, self.out), daemon=True),
                    threading.Thread(target=relay, args=(proc.stderr, self.err), daemon=True)]
         for t in readers:
             t.start()
         with self._lock:
             self.proc = proc
-        return proc, readers, tail
+        return proc, readers, tail, lost
 
-    def _wait(self, proc) -> int:
-        """The job's exit status; a stop gives it STOP_GRACE_S, then SIGKILL."""
+    def _wait(self, proc, lost: threading.Event) -> int | None:
+        """The job's exit status; a stop gives it STOP_GRACE_S, then SIGKILL.  A rank
+        lost ends the job here: hydra ends it by itself when the rank was on its own
+        host, but for one on another host it waited (measured on namespace hosts: 36 s,
+        until rank 0's ping went unanswered for --mpi-timeout).  None: ended so."""
         while True:
             try:
-                return proc.wait(timeout=0.2)
+                return proc.wait(timeout=0.05)
             except subprocess.TimeoutExpired:
                 pass
+            if lost.is_set() and not self.stopping:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=LOST_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                proc.wait()
+                return None                      # a failure, whatever mpiexec said
             if self.stopping:
                 try:
                     return proc.wait(timeout=STOP_GRACE_S)
@@ -264,10 +284,10 @@ class Supervisor:
                 self._say(change)
         argv = self.job(hosts)
         try:
-            proc, readers, tail = self._start(argv, hosts)
+            proc, readers, tail, lost = self._start(argv, hosts)
         except OSError as e:
             raise NoStart(f"cannot start {argv[0]}: {e.strerror or e}") from None
-        code = self._wait(proc)
+        code = self._wait(proc, lost)
         exit_unix = time.time()
         for t in readers:
             t.join(timeout=5.0)
