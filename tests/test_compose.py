@@ -196,7 +196,8 @@ def ignored(path: str) -> bool:
 
 def role_reads() -> dict:
     """role -> the ENV names its action in controller/node.py reads, following the
-    module's functions it calls (string constants that are ENV keys)."""
+    module's functions it calls or hands on (planner-head gives planner_argv to its
+    supervisor): string constants that are ENV keys."""
     tree = ast.parse(inspect.getsource(node))
     funcs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
 
@@ -208,8 +209,8 @@ def role_reads() -> dict:
         for sub in ast.walk(funcs[name]):
             if isinstance(sub, ast.Constant) and sub.value in node.ENV:
                 found.add(sub.value)
-            elif isinstance(sub, ast.Call) and isinstance(sub.func, ast.Name):
-                found |= reads(sub.func.id, seen)
+            elif isinstance(sub, ast.Name):             # a call, or a function handed on
+                found |= reads(sub.id, seen)
         return found
 
     return {role: reads(node.ROLE_RUNNERS[role].__name__, set()) for role in node.ROLES}
