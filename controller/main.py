@@ -28,20 +28,15 @@ from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
 from .mapdb import MapDB
 from .observers import Observers
 from .planner_link import PlannerLink
+from .sonar_filter import BEARINGS, MOUNT_RADIUS, SonarFilter
 from .summary import NoteCounter, run_summary
 
 CONTROLLER_ID = 1
-BEARINGS = [math.radians(22.5 * i) for i in range(16)]
 FRONT, LEFT, RIGHT = (15, 0, 1), (3, 4, 5), (11, 12, 13)
-MOUNT_RADIUS = 0.23         # the sonar ring's radius (sim-robot: ranges from the rim)
 ECHO_DEPTH = 1.0            # cells: an echo is put this far behind the surface it came from,
 #                             so that it lands in the obstacle's cell, not the free one in front
-CONE_OFFSETS = np.linspace(-math.radians(12.5), math.radians(12.5), 9)   # a sonar's cone
-EXPLAINED_M, EXPLAINED_REL = 0.1, 0.03   # a reading this close to the a-priori one is the map's
 SIDE_AXIS = math.radians(22.5)    # the axis of sonars 1 and 15
 PATH_MARGIN = 0.05                # m beyond the radius that still counts as ahead
-OVERLAP_SHIFT = math.radians(11.25)     # half-way to a neighbour's axis
-ECHO_MAX_M = 2.5            # farther echoes are not integrated: a cone is too wide there
 SEND_LOGODDS = 3.0          # a discovered cell is sent once its log-odds reach this (3 echoes)
 GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
@@ -98,7 +93,7 @@ def _positive(name, value):
 
 class Controller:
     def __init__(self, args):
-        from harmonic_mpi.maps import Raycaster, load_map
+        from harmonic_mpi.maps import load_map
         from harmonic_mpi.radio import Codec, load_key
         from harmonic_mpi.service.client import Curve
         for name in ("rate", "goal_tolerance", "command_timeout", "timeout"):
@@ -135,7 +130,7 @@ class Controller:
             except (OSError, ValueError) as e:
                 raise UserError(f"CURVE keys: {e}") from None
         self.mapdb = MapDB(grid.blocked, grid.resolution, grid.origin)
-        self.prior_rays = Raycaster.from_grid(grid)
+        self.sonar_filter = SonarFilter(grid, self.mapdb.max_range)
         self.sent = np.zeros_like(self.mapdb.prior)       # cells the planner was told of
         p = np.pad(self.mapdb.prior, 1)
         self.near_prior = np.zeros_like(self.mapdb.prior)
@@ -230,33 +225,6 @@ class Controller:
 
     # -- output ---------------------------------------------------------------------
 
-    def _unexplained(self, pose, sonar):
-        """The readings the a-priori map does not explain; the others become NaN (MapDB
-        skips them).  A wide cone echoes off walls at its edge, and MapDB puts an echo on
-        the cone's axis: in a corridor that would be a phantom obstacle straight ahead.
-        Expected ranges are cast on the a-priori map over the same 25-degree cone."""
-        x, y, th = pose
-        bearing = th + np.asarray(BEARINGS)
-        sx, sy = x + MOUNT_RADIUS * np.cos(bearing), y + MOUNT_RADIUS * np.sin(bearing)
-        k = len(CONE_OFFSETS)
-        rays = (bearing[:, None] + CONE_OFFSETS[None, :]).ravel()
-        expected = self.prior_rays.cast(np.repeat(sx, k), np.repeat(sy, k), rays,
-                                        self.mapdb.max_range).reshape(len(BEARINGS), k).min(axis=1)
-        ranges, bearings, n = [], [], len(sonar)
-        for i, (r, e) in enumerate(zip(sonar, expected)):
-            explained = math.isfinite(e) and r >= e - (EXPLAINED_M + EXPLAINED_REL * e)
-            b = BEARINGS[i]
-            if not explained:
-                # an echo that a neighbour hears at the same range lies in the two cones'
-                # overlap: put it there, not on the axis
-                near = [abs(sonar[j] - r) < 0.05 + 0.03 * r for j in ((i - 1) % n, (i + 1) % n)]
-                if near[0] != near[1]:
-                    b += OVERLAP_SHIFT * (-1 if near[0] else 1)
-            ranges.append(math.nan if explained or r > ECHO_MAX_M else r)
-            bearings.append(b)
-        self.echoes = [math.isfinite(r) and r < self.mapdb.max_range - 1e-6 for r in ranges]
-        return ranges, bearings
-
     def _obstacle_changes(self):
         """The cells to tell the planner of: discovered cells that are confident
         (log-odds >= SEND_LOGODDS) and not next to the a-priori map (those are echoes of
@@ -288,6 +256,43 @@ class Controller:
             self.link.send("add_obstacles", rects=[list(r) for r in self.user_rects])
         if self.last_pose is not None:
             self.link.send("set_robot", x=self.last_pose[0], y=self.last_pose[1], theta=self.last_pose[2])
+
+    # -- what views steer (controller/observers.py, through these only) ----------------
+
+    def set_goal(self, x: float, y: float, now: float) -> None:
+        """A new goal, world metres (checked by the caller): the planner is told."""
+        self.goal, self.goal_held_since = (x, y), None
+        self.goals.append([round(now - self.t0, 3), x, y])
+        self.events.append([round(now - self.t0, 3), "goal-set"])
+        self.link.send("set_goal", x=x, y=y)
+
+    def add_rect(self, r: list, now: float) -> bool:
+        """An obstacle drawn by a view, [x0, y0, x1, y1] m; False if already held."""
+        if r in self.user_rects:
+            return False
+        self.user_rects.append(r)
+        self.events.append([round(now - self.t0, 3), "obstacle-added"])
+        self.link.send("add_obstacles", rects=[r])
+        self.stats["replans"] += 1
+        return True
+
+    def remove_rect(self, r: list, now: float) -> bool:
+        """A view's obstacle taken away; False if it held none such.  The planner clears
+        the rectangle's cells, so the sonar's own finds inside it are told again."""
+        if r not in self.user_rects:
+            return False
+        self.user_rects.remove(r)
+        self.events.append([round(now - self.t0, 3), "obstacle-removed"])
+        self.link.send("remove_obstacles", rects=[r])
+        self.stats["replans"] += 1
+        (cx0, cy0), (cx1, cy1) = self.mapdb.cell(r[0], r[1]), self.mapdb.cell(r[2], r[3])
+        ys, xs = slice(min(cy0, cy1), max(cy0, cy1) + 1), slice(min(cx0, cx1), max(cx0, cx1) + 1)
+        inside = np.zeros_like(self.sent)
+        inside[ys, xs] = True
+        found = [(int(x), int(y)) for y, x in zip(*(self.sent & inside).nonzero())]
+        if found:
+            self._send_cells("add_obstacles", found)
+        return True
 
     def _send_cmd(self, v, w):
         try:
@@ -342,7 +347,8 @@ class Controller:
         if self.tele_new:
             self.tele_new = False
             pose = self.tele["pose"]
-            self.mapdb.integrate(pose, *self._unexplained(pose, self.tele["sonar"]),
+            ranges, bearings, self.echoes = self.sonar_filter.unexplained(pose, self.tele["sonar"])
+            self.mapdb.integrate(pose, ranges, bearings,
                                  mount_radius=MOUNT_RADIUS + self.mapdb.res * ECHO_DEPTH)
             added, cleared = self._obstacle_changes()
             if self.link.up:

@@ -93,26 +93,23 @@ class Observers:
                 c = ctl.mapdb.cell(x, y)
                 if ctl.mapdb.blocked[c[1], c[0]]:
                     raise UserError(f"({x:g}, {y:g}) is on a blocked cell")
-                ctl.goal, ctl.goal_held_since = (x, y), None
-                ctl.goals.append([round(now - ctl.t0, 3), x, y])
-                ctl.events.append([round(now - ctl.t0, 3), "goal-set"])
-                ctl.link.send("set_goal", x=x, y=y)
+                ctl.set_goal(x, y, now)
                 self.ui.reply(peer, req, goal=[x, y])
-            else:
-                rect = req.get("rect")
-                if not isinstance(rect, list) or len(rect) != 4:
-                    raise UserError("rect must be [x0, y0, x1, y1] (metres)")
-                x0, y0 = self._point({"x": rect[0], "y": rect[1]}, "x", "y")
-                x1, y1 = self._point({"x": rect[2], "y": rect[3]}, "x", "y")
-                r = [min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)]
-                if r not in ctl.user_rects:      # a resent request adds nothing more
-                    if len(ctl.user_rects) >= MAX_VIEW_OBSTACLES:
-                        raise UserError(f"at most {MAX_VIEW_OBSTACLES} obstacles from views")
-                    ctl.user_rects.append(r)
-                    ctl.events.append([round(now - ctl.t0, 3), "obstacle-added"])
-                    ctl.link.send("add_obstacles", rects=[r])
-                    ctl.stats["replans"] += 1
-                self.ui.reply(peer, req, rect=r)
+                return
+            rect = req.get("rect")
+            if not isinstance(rect, list) or len(rect) != 4:
+                raise UserError("rect must be [x0, y0, x1, y1] (metres)")
+            x0, y0 = self._point({"x": rect[0], "y": rect[1]}, "x", "y")
+            x1, y1 = self._point({"x": rect[2], "y": rect[3]}, "x", "y")
+            r = [min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)]
+            if req["type"] == "remove_obstacle":
+                if not ctl.remove_rect(r, now):
+                    raise UserError(f"no obstacle {r} from a view is held")
+            elif r not in ctl.user_rects:        # a resent request adds nothing more
+                if len(ctl.user_rects) >= MAX_VIEW_OBSTACLES:
+                    raise UserError(f"at most {MAX_VIEW_OBSTACLES} obstacles from views")
+                ctl.add_rect(r, now)
+            self.ui.reply(peer, req, rect=r)
         except UserError as e:
             self.ui.reply_error(peer, req, "bad_value", str(e))
 

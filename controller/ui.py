@@ -6,7 +6,7 @@ controller pushes every message (frames, the sonar map) to it, for SUBSCRIPTION_
 seconds after its last ``subscribe`` or ``renew``.  A view that stops renewing is
 dropped; a slow one loses messages (the socket never blocks the loop).
 
-Steering requests (``set_goal``, ``add_obstacle``) are handed to the controller's
+Steering requests (``set_goal``, ``add_obstacle``, ``remove_obstacle``) are handed to the controller's
 tick, which checks them, acts through its own planner messages, and answers.
 Requests are msgpack maps ``{"v": 1, "type", "id", ...}`` as the planner's are.
 """
@@ -23,7 +23,7 @@ from harmonic_mpi.service.protocol import is_local_endpoint
 SUBSCRIPTION_S = 3.0
 MAX_REQUEST = 4096          # bytes: steering requests are small
 SEND_HWM = 50               # messages queued for one view before it loses some
-STEERING = ("set_goal", "add_obstacle")
+STEERING = ("set_goal", "add_obstacle", "remove_obstacle")
 
 
 class UiSocket:

@@ -337,7 +337,7 @@ def test_planner_killed_robot_stops_then_state_resent(procs, key_file, tmp_path)
 # -- the sonar filters (in-process: the simulated robot, no sockets used) -------------
 
 def _drive(world_file, key_file, ticks=150):
-    from controller.main import BEARINGS, MOUNT_RADIUS, ECHO_DEPTH, Controller, build_parser
+    from controller.main import MOUNT_RADIUS, ECHO_DEPTH, Controller, build_parser
     from sim_robot.robot import Robot, World
     args = build_parser().parse_args(["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9",
                                       "--map", MAP, "--goal", "18", "3", "--key-file", key_file])
@@ -349,7 +349,7 @@ def _drive(world_file, key_file, ticks=150):
         for _ in range(ticks):
             for _ in range(5):
                 robot.step(0.02)
-            ctl.mapdb.integrate(robot.odom, *ctl._unexplained(robot.odom, robot.sonar()),
+            ctl.mapdb.integrate(robot.odom, *ctl.sonar_filter.unexplained(robot.odom, robot.sonar())[:2],
                                 mount_radius=MOUNT_RADIUS + ctl.mapdb.res * ECHO_DEPTH)
             added, _ = ctl._obstacle_changes()
             sent += ctl._cells_to_world(added)
@@ -370,6 +370,34 @@ def test_the_crate_is_found_near_where_it_is(key_file):
     for x, y in sent:       # the crate: x 9.6-10.4, y 6.2-6.8; a 25-degree cone places
         # an echo up to ~0.5 m to the side of the surface at the 2.5 m range used
         assert 9.1 <= x <= 10.9 and 5.7 <= y <= 7.3, (x, y)
+
+
+def test_a_views_rect_added_once_removed_once_and_the_sonars_finds_told_again(key_file):
+    """Controller.add_rect / remove_rect, the views' only way in: a rect held once, taken
+    away once, each an event; the sonar's cells inside it go to the planner again."""
+    from controller.main import Controller, build_parser
+    args = build_parser().parse_args(["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9",
+                                      "--map", MAP, "--goal", "18", "3", "--key-file", key_file])
+    ctl = Controller(args)
+    ctl.t0 = 0.0
+    try:
+        rect = [5.0, 2.0, 5.5, 2.5]
+        assert ctl.add_rect(list(rect), 1.0) and not ctl.add_rect(list(rect), 1.5)
+        assert ctl.user_rects == [rect] and ctl.link.outstanding("add_obstacles")
+        cx, cy = ctl.mapdb.cell(5.2, 2.2)
+        ctl.sent[cy, cx] = True                  # the sonar found a cell inside the rect
+        ctl.link.pending.clear()                 # nothing outstanding: what follows is remove's
+        assert ctl.remove_rect(list(rect), 2.0) and not ctl.remove_rect(list(rect), 2.5)
+        assert ctl.user_rects == [] and ctl.link.outstanding("remove_obstacles")
+        assert ctl.link.outstanding("add_obstacles")           # the found cell, told again
+        assert [e[1] for e in ctl.events] == ["obstacle-added", "obstacle-removed"]
+        ctl.set_goal(8.0, 6.0, 3.0)
+        assert ctl.goal == (8.0, 6.0) and ctl.goals[-1] == [3.0, 8.0, 6.0]
+        assert ctl.link.outstanding("set_goal")
+    finally:
+        ctl.link.close()
+        ctl.udp.close()
+        ctl.ctx.term()
 
 
 def test_front_range_leaves_out_echoes_beside_the_path():

@@ -255,7 +255,7 @@ def test_a_demo_is_watched_and_steered_over_the_socket(demo_factory):
     replies = seen["replies"]
     assert [r["ok"] for r in replies] == [False, False, False, False, True, True], replies
     assert "outside the map" in replies[0]["message"] and "numbers" in replies[1]["message"]
-    assert "set_goal or add_obstacle" in replies[3]["message"]
+    assert "set_goal, add_obstacle or remove_obstacle" in replies[3]["message"]
     assert frames[-1][1]["obstacles"] == [list(OBSTACLE)]      # held once, sent twice
     out = d.result()
     assert out["reached"] and out["collisions"] == 0

@@ -32,6 +32,7 @@ import zmq.asyncio
 from harmonic_mpi.errors import ArgumentParser, UserError
 from harmonic_mpi.service.protocol import is_loopback
 
+from ..ui import STEERING
 from ..watch import PlannerWatch
 
 PROG = "spott-view"
@@ -281,8 +282,9 @@ class View:
             req = json.loads(text)
         except ValueError:
             return {"kind": "steer_reply", "ok": False, "message": "not JSON"}
-        if not isinstance(req, dict) or req.get("type") not in ("set_goal", "add_obstacle"):
-            return {"kind": "steer_reply", "ok": False, "message": "type must be set_goal or add_obstacle"}
+        if not isinstance(req, dict) or req.get("type") not in STEERING:
+            return {"kind": "steer_reply", "ok": False,
+                    "message": "type must be set_goal, add_obstacle or remove_obstacle"}
         fields = ({"x": req.get("x"), "y": req.get("y")} if req["type"] == "set_goal"
                   else {"rect": req.get("rect")})
         self.stats["steering"] += 1
