@@ -91,6 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the page's token: needed for a non-loopback --view (else $SPOTT_VIEW_TOKEN)")
     p.add_argument("--record", metavar="FILE.mcap",
                    help="record the run as MCAP in Foxglove's schemas (docs/recording.md)")
+    p.add_argument("--ui", metavar="ENDPOINT",
+                   help="the controller's view endpoint (tcp://127.0.0.1:PORT or ipc://PATH), "
+                        "for a program that watches and steers it (scripts/soak.py)")
+    p.add_argument("--hold", action="store_true",
+                   help="at the goal the robot waits for the next one from a view, until "
+                        "--timeout (spott-controller --hold)")
     return p
 
 
@@ -268,8 +274,8 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                     c.stop()
                     children.remove(c)
         planner_ep = planner.wait_endpoint(PLANNER_READY_TIMEOUT)
-    observers = (["--ui", "tcp://127.0.0.1:0"] if args.view else []) + \
-        (["--record", args.record] if args.record else [])
+    observers = (["--ui", args.ui or "tcp://127.0.0.1:0"] if args.view or args.ui else []) + \
+        (["--record", args.record] if args.record else []) + (["--hold"] if args.hold else [])
     ctrl = Child("spott-controller", [
         tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),

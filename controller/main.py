@@ -28,15 +28,13 @@ from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
 from .mapdb import MapDB
 from .observers import Observers
 from .planner_link import PlannerLink
-from .sonar_filter import BEARINGS, MOUNT_RADIUS, SonarFilter
+from .sonar_filter import BEARINGS, MOUNT_RADIUS, SonarFilter, front_range
 from .summary import NoteCounter, run_summary
 
 CONTROLLER_ID = 1
-FRONT, LEFT, RIGHT = (15, 0, 1), (3, 4, 5), (11, 12, 13)
+LEFT, RIGHT = (3, 4, 5), (11, 12, 13)
 ECHO_DEPTH = 1.0            # cells: an echo is put this far behind the surface it came from,
 #                             so that it lands in the obstacle's cell, not the free one in front
-SIDE_AXIS = math.radians(22.5)    # the axis of sonars 1 and 15
-PATH_MARGIN = 0.05                # m beyond the radius that still counts as ahead
 SEND_LOGODDS = 3.0          # a discovered cell is sent once its log-odds reach this (3 echoes)
 GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
@@ -59,6 +57,9 @@ def build_parser():
     p.add_argument("--command-timeout", type=float, default=1.0,
                    help="planner_ok: a planner reply within this many seconds (default 1.0)")
     p.add_argument("--timeout", type=float, metavar="S", help="give up after S seconds (exit 3)")
+    p.add_argument("--hold", action="store_true",
+                   help="at the goal, stay and wait for the next one from a view (until "
+                        "--timeout or a signal; exit 0 if any goal was reached)")
     p.add_argument("--json", metavar="FILE", help="write the summary, trajectory and obstacles here")
     p.add_argument("--curve-server-key", metavar="F", help="the planner's CURVE public key file")
     p.add_argument("--curve-client-key", metavar="F", help="this client's CURVE secret key file")
@@ -327,18 +328,7 @@ class Controller:
             "goal_distance": dist,
         }
 
-    @staticmethod
-    def _front_range(sonar):
-        """The least range of the front three sonars, leaving out a side sonar's echo
-        that lies beside the robot's swept path (its axis point farther than the radius
-        plus a margin from the heading line): passing a wall or a crate at a few cm must
-        not read as a collision ahead."""
-        out = sonar[0]
-        for i in (FRONT[0], FRONT[2]):
-            lateral = (sonar[i] + MOUNT_RADIUS) * math.sin(SIDE_AXIS)
-            if lateral <= MOUNT_RADIUS + PATH_MARGIN:
-                out = min(out, sonar[i])
-        return out
+    _front_range = staticmethod(front_range)
 
     def tick(self, now):
         self._take_telemetry(now)
@@ -395,8 +385,10 @@ class Controller:
                 self._drain_udp()
                 done = self.tick(now)
                 self.busy.append(time.monotonic() - now)
-                if done:
+                if done and not reached:
                     reached = True
+                    self.events.append([round(now - self.t0, 3), "goal-reached"])
+                if done and not self.args.hold:
                     break
                 if was_up and not self.link.up:
                     self.events.append([round(now - self.t0, 3), "planner-down"])

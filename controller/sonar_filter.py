@@ -13,6 +13,22 @@ CONE_OFFSETS = np.linspace(-math.radians(12.5), math.radians(12.5), 9)   # a son
 EXPLAINED_M, EXPLAINED_REL = 0.1, 0.03   # a reading this close to the a-priori one is the map's
 OVERLAP_SHIFT = math.radians(11.25)     # half-way to a neighbour's axis
 ECHO_MAX_M = 2.5            # farther echoes are not integrated: a cone is too wide there
+FRONT = (15, 0, 1)
+SIDE_AXIS = math.radians(22.5)    # the axis of sonars 1 and 15
+PATH_MARGIN = 0.05                # m beyond the radius that still counts as ahead
+
+
+def front_range(sonar) -> float:
+    """The least range of the front three sonars, leaving out a side sonar's echo
+    that lies beside the robot's swept path (its axis point farther than the radius
+    plus a margin from the heading line): passing a wall or a crate at a few cm must
+    not read as a collision ahead."""
+    out = sonar[0]
+    for i in (FRONT[0], FRONT[2]):
+        lateral = (sonar[i] + MOUNT_RADIUS) * math.sin(SIDE_AXIS)
+        if lateral <= MOUNT_RADIUS + PATH_MARGIN:
+            out = min(out, sonar[i])
+    return out
 
 
 class SonarFilter:

@@ -183,7 +183,8 @@ def test_a_field_that_fits_no_frame_is_field_too_large():
     r = ask(svc, "get_field", id=11)
     assert (r["type"], r["reason"], r["id"]) == ("error", "field_too_large", 11)
     assert "24x20" in r["error"] and svc.errors == {"field_too_large": 1}
-    assert "get_field" not in ask(svc, "status")["requests"]
+    # what status counts (its reply, with start-up marks, is itself over so small a frame)
+    assert "get_field" not in svc.requests
 
 
 WARM_PROBE = KERNELS_LOADED + """

@@ -1,0 +1,319 @@
+"""A soak run: the demo floor driven without a break, a slave killed now and then.
+
+    python scripts/soak.py --minutes M [--json FILE] [--png FILE] [--kill-every S]
+                           [--sample-every S] [--loss P] [--ranks P] [--seed N]
+
+``spott-demo --ranks P --supervise --hold --loss P --ui ipc://...`` runs the whole loop
+(planner job under its supervisor, robot, radio link at 10% loss, controller) and
+this script steers it as a view does, through the controller's view endpoint:
+
+- a new reachable goal (a free cell with room for the robot, in the start's part of
+  the floor) each time the robot arrives; every third goal (the second, the fifth...)
+  is made unreachable instead, boxed in by four obstacles, taken away after 20 s;
+- every 45 s an obstacle (0.4 m square) away from the robot and the goal, taken
+  away 30 s later;
+- every --kill-every seconds (default 600) a random slave's worker killed (SIGKILL).
+
+Every --sample-every seconds (default 10) it samples each process's RSS, open file
+descriptors and threads (from /proc), by role.  The JSON has the samples, the goals,
+the kills and the demo's summary, and the targets: after the first 5 minutes (or
+the first third of a shorter run) each role's RSS grows by at most 5% or 20 MB,
+whichever is larger, its descriptors and threads not at all; 0 collisions; every
+reachable goal reached but the one in hand at the end; one restart per kill.  The
+PNG plots the samples over time with the goals and the kills marked.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import zmq
+from benchlib import check_outputs, descendants, log, write_outputs
+
+from controller.launch import tool
+from harmonic_mpi import data
+from harmonic_mpi.maps import load_map
+
+PROG = "soak"
+START = (1.0, 6.0)                 # spott-demo's start (controller/demo.py)
+ARRIVED_M = 0.35
+BOXED_S, OBSTACLE_EVERY_S, OBSTACLE_FOR_S = 20.0, 45.0, 30.0
+CLEARANCE_M = 0.5                  # a goal this far from every wall
+RSS_GROWTH, RSS_GROWTH_MB = 0.05, 20.0
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, required=True, metavar="M")
+    ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--png", metavar="FILE")
+    ap.add_argument("--kill-every", type=float, default=600.0, metavar="S")
+    ap.add_argument("--sample-every", type=float, default=10.0, metavar="S")
+    ap.add_argument("--loss", type=float, default=0.1, metavar="P")
+    ap.add_argument("--ranks", type=int, default=3, metavar="P")
+    ap.add_argument("--seed", type=int, default=0, metavar="N")
+    return ap
+
+
+class Floor:
+    """The demo floor's cells with room for the robot, in the start's part of it."""
+
+    def __init__(self):
+        from scipy import ndimage
+        self.grid = g = load_map(str(data.path(data.DEMO_FLOOR)))
+        room = ndimage.distance_transform_edt(~g.blocked) * g.resolution >= CLEARANCE_M
+        labels, _ = ndimage.label(room)
+        sr, sc = self.cell(*START)
+        self.cells = np.argwhere(labels == labels[sr, sc])
+
+    def cell(self, x, y):
+        g = self.grid
+        return (g.height - 1 - int((y - g.origin[1]) / g.resolution),
+                int((x - g.origin[0]) / g.resolution))
+
+    def point(self, rng, far_from=(), at_least=2.0):
+        g = self.grid
+        for _ in range(200):
+            r, c = self.cells[rng.integers(len(self.cells))]
+            x = g.origin[0] + (c + 0.5) * g.resolution
+            y = g.origin[1] + (g.height - 1 - r + 0.5) * g.resolution
+            if all(np.hypot(x - a, y - b) >= at_least for a, b in far_from):
+                return round(float(x), 2), round(float(y), 2)
+        return None
+
+
+class View:
+    """The controller's view endpoint: subscribed, its frames read, steered."""
+
+    def __init__(self, ctx, endpoint):
+        self.sock = ctx.socket(zmq.DEALER)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.connect(endpoint)
+        self.ids, self.renewed, self.frame, self.refused = itertools.count(1), 0.0, None, []
+
+    def ask(self, kind, **fields):
+        self.sock.send(msgpack.packb({"v": 1, "type": kind, "id": next(self.ids), **fields}))
+
+    def pump(self, now):
+        if now - self.renewed >= 1.0:
+            self.ask("subscribe" if self.frame is None else "renew")
+            self.renewed = now
+        while self.sock.poll(0):
+            msg = msgpack.unpackb(self.sock.recv())
+            if msg.get("kind") == "frame":
+                self.frame = msg
+            elif msg.get("type") == "error":
+                self.refused.append(msg.get("message"))
+
+
+def _role(pid: int) -> str | None:
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        env = set(Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"))
+    except OSError:
+        return None
+    names = [Path(a.decode(errors="replace")).name for a in argv[:2]]
+    for name in ("harmonic-supervise", "sim-robot", "radio-link", "spott-controller", "spott-demo"):
+        if name in names:
+            return name
+    if "harmonic-planner" in names:
+        rank = next((e.split(b"=")[1].decode() for e in env if e.startswith(b"PMI_RANK=")), None)
+        return None if rank is None else f"planner rank {rank}"
+    return None
+
+
+def sample(root: int) -> dict:
+    """{role: [rss MB, fds, threads]} of the processes below ``root`` (a rank's sentinel
+    and its worker share a role: the worker, the larger, is kept)."""
+    out = {}
+    for pid, _ in descendants(root):
+        role = _role(pid)
+        if role is None:
+            continue
+        try:
+            status = dict(line.split(":", 1) for line in
+                          Path(f"/proc/{pid}/status").read_text().splitlines() if ":" in line)
+            got = [int(status["VmRSS"].split()[0]) / 1024, len(os.listdir(f"/proc/{pid}/fd")),
+                   int(status["Threads"])]
+        except (OSError, KeyError, ValueError):
+            continue
+        if role not in out or got[0] > out[role][0]:
+            out[role] = got
+    return out
+
+
+def slave_worker(root: int, ranks: int, rng) -> int | None:
+    rank = f"planner rank {rng.integers(1, ranks)}".encode()
+    tree = dict(descendants(root))
+    ours = {p for p in tree if (_role(p) or "").encode() == rank}
+    workers = [p for p in ours if tree[p] in ours]
+    return workers[0] if len(workers) == 1 else None
+
+
+def drive(args, tmp: Path) -> dict:
+    rng, floor = np.random.default_rng(args.seed), Floor()
+    ui = f"ipc://{tmp}/ui.sock"
+    demo = subprocess.Popen([tool("spott-demo"), "--ranks", str(args.ranks), "--supervise", "--hold",
+                             "--loss", repr(args.loss), "--ui", ui, "--seed", str(args.seed),
+                             "--timeout", repr(args.minutes * 60), "--json", str(tmp / "demo.json")],
+                            stdout=open(tmp / "demo.out", "w"), stderr=open(tmp / "demo.err", "w"))
+    ctx = zmq.Context()
+    view = View(ctx, ui)
+    t0 = time.monotonic()
+    goals, kills, samples, obstacles = [], [], [], []
+    goal, goal_set, boxed, arrived_at, n_goals = None, t0, [], None, 0
+    next_kill, next_sample, next_obstacle = t0 + args.kill_every, t0, t0 + OBSTACLE_EVERY_S
+    try:
+        while demo.poll() is None:
+            now = time.monotonic()
+            t = round(now - t0, 1)
+            view.pump(now)
+            f = view.frame
+            pose = f["pose"] if f else None
+            if pose and goal is None:
+                goal = tuple(f["goal"])
+                goals.append({"t": t, "goal": goal, "reachable": True})
+            if now >= next_sample:
+                samples.append({"t": t, "processes": sample(demo.pid)})
+                next_sample += args.sample_every
+            if now >= next_kill:
+                victim = slave_worker(demo.pid, args.ranks, rng)
+                if victim is not None:
+                    os.kill(victim, signal.SIGKILL)
+                    kills.append({"t": t, "pid": victim})
+                    log(f"{PROG}: {t:.0f} s: killed a slave (pid {victim})")
+                next_kill += args.kill_every
+            if pose is None or goal is None:
+                time.sleep(0.05)
+                continue
+            here = tuple(pose[:2])
+            if not boxed and np.hypot(here[0] - goal[0], here[1] - goal[1]) < ARRIVED_M:
+                arrived_at = arrived_at or now
+                goals[-1].setdefault("reached_t", t)
+            if (arrived_at and now - arrived_at > 2.0) or (boxed and now - goal_set > BOXED_S):
+                for r in boxed:
+                    view.ask("remove_obstacle", rect=r)
+                n_goals += 1
+                nxt = floor.point(rng, far_from=[here])
+                if nxt is not None:
+                    goal, goal_set, arrived_at, boxed = nxt, now, None, []
+                    if n_goals % 3 == 2:                     # boxed in: not reachable
+                        x, y, d = *nxt, 0.6
+                        boxed = [[x - d, y - d, x + d, y - d + 0.2], [x - d, y + d - 0.2, x + d, y + d],
+                                 [x - d, y - d, x - d + 0.2, y + d], [x + d - 0.2, y - d, x + d, y + d]]
+                        for r in boxed:
+                            view.ask("add_obstacle", rect=[round(v, 2) for v in r])
+                    view.ask("set_goal", x=nxt[0], y=nxt[1])
+                    goals.append({"t": t, "goal": nxt, "reachable": not boxed})
+            if now >= next_obstacle:
+                spot = floor.point(rng, far_from=[here, goal], at_least=1.5)
+                if spot is not None:
+                    r = [spot[0] - 0.2, spot[1] - 0.2, spot[0] + 0.2, spot[1] + 0.2]
+                    view.ask("add_obstacle", rect=[round(v, 2) for v in r])
+                    obstacles.append({"t": t, "rect": r, "until": t + OBSTACLE_FOR_S})
+                next_obstacle += OBSTACLE_EVERY_S
+            for o in obstacles:
+                if not o.get("removed") and t >= o["until"]:
+                    view.ask("remove_obstacle", rect=[round(v, 2) for v in o["rect"]])
+                    o["removed"] = True
+            time.sleep(0.05)
+    finally:
+        if demo.poll() is None:
+            demo.send_signal(signal.SIGINT)
+            try:
+                demo.wait(60)
+            except subprocess.TimeoutExpired:
+                demo.kill()
+        view.sock.close()
+        ctx.term()
+    try:
+        summary = json.loads((tmp / "demo.json").read_text())
+    except (OSError, ValueError):
+        summary = None
+    return {"exit": demo.returncode, "summary": summary, "goals": goals, "kills": kills,
+            "obstacles": obstacles, "samples": samples, "refused": view.refused,
+            "demo_stderr_tail": (tmp / "demo.err").read_text().splitlines()[-20:]}
+
+
+def judge(run: dict, minutes: float) -> dict:
+    warm = min(300.0, minutes * 60 / 3)
+    after = [s for s in run["samples"] if s["t"] >= warm]
+    growth = {}
+    for role in sorted({r for s in after for r in s["processes"]}):
+        seen = [s["processes"][role] for s in after if role in s["processes"]]
+        if len(seen) >= 2:
+            (r0, f0, t0), (r1, f1, t1) = seen[0], seen[-1]
+            growth[role] = {"rss_mb": round(r1 - r0, 1), "rss_first_mb": round(r0, 1),
+                            "fds": f1 - f0, "threads": t1 - t0}
+    s = run["summary"] or {}
+    reachable = [g for g in run["goals"][:-1] if g["reachable"]]
+    restarts = (s.get("planner_supervisor") or {}).get("restarts")
+    return {
+        "rss": {"pass": bool(growth) and all(g["rss_mb"] <= max(RSS_GROWTH * g["rss_first_mb"], RSS_GROWTH_MB)
+                                             for g in growth.values()), "after_s": warm},
+        "fds_threads_flat": {"pass": bool(growth) and all(g["fds"] <= 0 and g["threads"] <= 0
+                                                           for g in growth.values())},
+        "collisions": {"value": s.get("collisions"), "pass": s.get("collisions") == 0},
+        "goals_reached": {"value": sum("reached_t" in g for g in reachable), "of": len(reachable),
+                          "pass": all("reached_t" in g for g in reachable)},
+        "restarts": {"value": restarts, "kills": len(run["kills"]),
+                     "pass": restarts == len(run["kills"])},
+        "growth": growth}
+
+
+def draw(result: dict, path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    run = result["run"]
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    roles = sorted({r for s in run["samples"] for r in s["processes"]})
+    for k, (ax, what) in enumerate(zip(axes, ("RSS (MB)", "open descriptors", "threads"))):
+        for role in roles:
+            pts = [(s["t"] / 60, s["processes"][role][k]) for s in run["samples"] if role in s["processes"]]
+            ax.plot(*zip(*pts), label=role, lw=1) if pts else None
+        for g in run["goals"]:
+            ax.axvline(g["t"] / 60, color="g" if g["reachable"] else "orange", lw=0.5, alpha=0.5)
+        for kl in run["kills"]:
+            ax.axvline(kl["t"] / 60, color="r", lw=1.2)
+        ax.set_ylabel(what)
+    axes[0].legend(fontsize=7, loc="upper left", ncol=3)
+    axes[0].set_title("soak: goals (green, orange not reachable), slave kills (red)", fontsize=9)
+    axes[-1].set_xlabel("minutes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.minutes > 0 or not args.kill_every > 0 or not args.sample_every > 0 \
+            or not 0 <= args.loss < 1 or args.ranks < 2:
+        print(f"{PROG}: error: --minutes, --kill-every and --sample-every must be positive, "
+              "--loss in [0, 1), --ranks at least 2", file=sys.stderr)
+        return 1
+    if args.json:
+        check_outputs(PROG, args)
+    with tempfile.TemporaryDirectory(prefix="spott-soak-") as tmp:
+        run = drive(args, Path(tmp))
+    result = {"minutes": args.minutes, "seed": args.seed, "loss": args.loss, "ranks": args.ranks,
+              "targets": judge(run, args.minutes), "run": run}
+    t = result["targets"]
+    log(f"{PROG}: " + ", ".join(f"{k} {'pass' if v['pass'] else 'MISS'}"
+                                for k, v in t.items() if isinstance(v, dict) and "pass" in v))
+    if not args.json:
+        return 0
+    return write_outputs(PROG, result, args.json, args.png, lambda p: draw(result, p))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
