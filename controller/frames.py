@@ -81,10 +81,10 @@ def frame_message(ctl, now: float, rule, v: float, w: float) -> dict:
             "focus": cmd.get("focus"), "converged": cmd.get("converged"),
             "goal": cmd.get("goal"), "age": cmd.get("age")},
         "goal": list(ctl.goal), "obstacles": [list(r) for r in ctl.user_rects],
-        "collisions": ctl.collisions, "distance_m": round(ctl.distance, 3),
+        "collisions": ctl.run_stats.collisions, "distance_m": round(ctl.run_stats.distance, 3),
         "link": {"telemetry_accepted": ctl.codec.stats["accepted"],
                  "telemetry_rejected": sum(n for k, n in ctl.codec.stats.items() if k != "accepted"),
-                 "commands": ctl.stats["commands"], "send_errors": ctl.stats["send_errors"],
+                 "commands": ctl.run_stats.commands, "send_errors": ctl.run_stats.send_errors,
                  "planner_up": ctl.link.up, "planner_resends": ctl.link.resends,
                  "planner_reconnects": ctl.link.reconnects},
     }

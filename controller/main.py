@@ -13,7 +13,6 @@ import signal
 import socket
 import sys
 import time
-from collections import Counter
 
 import numpy as np
 import zmq
@@ -29,7 +28,7 @@ from .mapdb import MapDB
 from .observers import Observers
 from .planner_link import PlannerLink
 from .sonar_filter import BEARINGS, MOUNT_RADIUS, SonarFilter, front_range
-from .summary import NoteCounter, run_summary
+from .summary import RunStats, run_summary
 
 CONTROLLER_ID = 1
 LEFT, RIGHT = (3, 4, 5), (11, 12, 13)
@@ -152,15 +151,9 @@ class Controller:
         self.replies = []                # planner replies read while waiting
         self.command = None              # the last get_command reply
         self.command_at = None           # monotonic time it arrived
-        self.stats = Counter()
-        self.no_direction = NoteCounter()  # get_command's note -> replies without a direction
-        self.levels_used = Counter()
-        self.rules = Counter()
+        self.run_stats = RunStats()
         self.trajectory, self.speeds = [], []
-        self.distance = 0.0
         self.last_pose = None
-        self.collisions = 0
-        self.deadline_misses = 0
         self.goal_held_since = None
         self.events = []
         # what observers are shown (controller/frames.py)
@@ -197,11 +190,11 @@ class Controller:
             except (KeyError, TypeError, ValueError):
                 continue
             if self.last_pose is not None:
-                self.distance += math.hypot(x - self.last_pose[0], y - self.last_pose[1])
+                self.run_stats.distance += math.hypot(x - self.last_pose[0], y - self.last_pose[1])
             self.last_pose = (x, y, th)
             self.tele, self.tele_new = {**body, "pose": (x, y, th), "sonar": sonar}, True
             self.tele_unix = arrived
-            self.collisions = max(self.collisions, int(body.get("collisions", 0) or 0))
+            self.run_stats.collisions = max(self.run_stats.collisions, int(body.get("collisions", 0) or 0))
             t = round(now - self.t0, 3)
             self.trajectory.append([t, x, y, th])
             self.speeds.append([t, float(body.get("v", 0.0)), float(body.get("w", 0.0))])
@@ -211,14 +204,14 @@ class Controller:
         replies, self.replies = self.replies + self.link.poll(), []
         for kind, reply in replies:
             if reply.get("type") == "error":
-                self.stats[f"planner_error_{reply.get('reason')}"] += 1
+                self.run_stats.planner_errors[str(reply.get("reason"))] += 1
                 continue
             if kind == "get_command":
                 self.command, self.command_at = reply, now
                 if reply.get("direction") is not None and reply.get("level") is not None:
-                    self.levels_used[str(reply["level"])] += 1
+                    self.run_stats.levels_used[str(reply["level"])] += 1
                 elif reply.get("direction") is None:
-                    self.no_direction.count(reply.get("note"))
+                    self.run_stats.no_direction.count(reply.get("note"))
         if self.link.reconnected:
             self.link.reconnected = False
             self.events.append([round(now - self.t0, 3), "planner-up"])
@@ -245,7 +238,7 @@ class Controller:
         pts = self._cells_to_world(cells)
         for i in range(0, len(pts), CELLS_PER_REQUEST):
             if self.link.send(kind, cells=pts[i:i + CELLS_PER_REQUEST]) is not None:
-                self.stats["replans"] += 1
+                self.run_stats.replans += 1
 
     def _send_state(self):
         """The goal, every discovered obstacle and the pose: at start and after a reconnect."""
@@ -274,7 +267,7 @@ class Controller:
         self.user_rects.append(r)
         self.events.append([round(now - self.t0, 3), "obstacle-added"])
         self.link.send("add_obstacles", rects=[r])
-        self.stats["replans"] += 1
+        self.run_stats.replans += 1
         return True
 
     def remove_rect(self, r: list, now: float) -> bool:
@@ -285,7 +278,7 @@ class Controller:
         self.user_rects.remove(r)
         self.events.append([round(now - self.t0, 3), "obstacle-removed"])
         self.link.send("remove_obstacles", rects=[r])
-        self.stats["replans"] += 1
+        self.run_stats.replans += 1
         (cx0, cy0), (cx1, cy1) = self.mapdb.cell(r[0], r[1]), self.mapdb.cell(r[2], r[3])
         ys, xs = slice(min(cy0, cy1), max(cy0, cy1) + 1), slice(min(cx0, cx1), max(cx0, cx1) + 1)
         inside = np.zeros_like(self.sent)
@@ -298,9 +291,9 @@ class Controller:
     def _send_cmd(self, v, w):
         try:
             self.udp.sendto(self.codec.pack("cmd", {"v": float(v), "w": float(w)}), self.robot_addr)
-            self.stats["commands"] += 1
+            self.run_stats.commands += 1
         except OSError:
-            self.stats["send_errors"] += 1
+            self.run_stats.send_errors += 1
 
     # -- the tick -------------------------------------------------------------------
 
@@ -351,7 +344,7 @@ class Controller:
             self.link.send("get_command")
         s = self.state(now)
         rule = self.program.select(s)
-        self.rules[rule.name] += 1
+        self.run_stats.rules[rule.name] += 1
         v, w = ACTIONS[rule.do](s)
         self._send_cmd(v, w)
         self.last_state = s
@@ -381,7 +374,7 @@ class Controller:
             while self.stopping is None:
                 now = time.monotonic()
                 if now - deadline > period / 2:
-                    self.deadline_misses += 1
+                    self.run_stats.deadline_misses += 1
                 self._drain_udp()
                 done = self.tick(now)
                 self.busy.append(time.monotonic() - now)

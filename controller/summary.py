@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,6 +27,21 @@ class NoteCounter(Counter):
         self[key] += 1
 
 
+@dataclass
+class RunStats:
+    """The run's counts, which the loop makes and the summary and the frames read."""
+    commands: int = 0                 # commands sent to the robot
+    send_errors: int = 0              # ... that the socket refused
+    replans: int = 0                  # obstacle changes sent to the planner
+    collisions: int = 0               # the robot's own count (telemetry)
+    deadline_misses: int = 0          # ticks that started late (controller/main.py, run)
+    distance: float = 0.0             # metres driven, from the telemetry's poses
+    planner_errors: Counter = field(default_factory=Counter)   # the planner's refusals, by reason
+    levels_used: Counter = field(default_factory=Counter)      # the level that steered, by level
+    rules: Counter = field(default_factory=Counter)            # the TR rules fired
+    no_direction: NoteCounter = field(default_factory=NoteCounter)
+
+
 def loop_ms(busy) -> dict:
     """Milliseconds each tick spent working (telemetry, replies, rule, observers)."""
     if not busy:
@@ -37,15 +53,15 @@ def loop_ms(busy) -> dict:
 
 def run_summary(ctl, reached) -> dict:
     """Controller ``ctl``'s summary line."""
+    st = ctl.run_stats
     return {"reached": bool(reached), "seconds": round(time.monotonic() - ctl.t0, 3),
-            "distance_m": round(ctl.distance, 3), "collisions": ctl.collisions,
-            "commands": ctl.stats["commands"], "levels_used": dict(ctl.levels_used),
-            "replans": ctl.stats["replans"], "rules": dict(ctl.rules),
+            "distance_m": round(st.distance, 3), "collisions": st.collisions,
+            "commands": st.commands, "levels_used": dict(st.levels_used),
+            "replans": st.replans, "rules": dict(st.rules),
             "planner_reconnects": ctl.link.reconnects,
-            "planner_errors": {k[len("planner_error_"):]: v for k, v in ctl.stats.items()
-                               if k.startswith("planner_error_")},
-            "no_direction": dict(ctl.no_direction.most_common()),
+            "planner_errors": dict(st.planner_errors),
+            "no_direction": dict(st.no_direction.most_common()),
             "telemetry": {"accepted": ctl.codec.stats["accepted"],
                           "rejected": sum(v for k, v in ctl.codec.stats.items() if k != "accepted")},
-            "deadline_misses": ctl.deadline_misses, "goal": list(ctl.goal),
+            "deadline_misses": st.deadline_misses, "goal": list(ctl.goal),
             "loop_ms": loop_ms(ctl.busy)}
