@@ -153,14 +153,16 @@ _MACHINE = MachineLock(_RUN_ID) if _RUN_ID else None
 # waited on the other worker's long MPI tests (run AF).  Measured in docs/testing.md.
 FIRST = ("test_mpi_strips.py", "test_mpi_multigrid.py", "test_demo.py", "test_mpi.py",
          "test_install.py", "test_controller.py", "test_cli.py", "test_service_mpi.py",
-         "test_compose_run.py", "test_multigrid.py", "test_netns_demo.py")
-LAST = ("test_balance.py", "test_view.py", "test_loop_faults.py", "test_record.py")
+         "test_compose_run.py", "test_multigrid.py", "test_netns_demo.py", "test_soak.py")
+LAST = ("test_balance.py", "test_view.py", "test_loop_faults.py", "test_record.py",
+        "test_record_demo.py")
 # The real-time drives: their processes mostly wait on each other (a robot driving in
 # real time, a planner answering it), 37 to 50% of a core over their wall time (run
 # alone, `/usr/bin/time`; test_record 70%), so they take no CPU slot.  They were green
 # beside two busy loops (Chance failures, docs/testing.md), the load two slots add.
 LIGHT = ("test_demo.py", "test_controller.py", "test_compose_run.py", "test_netns_demo.py",
-         "test_view.py", "test_loop_faults.py", "test_record.py")
+         "test_view.py", "test_loop_faults.py", "test_record.py", "test_record_demo.py",
+         "test_soak.py")
 
 
 def _file_rank(item) -> int:
