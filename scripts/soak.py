@@ -66,15 +66,26 @@ def build_parser():
 
 
 class Floor:
-    """The demo floor's cells with room for the robot, in the start's part of it."""
+    """The demo floor's cells with room for the robot, in the start's part of it (the
+    world and the map have the same grid: the bundled demo's)."""
 
     def __init__(self):
         from scipy import ndimage
         self.grid = g = load_map(str(data.path(data.DEMO_FLOOR)))
-        room = ndimage.distance_transform_edt(~g.blocked) * g.resolution >= CLEARANCE_M
+        # the robot's world too: a goal on its crate (not on the map) would never be reached
+        world = load_map(str(data.path(data.DEMO_WORLD))).blocked
+        room = ndimage.distance_transform_edt(~(g.blocked | world)) * g.resolution >= CLEARANCE_M
         labels, _ = ndimage.label(room)
         sr, sc = self.cell(*START)
         self.cells = np.argwhere(labels == labels[sr, sc])
+
+    def rect(self, r) -> list:
+        """``r`` inside the map, rounded to the cm, as the controller will hold it."""
+        g = self.grid
+        (ox, oy), w, h = g.origin, g.width * g.resolution, g.height * g.resolution
+        x0, x1 = (min(max(v, ox), ox + w - 0.01) for v in (r[0], r[2]))
+        y0, y1 = (min(max(v, oy), oy + h - 0.01) for v in (r[1], r[3]))
+        return [round(x0, 2), round(y0, 2), round(x1, 2), round(y1, 2)]
 
     def cell(self, x, y):
         g = self.grid
@@ -209,22 +220,23 @@ def drive(args, tmp: Path) -> dict:
                     goal, goal_set, arrived_at, boxed = nxt, now, None, []
                     if n_goals % 3 == 2:                     # boxed in: not reachable
                         x, y, d = *nxt, 0.6
-                        boxed = [[x - d, y - d, x + d, y - d + 0.2], [x - d, y + d - 0.2, x + d, y + d],
-                                 [x - d, y - d, x - d + 0.2, y + d], [x + d - 0.2, y - d, x + d, y + d]]
+                        boxed = [floor.rect(r) for r in (
+                            [x - d, y - d, x + d, y - d + 0.2], [x - d, y + d - 0.2, x + d, y + d],
+                            [x - d, y - d, x - d + 0.2, y + d], [x + d - 0.2, y - d, x + d, y + d])]
                         for r in boxed:
-                            view.ask("add_obstacle", rect=[round(v, 2) for v in r])
+                            view.ask("add_obstacle", rect=r)
                     view.ask("set_goal", x=nxt[0], y=nxt[1])
                     goals.append({"t": t, "goal": nxt, "reachable": not boxed})
             if now >= next_obstacle:
                 spot = floor.point(rng, far_from=[here, goal], at_least=1.5)
                 if spot is not None:
-                    r = [spot[0] - 0.2, spot[1] - 0.2, spot[0] + 0.2, spot[1] + 0.2]
-                    view.ask("add_obstacle", rect=[round(v, 2) for v in r])
+                    r = floor.rect([spot[0] - 0.2, spot[1] - 0.2, spot[0] + 0.2, spot[1] + 0.2])
+                    view.ask("add_obstacle", rect=r)
                     obstacles.append({"t": t, "rect": r, "until": t + OBSTACLE_FOR_S})
                 next_obstacle += OBSTACLE_EVERY_S
             for o in obstacles:
                 if not o.get("removed") and t >= o["until"]:
-                    view.ask("remove_obstacle", rect=[round(v, 2) for v in o["rect"]])
+                    view.ask("remove_obstacle", rect=o["rect"])
                     o["removed"] = True
             time.sleep(0.05)
     finally:
