@@ -45,9 +45,8 @@ import statistics
 import sys
 import threading
 import time
-from pathlib import Path
 
-from benchlib import check_outputs, descendants, log, machine_info, write_outputs
+from benchlib import check_outputs, log, machine_info, rank_workers, write_outputs
 
 from controller.launch import PLANNER_OPTIONS, SERVING, Child, LaunchError, tool
 from harmonic_mpi import data
@@ -113,22 +112,6 @@ def _status(endpoint: str, timeout: float = 30.0) -> dict:
                     raise LaunchError(f"the planner did not answer status within {timeout:g} s")
 
 
-def _env(pid: int) -> set:
-    try:
-        return set(Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"))
-    except OSError:
-        return set()
-
-
-def rank_worker(root: int, rank: int) -> int | None:
-    """The process doing ``rank``'s work below ``root``: the child of its sentinel."""
-    want = f"PMI_RANK={rank}".encode()
-    tree = [(p, parent) for p, parent in descendants(root) if want in _env(p)]
-    ours = {p for p, _ in tree}
-    workers = [p for p, parent in tree if parent in ours]
-    return workers[0] if len(workers) == 1 else None
-
-
 def _wait(cond, timeout: float, what: str):
     end = time.monotonic() + timeout
     while not (got := cond()):
@@ -190,7 +173,8 @@ def measure(args, hosts=None) -> dict:
         kills = []
         for k in range(1, args.kills + 1):
             _wait(lambda: driver.steered > time.time() - 1.0, STEER_TIMEOUT_S, "no direction")
-            victim = _wait(lambda: rank_worker(job.pid, args.ranks - 1), 30, "no worker of the last rank")
+            victim = _wait(lambda: rank_workers(job.pid).get(args.ranks - 1), 30,
+                           "no worker of the last rank")
             killed = time.time()
             os.kill(victim, signal.SIGKILL)
             st = _wait(lambda: (s := _status(endpoint))["supervisor"]["restarts"] == k

@@ -174,3 +174,21 @@ def descendants(root: int) -> list:
         out.append((p, parent))
         todo += [(k, p) for k in kids.get(p, [])]
     return out
+
+
+def rank_workers(root: int) -> dict:
+    """{MPI rank: pid} of the processes doing the ranks' work below ``root``: each the
+    child of its rank's sentinel (``mpi.sentinel``), which shares its PMI_RANK."""
+    ranks = {}
+    tree = descendants(root)
+    for pid, _ in tree:
+        try:
+            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        rank = next((e[len(b"PMI_RANK="):] for e in env if e.startswith(b"PMI_RANK=")), None)
+        if rank is not None:
+            ranks[pid] = int(rank)
+    return {r: pid for pid, parent in tree
+            if pid in ranks and ranks.get(parent) == (r := ranks[pid])}
+

@@ -38,7 +38,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import zmq
-from benchlib import check_outputs, descendants, log, write_outputs
+from benchlib import check_outputs, descendants, log, rank_workers, write_outputs
 
 from controller.launch import tool
 from harmonic_mpi import data
@@ -163,14 +163,6 @@ def sample(root: int) -> dict:
     return out
 
 
-def slave_worker(root: int, ranks: int, rng) -> int | None:
-    rank = f"planner rank {rng.integers(1, ranks)}".encode()
-    tree = dict(descendants(root))
-    ours = {p for p in tree if (_role(p) or "").encode() == rank}
-    workers = [p for p in ours if tree[p] in ours]
-    return workers[0] if len(workers) == 1 else None
-
-
 def drive(args, tmp: Path) -> dict:
     rng, floor = np.random.default_rng(args.seed), Floor()
     ui = f"ipc://{tmp}/ui.sock"
@@ -198,7 +190,7 @@ def drive(args, tmp: Path) -> dict:
                 samples.append({"t": t, "processes": sample(demo.pid)})
                 next_sample += args.sample_every
             if now >= next_kill:
-                victim = slave_worker(demo.pid, args.ranks, rng)
+                victim = rank_workers(demo.pid).get(int(rng.integers(1, args.ranks)))
                 if victim is not None:
                     os.kill(victim, signal.SIGKILL)
                     kills.append({"t": t, "pid": victim})
