@@ -142,7 +142,13 @@ class HostPool:
         """The hosts that answer, in order, and a line on what changed since the last
         start (None if nothing did); NoHosts when fewer than ``least`` answer."""
         names = self.names()
-        up = [h for h in names if self.probe(h)]
+        if len(names) > 1:              # at once: a host gone costs its probe's timeout
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(min(len(names), 16)) as pool:
+                answers = list(pool.map(self.probe, names))
+        else:
+            answers = [self.probe(h) for h in names]
+        up = [h for h, ok in zip(names, answers) if ok]
         down = [h for h in names if h not in up]
         if len(up) < self.least:
             raise NoHosts(f"{len(up)} of the {self.least} hosts needed answer"
