@@ -19,7 +19,8 @@ descriptors and threads (from /proc), by role.  The JSON has the samples, the go
 the kills and the demo's summary, and the targets: after the first 5 minutes (or
 the first third of a shorter run) each role's RSS grows by at most 5% or 20 MB,
 whichever is larger, its descriptors and threads not at all; 0 collisions; every
-reachable goal reached but the one in hand at the end; one restart per kill.  The
+reachable goal reached within 180 s (the one in hand at the end only if it was set
+earlier than that); one restart per kill.  The
 PNG plots the samples over time with the goals and the kills marked.
 """
 from __future__ import annotations
@@ -50,6 +51,7 @@ ARRIVED_M = 0.35
 BOXED_S, OBSTACLE_EVERY_S, OBSTACLE_FOR_S = 20.0, 45.0, 30.0
 CLEARANCE_M = 0.5                  # a goal this far from every wall
 RSS_GROWTH, RSS_GROWTH_MB = 0.05, 20.0
+GOAL_LIMIT_S = 180.0               # a reachable goal reached within this (a drive takes < 60 s)
 
 
 def build_parser():
@@ -244,9 +246,14 @@ def drive(args, tmp: Path) -> dict:
         summary = json.loads((tmp / "demo.json").read_text())
     except (OSError, ValueError):
         summary = None
-    return {"exit": demo.returncode, "summary": summary, "goals": goals, "kills": kills,
+    return {"exit": demo.returncode, "seconds": round(time.monotonic() - t0, 1),
+            "summary": summary, "goals": goals, "kills": kills,
             "obstacles": obstacles, "samples": samples, "refused": view.refused,
             "demo_stderr_tail": (tmp / "demo.err").read_text().splitlines()[-20:]}
+
+
+def _in_time(goal: dict) -> bool:
+    return "reached_t" in goal and goal["reached_t"] - goal["t"] <= GOAL_LIMIT_S
 
 
 def judge(run: dict, minutes: float) -> dict:
@@ -260,7 +267,10 @@ def judge(run: dict, minutes: float) -> dict:
             growth[role] = {"rss_mb": round(r1 - r0, 1), "rss_first_mb": round(r0, 1),
                             "fds": f1 - f0, "threads": t1 - t0}
     s = run["summary"] or {}
-    reachable = [g for g in run["goals"][:-1] if g["reachable"]]
+    # each reachable goal within GOAL_LIMIT_S; the last one too unless it came later
+    # than that before the end (a goal held for most of a run, unreached, is a miss)
+    reachable = [g for g in run["goals"] if g["reachable"]
+                 and (g is not run["goals"][-1] or run["seconds"] - g["t"] > GOAL_LIMIT_S)]
     restarts = (s.get("planner_supervisor") or {}).get("restarts")
     return {
         "rss": {"pass": bool(growth) and all(g["rss_mb"] <= max(RSS_GROWTH * g["rss_first_mb"], RSS_GROWTH_MB)
@@ -268,8 +278,8 @@ def judge(run: dict, minutes: float) -> dict:
         "fds_threads_flat": {"pass": bool(growth) and all(g["fds"] <= 0 and g["threads"] <= 0
                                                            for g in growth.values())},
         "collisions": {"value": s.get("collisions"), "pass": s.get("collisions") == 0},
-        "goals_reached": {"value": sum("reached_t" in g for g in reachable), "of": len(reachable),
-                          "pass": all("reached_t" in g for g in reachable)},
+        "goals_reached": {"value": sum(_in_time(g) for g in reachable), "of": len(reachable),
+                          "pass": all(_in_time(g) for g in reachable), "within_s": GOAL_LIMIT_S},
         "restarts": {"value": restarts, "kills": len(run["kills"]),
                      "pass": restarts == len(run["kills"])},
         "growth": growth}
