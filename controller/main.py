@@ -27,6 +27,7 @@ from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
 from .mapdb import MapDB
 from .observers import Observers
 from .planner_link import PlannerLink
+from .series import Recent, Thinned, TickTimes
 from .sonar_filter import BEARINGS, MOUNT_RADIUS, SonarFilter, front_range
 from .summary import RunStats, run_summary
 
@@ -152,17 +153,17 @@ class Controller:
         self.command = None              # the last get_command reply
         self.command_at = None           # monotonic time it arrived
         self.run_stats = RunStats()
-        self.trajectory, self.speeds = [], []
+        self.trajectory, self.speeds = Thinned(), Thinned()   # bounded: controller/series.py
         self.last_pose = None
         self.goal_held_since = None
-        self.events = []
+        self.events = Recent()
         # what observers are shown (controller/frames.py)
         self.ticks, self.tele_unix, self.last_state = 0, None, None
         self.bearings, self.echoes = BEARINGS, [False] * len(BEARINGS)
         self.mount_radius = self.footprint = MOUNT_RADIUS
         self.user_rects = []             # obstacles a view added, world metres
-        self.goals = [[0.0, gx, gy]]     # the goal and each change of it: [t, x, y]
-        self.busy = []                   # seconds each tick spent working (not waiting)
+        self.goals = Recent([[0.0, gx, gy]])   # the goal and each change of it: [t, x, y]
+        self.busy = TickTimes()          # seconds each tick spent working (not waiting)
         self.curve = curve
         self.observers = Observers(self, ui=args.ui, record=args.record, curve=curve)
 
@@ -438,9 +439,9 @@ class Controller:
             out["signal"] = self.stopping
         write_line(json.dumps(out))
         if self.args.json:
-            full = {**out, "started_unix": self.started_unix, "goals": self.goals,
+            full = {**out, "started_unix": self.started_unix, "goals": list(self.goals),
                     "view_obstacles": self.user_rects,
-                    "trajectory": self.trajectory, "speeds": self.speeds, "events": self.events,
+                    "trajectory": self.trajectory, "speeds": self.speeds, "events": list(self.events),
                     "obstacles": self._cells_to_world(
                         [(int(x), int(y)) for y, x in zip(*self.mapdb.found.nonzero())])}
             try:

@@ -72,7 +72,7 @@ class Observers:
         ctl = self.ctl
         return {"map": frames.map_message(ctl.grid),
                 "sonar_map": frames.sonar_map_message(ctl.mapdb, time.monotonic() - ctl.t0),
-                "trajectory": ctl.trajectory, "goals": ctl.goals,
+                "trajectory": ctl.trajectory, "goals": list(ctl.goals),
                 "started_unix": ctl.started_unix}
 
     # -- steering -------------------------------------------------------------------

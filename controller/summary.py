@@ -6,8 +6,6 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-import numpy as np
-
 NOTES_KEPT = 8              # distinct no-direction notes the summary counts
 
 
@@ -42,15 +40,6 @@ class RunStats:
     no_direction: NoteCounter = field(default_factory=NoteCounter)
 
 
-def loop_ms(busy) -> dict:
-    """Milliseconds each tick spent working (telemetry, replies, rule, observers)."""
-    if not busy:
-        return {"mean": None, "p99": None, "max": None}
-    b = np.asarray(busy) * 1e3
-    return {"mean": round(float(b.mean()), 3), "p99": round(float(np.percentile(b, 99)), 3),
-            "max": round(float(b.max()), 3)}
-
-
 def run_summary(ctl, reached) -> dict:
     """Controller ``ctl``'s summary line."""
     st = ctl.run_stats
@@ -64,4 +53,4 @@ def run_summary(ctl, reached) -> dict:
             "telemetry": {"accepted": ctl.codec.stats["accepted"],
                           "rejected": sum(v for k, v in ctl.codec.stats.items() if k != "accepted")},
             "deadline_misses": st.deadline_misses, "goal": list(ctl.goal),
-            "loop_ms": loop_ms(ctl.busy)}
+            "loop_ms": ctl.busy.summary_ms()}
