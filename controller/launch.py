@@ -182,6 +182,23 @@ def tool(name: str) -> str:
 SERVING = re.compile(r"^harmonic-planner: serving .* on (\S+)(?: with [^/]*)?$")
 
 
+def ask_status(client, timeout: float, alive=None) -> dict:
+    """The planner's ``status`` through ``client`` (short timeouts, so that a job
+    that restarts is asked again soon), asked until it answers; LaunchError after
+    ``timeout`` seconds, or as soon as ``alive()`` (when given) says the job has gone."""
+    from harmonic_mpi.service.client import PlannerTimeout
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            return client.request("status")
+        except PlannerTimeout:
+            pass
+        if alive is not None and not alive():
+            raise LaunchError("the planner exited before it answered status")
+        if time.monotonic() > end:
+            raise LaunchError(f"the planner did not answer status within {timeout:g} s")
+
+
 def _chosen_port(endpoint: str) -> bool:
     """True for tcp://HOST:0 and tcp://HOST:*, where the planner picks the port."""
     return endpoint.startswith("tcp://") and endpoint.rsplit(":", 1)[-1] in ("0", "*")
@@ -228,24 +245,20 @@ class PlannerProcess(Child):
     def wait_serving(self, timeout: float) -> None:
         """Until it answers ``status``; LaunchError if it exits first or does not
         answer within ``timeout`` seconds (numba loads its cache at start)."""
-        from harmonic_mpi.service.client import PlannerTimeout
         end = time.monotonic() + timeout
         self.wait_endpoint(timeout)
         with self.client(timeout=0.25, retries=1) as c:
-            while True:
-                try:
-                    c.request("status")
-                    return
-                except PlannerTimeout:
-                    pass
-                if self.proc.poll() is not None:
-                    for t in self._threads:      # its last words, for the message
-                        t.join(1.0)
-                    raise LaunchError(f"{self.name} exited with status {self.proc.returncode} "
-                                      f"before it served{self.tail()}")
-                if time.monotonic() > end:
-                    raise LaunchError(f"{self.name} did not answer status within {timeout:g} s"
-                                      f"{self.tail()}")
+            try:
+                ask_status(c, max(0.0, end - time.monotonic()), alive=lambda: self.proc.poll() is None)
+                return
+            except LaunchError:
+                pass
+        if self.proc.poll() is not None:
+            for t in self._threads:      # its last words, for the message
+                t.join(1.0)
+            raise LaunchError(f"{self.name} exited with status {self.proc.returncode} "
+                              f"before it served{self.tail()}")
+        raise LaunchError(f"{self.name} did not answer status within {timeout:g} s{self.tail()}")
 
 
 def start_planner(options, *, timeout: float = PLANNER_READY_TIMEOUT, **kw) -> PlannerProcess:

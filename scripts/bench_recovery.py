@@ -2,7 +2,7 @@
 command of the job the supervisor starts in its place, split into its phases.
 
     python scripts/bench_recovery.py --json FILE [--png FILE] [--kills N] [--ranks P]
-                                     [--map FILE] [--window W] [--netns]
+                                     [--map FILE] [--window W] [--netns | --compose]
 
 ``harmonic-supervise -- mpiexec -n P harmonic-planner`` serves the demo floor with the
 demo's options (as ``spott-demo --ranks P --supervise``).  A client plays the
@@ -32,6 +32,14 @@ started).  The phases, in order:
 under ``harmonic-supervise --hosts`` asking the launcher, the client on an ipc
 endpoint; the last host's rank is killed.  The target there is 10 s.
 
+``--compose``: the compose demo itself (``docker compose up -d``, 2 workers,
+``scripts/composelib.py``), its own controller driving; once it steers, a worker's
+container is killed (``docker kill``, SIGKILL), and the status is asked inside
+planner-head.  Each further kill first starts the last victim again and kills the
+other worker, so the new job runs on the one that came back.  ``notice`` there is
+rank 0's ping going unanswered (the container is gone, its sentinel with it).  The
+target is 10 s.
+
 The JSON has each kill's phases and total, their medians, the target (at most 5 s
 on one host, 10 s across namespace hosts) and the machine.  The PNG stacks the
 phases of each kill.
@@ -48,14 +56,14 @@ import time
 
 from benchlib import check_outputs, log, machine_info, rank_workers, write_outputs
 
-from controller.launch import PLANNER_OPTIONS, SERVING, Child, LaunchError, tool
+from controller.launch import PLANNER_OPTIONS, SERVING, Child, LaunchError, ask_status, tool
 from harmonic_mpi import data
 from harmonic_mpi.service.client import PlannerClient, PlannerError, PlannerTimeout
 
 PROG = "bench_recovery"
 PHASES = ("notice", "restart", "launch", "imports", "map", "kernels", "bind", "goal", "field")
 TARGET_S = 5.0                   # one host, warm cache (issue 22)
-TARGET_NETNS_S = 10.0            # across namespace hosts
+TARGET_NETNS_S = 10.0            # across namespace hosts, and in compose
 START = (1.0, 6.0, 0.0)          # the demo's start and goal (controller/demo.py)
 GOAL = (18.0, 3.0)
 HZ = 20.0
@@ -72,6 +80,8 @@ def build_parser():
     ap.add_argument("--window", type=int, metavar="W", help="the planner's --window")
     ap.add_argument("--netns", action="store_true",
                     help="the ranks on namespace hosts, one each (root)")
+    ap.add_argument("--compose", action="store_true",
+                    help="the compose demo, a worker's container killed (a Docker engine)")
     return ap
 
 
@@ -83,6 +93,7 @@ class Driver(threading.Thread):
         super().__init__(daemon=True)
         self.endpoint, self.stop, self.steered = endpoint, threading.Event(), 0.0
         self.timeouts = self.goals = 0
+        self.refused = None              # the planner's first refusal: the run's error
 
     def run(self):
         with PlannerClient(self.endpoint, timeout=0.25, retries=1) as c:
@@ -97,24 +108,21 @@ class Driver(threading.Thread):
                         self.steered = time.time()
                 except PlannerTimeout:
                     self.timeouts += 1
-                except PlannerError as e:
-                    raise SystemExit(f"{PROG}: the planner refused a request: {e}") from None
+                except PlannerError as e:        # said by the main thread (_wait), not lost here
+                    self.refused = f"the planner refused a request: {e}"
+                    return
 
 
 def _status(endpoint: str, timeout: float = 30.0) -> dict:
-    end = time.monotonic() + timeout
     with PlannerClient(endpoint, timeout=0.5, retries=1) as c:
-        while True:
-            try:
-                return c.request("status")
-            except PlannerTimeout:
-                if time.monotonic() > end:
-                    raise LaunchError(f"the planner did not answer status within {timeout:g} s")
+        return ask_status(c, timeout)
 
 
-def _wait(cond, timeout: float, what: str):
+def _wait(cond, timeout: float, what: str, driver: Driver | None = None):
     end = time.monotonic() + timeout
     while not (got := cond()):
+        if driver is not None and driver.refused:
+            raise LaunchError(driver.refused)
         if time.monotonic() > end:
             raise LaunchError(f"{what} within {timeout:g} s")
         time.sleep(0.05)
@@ -172,13 +180,13 @@ def measure(args, hosts=None) -> dict:
         driver.start()
         kills = []
         for k in range(1, args.kills + 1):
-            _wait(lambda: driver.steered > time.time() - 1.0, STEER_TIMEOUT_S, "no direction")
+            _wait(lambda: driver.steered > time.time() - 1.0, STEER_TIMEOUT_S, "no direction", driver)
             victim = _wait(lambda: rank_workers(job.pid).get(args.ranks - 1), 30,
                            "no worker of the last rank")
             killed = time.time()
             os.kill(victim, signal.SIGKILL)
             st = _wait(lambda: (s := _status(endpoint))["supervisor"]["restarts"] == k
-                       and "command" in s["startup"] and s, 120, f"restart {k} did not steer")
+                       and "command" in s["startup"] and s, 120, f"restart {k} did not steer", driver)
             kills.append({"victim": victim, "cause": st["supervisor"]["last_cause"],
                           "client_timeouts": driver.timeouts, **phases(killed, st)})
             log(f"{PROG}: kill {k}: {kills[-1]['total']:.2f} s ("
@@ -188,15 +196,61 @@ def measure(args, hosts=None) -> dict:
             driver.stop.set()
             driver.join(5.0)
         job.stop()
-    med = {p: statistics.median(k[p] for k in kills) for p in (*PHASES, "total")}
-    target = TARGET_S if hosts is None else TARGET_NETNS_S
-    return {"kills": kills, "median": med,
-            "targets": {"recovery_s": {"target": target, "median": med["total"],
-                                       "max": max(k["total"] for k in kills),
-                                       "pass": max(k["total"] for k in kills) <= target}},
+    return {**_result(kills, TARGET_S if hosts is None else TARGET_NETNS_S),
             "setup": {"ranks": args.ranks, "map": args.map, "window": args.window,
                       "hosts": None if hosts is None else list(hosts.names),
                       "options": PLANNER_OPTIONS, "client_hz": HZ},
+            "machine": machine_info()}
+
+
+def _result(kills: list, target: float) -> dict:
+    med = {p: statistics.median(k[p] for k in kills) for p in (*PHASES, "total")}
+    return {"kills": kills, "median": med,
+            "targets": {"recovery_s": {"target": target, "median": med["total"],
+                                       "max": max(k["total"] for k in kills),
+                                       "pass": max(k["total"] for k in kills) <= target}}}
+
+
+def measure_compose(args) -> dict:
+    """The compose demo's own drive, a worker's container killed per kill."""
+    from composelib import ComposeError, Project, docker, why_not
+    why = why_not()
+    if why:
+        raise LaunchError(f"--compose: {why}")
+    project = Project(f"spottbench{os.getpid()}")
+    try:
+        got = project.run("up", "-d", "--build", timeout=900)
+        if got.returncode != 0:
+            raise LaunchError(f"--compose: up -d exited {got.returncode}: {got.stderr[-500:]}")
+        workers = project.containers("planner-worker")
+        if len(workers) != 2:
+            raise LaunchError(f"--compose: expected 2 planner-worker containers, found {len(workers)}")
+        kills = []
+        for k in range(1, args.kills + 1):
+            st = project.wait_status(lambda s: s["supervisor"]["restarts"] == k - 1
+                                     and "command" in s["startup"], STEER_TIMEOUT_S, "no command")
+            victim = workers[(k - 1) % 2]
+            killed = time.time()
+            docker("kill", victim)
+            st = project.wait_status(lambda s: s["supervisor"]["restarts"] == k
+                                     and "command" in s["startup"], 120, f"restart {k} did not steer")
+            kills.append({"victim": victim[:12], "cause": st["supervisor"]["last_cause"],
+                          "hosts": st["hosts"], **phases(killed, st)})
+            log(f"{PROG}: compose kill {k}: {kills[-1]['total']:.2f} s ("
+                + ", ".join(f"{p} {kills[-1][p]:.2f}" for p in PHASES) + ")")
+            if k < args.kills:
+                docker("start", victim)          # back for the next start, after the next kill
+        code = project.wait_exit("controller", 300)
+        drive = project.summary()
+    except ComposeError as e:
+        raise LaunchError(f"--compose: {e}") from None
+    finally:
+        project.down()
+    return {**_result(kills, TARGET_NETNS_S),
+            "drive": {"exit": code, **{k: drive.get(k) for k in (
+                "reached", "collisions", "seconds", "planner_reconnects", "planner_hosts",
+                "planner_supervisor")}},
+            "setup": {"compose": True, "workers": 2, "client": "the compose controller"},
             "machine": machine_info()}
 
 
@@ -215,8 +269,10 @@ def draw(result: dict, path: str) -> None:
     ax.axvline(target, color="k", ls="--", lw=1)
     ax.set_yticks(range(len(kills)), [f"kill {i + 1}" for i in range(len(kills))])
     ax.set_xlabel("seconds from the SIGKILL")
-    ax.set_title(f"recovery from a slave's SIGKILL, {result['setup']['ranks']} ranks "
-                 f"{' on namespace hosts' if result['setup']['hosts'] else ''} "
+    setup = result["setup"]
+    where = ("compose, a worker's container killed" if setup.get("compose") else
+             f"{setup['ranks']} ranks{' on namespace hosts' if setup['hosts'] else ''}")
+    ax.set_title(f"recovery from a slave's SIGKILL, {where} "
                  f"(target {target:g} s, dashed)", fontsize=9)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
@@ -230,7 +286,9 @@ def main(argv=None) -> int:
         return 1
     check_outputs(PROG, args)
     try:
-        if args.netns:
+        if args.compose:
+            result = measure_compose(args)
+        elif args.netns:
             from nshosts import NsHosts, why_not
             why = why_not(tool("mpiexec"), tool("harmonic-planner"), tool("harmonic-supervise"))
             if why:

@@ -176,19 +176,24 @@ def descendants(root: int) -> list:
     return out
 
 
+def mpi_rank(pid: int) -> int | None:
+    """The MPI rank of process ``pid`` (its PMI_RANK), or None."""
+    try:
+        env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    rank = next((e[len(b"PMI_RANK="):] for e in env if e.startswith(b"PMI_RANK=")), None)
+    try:
+        return None if rank is None else int(rank)
+    except ValueError:
+        return None
+
+
 def rank_workers(root: int) -> dict:
     """{MPI rank: pid} of the processes doing the ranks' work below ``root``: each the
     child of its rank's sentinel (``mpi.sentinel``), which shares its PMI_RANK."""
-    ranks = {}
     tree = descendants(root)
-    for pid, _ in tree:
-        try:
-            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        rank = next((e[len(b"PMI_RANK="):] for e in env if e.startswith(b"PMI_RANK=")), None)
-        if rank is not None:
-            ranks[pid] = int(rank)
+    ranks = {pid: r for pid, _ in tree if (r := mpi_rank(pid)) is not None}
     return {r: pid for pid, parent in tree
             if pid in ranks and ranks.get(parent) == (r := ranks[pid])}
 

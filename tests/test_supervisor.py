@@ -9,7 +9,8 @@ import uuid
 import pytest
 
 from conftest import OFFICE, rank_worker, read_lines, tool
-from harmonic_mpi.service.client import PlannerClient, PlannerTimeout
+from controller.launch import ask_status
+from harmonic_mpi.service.client import PlannerClient
 from harmonic_mpi.service.supervisor import History, HostPool, NoHosts, Policy, cause_of
 
 SUPERVISE = tool("harmonic-supervise")
@@ -153,14 +154,8 @@ TICK_S = 0.02            # a process's creation is known to the kernel's tick (1
 
 
 def _status(endpoint, timeout=60.0) -> dict:
-    deadline = time.monotonic() + timeout
     with PlannerClient(endpoint, timeout=0.5, retries=1) as c:
-        while True:
-            try:
-                return c.request("status")
-            except PlannerTimeout:
-                if time.monotonic() > deadline:
-                    raise
+        return ask_status(c, timeout)
 
 
 @needs

@@ -127,7 +127,7 @@ def leans_alike(old, a, b) -> bool:
 def strip_estimate(windows) -> np.ndarray:
     """The rates a strip's cuts follow: each part's median over its last windows
     (``WINDOWS_KEPT``), so that one window's outlier moves nothing."""
-    return np.median(np.asarray(windows[-WINDOWS_KEPT:], dtype=float), axis=0)
+    return np.median(np.asarray(list(windows)[-WINDOWS_KEPT:], dtype=float), axis=0)
 
 
 def calibrate(kb, seconds: float = CALIBRATE_SECONDS, n: int = 256) -> float:

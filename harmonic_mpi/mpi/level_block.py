@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 
@@ -64,7 +65,7 @@ class LevelBlock:
         self.kernel_seconds, self.relaxed = 0.0, 0
         self.log = []                   # dynamic balance: (t, cuts..., rates...) per exchange
         self.estimate = None            # the parts' rates the cuts follow (the same on every part)
-        self.windows = []               # strips: the last WINDOWS_KEPT windows' rates
+        self.windows = deque(maxlen=WINDOWS_KEPT)   # strips: the last windows' rates
         self.moves = 0
         self.migrate_seconds = 0.0
         self.balance_due = False        # the parts exchange their rates at this check
@@ -300,7 +301,7 @@ class LevelBlock:
         if self.stepper is not None:
             self.estimate = rates
         else:
-            self.windows = [*self.windows[1 - WINDOWS_KEPT:], rates]
+            self.windows.append(rates)
             self.estimate = strip_estimate(self.windows)
         if not moved and self.move is None:
             old = self.dec.row_ranges

@@ -223,10 +223,13 @@ class Master:
 
     def finish_pings(self) -> None:
         """Before the next message to the slaves: the last ping answered, or LostRank."""
-        while self._pongs is not None:
-            self.check_pings()
-            if self._pongs is not None:
-                time.sleep(POLL)
+        if self._pongs is None:
+            return
+        deadline, reqs = self._pongs
+        wait(reqs, max(0.0, deadline - time.monotonic()),
+             lambda pending: f"lost rank {', '.join(self._named(i + 1) for i in pending)} "
+                             f"(no answer to a ping)", sleep=POLL)
+        self._pongs = None
 
     def _drop_pings(self) -> None:
         """Ending anyway: the answers still due are not waited for (cancelled)."""

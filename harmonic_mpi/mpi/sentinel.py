@@ -5,15 +5,13 @@ MPI state, waits, and if the child was killed says which rank it was.  The child
 with the parent (PR_SET_PDEATHSIG), so nothing is left running."""
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import socket
 import sys
 
+from ..orphans import die_with_parent
 from .guard import say
-
-_PR_SET_PDEATHSIG = 1
 
 
 def _rank() -> str:
@@ -30,10 +28,7 @@ def supervised(work, prog: str) -> int:
     sys.stderr.flush()
     child = os.fork()
     if child == 0:
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-        except (OSError, AttributeError):
-            pass                                   # not Linux: no orphan guard
+        die_with_parent(signal.SIGKILL)            # not Linux: no orphan guard
         # a normal exit, so that atexit runs MPI_Finalize: a rank that leaves
         # without it counts as a crash to mpiexec
         raise SystemExit(work())

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from ..lines import write_line
+from ..orphans import die_with_parent
 
 ENV = "SPOTT_SUPERVISOR"          # the job's restart count and last cause (JSON)
 TAIL_LINES = 40                   # of the job's output, kept for the cause
@@ -323,21 +324,9 @@ class Supervisor:
                 return 0
 
 
-def _prctl():
-    try:
-        import ctypes
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None                      # not Linux: the group's signals still reach the job
-
-
-_PRCTL = _prctl()          # looked up here: the child after fork only calls it
-
-
 def _die_with_parent():
-    """The job gets SIGTERM when the supervisor dies (Linux's PR_SET_PDEATHSIG)."""
-    if _PRCTL is not None:
-        _PRCTL(1, int(signal.SIGTERM), 0, 0, 0)
+    """The job gets SIGTERM when the supervisor dies."""
+    die_with_parent(signal.SIGTERM)   # not Linux: the group's signals still reach the job
 
 
 def from_env() -> dict | None:
