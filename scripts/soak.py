@@ -20,8 +20,10 @@ the kills and the demo's summary, and the targets: after the first 5 minutes (or
 the first third of a shorter run) each role's RSS grows by at most 5% or 20 MB,
 whichever is larger, its descriptors and threads not at all; 0 collisions; every
 reachable goal reached within 180 s (the one in hand at the end only if it was set
-earlier than that); one restart per kill.  The
-PNG plots the samples over time with the goals and the kills marked.
+earlier than that); every unreachable goal refused with its reason; one restart
+per kill; at most 1 in 10,000 controller ticks late.  The PNG plots the samples
+over time with the goals and the kills marked.  ``--rejudge JSON`` judges a
+finished run's JSON again.
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import zmq
-from benchlib import check_outputs, descendants, log, rank_workers, write_outputs
+from benchlib import check_outputs, descendants, log, mpi_rank, rank_workers, write_outputs
 
 from controller.launch import tool
 from harmonic_mpi import data
@@ -56,7 +58,7 @@ GOAL_LIMIT_S = 180.0               # a reachable goal reached within this (a dri
 
 def build_parser():
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    ap.add_argument("--minutes", type=float, required=True, metavar="M")
+    ap.add_argument("--minutes", type=float, metavar="M", help="required, but for --rejudge")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--png", metavar="FILE")
     ap.add_argument("--kill-every", type=float, default=600.0, metavar="S")
@@ -64,6 +66,8 @@ def build_parser():
     ap.add_argument("--loss", type=float, default=0.1, metavar="P")
     ap.add_argument("--ranks", type=int, default=3, metavar="P")
     ap.add_argument("--seed", type=int, default=0, metavar="N")
+    ap.add_argument("--rejudge", metavar="JSON",
+                    help="judge a finished run's JSON again (and draw --png): no run")
     return ap
 
 
@@ -132,7 +136,6 @@ class View:
 def _role(pid: int) -> str | None:
     try:
         argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        env = set(Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"))
     except OSError:
         return None
     names = [Path(a.decode(errors="replace")).name for a in argv[:2]]
@@ -140,7 +143,7 @@ def _role(pid: int) -> str | None:
         if name in names:
             return name
     if "harmonic-planner" in names:
-        rank = next((e.split(b"=")[1].decode() for e in env if e.startswith(b"PMI_RANK=")), None)
+        rank = mpi_rank(pid)
         return None if rank is None else f"planner rank {rank}"
     return None
 
@@ -282,7 +285,25 @@ def judge(run: dict, minutes: float) -> dict:
                           "pass": all(_in_time(g) for g in reachable), "within_s": GOAL_LIMIT_S},
         "restarts": {"value": restarts, "kills": len(run["kills"]),
                      "pass": restarts == len(run["kills"])},
+        "deadline_misses": _misses(s),
+        "unreachable_refused": _refused(run, s),
         "growth": growth}
+
+
+def _misses(s: dict) -> dict:
+    """At most 1 in 10,000 of the controller's ticks late."""
+    ticks = int(s.get("ticks") or 0)
+    misses = s.get("deadline_misses")
+    return {"value": misses, "ticks": ticks,
+            "pass": misses is not None and ticks > 0 and misses * 10_000 <= ticks}
+
+
+def _refused(run: dict, s: dict) -> dict:
+    """Each goal that cannot be reached is refused with its reason: the planner's
+    'not connected' note, which the controller counts under no_direction."""
+    boxed = sum(not g["reachable"] for g in run["goals"])
+    notes = {k: v for k, v in (s.get("no_direction") or {}).items() if "not connected" in k}
+    return {"value": boxed, "notes": notes, "pass": boxed == 0 or bool(notes)}
 
 
 def draw(result: dict, path: str) -> None:
@@ -308,9 +329,21 @@ def draw(result: dict, path: str) -> None:
     fig.savefig(path, dpi=100)
 
 
+def rejudge(args) -> int:
+    try:
+        result = json.loads(Path(args.rejudge).read_text())
+        result["targets"] = judge(result["run"], result["minutes"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        print(f"{PROG}: error: --rejudge {args.rejudge}: not a soak's JSON ({e})", file=sys.stderr)
+        return 1
+    return write_outputs(PROG, result, args.json or args.rejudge, args.png, lambda p: draw(result, p))
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if not args.minutes > 0 or not args.kill_every > 0 or not args.sample_every > 0 \
+    if args.rejudge:
+        return rejudge(args)
+    if args.minutes is None or not args.minutes > 0 or not args.kill_every > 0 or not args.sample_every > 0 \
             or not 0 <= args.loss < 1 or args.ranks < 2:
         print(f"{PROG}: error: --minutes, --kill-every and --sample-every must be positive, "
               "--loss in [0, 1), --ranks at least 2", file=sys.stderr)
