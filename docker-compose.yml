@@ -8,7 +8,14 @@
 # (reached over ssh); the controller drives the robot through the radio link to the
 # goal, prints its summary in the logs and exits, which stops the rest.
 # (`--exit-code-from controller` instead of `--abort-on-container-exit` also passes
-# on the controller's exit status.)
+# on the controller's exit status.)  That stops the rest when any container exits,
+# a lost worker too; to see the job heal itself, run it in the background:
+#
+#   docker compose up --build -d && docker compose logs -f controller
+#
+# A killed or stopped worker ends the MPI job; planner-head's supervisor starts it
+# again on the workers that answer, and one that comes back joins at the next start.
+# The restart policies below bring back a part that exits with an error.
 #
 # More workers: `docker compose up --build --abort-on-container-exit --scale planner-worker=3`.
 # planner-head finds them all through the DNS name `planner-worker`.
@@ -37,6 +44,9 @@ services:
     command: spott-node planner-head
     hostname: planner-head
     init: true
+    # its supervisor heals the MPI job; should it give up (no worker answers for
+    # a minute), docker starts the head again, with docker's own back-off
+    restart: on-failure:3
     volumes:
       - keys:/keys
     environment:
@@ -62,6 +72,7 @@ services:
     <<: *image
     command: spott-node planner-worker
     init: true
+    restart: on-failure
     volumes:
       - keys:/keys
     environment:
@@ -80,6 +91,7 @@ services:
     <<: *image
     command: spott-node robot
     init: true
+    restart: "no"                     # the simulated world: a restart would teleport it
     volumes:
       - keys:/keys
     environment:
@@ -97,6 +109,7 @@ services:
     <<: *image
     command: spott-node radio-link
     init: true
+    restart: on-failure
     volumes:
       - keys:/keys
     environment:
@@ -119,6 +132,7 @@ services:
     <<: *image
     command: spott-node controller
     init: true
+    restart: "no"                     # its exit ends the demo
     volumes:
       - keys:/keys
     environment:

@@ -36,6 +36,16 @@ DEPENDS = {
     "radio-link": {"robot": "service_healthy"},
     "controller": {"planner-head": "service_healthy", "radio-link": "service_healthy"},
 }
+# Restart policies (docker-compose.yml): what brings a part back that exits with an
+# error.  A killed or stopped container is not restarted by docker (it was stopped by
+# hand); planner-head's supervisor heals the job around it instead.
+RESTART = {
+    "planner-head": "on-failure:3",     # its supervisor gave up (no worker answers): again, later
+    "planner-worker": "on-failure",     # sshd died: a worker comes back, joins at the next start
+    "radio-link": "on-failure",         # holds nothing: the link's packets are signed anew
+    "robot": "no",                      # the simulated world: a restart would teleport the robot
+    "controller": "no",                 # its exit ends the demo; its summary is the result
+}
 # The variables that name another host, and the role that host has.
 HOST_VARS = {"SPOTT_PLANNER": "planner-head", "SPOTT_ROBOT": "robot",
              "SPOTT_LINK": "radio-link", "SPOTT_WORKERS": "planner-worker"}
@@ -222,6 +232,12 @@ def test_the_services_are_the_roles():
     assert set(services()) == set(node.ROLES)
     assert {k for k in compose() if not k.startswith("x-")} <= {"services", "volumes",
                                                                 "networks", "name"}
+
+
+@pytest.mark.parametrize("name", node.ROLES)
+def test_each_part_has_its_restart_policy(name):
+    assert str(services()[name].get("restart")) == RESTART[name], \
+        f"{name}: restart {services()[name].get('restart')!r}, expected {RESTART[name]!r}"
 
 
 @pytest.mark.parametrize("name", node.ROLES)
