@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..api import place
 from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..anytime.planner import EXACT
 from ..errors import ArgumentParser as _Parser, UserError
@@ -113,11 +114,16 @@ class PlanRun:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="harmonic-plan", description="Plan a path down a harmonic potential field.")
     p.add_argument("map", help="map file: Moving AI .map, ROS .yaml, .png/.pgm image, or .npy")
-    p.add_argument("--start", nargs=2, type=float, required=True, metavar=("X", "Y"))
-    p.add_argument("--goal", nargs=2, type=float, required=True, metavar=("X", "Y"))
+    p.add_argument("--start", nargs=2, type=float, metavar=("X", "Y"), help="required without --scen")
+    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"), help="required without --scen")
+    p.add_argument("--scen", metavar="FILE.scen",
+                   help="answer a Moving AI scenario file's queries, one field per goal "
+                        "(under mpiexec the goals are farmed out to the slaves); "
+                        "docs/scenarios.md")
     p.add_argument("--world", action="store_true",
                    help="start and goal in metres (map resolution and origin), not cells")
-    p.add_argument("--format", choices=("json", "text"), default="json")
+    p.add_argument("--format", choices=("json", "text", "csv"), default="json",
+                   help="csv: --scen's records only")
     p.add_argument("--png", metavar="FILE", help="draw map, field, paths, start and goal")
     p.add_argument("--solver", choices=sorted(SOLVERS), default=None,
                    help=f"default {DEFAULT_SOLVER}; under mpiexec multigrid")
@@ -165,18 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cell(grid, xy, world, what, padding):
-    if world:
-        x, y = grid.world_to_cell(*xy)
-    else:
-        if any(v != int(v) for v in xy):
-            raise UserError(f"{what} {xy[0]:g} {xy[1]:g}: cell coordinates must be integers")
-        x, y = int(xy[0]), int(xy[1])
-    if not grid.inside(x, y):
-        raise UserError(f"{what} ({x}, {y}) is outside the {grid.width}x{grid.height} map")
-    if grid.blocked[y, x]:
-        why = f" after padding by {padding:g} cells" if padding else ""
-        raise UserError(f"{what} ({x}, {y}) is on a blocked cell{why}")
-    return x, y
+    return place(grid, xy, what, padding, world)      # the API's checks and messages
 
 
 def _setup(args):
@@ -265,7 +260,18 @@ def _solver_options(args) -> dict:
     return kw
 
 
+def _one_path(args) -> None:
+    if args.start is None or args.goal is None:
+        raise UserError("--start X Y and --goal X Y are required (or --scen FILE)")
+    if args.format == "csv":
+        raise UserError("--format csv is for --scen's records; one path is json or text")
+
+
 def run(args) -> int:
+    if args.scen:
+        from .scen_batch import run_local
+        return run_local(args)
+    _one_path(args)
     if args.levels > 1:
         args.solver = args.solver or "multigrid"
         if args.solver not in LEVEL_SOLVERS:
@@ -369,6 +375,7 @@ def run_mpi(args, master) -> int:
     from ..solvers import initial_field
     comm = master.comm
     try:
+        _one_path(args)
         args.solver = args.solver or mpi_default_solver(args.decomposition, args.levels)
         if args.solver not in DISTRIBUTED_SOLVERS:
             raise UserError(f"--solver {args.solver} runs in one process only; under mpiexec "
@@ -457,7 +464,8 @@ def _print(out, fmt):
 
 def main(argv=None) -> int:
     from ..mpi.roles import dispatch
-    return dispatch("harmonic-plan", lambda: build_parser().parse_args(argv), run, run_mpi)
+    from .scen_batch import farm
+    return dispatch("harmonic-plan", lambda: build_parser().parse_args(argv), run, run_mpi, farm=farm)
 
 
 if __name__ == "__main__":

@@ -15,26 +15,41 @@ from ..errors import UserError
 from .env import rank, under_mpiexec, world
 
 
-def dispatch(prog: str, parse, local, master, persistent: bool = False) -> int:
+def dispatch(prog: str, parse, local, master, persistent: bool = False, farm=None) -> int:
     """The command's exit status.  ``parse()`` gives the arguments (they carry
     ``mpi_timeout``); ``local(args)`` runs in one process, ``master(args, Master)``
     on rank 0 under mpiexec.  ``persistent`` (the service): the slaves serve round
     after round and leave SIGTERM/SIGINT to rank 0, which tells them when to go.
-    A ``UserError`` becomes one line on stderr and status 1."""
+    ``farm(args)``, where given, may return a job that every rank runs instead, as
+    ``job(comm)`` (a scenario batch: no field is shared, so no master and slaves
+    of the relaxation).  A ``UserError`` becomes one line on stderr and status 1."""
     if under_mpiexec():
         from .sentinel import supervised
-        return supervised(lambda: _run(prog, parse, local, master, persistent, True), prog)
-    return _run(prog, parse, local, master, persistent, False)
+        return supervised(lambda: _run(prog, parse, local, master, persistent, True, farm), prog)
+    return _run(prog, parse, local, master, persistent, False, farm)
 
 
-def _run(prog, parse, local, master, persistent: bool, distributed: bool) -> int:
+def _run(prog, parse, local, master, persistent: bool, distributed: bool, farm=None) -> int:
     try:
         args = parse()                      # every rank parses: the same verdict
+        job = farm(args) if farm is not None and distributed else None
+        if job is not None:
+            return _farmed(prog, job)
         return _distributed(prog, args, master, persistent) if distributed else local(args)
     except UserError as e:
         if not distributed or rank() == 0:  # every rank sees it; one says it
             print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
+
+
+def _farmed(prog, job) -> int:
+    from .guard import LostRank, abort
+    comm = world()
+    try:
+        return job(comm)
+    except LostRank as e:
+        abort(comm, prog, f"rank {comm.Get_rank()}: {e}")
+        return 3
 
 
 def _distributed(prog, args, master, persistent: bool) -> int:

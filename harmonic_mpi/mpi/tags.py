@@ -2,7 +2,8 @@
 can share one.  Two spaces: the world's (rank 0 and the slaves) and a level's
 communicator (the slaves that hold one anytime level).
 
-World:        11-16 one each; 8 a slave's answer to a ping between rounds; 10 and 17-19
+World:        11-16 one each; 8 a slave's answer to a ping between rounds; 6 and 7 a
+              scenario batch's results and work (``farm``); 10 and 17-19
               multigrid's set-up; 9 a request to move
               multigrid's cuts, and the word back (``multigrid.replan``); 20 + 3 * level + i the early
               finals of a level (i: m, lev, statistics); 90 + 8 * level a level's
@@ -20,6 +21,7 @@ TAG_MG_HEAD, TAG_MG_ARRAY, TAG_MG_LEVELS = 17, 18, 19
 TAG_MG_PLAN = 10                # multigrid's relaxed coarse levels, a part's plan
 TAG_MG_REPLAN = 9               # a level's new cuts, from its first part (multigrid.replan)
 TAG_PONG = 8                    # a slave's answer to rank 0's ping between rounds
+TAG_FARM_RESULT, TAG_FARM_WORK = 6, 7   # a scenario batch (farm): a goal's rows, the next goal
 TAG_EARLY = 20                  # + 3 * level + (0: m, 1: lev, 2: statistics)
 TAG_BALANCE = 90                # + 8 * level: a level's balance log, from its first part
 
