@@ -91,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the page's token: needed for a non-loopback --view (else $SPOTT_VIEW_TOKEN)")
     p.add_argument("--record", metavar="FILE.mcap",
                    help="record the run as MCAP in Foxglove's schemas (docs/recording.md)")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="the controller serves the run live to Foxglove (loopback; docs/recording.md)")
     p.add_argument("--ui", metavar="ENDPOINT",
                    help="the controller's view endpoint (tcp://127.0.0.1:PORT or ipc://PATH), "
                         "for a program that watches and steers it (scripts/soak.py)")
@@ -275,7 +277,8 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
                     children.remove(c)
         planner_ep = planner.wait_endpoint(PLANNER_READY_TIMEOUT)
     observers = (["--ui", args.ui or "tcp://127.0.0.1:0"] if args.view or args.ui else []) + \
-        (["--record", args.record] if args.record else []) + (["--hold"] if args.hold else [])
+        (["--record", args.record] if args.record else []) + (["--hold"] if args.hold else []) \
+        + (["--foxglove", args.foxglove] if args.foxglove else [])
     ctrl = Child("spott-controller", [
         tool("spott-controller"), "--planner", planner_ep, "--robot", ready["listen"],
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),
@@ -387,12 +390,19 @@ def _get_field(endpoint: str) -> dict | None:
 
 
 def _check_view(p, args):
-    """The page's bind, checked before anything starts (spott-view checks it again)."""
-    if not args.view:
-        return
+    """The page's bind and the live server's, checked before anything starts (spott-view
+    and the controller check them again)."""
     from harmonic_mpi.errors import UserError
     from harmonic_mpi.service.protocol import is_loopback
-    from .view.server import parse_bind
+    if args.foxglove:
+        from .live import live_bind
+        try:
+            live_bind(args.foxglove)
+        except UserError as e:
+            p.error(str(e))
+    if not args.view:
+        return
+    from .bind import parse_bind
     try:
         host, _ = parse_bind(args.view)
     except UserError as e:

@@ -67,6 +67,8 @@ def build_parser():
                    help="serve views (spott-view) here: tcp://127.0.0.1:PORT (0: any) or ipc://PATH")
     p.add_argument("--record", metavar="FILE.mcap",
                    help="record the run as MCAP in Foxglove's schemas (docs/recording.md)")
+    p.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="serve the run live to Foxglove on a WebSocket (loopback; docs/recording.md)")
     return p
 
 
@@ -165,7 +167,8 @@ class Controller:
         self.goals = Recent([[0.0, gx, gy]])   # the goal and each change of it: [t, x, y]
         self.busy = TickTimes()          # seconds each tick spent working (not waiting)
         self.curve = curve
-        self.observers = Observers(self, ui=args.ui, record=args.record, curve=curve)
+        self.observers = Observers(self, ui=args.ui, record=args.record, curve=curve,
+                                   foxglove=args.foxglove)
 
     # -- input ----------------------------------------------------------------------
 

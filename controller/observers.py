@@ -20,9 +20,10 @@ class Observers:
     """The views' endpoint, the recorder and the recorder's planner watcher of one
     controller ``ctl``; false when there are none (then a tick builds no message)."""
 
-    def __init__(self, ctl, ui: str | None = None, record: str | None = None, curve=None):
+    def __init__(self, ctl, ui: str | None = None, record: str | None = None, curve=None,
+                 foxglove: str | None = None):
         self.ctl = ctl
-        self.ui = self.recorder = self.watch = None
+        self.ui = self.recorder = self.live = self.watch = None
         self.sinks = []
         self.sonar_map_at, self.sonar_map_updates = -1.0, -1
         if ui:
@@ -31,13 +32,28 @@ class Observers:
             self.sinks.append(self.ui)
         if record:
             from .record import InThread, Recorder
-            from .watch import PlannerWatch
             try:
                 self.recorder = InThread(Recorder(record))
             except OSError as e:
                 self.close()
                 raise UserError(f"--record {record}: {e.strerror or e}") from None
             self.sinks.append(self.recorder)
+        if foxglove:
+            from .live import LiveServer
+            from .record import InThread
+            try:
+                server = LiveServer(foxglove)
+            except UserError:
+                self.close()                     # the recording made already, closed
+                raise
+            except OSError as e:
+                self.close()
+                raise UserError(f"--foxglove {foxglove}: {e.strerror or e}") from None
+            self.live = InThread(server)
+            self.sinks.append(self.live)
+            self.live_url = server.url
+        if record or foxglove:
+            from .watch import PlannerWatch
             # a recording needs less than a live page: fewer requests, less to convert
             self.watch = PlannerWatch(ctl.args.planner, curve=curve, status_hz=2.0, field_hz=1.0,
                                       pyramid_s=5.0)
@@ -50,8 +66,11 @@ class Observers:
         and the map, the recording's first message."""
         if self.ui is not None:
             print(f"spott-controller: views at {self.ui.endpoint}", file=sys.stderr, flush=True)
-        if self.recorder is not None:
-            self.recorder.send(frames.map_message(self.ctl.grid))
+        if self.live is not None:
+            print(f"spott-controller: foxglove at {self.live_url}", file=sys.stderr, flush=True)
+        for sink in (self.recorder, self.live):
+            if sink is not None:
+                sink.send(frames.map_message(self.ctl.grid))
 
     def publish(self, now, rule, v, w):
         """This tick's messages, to every sink."""

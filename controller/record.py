@@ -95,10 +95,16 @@ class Recorder:
     def __init__(self, path):
         self.path = str(path)
         open(self.path, "wb").close()       # a plain OSError (strerror, filename) for a bad path
-        self._ctx = foxglove.Context()      # its own: these channels go to this file only
-        self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._ctx)
+        ctx = foxglove.Context()            # its own: these channels go to this file only
+        self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=ctx)
         self._writer.write_metadata("spott", {"clock": "unix", "frame_world": WORLD,
                                               "frame_robot": ROBOT})
+        self._start(ctx)
+
+    def _start(self, ctx) -> None:
+        """The channels' context (a file's, or a live server's: controller/live.py) and
+        the conversions' state."""
+        self._ctx = ctx
         self._channels = {}
         self.counts = Counter()
         self.skipped = Counter()            # why messages were not written

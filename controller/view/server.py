@@ -32,6 +32,8 @@ import zmq.asyncio
 from harmonic_mpi.errors import ArgumentParser, UserError
 from harmonic_mpi.service.protocol import is_loopback
 
+from ..bind import parse_bind
+
 from ..ui import STEERING
 from ..watch import PlannerWatch
 
@@ -58,19 +60,6 @@ def build_parser():
     p.add_argument("--curve-server-key", metavar="F", help="the planner's CURVE public key file")
     p.add_argument("--curve-client-key", metavar="F", help="this client's CURVE secret key file")
     return p
-
-
-def parse_bind(text: str):
-    """(host, port) from [HOST:]PORT."""
-    host, sep, port = text.rpartition(":")
-    host = host.strip("[]") if sep else "127.0.0.1"
-    try:
-        port = int(port)
-    except ValueError:
-        port = -1
-    if not 0 <= port < 65536:
-        raise UserError(f"--bind {text}: expected [HOST:]PORT with a port 0 to 65535")
-    return host or "127.0.0.1", port
 
 
 def to_json(msg: dict) -> str:

@@ -1,0 +1,82 @@
+"""``--foxglove [HOST:]PORT``: the run live in Foxglove (or Lichtblick), served by
+foxglove-sdk's WebSocket server with the channels and schemas of the recording
+(docs/recording.md, "Live").
+
+``LiveServer`` is the recorder with a server where the file was: the same
+conversions, into a context of its own whose sink is the server.  A viewer that
+connects late would miss what is sent once (the map) or only on change (the sonar
+map, a converged field), so a new subscription has those sent again, stamped now.
+
+The view's rules hold: loopback only.  The SDK's server checks no token, so a
+remote viewer reaches it through a tunnel (``ssh -L 8765:127.0.0.1:8765 host``)."""
+from __future__ import annotations
+
+import time
+
+import foxglove
+
+from harmonic_mpi.errors import UserError
+from harmonic_mpi.service.protocol import is_loopback
+
+from .bind import parse_bind
+from .record import Recorder
+
+LATCHED = ("map", "sonar_map")          # sent again to a new subscriber
+
+
+def live_bind(spec: str) -> tuple:
+    """(host, port) of ``--foxglove [HOST:]PORT``; UserError when bad or not loopback."""
+    host, port = parse_bind(spec, "--foxglove")
+    if not is_loopback(host):
+        raise UserError(f"--foxglove {spec}: loopback only (the server checks no token; "
+                        f"reach it through a tunnel, e.g. ssh -L {port}:127.0.0.1:{port})")
+    return host, port
+
+
+class _Listener(foxglove.ServerListener):
+    def __init__(self, live: "LiveServer"):
+        self.live = live
+
+    def on_subscribe(self, client, channel) -> None:     # the SDK's thread
+        self.live.resend = True
+
+
+class LiveServer(Recorder):
+    """The controller's messages, live on a Foxglove WebSocket server at ``spec``."""
+
+    def __init__(self, spec: str):
+        host, port = live_bind(spec)
+        ctx = foxglove.Context()
+        self.resend, self._latched = False, {}
+        try:
+            self._server = foxglove.start_server(name="spott", host=host, port=port, context=ctx,
+                                                 server_listener=_Listener(self))
+        except Exception as e:          # the SDK's own error for a port in use
+            raise OSError(f"cannot serve on {host}:{port}: {e}") from None
+        self.url = f"ws://{host if ':' not in host else f'[{host}]'}:{self._server.port}"
+        self.path = self.url
+        self._writer = None
+        self._start(ctx)
+
+    def send(self, msg: dict) -> None:
+        if self.closed:
+            return
+        if msg.get("kind") in LATCHED:
+            self._latched[msg["kind"]] = msg
+        if self.resend:
+            self.resend = False
+            self._fields.clear()                     # the levels' fields go again too
+            now = time.time()
+            for kind in LATCHED:
+                if kind in self._latched and self._latched[kind] is not msg:
+                    super().send({**self._latched[kind], "unix": now})
+        super().send(msg)
+
+    def flush(self) -> None:
+        """Nothing held: each message went to the viewers as it came."""
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self._server.stop()

@@ -1,0 +1,78 @@
+"""A client of the Foxglove WebSocket protocol, as Foxglove and Lichtblick speak it
+(https://github.com/foxglove/ws-protocol), for the tests of ``--foxglove``: it
+connects, reads the channels the server advertises, subscribes to some, and
+decodes their messages (protobuf from the advertised FileDescriptorSet, or JSON).
+Every wait is bounded."""
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import struct
+import time
+from types import SimpleNamespace
+
+import aiohttp
+
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+MESSAGE_DATA = 0x01
+
+
+def _decoder(channel: dict):
+    if channel["encoding"] == "json":
+        return lambda data: json.loads(data)
+    from mcap_protobuf.decoder import DecoderFactory
+    schema = SimpleNamespace(id=channel["id"], name=channel["schemaName"], encoding="protobuf",
+                             data=base64.b64decode(channel["schema"]))
+    return DecoderFactory().decoder_for("protobuf", schema)
+
+
+async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
+    """{"channels": {topic: advertised channel}, "messages": {topic: [(seconds after
+    the subscription, decoded)]}, "subscribed_at": monotonic}; ``want``: {topic: count}
+    to wait for."""
+    out = {"channels": {}, "messages": {t: [] for t in topics}, "subscribed_at": None}
+    subs, decoders = {}, {}
+    end = time.monotonic() + timeout
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(url, protocols=SUBPROTOCOLS,
+                                      timeout=aiohttp.ClientWSTimeout(ws_close=timeout)) as ws:
+            while time.monotonic() < end:
+                if out["subscribed_at"] is not None and all(
+                        len(out["messages"][t]) >= n for t, n in want.items()):
+                    break
+                try:
+                    msg = await ws.receive(timeout=max(0.01, end - time.monotonic()))
+                except asyncio.TimeoutError:
+                    break
+                if msg.type == aiohttp.WSMsgType.TEXT:
+                    body = json.loads(msg.data)
+                    if body.get("op") != "advertise":
+                        continue
+                    fresh = []
+                    for ch in body["channels"]:
+                        out["channels"][ch["topic"]] = ch
+                        if ch["topic"] in topics and ch["topic"] not in subs.values():
+                            sid = len(subs) + 1
+                            subs[sid], decoders[sid] = ch["topic"], _decoder(ch)
+                            fresh.append({"id": sid, "channelId": ch["id"]})
+                    if fresh:
+                        await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": fresh}))
+                        if out["subscribed_at"] is None:
+                            out["subscribed_at"] = time.monotonic()
+                elif msg.type == aiohttp.WSMsgType.BINARY:
+                    data = msg.data
+                    if data[0] != MESSAGE_DATA:
+                        continue
+                    sid, _log_time = struct.unpack_from("<IQ", data, 1)
+                    if sid in subs:
+                        t = time.monotonic() - out["subscribed_at"]
+                        out["messages"][subs[sid]].append((t, decoders[sid](data[13:])))
+                elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
+                                  aiohttp.WSMsgType.ERROR):
+                    break
+    return out
+
+
+def watch(url: str, topics, want: dict | None = None, timeout: float = 20.0) -> dict:
+    return asyncio.run(_watch(url, set(topics), want or {t: 1 for t in topics}, timeout))

@@ -1,0 +1,133 @@
+"""``--foxglove``: the run live in Foxglove (controller/live.py, docs/recording.md
+"Live"), checked with a client that speaks the Foxglove WebSocket protocol
+(tests/foxglove_client.py): it connects, sees the recording's channels advertised,
+subscribes, and decodes Grid, PoseInFrame and LaserScan messages."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, read_lines
+from foxglove_client import watch
+from test_record import T0, TICK, frame_msg, grid_cells, map_msg, synthetic_run
+
+from controller.live import LiveServer, live_bind
+from harmonic_mpi.errors import UserError
+
+WANT = ("/map", "/robot/pose", "/sonar")
+
+
+def test_only_loopback_and_a_port_are_taken():
+    assert live_bind("0") == ("127.0.0.1", 0) and live_bind("[::1]:9") == ("::1", 9)
+    for bad, why in (("0.0.0.0:8765", "loopback only"), ("10.1.2.3:1", "loopback only"),
+                     ("127.0.0.1:x", "expected [HOST:]PORT"), ("70000", "expected [HOST:]PORT")):
+        with pytest.raises(UserError, match=re.escape(why)):
+            live_bind(bad)
+
+
+def _serve(server, messages, every=TICK, stop=None):
+    """Send ``messages`` to ``server`` one per ``every`` seconds, then frames on until
+    ``stop`` is set (each stamped now, as the controller's are)."""
+    def run():
+        seq = 1000
+        for m in messages:
+            server.send({**m, "unix": time.time()})
+            time.sleep(every)
+        while stop is not None and not stop.is_set():
+            seq += 1
+            server.send(frame_msg(time.time(), seq, [0.5, 3.5, 0.1]))
+            time.sleep(every)
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def test_a_viewer_sees_the_channels_subscribes_and_decodes():
+    server = LiveServer("127.0.0.1:0")
+    stop = threading.Event()
+    try:
+        _serve(server, synthetic_run(40), stop=stop)
+        got = watch(server.url, WANT, timeout=20)
+    finally:
+        stop.set()
+        server.close()
+    assert {"/map", "/robot/pose", "/sonar", "/tf", "/controller/rule"} <= set(got["channels"])
+    assert got["channels"]["/map"]["schemaName"] == "foxglove.Grid"
+    assert got["channels"]["/controller/rule"]["encoding"] == "json"
+    (_, grid), = got["messages"]["/map"][:1]
+    cells = grid_cells(grid)
+    assert cells.shape == (30, 40) and set(np.unique(cells)) <= {0, 100}
+    _, pose = got["messages"]["/robot/pose"][0]
+    assert pose.frame_id == "map" and pose.pose.position.y == pytest.approx(3.5)
+    _, scan = got["messages"]["/sonar"][0]
+    assert len(scan.ranges) == 16 and scan.frame_id == "robot"
+
+
+def test_a_viewer_that_comes_late_still_gets_the_map():
+    """The map is sent once, at the start: a subscription made long after has it sent
+    again, stamped now."""
+    server = LiveServer("127.0.0.1:0")
+    stop = threading.Event()
+    try:
+        server.send(map_msg(T0))
+        _serve(server, [], stop=stop)
+        time.sleep(1.0)
+        asked = time.time()
+        got = watch(server.url, ["/map"], timeout=10)
+    finally:
+        stop.set()
+        server.close()
+    assert len(got["messages"]["/map"]) >= 1
+    _, grid = got["messages"]["/map"][0]
+    assert grid.timestamp.seconds >= int(asked) - 1    # stamped anew, not at T0 (2023)
+
+
+def test_a_port_in_use_is_one_line():
+    server = LiveServer("127.0.0.1:0")
+    try:
+        port = int(server.url.rsplit(":", 1)[1])
+        with pytest.raises(OSError, match=f"cannot serve on 127.0.0.1:{port}"):
+            LiveServer(f"127.0.0.1:{port}")
+    finally:
+        server.close()
+
+
+@pytest.mark.slow
+def test_the_demo_live_in_a_foxglove_client():
+    """spott-demo --foxglove: once the controller says where, a client subscribes
+    while the robot drives and decodes the map, poses and sonar scans; the run ends
+    as ever (reached, no collision)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = read_lines(subprocess.Popen([sys.executable, "-m", "controller.demo", "--foxglove", "127.0.0.1:0",
+                                     "--goal", "8", "6", "--timeout", "120"], cwd=ROOT, env=env,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    try:
+        end, url, said = time.monotonic() + 120, None, []
+        while url is None and time.monotonic() < end:
+            line = p.lines.get(timeout=max(0.1, end - time.monotonic()))
+            assert line is not None, "".join(said)[-2000:]
+            said.append(line)
+            m = re.search(r"foxglove at (ws://\S+)", line)
+            url = m.group(1) if m else None
+        assert url, "".join(said)[-2000:]
+        got = watch(url, WANT, want={"/map": 1, "/robot/pose": 20, "/sonar": 20}, timeout=60)
+        out, _ = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["reached"] and summary["collisions"] == 0
+    poses = [m.pose.position for _, m in got["messages"]["/robot/pose"]]
+    assert len(poses) >= 20 and np.hypot(poses[-1].x - poses[0].x, poses[-1].y - poses[0].y) > 0.05
+    assert all(len(m.ranges) == 16 for _, m in got["messages"]["/sonar"])
+    assert grid_cells(got["messages"]["/map"][0][1]).shape == (120, 200)
