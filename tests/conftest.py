@@ -162,7 +162,7 @@ LAST = ("test_balance.py", "test_view.py", "test_loop_faults.py", "test_record.p
 # beside two busy loops (Chance failures, docs/testing.md), the load two slots add.
 LIGHT = ("test_demo.py", "test_controller.py", "test_compose_run.py", "test_netns_demo.py",
          "test_view.py", "test_loop_faults.py", "test_record.py", "test_record_demo.py",
-         "test_soak.py")
+         "test_soak.py", "test_live.py")
 
 
 def _file_rank(item) -> int:

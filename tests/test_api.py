@@ -120,14 +120,12 @@ def test_the_api_is_typed(tmp_path):
     (a number where a cell is wanted) is caught."""
     mypy = [sys.executable, "-m", "mypy", "--follow-imports=silent", "--ignore-missing-imports",
             "--no-incremental", "--cache-dir", str(tmp_path / "cache")]
-    lib = subprocess.run([*mypy, "harmonic_mpi/api.py", "harmonic_mpi/__init__.py"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=300)
-    assert lib.returncode == 0, lib.stdout + lib.stderr
     good, bad = tmp_path / "good.py", tmp_path / "bad.py"
     good.write_text(USER_CODE)
     bad.write_text(USER_CODE + "hm.plan(hm.load_map('m.map'), 3, (3, 4))\n")
-    env_ok = subprocess.run([*mypy, str(good)], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert env_ok.returncode == 0, env_ok.stdout
+    ok = subprocess.run([*mypy, "harmonic_mpi/api.py", "harmonic_mpi/__init__.py", str(good)],
+                        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
     misuse = subprocess.run([*mypy, str(bad)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert misuse.returncode == 1 and 'Argument 2 to "plan"' in misuse.stdout, misuse.stdout
 
