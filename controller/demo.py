@@ -347,6 +347,9 @@ def run(args) -> int:
                 detail = json.loads(detail_file.read_text())
             except ValueError:
                 detail = None
+        if detail:                              # where a long run stood, and where it bumped
+            result["last_pose"] = (detail.get("trajectory") or [None])[-1]
+            result["collisions_at"] = detail.get("collisions_at")
         try:
             if args.json:
                 Path(args.json).write_text(json.dumps(result, indent=1) + "\n")

@@ -159,6 +159,7 @@ class Controller:
         self.last_pose = None
         self.goal_held_since = None
         self.events = Recent()
+        self.collisions_at = Recent()    # [t, x, y] of each new bump the robot counted
         # what observers are shown (controller/frames.py)
         self.ticks, self.tele_unix, self.last_state = 0, None, None
         self.bearings, self.echoes = BEARINGS, [False] * len(BEARINGS)
@@ -198,8 +199,11 @@ class Controller:
             self.last_pose = (x, y, th)
             self.tele, self.tele_new = {**body, "pose": (x, y, th), "sonar": sonar}, True
             self.tele_unix = arrived
-            self.run_stats.collisions = max(self.run_stats.collisions, int(body.get("collisions", 0) or 0))
             t = round(now - self.t0, 3)
+            bumps = int(body.get("collisions", 0) or 0)
+            if bumps > self.run_stats.collisions:        # where and when, for a run that fell short
+                self.collisions_at.append([t, round(x, 3), round(y, 3)])
+            self.run_stats.collisions = max(self.run_stats.collisions, bumps)
             self.trajectory.append([t, x, y, th])
             self.speeds.append([t, float(body.get("v", 0.0)), float(body.get("w", 0.0))])
         self.pending_tele.clear()
@@ -445,6 +449,7 @@ class Controller:
             full = {**out, "started_unix": self.started_unix, "goals": list(self.goals),
                     "view_obstacles": self.user_rects,
                     "trajectory": self.trajectory, "speeds": self.speeds, "events": list(self.events),
+                    "collisions_at": list(self.collisions_at),
                     "obstacles": self._cells_to_world(
                         [(int(x), int(y)) for y, x in zip(*self.mapdb.found.nonzero())])}
             try:

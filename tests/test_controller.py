@@ -428,3 +428,26 @@ def test_planner_world_pads_added_cells_and_takes_them_back():
     assert not w.add_obstacles(w.mask(cells=[(1.05, 1.05)]))   # the same again: no change
     assert w.remove_obstacles(w.mask(cells=[(1.05, 1.05)]))
     assert not w.blocked().any()
+
+
+def test_each_new_bump_is_placed_and_the_history_stays_bounded(key_file):
+    """The robot's collision count, as telemetry brings it: each rise is kept with the
+    pose (``collisions_at``), a repeat of the same count is not; the trajectory keeps
+    every pose of a short run."""
+    from controller.main import Controller, build_parser
+    args = build_parser().parse_args(["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9",
+                                      "--map", MAP, "--goal", "18", "3", "--key-file", key_file])
+    ctl = Controller(args)
+    ctl.t0 = 0.0
+    try:
+        for k, bumps in enumerate([0, 0, 1, 1, 1, 3]):
+            ctl.pending_tele.append((float(k), {"pose": [1.0 + k, 6.0, 0.0], "sonar": [2.0] * 16,
+                                                "collisions": bumps}))
+            ctl._take_telemetry(float(k))
+        assert ctl.run_stats.collisions == 3
+        assert list(ctl.collisions_at) == [[2.0, 3.0, 6.0], [5.0, 6.0, 6.0]]
+        assert [p[1] for p in ctl.trajectory] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    finally:
+        ctl.link.close()
+        ctl.udp.close()
+        ctl.ctx.term()
