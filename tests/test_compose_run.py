@@ -73,32 +73,39 @@ def test_a_worker_killed_mid_drive_the_job_heals_and_the_robot_arrives(project):
     supervisor starts the job again on the worker that remains (found by DNS), the
     controller resends its state, and the robot reaches the goal with no collision."""
     got = project.run("up", "-d", "--build", timeout=UP_TIMEOUT)
-    assert got.returncode == 0, f"up -d exited {got.returncode}: {got.stderr[-1500:]}"
-    workers = project.containers("planner-worker")
-    assert len(workers) == 2, workers
     try:
-        first = project.wait_status(lambda st: "command" in st["startup"], UP_TIMEOUT,
-                                    "the controller was not steered")
-        assert len(first["hosts"]) == 3 and first["supervisor"]["restarts"] == 0, first
-        time.sleep(KILL_AFTER_S)
-        killed = time.time()
-        victim = workers[0]
-        assert docker("kill", victim).returncode == 0          # SIGKILL, the container gone
-        code = project.wait_exit("controller", DRIVE_TIMEOUT)
-    except ComposeError as e:
-        pytest.fail(f"{e}\nlogs:\n{project.logs(30)[-6000:]}")
-    s = project.summary()
-    assert code == 0 and s["reached"] is True and s["collisions"] == 0, s
-    remaining = project.hostnames("planner-worker", running=True)
-    assert len(remaining) == 1 and s["planner_hosts"] == ["planner-head", *remaining], \
-        (s["planner_hosts"], remaining)
-    sup = s["planner_supervisor"]
-    assert sup["restarts"] == 1 and "rank" in (sup["last_cause"] or ""), sup
-    assert s["planner_reconnects"] >= 1, s
-    print(f"\nreached in {s['seconds']} s over {s['distance_m']} m; the kill "
-          f"{killed - first['startup']['command']:.1f} s after the first command; "
-          f"cause: {sup['last_cause']}")
-    assert project.down().returncode == 0
+        assert got.returncode == 0, f"up -d exited {got.returncode}: {got.stderr[-1500:]}"
+        workers = project.containers("planner-worker")
+        assert len(workers) == 2, workers
+        try:
+            first = project.wait_status(lambda st: "command" in st["startup"], UP_TIMEOUT,
+                                        "the controller was not steered")
+            assert len(first["hosts"]) == 3 and first["supervisor"]["restarts"] == 0, first
+            time.sleep(KILL_AFTER_S)
+            victim = workers[0]
+            address = docker("inspect", "-f", "{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}",
+                             victim).stdout.strip()
+            killed = time.time()
+            assert docker("kill", victim).returncode == 0          # SIGKILL, the container gone
+            code = project.wait_exit("controller", DRIVE_TIMEOUT)
+        except ComposeError as e:
+            pytest.fail(f"{e}\nlogs:\n{project.logs(30)[-6000:]}")
+        s = project.summary()
+        assert code == 0 and s["reached"] is True and s["collisions"] == 0, s
+        remaining = project.hostnames("planner-worker", running=True)
+        assert len(remaining) == 1 and s["planner_hosts"] == ["planner-head", *remaining], \
+            (s["planner_hosts"], remaining)
+        sup = s["planner_supervisor"]
+        # the cause names what was lost: a rank, or (the container gone whole, its
+        # sentinel with it) the address that no longer answers
+        assert sup["restarts"] == 1 and sup["dropped"] == [address], sup
+        assert "lost rank" in sup["last_cause"] or f"{address} not answering" in sup["last_cause"], sup
+        assert s["planner_reconnects"] >= 1, s
+        print(f"\nreached in {s['seconds']} s over {s['distance_m']} m; the kill "
+              f"{killed - first['startup']['command']:.1f} s after the first command; "
+              f"cause: {sup['last_cause']}")
+    finally:
+        assert project.down().returncode == 0
 
 
 # Run inside planner-head (its keys, its loopback): the job's status, then a goal and

@@ -72,6 +72,40 @@ def test_a_host_pool_drops_a_silent_host_and_takes_it_back():
     assert grown.pick() == (["a", "d"], "hosts a, d (d joined)")
 
 
+def test_a_host_gone_whole_is_named_in_the_cause_and_asked_once(tmp_path):
+    """A job that ends with no rank named (a container killed: mpiexec says only exit
+    status 255) has the hosts asked at once; the one that no longer answers joins the
+    restart's cause, and that answer serves the restart (each host asked once)."""
+    import io
+    import sys
+    from harmonic_mpi.service.supervisor import Supervisor
+    asked, up = [], {"a", "b"}
+    marker = tmp_path / "ran"
+
+    def probe(h):
+        asked.append(h)
+        return h in up
+
+    starts = []
+
+    def job(hosts):
+        # the first job (on a and b) loses b and exits 255; the second, on a, ends cleanly
+        starts.append(hosts)
+        up.discard("b")
+        return [sys.executable, "-c", f"import pathlib, sys; p = pathlib.Path({str(marker)!r}); "
+                f"first = not p.exists(); p.touch(); sys.exit(255 if first else 0)"]
+
+    pool = HostPool(["a", "b"], probe)
+    err = io.StringIO()
+    sup = Supervisor(job, Policy(backoff_s=0.01), "sup", err=err, pool=pool)
+    assert sup.run() == 0 and starts == [["a", "b"], ["a"]]
+    lines = err.getvalue().splitlines()
+    restart = [x for x in lines if x.startswith("sup: restart 1")]
+    assert restart and restart[0].endswith("exit status 255; b not answering"), lines
+    assert "sup: hosts a (b dropped (not answering))" in lines, lines
+    assert sorted(asked) == ["a", "a", "b", "b"], asked     # 2 starts, each host asked once a start
+
+
 @pytest.mark.parametrize("args, words", [
     ([], "after --"),
     (["--"], "after --"),

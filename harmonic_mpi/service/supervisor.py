@@ -192,6 +192,9 @@ def cause_of(returncode: int | None, tail: list) -> str:
     return "; ".join(parts)
 
 
+PICK_KEPT_S = 2.0          # the hosts asked at an exit serve a restart this soon after
+
+
 class Supervisor:
     """Runs ``argv`` (the job) until it ends cleanly, is stopped, or fails more often
     than the policy allows.  With a ``pool``, each start first asks which hosts
@@ -208,6 +211,7 @@ class Supervisor:
         self.proc = None
         self.stopping = False
         self._lock = threading.Lock()
+        self._asked = None               # (monotonic, pick()) made at the last exit
 
     def stop(self, *_):
         """SIGTERM or SIGINT: the job is stopped and not restarted."""
@@ -283,10 +287,14 @@ class Supervisor:
         for want of hosts), the cause of a failure, and when the exit was seen."""
         hosts = None
         if self.pool is not None:
-            try:
-                hosts, change = self.pool.pick()
-            except NoHosts as e:
-                return None, str(e), time.time()
+            asked, self._asked = self._asked, None
+            if asked is not None and time.monotonic() - asked[0] <= PICK_KEPT_S:
+                hosts, change = asked[1]         # asked at the exit just now
+            else:
+                try:
+                    hosts, change = self.pool.pick()
+                except NoHosts as e:
+                    return None, str(e), time.time()
             if change:
                 self._say(change)
         argv = self.job(hosts)
@@ -299,6 +307,22 @@ class Supervisor:
         for t in readers:
             t.join(timeout=5.0)
         return code, cause_of(code, list(tail)), exit_unix
+
+    def _hosts_now(self, cause: str) -> str:
+        """A job that ended with no rank named (a host gone whole: its sentinel with it,
+        and mpiexec says only ``exit status 255``): the hosts are asked now, and those
+        that no longer answer join the cause.  The answer serves the restart that
+        follows, so that no host is asked twice."""
+        if self.pool is None or "lost rank" in cause:
+            return cause
+        before = list(self.pool.used or [])
+        try:
+            picked = self.pool.pick()
+        except NoHosts as e:
+            return f"{cause}; {e}"
+        self._asked = (time.monotonic(), picked)
+        gone = [h for h in before if h not in picked[0]]
+        return f"{cause}; {', '.join(gone)} not answering" if gone else cause
 
     def run(self) -> int:
         while True:
@@ -315,6 +339,7 @@ class Supervisor:
                 self._say(f"error: gave up after {len(self.history.times)} restarts within "
                           f"{p.window_s:g} s; the last cause: {cause}")
                 return 1
+            cause = self._hosts_now(cause)
             delay = self.history.record(now, cause, exit_unix)
             self._say(f"restart {self.history.count} in {delay:g} s: {cause}")
             deadline = time.monotonic() + delay
