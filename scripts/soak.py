@@ -192,7 +192,10 @@ def drive(args, tmp: Path) -> dict:
                 goal = tuple(f["goal"])
                 goals.append({"t": t, "goal": goal, "reachable": True})
             if now >= next_sample:
-                samples.append({"t": t, "processes": sample(demo.pid)})
+                # where the robot is and the rule that fired: a goal not reached says why
+                samples.append({"t": t, "processes": sample(demo.pid),
+                                "robot": [round(v, 3) for v in pose] if pose else None,
+                                "rule": f.get("rule") if f else None})
                 next_sample += args.sample_every
             if now >= next_kill:
                 victim = rank_workers(demo.pid).get(int(rng.integers(1, args.ranks)))
