@@ -68,8 +68,10 @@ def _as_grid(grid: GridLike) -> OccupancyGrid:
 
 def _padded(grid: GridLike, radius: float) -> Tuple[OccupancyGrid, float]:
     g = _as_grid(grid)
-    if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius >= 0):
-        raise UserError(f"--radius {radius}: must be a non-negative number of metres")
+    if not isinstance(radius, (int, float)) or isinstance(radius, bool):
+        raise UserError(f"--radius {radius!r}: must be a non-negative number of metres")
+    if not (math.isfinite(radius) and radius >= 0):
+        raise UserError(f"--radius {radius:g}: must be a non-negative number of metres")
     padding = radius / g.resolution
     return (inflate(g, padding) if padding else g), padding
 
@@ -117,8 +119,9 @@ class Field:
                  max_sweeps: int = 200_000, estimate: Optional[str] = None, world: bool = False):
         if kernel not in (5, 9):
             raise UserError(f"--kernel {kernel}: choose 9 (the paper's) or 5")
-        if not (isinstance(tol, (int, float)) and tol >= 0):
-            raise UserError(f"--tol {tol}: must be non-negative (0 runs --max-sweeps sweeps)")
+        if not isinstance(tol, (int, float)) or isinstance(tol, bool) or not tol >= 0:
+            shown = f"{tol:g}" if isinstance(tol, (int, float)) else repr(tol)
+            raise UserError(f"--tol {shown}: must be non-negative (0 runs --max-sweeps sweeps)")
         if not isinstance(max_sweeps, int) or max_sweeps < 0:
             raise UserError(f"--max-sweeps {max_sweeps}: must be non-negative")
         self.solver = _solver(solver)

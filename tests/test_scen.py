@@ -22,6 +22,8 @@ from harmonic_mpi.scen import read_scen, valid_path  # noqa: E402
 
 PLAN = tool("harmonic-plan")
 MPIEXEC = tool("mpiexec")
+needs_mpi = pytest.mark.skipif(not (PLAN and MPIEXEC),
+                               reason="mpiexec or the installed harmonic-plan is missing")
 
 
 def run(*args, mpi=0, timeout=300):
@@ -77,6 +79,7 @@ def test_a_batch_answers_every_query_with_a_valid_path(office_scen):
     assert summary["ratio"]["median"] == pytest.approx(float(np.median(ratios)))
 
 
+@needs_mpi
 def test_farmed_over_mpiexec_the_records_are_the_same(office_scen):
     one = run(OFFICE, "--scen", office_scen, "--format", "csv")
     farmed = run(OFFICE, "--scen", office_scen, "--format", "csv", mpi=3)
