@@ -284,6 +284,10 @@ def _start_all(args, key: Path, detail_file: Path, children: list) -> tuple:
         "--map", args.map, "--goal", *map(repr, args.goal), "--key-file", str(key),
         "--timeout", repr(args.timeout), "--json", str(detail_file), *observers])
     children.append(ctrl)
+    if args.foxglove:
+        line = ctrl.wait_line(lambda s: "foxglove at" in s, READY_TIMEOUT)
+        print(f"{PROG}: foxglove at {line.rsplit('foxglove at', 1)[1].strip()}", file=sys.stderr,
+              flush=True)
     if args.view:
         line = ctrl.wait_line(lambda s: "views at" in s, READY_TIMEOUT)
         ui = line.rsplit("views at", 1)[1].strip()

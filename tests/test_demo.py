@@ -10,6 +10,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import rank_worker, read_lines
@@ -18,7 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = [sys.executable, "-m", "controller.demo"]
 SUMMARY_KEYS = {"reached", "seconds", "distance_m", "collisions", "commands", "levels_used",
                 "link", "replans", "deadline_misses", "ticks", "goal", "loop_ms", "rules",
-                "planner_reconnects", "planner_supervisor", "planner_errors", "no_direction"}
+                "planner_reconnects", "planner_supervisor", "planner_errors", "no_direction",
+                "last_pose", "collisions_at"}
 
 # A stand-in for spott-controller in the tests of the launcher's process handling
 # (signals, a child that dies): it checks its CLI and sleeps. The summary is tested
@@ -193,8 +195,9 @@ def test_summary_json_and_png_of_a_short_run(tmp_path):
     assert set(s) == SUMMARY_KEYS
     from controller.demo import summary_line
     assert r.stdout.strip().splitlines() == [summary_line(s)]
-    assert s["reached"] is True and s["collisions"] == 0
+    assert s["reached"] is True and s["collisions"] == 0 and s["collisions_at"] == []
     assert 1.5 <= s["distance_m"] < 4.0, s                # 2 m to go, 0.3 m tolerance
+    assert np.hypot(s["last_pose"][1] - 3, s["last_pose"][2] - 6) < 0.35, s   # where it stopped
     assert s["commands"] > 0 and s["ticks"] > 0, s
     ms = s["loop_ms"]                                     # a tick works, then waits: < 100 ms
     assert 0 < ms["mean"] <= ms["p99"] <= ms["max"] < 100, ms

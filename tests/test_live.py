@@ -101,13 +101,14 @@ def test_a_port_in_use_is_one_line():
 
 
 @pytest.mark.slow
-def test_the_demo_live_in_a_foxglove_client():
+def test_the_demo_live_in_a_foxglove_client(tmp_path):
     """spott-demo --foxglove: once the controller says where, a client subscribes
     while the robot drives and decodes the map, poses and sonar scans; the run ends
     as ever (reached, no collision)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     p = read_lines(subprocess.Popen([sys.executable, "-m", "controller.demo", "--foxglove", "127.0.0.1:0",
-                                     "--goal", "8", "6", "--timeout", "120"], cwd=ROOT, env=env,
+                                     "--goal", "8", "6", "--timeout", "120", "--json", str(tmp_path / "demo.json")],
+                                    cwd=ROOT, env=env,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     try:
         end, url, said = time.monotonic() + 120, None, []
@@ -119,13 +120,13 @@ def test_the_demo_live_in_a_foxglove_client():
             url = m.group(1) if m else None
         assert url, "".join(said)[-2000:]
         got = watch(url, WANT, want={"/map": 1, "/robot/pose": 20, "/sonar": 20}, timeout=60)
-        out, _ = p.communicate(timeout=180)
+        p.wait(timeout=180)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
     assert p.returncode == 0
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = json.loads((tmp_path / "demo.json").read_text())
     assert summary["reached"] and summary["collisions"] == 0
     poses = [m.pose.position for _, m in got["messages"]["/robot/pose"]]
     assert len(poses) >= 20 and np.hypot(poses[-1].x - poses[0].x, poses[-1].y - poses[0].y) > 0.05
