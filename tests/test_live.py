@@ -1,6 +1,6 @@
 """``--foxglove``: the run live in Foxglove (controller/live.py, docs/recording.md
 "Live"), checked with a client that speaks the Foxglove WebSocket protocol
-(tests/foxglove_client.py): it connects, sees the recording's channels advertised,
+(scripts/foxglove_client.py): it connects, sees the recording's channels advertised,
 subscribes, and decodes Grid, PoseInFrame and LaserScan messages."""
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, read_lines
-from foxglove_client import watch
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from foxglove_client import watch  # noqa: E402
 from test_record import T0, TICK, frame_msg, grid_cells, map_msg, synthetic_run
 
 from controller.live import LiveServer, live_bind

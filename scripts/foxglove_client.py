@@ -1,8 +1,8 @@
 """A client of the Foxglove WebSocket protocol, as Foxglove and Lichtblick speak it
-(https://github.com/foxglove/ws-protocol), for the tests of ``--foxglove``: it
+(https://github.com/foxglove/ws-protocol), for ``--foxglove``'s test and benchmark: it
 connects, reads the channels the server advertises, subscribes to some, and
 decodes their messages (protobuf from the advertised FileDescriptorSet, or JSON).
-Every wait is bounded."""
+tests/test_live.py and scripts/bench_live.py use it.  Every wait is bounded."""
 from __future__ import annotations
 
 import asyncio
