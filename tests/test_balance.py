@@ -14,8 +14,9 @@ import pytest
 
 from conftest import ROOT, tool
 from harmonic_mpi.maps.synthetic import rooms
-from harmonic_mpi.mpi.balance import (MG_DRIFT, RateMeter, leans_alike, neighbour_cuts, predicted_seconds,
-                                      split_shares, strip_estimate, weighted_split, worth_moving)
+from harmonic_mpi.mpi.balance import (MG_DRIFT, RateMeter, damp_reversals, leans_alike, move_ways,
+                                      neighbour_cuts, predicted_seconds, split_shares, strip_estimate,
+                                      weighted_split, worth_moving)
 from harmonic_mpi.mpi.decomposition import Decomposition
 
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -81,6 +82,21 @@ def test_moved_cuts_stay_between_neighbours():
     # two moves get where one could not: toward the speeds
     again = neighbour_cuts(w, new, [100.0, 1.0, 1.0, 1.0], min_rows=4)
     assert again[0][1] > new[0][1]
+
+
+def test_a_cut_going_back_the_way_it_came_goes_half_way():
+    """A quota-held host reads fast while its work fits its quota: the move back
+    toward it is halved; a first move, or one that keeps its way, is whole."""
+    old = [(0, 20), (20, 60), (60, 100)]
+    new = [(0, 60), (60, 64), (64, 100)]                 # cut 1 up 40, cut 2 up 4
+    assert damp_reversals(old, new, [0, 0]) == new
+    assert damp_reversals(old, new, [1, 1]) == new
+    assert damp_reversals(old, new, [-1, 1]) == [(0, 40), (40, 64), (64, 100)]
+    assert damp_reversals(old, new, [-1, -1]) == [(0, 40), (40, 62), (62, 100)]
+    # on whole steps only, and never less than one
+    assert damp_reversals(old, new, [-1, 0], step=16)[0] == (0, 36)
+    assert damp_reversals([(0, 32), (32, 64)], [(0, 48), (48, 64)], [-1], step=16)[0] == (0, 48)
+    assert move_ways(old, new) == [1, 1] and move_ways(old, old) == [0, 0]
 
 
 def test_multigrid_cuts_move_on_whole_blocks_of_nodes():
@@ -364,13 +380,23 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, even, tmp_path):
     assert np.array_equal(np.load(tmp_path / "bal.npy"), np.load(even(sweeps=6000)[1]))
 
 
-def _held_after(hosts, argv, delay, share, timeout) -> dict:
+def _trace(cells, b, held=None) -> list:
+    """A balance log, short enough for an assertion's message: (t, the held host's
+    share, its rate over the other's, moved), the hold's start marked."""
+    rows = [(round(e["t"], 2), round(_share(cells, e["cuts"], 1), 3),
+             round(e["rates"][1] / max(e["rates"][0], 1.0), 2), e["moved"]) for e in b["log"]]
+    return [f"held at unix {held}", *rows] if held else rows
+
+
+def _held_after(hosts, argv, delay, share, timeout) -> tuple:
     """A 3-rank job whose second slave's host is held to ``share`` ``delay`` s after
-    it starts (after the calibration, so the cuts must move); its JSON."""
+    it starts (after the calibration, so the cuts must move); its JSON, and the unix
+    time of the hold."""
     proc = hosts.start(3, argv)
     try:
         time.sleep(delay)
         hosts.limit(hosts.names[2], share)
+        held = time.time()
         out, err = proc.communicate(timeout=timeout)
     finally:
         hosts.limit(hosts.names[2], None)
@@ -378,7 +404,7 @@ def _held_after(hosts, argv, delay, share, timeout) -> dict:
             proc.kill()
             proc.wait()
     assert proc.returncode in (0, 3), err
-    return json.loads(out)
+    return json.loads(out), held
 
 
 @pytest.mark.exclusive
@@ -391,10 +417,20 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, even, solver, tmp_pat
     _, args, _ = scene
     extra = ["--solver", solver, "--levels", 2]
     setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"])
-    got = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", 2000, "--balance", "dynamic",
+    got, held = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", 2000, "--balance", "dynamic",
                               "--save-field", tmp_path / "b.npy"], setup + 0.5, 0.4, 180)
     ref, ref_field = even(*extra, sweeps=2000)
-    assert got["balance"]["repartitions"] >= 1 and got["balance"]["shares"][1] < 0.45, got["balance"]
+    b = got["balance"]
+    # the cuts follow the hold: judged over its windows from the first move on, not
+    # at the run's last one.  Near its quota the held host's rate is two-valued
+    # (``balance.damp_reversals``), and one or two windows in a row read it up to 1.7x
+    # the other's: a move then goes back for a window or two (0.19 to 0.61 of the
+    # rows here), and in run AT the run ended on such a move, at 0.54
+    during = [e for e in b["log"] if e["unix"] > held]
+    first = next((i for i, e in enumerate(during) if e["moved"] > 0), None)
+    assert b["repartitions"] >= 1 and first is not None, _trace(scene[2], b, held)
+    shares = [_share(scene[2], e["cuts"], 1) for e in during[first:]]
+    assert np.median(shares) < 0.4, _trace(scene[2], b, held)
     assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(ref_field))
     assert got["sweeps"] == ref["sweeps"]
     # each level reports its own balance; the finest one is the top-level one
@@ -412,7 +448,7 @@ def test_multigrid_moves_its_cuts_between_cycles_and_keeps_the_field(hosts, scen
     extra = ["--solver", "multigrid"]
     cycles = 250                          # tol 0: every run does the same cycles
     setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"], sweeps=40)
-    got = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", cycles, "--balance", "dynamic",
+    got, _ = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", cycles, "--balance", "dynamic",
                               "--save-field", tmp_path / "b.npy"], setup + 0.5, HOLD, 240)
     ref, ref_field = even(*extra, sweeps=cycles)
     b = got["balance"]

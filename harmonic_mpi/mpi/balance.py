@@ -99,6 +99,30 @@ def neighbour_cuts(row_weights, old: list, rates, min_rows: int, step: int = 1) 
     return [(a, b) for a, b in zip(cuts, cuts[1:])]
 
 
+def damp_reversals(old: list, new: list, last_way: list, step: int = 1) -> list:
+    """``new``'s cuts, each one that would go back the way its last move came (its sign
+    in ``last_way``: -1, 0 or 1) taken only half-way there.  A host held by a CPU quota
+    (a container's ``--cpus``, a cgroup) is as fast as the others while its strip's work
+    fits in the quota and slow once it does not, so its rate is two-valued near that
+    knee: a window read on the fast side took its cuts from 0.2 of the rows to 0.6 and
+    the next one back (test_balance, held to 0.4 of a core).  Halving a reversal
+    leaves the first move after a change in speed whole."""
+    cuts = [new[0][0]]
+    for k in range(1, len(old)):
+        a, b = old[k][0], new[k][0]
+        way = int(np.sign(b - a))
+        if way and way == -last_way[k - 1]:
+            b = a + way * max(step, (abs(b - a) // 2) // step * step)
+        cuts.append(int(b))
+    cuts.append(new[-1][1])
+    return [(a, b) for a, b in zip(cuts, cuts[1:])]
+
+
+def move_ways(old: list, new: list) -> list:
+    """Each inner cut's way in a move: -1 (toward row 0), 0 or 1."""
+    return [int(np.sign(y[0] - x[0])) for x, y in zip(old[1:], new[1:])]
+
+
 def predicted_seconds(row_weights, ranges, rates) -> np.ndarray:
     """Each strip's time for one sweep at its rate (cells per second)."""
     cum = np.concatenate([[0.0], np.cumsum(row_weights)])
@@ -119,9 +143,7 @@ def leans_alike(old, a, b) -> bool:
     """Would cuts ``a`` and ``b`` both move ``old``'s the same way (each cut up, down
     or kept, alike)?  A multigrid move is asked only when two windows in a row lean
     alike (``LevelBlock.rebalance``)."""
-    def way(new):
-        return [int(np.sign(y[0] - x[0])) for x, y in zip(old, new)]
-    return way(a) == way(b)
+    return move_ways(old, a) == move_ways(old, b)
 
 
 def strip_estimate(windows) -> np.ndarray:

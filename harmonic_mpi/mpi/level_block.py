@@ -15,8 +15,8 @@ from ..descent import best_step
 from ..field import log_of
 from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
-from .balance import (DRIFT, LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, WINDOWS_KEPT, RateMeter, leans_alike,
-                      neighbour_cuts, strip_estimate, worth_moving)
+from .balance import (DRIFT, LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, WINDOWS_KEPT, RateMeter, damp_reversals,
+                      leans_alike, move_ways, neighbour_cuts, strip_estimate, worth_moving)
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -72,6 +72,7 @@ class LevelBlock:
         self.move = None                # multigrid: a move asked of rank 0 (``replan.Move``)
         self.move_ready = False         # ... whose levels every part has: make it now
         self.leaned = None              # multigrid: the cuts the last window would have moved to
+        self.last_way = [0] * (self.dec.parts - 1)   # strips: each cut's last move, -1, 0, 1
         self._count_cells()
 
     def run_rate(self) -> float:
@@ -307,9 +308,12 @@ class LevelBlock:
             old = self.dec.row_ranges
             step, rows, drift = self._move_rules()
             new = neighbour_cuts(self.line_cells, old, self.estimate, rows, step)
+            if self.stepper is None:
+                new = damp_reversals(old, new, self.last_way, step)
             pays = worth_moving(self.line_cells, old, new, self.estimate, drift)
             leaned, self.leaned = self.leaned, (new if pays else None)
             if pays and self.stepper is None:
+                self.last_way = move_ways(old, new)
                 self.migrate(new)
                 moved = True
             elif pays and leaned is not None and leans_alike(old, leaned, new):
