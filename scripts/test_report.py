@@ -6,6 +6,7 @@ pytest.raises blocks, counted in the syntax tree, not by grep).
     python3 -m pytest --durations=0 2>&1 | tee run.log
     python3 scripts/test_report.py --log run.log --json times.json
     python3 scripts/test_report.py --count-asserts tests
+    SPOTT_TIMELINE=$PWD/tl.jsonl python3 -m pytest; python3 scripts/test_report.py --timeline tl.jsonl
 
 A test's time is its setup, call and teardown together; ``--slow-ids`` (one id a line,
 from ``pytest --collect-only -q -m slow``) splits the total into the two tiers."""
@@ -68,15 +69,42 @@ def count_checks(folder: Path) -> dict:
     return {"assert": asserts, "pytest.raises": raises, "checks": asserts + raises}
 
 
+def timeline(rows: list) -> dict:
+    """From conftest's SPOTT_TIMELINE lines: the run's span, each worker's busy seconds
+    (its tests' setup to teardown), the exclusive tests' seconds, and each file's
+    worker, first start and last end (seconds into the run), in the order they began.
+    A worker's time between its files' spans is time it waited for the machine lock."""
+    tests = {}
+    for r in rows:
+        t = tests.setdefault(r["test"], {"start": r["start"], "stop": r["stop"], "worker": r["worker"],
+                                         "exclusive": r["exclusive"]})
+        t["start"], t["stop"] = min(t["start"], r["start"]), max(t["stop"], r["stop"])
+    if not tests:
+        raise ValueError("the timeline has no test in it")
+    t0 = min(t["start"] for t in tests.values())
+    busy, files = {}, {}
+    for name, t in tests.items():
+        busy[t["worker"]] = busy.get(t["worker"], 0.0) + t["stop"] - t["start"]
+        f = files.setdefault(name.split("::")[0], {"worker": t["worker"], "start": t["start"] - t0,
+                                                   "end": 0.0, "busy": 0.0})
+        f["start"], f["end"] = min(f["start"], t["start"] - t0), max(f["end"], t["stop"] - t0)
+        f["busy"] += t["stop"] - t["start"]
+    return {"span_seconds": max(t["stop"] for t in tests.values()) - t0,
+            "busy_seconds": dict(sorted(busy.items())),
+            "exclusive_seconds": sum(t["stop"] - t["start"] for t in tests.values() if t["exclusive"]),
+            "files": dict(sorted(files.items(), key=lambda kv: kv[1]["start"]))}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="test_report.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--log", type=Path, help="a pytest log with --durations=0's table")
     p.add_argument("--slow-ids", type=Path, help="ids of the slow tier, one a line")
     p.add_argument("--count-asserts", type=Path, metavar="FOLDER", help="count the checks in FOLDER")
+    p.add_argument("--timeline", type=Path, help="SPOTT_TIMELINE's file (tests/conftest.py)")
     p.add_argument("--json", type=Path, help="write the figures here too")
     a = p.parse_args(argv)
-    if a.log is None and a.count_asserts is None:
-        p.error("give --log, --count-asserts or both")
+    if a.log is None and a.count_asserts is None and a.timeline is None:
+        p.error("give --log, --count-asserts, --timeline or several")
     out = {}
     try:
         if a.log is not None:
@@ -86,6 +114,12 @@ def main(argv=None) -> int:
             if not a.count_asserts.is_dir():
                 raise ValueError(f"{a.count_asserts}: not a folder")
             out["checks"] = count_checks(a.count_asserts)
+        if a.timeline is not None:
+            out["timeline"] = timeline([json.loads(line) for line in a.timeline.read_text().splitlines()
+                                        if line.strip()])
+    except KeyError as e:
+        print(f"test_report.py: error: {a.timeline}: a line without the field {e}", file=sys.stderr)
+        return 1
     except (OSError, ValueError, SyntaxError) as e:
         print(f"test_report.py: error: {e}", file=sys.stderr)
         return 1

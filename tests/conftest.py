@@ -2,6 +2,7 @@
 here, the project's commands, free ports, planner processes; and, under CI=true, a
 skip that is not listed in EXPECTED_SKIPS fails the run."""
 import fcntl
+import json
 import os
 import queue
 import re
@@ -65,7 +66,21 @@ def _fail_unexpected_skip(report) -> None:
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield
-    _fail_unexpected_skip(outcome.get_result())
+    report = outcome.get_result()
+    _fail_unexpected_skip(report)
+    _timeline(report, item)
+
+
+def _timeline(report, item):
+    """SPOTT_TIMELINE=FILE: one JSON line a phase (worker, test, phase, unix start and
+    stop, exclusive), the workers' timeline that scripts/test_report.py --timeline reads."""
+    path = os.environ.get("SPOTT_TIMELINE")
+    if path:
+        row = {"worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "test": report.nodeid,
+               "when": report.when, "start": report.start, "stop": report.stop,
+               "exclusive": _exclusive(item), "light": item.path.name in LIGHT}
+        with open(path, "a") as f:
+            f.write(json.dumps(row) + "\n")
 
 
 @pytest.hookimpl(hookwrapper=True)
