@@ -14,10 +14,12 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 
 from .errors import UserError
+from .jit import without_numba
 from .maps import OccupancyGrid, inflate
 from .maps import load_map as _load_map
 from .paths import plan as _descend
 from .problem import Problem
+from .solver_limits import direct_serves
 from .solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 
 Cell = Tuple[int, int]
@@ -128,9 +130,16 @@ class Field:
         self.grid, self.padding = _padded(grid, radius)
         self.world = world
         self.goal = place(self.grid, goal, "goal", self.padding, world)
-        self.problem = Problem.build(self.grid.blocked, [self.goal], kernel=kernel)
+        # one LU serves: build and solve with numba's twins, whose load is most of the
+        # time of a small plan (``jit.without_numba``); the paths use numba, which many
+        # starts pay for, but for ``plan``'s one
+        self.quick = direct_serves(self.grid.blocked, self.solver)
+        self._plain_paths = False
+        with without_numba(self.quick):
+            self.problem = Problem.build(self.grid.blocked, [self.goal], kernel=kernel)
         self._options = {"tol": tol, "max_sweeps": max_sweeps,
-                         **({"estimate": estimate} if estimate else {})}
+                         **({"estimate": estimate} if estimate else {}),
+                         **({"backend": "numpy"} if self.quick else {})}
         self._result: Optional[SolveResult] = None
 
     @property
@@ -138,7 +147,8 @@ class Field:
         """The solve (made now if not yet)."""
         if self._result is None:
             try:
-                self._result = solve(self.problem, self.solver, **self._options)
+                with without_numba(self.quick):
+                    self._result = solve(self.problem, self.solver, **self._options)
             except ValueError as e:             # an unknown estimate
                 raise UserError(str(e)) from None
         return self._result
@@ -163,7 +173,8 @@ class Field:
             log_v = self._result.log_v if self._result is not None else unreached
             return Plan(False, False, [], 0.0, [], 0.0, log_v)
         res = self.result
-        p = _descend(self.problem, res.log_v, (x, y))
+        with without_numba(self._plain_paths):
+            p = _descend(self.problem, res.log_v, (x, y))
         return Plan(True, p.arrived, [(int(a), int(b)) for a, b in p.path], p.length,
                     [(float(a), float(b)) for a, b in p.smooth_path], p.smooth_length,
                     res.log_v, bool(res.converged), res.solver, list(res.notes),
@@ -178,4 +189,5 @@ def plan(grid: GridLike, start: Sequence[float], goal: Sequence[float], *, kerne
     costs no solve."""
     f = Field(grid, goal, kernel=kernel, solver=solver, radius=radius, tol=tol,
               max_sweeps=max_sweeps, estimate=estimate, world=world)
+    f._plain_paths = f.quick
     return f.path_from(start)

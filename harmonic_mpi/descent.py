@@ -15,7 +15,7 @@ from .jit import njit
 from .kernels.layout import DI, DJ, STEP
 
 
-@njit
+@njit(plain=True)
 def best_step(log_v, bits, y, x):
     """Index k of the steepest strictly improving legal step from cell (x, y) of
     ``log_v``, with ``bits`` the cell's move bits (bit k: step k is legal), or -1.
@@ -37,7 +37,7 @@ def bilinear_gradient(log_v, px, py):
     return (gx, gy) if ok else None
 
 
-@njit(cache=True)
+@njit(cache=True, plain=True)
 def gradient_at(log_v, px, py):
     """``bilinear_gradient`` for compiled callers (the smooth path): (defined, gx, gy)."""
     x0, y0 = int(math.floor(px)), int(math.floor(py))

@@ -64,6 +64,34 @@ def _assemble(links, phi_p, index, w_edge, w_diag, n):
     return indptr, indices[:nz], data[:nz], rhs
 
 
+@_assemble.numpy
+def _assemble_numpy(links, phi_p, index, w_edge, w_diag, n):
+    """``_assemble`` a neighbour direction at a time (``jit.without_numba``): the same
+    entries, in the same order within each column, and each right-hand side summed in
+    the same order."""
+    ai, aj = np.nonzero(links)                  # row-major: the columns' order
+    cols = np.arange(n)
+    bits, here = links[ai, aj], phi_p[ai, aj]
+    rows, at, data, rank = [], [], [], []
+    rhs = np.zeros(n)
+    for t, k in enumerate(_COLUMN_ORDER):
+        if k < 0:
+            rows.append(cols), at.append(cols), data.append(np.ones(n)), rank.append(np.full(n, t))
+            continue
+        has = np.flatnonzero((bits >> k) & 1)
+        a, b = ai[has] + DI[k], aj[has] + DJ[k]
+        wk = w_edge if k < 4 else w_diag
+        row = index[a, b]
+        inner, goal = row >= 0, row < 0
+        rows.append(row[inner]), at.append(has[inner]), rank.append(np.full(np.count_nonzero(inner), t))
+        data.append(-wk * np.exp(here[has[inner]] - phi_p[a[inner], b[inner]]))
+        np.add.at(rhs, has[goal], wk * np.exp(phi_p[a[goal], b[goal]] - here[has[goal]]))
+    at, rank = np.concatenate(at), np.concatenate(rank)
+    order = np.lexsort((rank, at))
+    indptr = np.concatenate(([0], np.cumsum(np.bincount(at, minlength=n))))
+    return indptr, np.concatenate(rows)[order], np.concatenate(data)[order], rhs
+
+
 def scaled_system(problem, phi: np.ndarray):
     """Matrix, right-hand side and the (row, col) block indices of the relaxing cells."""
     links = problem.links_p

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from .jit import njit
 from .kernels.layout import DI, DJ
+from .problem import move_steps
 
 _SQ2 = np.sqrt(2.0)
 
@@ -122,6 +123,51 @@ def _weighted_geodesic(rate, moves_p, goal):
                     slot[d] = nb
                     queued += 1
     return dist
+
+
+@chamfer.numpy
+def _chamfer_numpy(blocked):
+    """``chamfer`` a row at a time (``jit.without_numba``): a row's steps from the row
+    before in one array operation, then its run along the row, v[q] = min(u[q],
+    v[q - 1] + 1), as q + a running minimum of u[p] - p.  The run's ones are summed at
+    once, not one by one, so a distance may differ in its last bit."""
+    h, w = blocked.shape
+    d = np.zeros((h + 2, w + 2))
+    d[1:-1, 1:-1] = np.where(blocked, 0.0, 1e18)
+    q = np.arange(w, dtype=float)
+
+    def run(u, edge):
+        return np.minimum(u, np.minimum.accumulate(np.minimum(u - q, edge + 1.0)) + q)
+    for i in range(1, h + 1):                       # forward: from above and the left
+        up = d[i - 1]
+        u = np.minimum(np.minimum(d[i, 1:-1], up[1:-1] + 1.0), np.minimum(up[:-2] + _SQ2, up[2:] + _SQ2))
+        d[i, 1:-1] = run(u, d[i, 0])
+    for i in range(h, 0, -1):                       # backward: from below and the right
+        down = d[i + 1]
+        u = np.minimum(np.minimum(d[i, 1:-1], down[1:-1] + 1.0),
+                       np.minimum(down[2:] + _SQ2, down[:-2] + _SQ2))
+        d[i, 1:-1] = run(u[::-1], d[i, -1])[::-1]
+    return d[1:-1, 1:-1]
+
+
+@_weighted_geodesic.numpy
+def _weighted_geodesic_numpy(rate, moves_p, goal):
+    """``_weighted_geodesic`` as scipy's Dijkstra from every goal cell at once, each
+    step's cost computed as the compiled one computes it (``jit.without_numba``)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+    h, w = goal.shape
+    if not moves_p[1:-1, 1:-1].any():
+        return np.where(goal, 0.0, np.inf)
+    src, dst, cost = [], [], []
+    for k, i, j, a, e in move_steps(moves_p):
+        src.append(i * w + j)
+        dst.append(a * w + e)
+        cost.append((1.0 if k < 4 else _SQ2) * 0.5 * (rate[i, j] + rate[a, e]))
+    graph = csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
+                       shape=(h * w, h * w))
+    dist = dijkstra(graph, directed=True, indices=np.flatnonzero(goal), min_only=True)
+    return dist.reshape(h, w)
 
 
 def corridor(problem) -> np.ndarray:

@@ -8,14 +8,39 @@ and put in its place, so compiled code calls compiled code.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
+
+_NO_NUMBA = [False]         # under ``without_numba()``: twins run where numba is not loaded
+
+
+@contextlib.contextmanager
+def without_numba(on: bool = True):
+    """Run the twins of the functions called inside, not numba, unless numba is
+    loaded already (then it is cheaper to use)."""
+    before, _NO_NUMBA[0] = _NO_NUMBA[0], bool(on)
+    try:
+        yield
+    finally:
+        _NO_NUMBA[0] = before
 
 
 class LazyJit:
     def __init__(self, fn, options):
         self.py_func, self.options = fn, options
         self._compiled = None
+        self.twin = None
         functools.update_wrapper(self, fn)
+
+    def numpy(self, fn):
+        """Register ``fn`` (same arguments, same results) as this function's twin."""
+        self.twin = fn
+        return fn
+
+    def plain(self):
+        """This function's own Python is its twin (loops short enough for CPython)."""
+        self.twin = self.py_func
+        return self
 
     def compiled(self):
         """The numba dispatcher (compiled on first use, cached on disk with cache=True)."""
@@ -29,12 +54,17 @@ class LazyJit:
         return self._compiled
 
     def __call__(self, *args, **kw):
+        if _NO_NUMBA[0] and self.twin is not None and self._compiled is None:
+            return self.twin(*args, **kw)
         return self.compiled()(*args, **kw)
 
 
-def njit(fn=None, **options):
-    """``numba.njit`` (``cache=True`` by default), deferred to the first call."""
+def njit(fn=None, plain: bool = False, **options):
+    """``numba.njit`` (``cache=True`` by default), deferred to the first call;
+    ``plain``: its own Python is its twin (``LazyJit.plain``)."""
     options.setdefault("cache", True)
-    if fn is None:
-        return lambda f: LazyJit(f, options)
-    return LazyJit(fn, options)
+
+    def make(f):
+        lazy = LazyJit(f, options)
+        return lazy.plain() if plain else lazy
+    return make if fn is None else make(fn)

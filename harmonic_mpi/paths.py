@@ -16,7 +16,7 @@ from .jit import njit
 from .kernels.layout import DI, DJ
 
 
-@njit(cache=True)
+@njit(cache=True, plain=True)
 def _descend(log_v, moves_p, goal, x, y, max_steps):
     xs = [x]
     ys = [y]
@@ -76,7 +76,7 @@ def _segment_free(blocked, a, b, step=0.1) -> bool:
     return bool(_free(blocked, a[0], a[1], b[0], b[1], step))
 
 
-@njit(cache=True)
+@njit(cache=True, plain=True)
 def _free(blocked, ax, ay, bx, by, step):
     """The segment a-b sampled every ``step`` lies on free cells of the grid (samples
     at i/n of the way, as numpy's linspace puts them, each rounded to its cell)."""
@@ -103,7 +103,7 @@ def smooth_path(problem, log_v, start, h=0.3, max_points=None) -> list:
     return pts.tolist()
 
 
-@njit(cache=True)
+@njit(cache=True, plain=True)
 def _smooth(log_v, blocked, goal, moves_p, px, py, h, limit):
     # compiled: in Python this walk was half of a plan's time on ost003d (31 of 67 ms),
     # as much as the solve

@@ -69,6 +69,56 @@ def _flood_moves(moves_p, seeds):
     return seen
 
 
+@_move_bits.numpy
+def _move_bits_numpy(f):
+    """``_move_bits`` in whole-array passes, one a direction (``jit.without_numba``)."""
+    h, w = f.shape
+    here = f[1:-1, 1:-1]
+    inner = np.zeros((h - 2, w - 2), dtype=np.uint8)
+
+    def toward(k):
+        return f[1 + DI[k]:h - 1 + DI[k], 1 + DJ[k]:w - 1 + DJ[k]]
+    for k in range(4):
+        inner |= (here & toward(k)).astype(np.uint8) << k
+    for k in range(4, 8):
+        a, c = k - 4, (k - 3) % 4
+        legal = here & toward(k) & ((inner >> a) & 1).astype(bool) & ((inner >> c) & 1).astype(bool)
+        inner |= legal.astype(np.uint8) << k
+    bits = np.zeros((h, w), dtype=np.uint8)
+    bits[1:-1, 1:-1] = inner
+    return bits
+
+
+def move_steps(moves_p):
+    """Every legal step, a direction at a time: (k, rows, cols, their rows and cols
+    after step k), of the unpadded cells of ``moves_p`` (the twins' graphs)."""
+    bits = moves_p[1:-1, 1:-1]
+    for k in range(8):
+        i, j = np.nonzero((bits >> k) & 1)
+        yield k, i, j, i + DI[k], j + DJ[k]
+
+
+@_flood_moves.numpy
+def _flood_moves_numpy(moves_p, seeds):
+    """``_flood_moves`` as scipy's breadth-first search from a node that steps to
+    every seed (``jit.without_numba``)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+    h, w = seeds.shape
+    n = h * w
+    src, dst = [], []
+    for _, i, j, a, b in move_steps(moves_p):
+        src.append(i * w + j)
+        dst.append(a * w + b)
+    src.append(np.full(np.count_nonzero(seeds), n))
+    dst.append(np.flatnonzero(seeds))
+    src, dst = np.concatenate(src), np.concatenate(dst)
+    graph = csr_matrix((np.ones(len(src), dtype=np.int8), (src, dst)), shape=(n + 1, n + 1))
+    seen = np.zeros(n + 1, dtype=bool)
+    seen[breadth_first_order(graph, n, directed=True, return_predecessors=False)] = True
+    return seen[:n].reshape(h, w)
+
+
 def _padded(mask: np.ndarray) -> np.ndarray:
     out = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), dtype=bool)
     out[1:-1, 1:-1] = mask

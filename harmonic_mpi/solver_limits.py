@@ -18,3 +18,12 @@ LEVEL_RESTART_CYCLES = 200    # multigrid cycles of one level before it starts a
 # 16000 cells takes about 20 ms, one cycle of 60000 about 15
 LEVEL_DIRECT_BELOW = 16_000
 DIRECT_POLISH = 1000          # Gauss-Seidel sweeps at most after a direct solve above tol
+
+
+def direct_serves(blocked, solver: str) -> bool:
+    """A solve by ``solver`` on this grid is one LU: multigrid's own coarsest level
+    (at most DIRECT_BELOW relaxing cells, counted here as free cells, an upper
+    bound) or ``direct`` on as small a grid.  Such a plan runs numba's twins
+    (``jit.without_numba``): numba's load would cost more than the whole plan."""
+    import numpy as np
+    return solver in ("multigrid", "direct") and int(np.count_nonzero(~np.asarray(blocked))) <= DIRECT_BELOW

@@ -17,6 +17,7 @@ from solvers_maps import largest_component
 
 STARTUP_IMPORT_TARGET_S = 0.3       # import harmonic_mpi.cli.plan
 STARTUP_PLAN_TARGET_S = 0.5         # harmonic-plan on a 256 x 256 map, wall, warm caches
+STARTUP_RSS_TARGET_MB = 120.0       # ... and its peak resident memory
 STARTUP_MAP = "Berlin_1_256"        # else a generated 256 x 256 map
 STARTUP_RUNS = 5
 UNREACHABLE_TARGET_S = 1.0          # plan() answers an unconnected start (was a test's check)
@@ -84,18 +85,41 @@ def plan_wall_seconds(path, start, goal, runs: int = STARTUP_RUNS) -> dict:
     import subprocess
     cmd = [sys.executable, "-m", "harmonic_mpi.cli.plan", str(path), "--start", *map(str, start),
            "--goal", *map(str, goal)]
-    walls, solves = [], []
+    walls, solves, rss = [], [], []
     for n in range(runs + 1):
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=_tree_env(), timeout=300)
+        code, out, err, peak_mb = _run_measured(cmd)
         wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            raise RuntimeError(f"harmonic-plan exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
+        if code != 0:
+            raise RuntimeError(f"harmonic-plan exit {code}: {err.strip()[-300:]}")
         if n:                                   # the first run warms the caches
             walls.append(wall)
-            solves.append(json.loads(proc.stdout)["solve_seconds"])
+            solves.append(json.loads(out)["solve_seconds"])
+            rss.append(peak_mb)
     return {"runs": runs, "wall_min_seconds": min(walls), "wall_median_seconds": statistics.median(walls),
-            "solve_seconds_median": statistics.median(solves)}
+            "solve_seconds_median": statistics.median(solves), "peak_rss_mb_max": max(rss)}
+
+
+def _run_measured(cmd, timeout: float = 300.0):
+    """(exit status, stdout, stderr, peak RSS in MB) of one process, its own RSS from
+    wait4 (not the largest of every child this process has had)."""
+    import subprocess
+    import threading
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_tree_env())
+    err = []
+    reader = threading.Thread(target=lambda: err.append(proc.stderr.read()), daemon=True)
+    reader.start()
+    timer = threading.Timer(timeout, proc.kill)
+    timer.start()
+    try:
+        out = proc.stdout.read()
+        _, status, usage = os.wait4(proc.pid, 0)
+    finally:
+        timer.cancel()
+    reader.join(10)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, out, "".join(err), usage.ru_maxrss / 1024.0
 
 
 def unreachable_seconds() -> float:
@@ -122,6 +146,21 @@ def bench_startup(maps_dir: Path) -> dict:
     plan.update(map=name, start=list(start), goal=list(goal))
     return {"import": imp, "plan_256": plan, "unreachable_plan_seconds": unreachable_seconds(),
             "targets": {"import_seconds_max": STARTUP_IMPORT_TARGET_S,
+                        "plan_peak_rss_mb_max": STARTUP_RSS_TARGET_MB,
+                        "rss_pass": plan["peak_rss_mb_max"] <= STARTUP_RSS_TARGET_MB,
                         "import_pass": imp["min_seconds"] <= STARTUP_IMPORT_TARGET_S,
                         "plan_wall_seconds_max": STARTUP_PLAN_TARGET_S,
                         "plan_pass": plan["wall_median_seconds"] <= STARTUP_PLAN_TARGET_S}}
+
+
+if __name__ == "__main__":       # the section alone: python scripts/solvers_startup.py [--json F]
+    import argparse
+    import json
+    ap = argparse.ArgumentParser(prog="solvers_startup.py", description="bench_solvers' startup section alone")
+    ap.add_argument("--maps", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai")
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args()
+    text = json.dumps(bench_startup(a.maps), indent=1)
+    if a.json:
+        a.json.write_text(text + "\n")
+    print(text)

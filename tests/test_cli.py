@@ -206,8 +206,9 @@ def test_window_room_graph_from_a_file(tmp_path):
 
 def test_startup_imports_only_what_the_command_uses():
     """Importing harmonic-plan loads none of numba, scipy, matplotlib, mpi4py (their
-    imports are most of a small plan's wall time); a plain plan then loads numba and
-    scipy (the direct solver) but not matplotlib or mpi4py."""
+    imports are most of a small plan's wall time); a plain plan that one LU serves
+    then loads scipy (the direct solver) but not numba (its twins run,
+    ``jit.without_numba``), matplotlib or mpi4py; one that relaxes loads numba."""
     heavy = ("numba", "scipy", "matplotlib", "mpi4py")
     probe = "import sys; print(sorted(m for m in {!r} if m in sys.modules))".format(heavy)
     code = "import harmonic_mpi.cli.plan; " + probe
@@ -215,6 +216,10 @@ def test_startup_imports_only_what_the_command_uses():
     assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
     code = ("from harmonic_mpi.cli.plan import main\n"
             f"main([{str(OFFICE)!r}, '--start', '3', '3', '--goal', '90', '60'])\n" + probe)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "['scipy']", out.stdout
+    code = code.replace("'60'])", "'60', '--solver', 'sor'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "['numba', 'scipy']", out.stdout

@@ -19,12 +19,14 @@ from ..anytime import LEVEL_SOLVERS, RULES, AnytimePlanner, pyramid
 from ..anytime.planner import EXACT
 from ..errors import ArgumentParser as _Parser, UserError
 from ..estimate import ESTIMATES
+from ..jit import without_numba
 from ..lines import write_line
 from ..maps import inflate, load_map
 from ..mpi.balance import BALANCE_MODES
 from ..mpi.config import LEVEL_RANKS        # loads no MPI: mpi4py only under mpiexec
 from ..paths import plan as make_plan
 from ..problem import Problem
+from ..solver_limits import direct_serves
 from ..solvers import DEFAULT_SOLVER, SOLVERS, SolveResult, solve
 from ..window import SlidingWindow
 from ..windowed import window_goals
@@ -205,7 +207,10 @@ def _setup(args):
     scene = _Scene(grid, start, goal)
     if args.window:
         _place_window(args, scene)
-    scene.problem = Problem.build(scene.local.blocked, scene.goals, kernel=args.kernel)
+    # one LU serves: the whole plan without numba, whose load is most of its time
+    scene.quick = args.levels == 1 and direct_serves(scene.local.blocked, args.solver)
+    with without_numba(scene.quick):
+        scene.problem = Problem.build(scene.local.blocked, scene.goals, kernel=args.kernel)
     return scene
 
 
@@ -219,6 +224,7 @@ class _Scene:
         self.local_start, self.goals = start, [goal]
         self.goal_in_window = True
         self.problem = None
+        self.quick = False              # one LU serves: planned without numba (``direct_serves``)
 
     def to_global(self, x, y):
         return x + self.origin[0], y + self.origin[1]
@@ -280,17 +286,20 @@ def run(args) -> int:
     args.solver = args.solver or DEFAULT_SOLVER
     scene = _setup(args)
     run = PlanRun()
-    if scene.problem.reachable(*scene.local_start):   # answered before any solve if not
-        from ..kernels.compile_clock import compile_clock
-        with compile_clock() as compiling:            # first use in a fresh install
-            if args.levels > 1:
-                run = _solve_levels(args, scene)
-            else:
-                run = PlanRun(solve(scene.problem, args.solver, **_solver_options(args)))
-        run.compile_seconds = compiling.seconds
-        if run.result is not None:                  # compiling is not solving
-            run.result.seconds = max(0.0, run.result.seconds - compiling.seconds)
-    return _report(args, scene, run)
+    with without_numba(scene.quick):
+        if scene.quick and scene.problem.reachable(*scene.local_start):
+            run = PlanRun(solve(scene.problem, args.solver, backend="numpy", **_solver_options(args)))
+        elif scene.problem.reachable(*scene.local_start):   # answered before any solve if not
+            from ..kernels.compile_clock import compile_clock
+            with compile_clock() as compiling:            # first use in a fresh install
+                if args.levels > 1:
+                    run = _solve_levels(args, scene)
+                else:
+                    run = PlanRun(solve(scene.problem, args.solver, **_solver_options(args)))
+            run.compile_seconds = compiling.seconds
+            if run.result is not None:                  # compiling is not solving
+                run.result.seconds = max(0.0, run.result.seconds - compiling.seconds)
+        return _report(args, scene, run)
 
 
 def _solve_levels(args, scene):

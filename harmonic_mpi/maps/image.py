@@ -2,19 +2,24 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from PIL import Image
 
 from harmonic_mpi.errors import MapError, UserError
 from harmonic_mpi.maps.grid import OccupancyGrid
 
+if TYPE_CHECKING:
+    from PIL import Image
 
-def open_image(path: Path, context: str = "") -> Image.Image:
+
+def open_image(path: Path, context: str = "") -> "Image.Image":
     """Open and decode an image with Pillow, or raise a one-line MapError.
 
     ``context`` prefixes the message (e.g. the YAML file that names the image).
+    Pillow is imported here: a Moving AI map or an array needs none of it.
     """
+    from PIL import Image
     where = f"{context}: " if context else ""
     try:
         with Image.open(path) as img:
@@ -51,7 +56,7 @@ def load_image(path, threshold: float = 0.5, unknown_blocked: bool = True) -> Oc
                                "unknown_cells": int(unknown.sum())})
 
 
-def _transparent(img: Image.Image) -> np.ndarray:
+def _transparent(img: "Image.Image") -> np.ndarray:
     if img.mode in ("RGBA", "LA", "PA") or "transparency" in img.info:
         return np.asarray(img.convert("RGBA"))[..., 3] == 0
     return np.zeros((img.height, img.width), dtype=bool)

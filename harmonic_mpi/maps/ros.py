@@ -17,14 +17,17 @@ from __future__ import annotations
 import math
 from numbers import Real
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
-from PIL import Image
 
 from harmonic_mpi.errors import MapError
 from harmonic_mpi.maps.grid import OccupancyGrid
 from harmonic_mpi.maps.image import open_image
+
+if TYPE_CHECKING:
+    from PIL import Image
 
 MODES = ("trinary", "scale", "raw")
 
