@@ -3,7 +3,8 @@ foxglove-sdk's WebSocket server with the channels and schemas of the recording
 (docs/recording.md, "Live").
 
 ``LiveServer`` is the recorder with a server where the file was: the same
-conversions, into a context of its own whose sink is the server.  A viewer that
+conversions, into a context of its own whose sink is the server, made only for the
+channels a viewer subscribes to.  A viewer that
 connects late would miss what is sent once (the map) or only on change (the sonar
 map, a converged field), so a new subscription has those sent again, stamped now.
 
@@ -71,6 +72,24 @@ class LiveServer(Recorder):
                 if kind in self._latched and self._latched[kind] is not msg:
                     super().send({**self._latched[kind], "unix": now})
         super().send(msg)
+
+    def _wants(self, topic: str, make_channel) -> bool:
+        """Only what a viewer subscribes to is converted: the channel is made (and so
+        advertised) on first use, and the SDK's ``has_sinks`` is true while a client
+        is subscribed to it."""
+        super()._wants(topic, make_channel)
+        return self._channels[topic].has_sinks()
+
+    def wants_field(self, level: int, steering: bool) -> bool:
+        """Is a level's field worth asking the planner for (``PlannerWatch``'s thread)?
+        While a viewer subscribes to its channel, or to the descent path that the
+        steering level's field gives; and until its channel is made, since only a
+        made channel is advertised."""
+        ch = self._channels.get(f"/field/level_{level}")
+        if ch is None or ch.has_sinks():
+            return True
+        path = self._channels.get("/paths/descent")
+        return steering and (path is None or path.has_sinks())
 
     def flush(self) -> None:
         """Nothing held: each message went to the viewers as it came."""

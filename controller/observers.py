@@ -54,9 +54,10 @@ class Observers:
             self.live_url = server.url
         if record or foxglove:
             from .watch import PlannerWatch
-            # a recording needs less than a live page: fewer requests, less to convert
+            # a recording needs less than a live page: fewer requests, less to convert;
+            # live alone, only the fields a viewer subscribes to
             self.watch = PlannerWatch(ctl.args.planner, curve=curve, status_hz=2.0, field_hz=1.0,
-                                      pyramid_s=5.0)
+                                      pyramid_s=5.0, wants=None if record else server.wants_field)
 
     def __bool__(self) -> bool:
         return bool(self.sinks)

@@ -186,11 +186,17 @@ class Recorder:
     # -- channels -----------------------------------------------------------------------
 
     def _log(self, topic: str, make_channel, message, ns: int) -> None:
-        ch = self._channels.get(topic)
-        if ch is None:
-            ch = self._channels[topic] = make_channel(topic)
-        ch.log(message, log_time=ns)
+        self._wants(topic, make_channel)
+        self._channels[topic].log(message, log_time=ns)
         self.counts[topic] += 1
+
+    def _wants(self, topic: str, make_channel) -> bool:
+        """Is ``topic``'s message to be made now?  Its channel is made on first use (a
+        live server advertises it then); a file wants every message.  The live server
+        wants only what a viewer subscribes to (``LiveServer._wants``)."""
+        if topic not in self._channels:
+            self._channels[topic] = make_channel(topic)
+        return True
 
     def _json_channel(self, schema):
         return lambda topic: foxglove.Channel(topic, schema=schema, context=self._ctx)
@@ -204,11 +210,15 @@ class Recorder:
         h, w = msg["shape"]
         res, origin = float(msg["resolution"]), (float(msg["origin"][0]), float(msg["origin"][1]))
         self.map_info = {"shape": (int(h), int(w)), "resolution": res, "origin": origin}
+        if not self._wants("/map", self._proto(C.GridChannel)):
+            return
         cells = unpack_bits(msg["blocked"], (h, w)).astype(np.uint8) * OCCUPIED
         self._log("/map", self._proto(C.GridChannel),
                   _grid(ns, cells, res, origin, "occupancy", NUMERIC.Uint8), ns)
 
     def _sonar_map(self, msg, ns):
+        if not self._wants("/sonar_map", self._proto(C.GridChannel)):
+            return
         logodds = frames.unpack_logodds(msg).astype("<f4")
         self._log("/sonar_map", self._proto(C.GridChannel),
                   _grid(ns, logodds, msg["resolution"], msg["origin"], "log_odds", NUMERIC.Float32), ns)
@@ -220,6 +230,8 @@ class Recorder:
             self.skipped["field before map"] += 1
             return
         level, (fh, fw), (col, row) = int(msg["level"]), msg["shape"], msg["origin"]
+        if not self._wants(f"/field/level_{level}", self._proto(C.GridChannel)):
+            return
         key = (msg["log_v"], tuple(msg["shape"]), tuple(msg["origin"]))
         if self._fields.get(level) == key:      # unchanged (converged): the last one stands
             self.skipped["field unchanged"] += 1
@@ -233,10 +245,14 @@ class Recorder:
                   _grid(ns, log_v, msg["resolution"], corner, "log_v", NUMERIC.Float32), ns)
 
     def _path(self, msg, ns):
+        if not self._wants("/paths/descent", self._proto(C.PosesInFrameChannel)):
+            return
         self._log("/paths/descent", self._proto(C.PosesInFrameChannel),
                   M.PosesInFrame(timestamp=_stamp(ns), frame_id=WORLD, poses=_along(msg["points"])), ns)
 
     def _planner(self, msg, ns):
+        if not self._wants("/planner/status", self._json_channel(STATUS_SCHEMA)):
+            return
         self._log("/planner/status", self._json_channel(STATUS_SCHEMA),
                   _json({"status": msg.get("status"), "error": msg.get("error")}), ns)
 
@@ -246,18 +262,20 @@ class Recorder:
         rule = _json({k: v for k, v in msg.items() if k not in FRAME_SKIP})
         pose = msg.get("pose")
         if pose is None:                    # no telemetry yet: nothing to place
-            self._log("/controller/rule", self._json_channel(RULE_SCHEMA), rule, ns)
+            if self._wants("/controller/rule", self._json_channel(RULE_SCHEMA)):
+                self._log("/controller/rule", self._json_channel(RULE_SCHEMA), rule, ns)
             return
         x, y, th = (float(c) for c in pose)
         stamp = _stamp(ns)
-        out = [("/controller/rule", self._json_channel(RULE_SCHEMA), rule),
-               ("/robot/pose", self._proto(C.PoseInFrameChannel),
-                M.PoseInFrame(timestamp=stamp, frame_id=WORLD, pose=_pose(x, y, th))),
-               ("/tf", self._proto(C.FrameTransformChannel),
-                M.FrameTransform(timestamp=stamp, parent_frame_id=WORLD, child_frame_id=ROBOT,
-                                 translation=M.Vector3(x=x, y=y, z=0.0), rotation=_yaw(th)))]
+        makers = [("/controller/rule", self._json_channel(RULE_SCHEMA), lambda: rule),
+                  ("/robot/pose", self._proto(C.PoseInFrameChannel),
+                   lambda: M.PoseInFrame(timestamp=stamp, frame_id=WORLD, pose=_pose(x, y, th))),
+                  ("/tf", self._proto(C.FrameTransformChannel),
+                   lambda: M.FrameTransform(timestamp=stamp, parent_frame_id=WORLD, child_frame_id=ROBOT,
+                                            translation=M.Vector3(x=x, y=y, z=0.0), rotation=_yaw(th)))]
         if msg.get("sonar") is not None:
-            out.append(("/sonar", self._proto(C.LaserScanChannel), _scan(msg, stamp)))
+            makers.append(("/sonar", self._proto(C.LaserScanChannel), lambda: _scan(msg, stamp)))
+        out = [(topic, make, build()) for topic, make, build in makers if self._wants(topic, make)]
         for topic, make, m in out:
             self._log(topic, make, m, ns)
         self._extend_trajectory(x, y, th)
@@ -278,6 +296,8 @@ class Recorder:
 
     def _write_trajectory(self, ns):
         self._trajectory_ns, self._trajectory_dirty = ns, False
+        if not self._wants("/paths/trajectory", self._proto(C.PosesInFrameChannel)):
+            return
         poses = [_pose(x, y, th) for x, y, th in self.trajectory]
         self._log("/paths/trajectory", self._proto(C.PosesInFrameChannel),
                   M.PosesInFrame(timestamp=_stamp(ns), frame_id=WORLD, poses=poses), ns)

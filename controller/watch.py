@@ -74,8 +74,11 @@ def field_path(field: dict, map_info: dict, pose) -> list:
 
 class PlannerWatch:
     def __init__(self, endpoint: str, curve=None, status_hz: float = 4.0, field_hz: float = 2.0,
-                 pyramid_s: float = 2.0, timeout: float = 1.0, context=None):
+                 pyramid_s: float = 2.0, timeout: float = 1.0, context=None, wants=None):
         self.endpoint, self.curve, self.context = endpoint, curve, context
+        # wants(level, steering): is that level's field to be asked for now?  (A live
+        # server wants only what a viewer would see: ``LiveServer.wants_field``)
+        self.wants = wants or (lambda level, steering: True)
         self.periods = {"status": 1 / status_hz, "field": 1 / field_hz, "pyramid": pyramid_s}
         self.timeout = timeout
         self.out = deque(maxlen=BACKLOG)
@@ -154,7 +157,7 @@ class PlannerWatch:
                     if next_pyramid == level:
                         next_pyramid = (next_pyramid + 1) % levels
                     wanted.append(next_pyramid)
-                for k in wanted:
+                for k in [k for k in wanted if self.wants(k, k == level)]:
                     f = self._ask(client, "get_field", level=k)
                     if f is None:
                         continue

@@ -92,6 +92,30 @@ def test_a_viewer_that_comes_late_still_gets_the_map():
     assert grid.timestamp.seconds >= int(asked) - 1    # stamped anew, not at T0 (2023)
 
 
+def test_only_what_a_viewer_subscribes_to_is_converted():
+    """With nobody subscribed, every channel is advertised and nothing converted; a
+    viewer of the pose alone gets poses converted, the scans and fields still not; a
+    level's field is asked of the planner only while its channel (or, for the
+    steering level, the descent path) is subscribed, or not advertised yet."""
+    server = LiveServer("127.0.0.1:0")
+    stop = threading.Event()
+    try:
+        assert server.wants_field(0, True) and server.wants_field(1, False)   # no channel yet
+        for m in synthetic_run(30):
+            server.send({**m, "unix": time.time()})
+        assert {"/robot/pose", "/sonar", "/field/level_0", "/field/level_1"} <= set(server._channels)
+        assert sum(server.counts.values()) == 0
+        assert not server.wants_field(0, True) and not server.wants_field(1, False)
+        _serve(server, [], stop=stop)
+        got = watch(server.url, ["/robot/pose"], want={"/robot/pose": 5}, timeout=20)
+    finally:
+        stop.set()
+        server.close()
+    assert len(got["messages"]["/robot/pose"]) >= 5
+    assert server.counts["/robot/pose"] >= 5 and server.counts["/sonar"] == 0
+    assert server.counts["/field/level_0"] == 0 and server.counts["/tf"] == 0
+
+
 def test_a_port_in_use_is_one_line():
     server = LiveServer("127.0.0.1:0")
     try:

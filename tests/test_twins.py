@@ -68,7 +68,8 @@ def test_a_plan_without_numba_is_the_compiled_plan():
     with without_numba():
         quick = api.plan(grid, (3, 3), (90, 60), solver="direct")
     slow = api.plan(grid, (3, 3), (90, 60), solver="direct")
-    assert quick.path == slow.path and quick.smooth_path == pytest.approx(slow.smooth_path, abs=1e-9)
+    assert quick.path == slow.path and len(quick.smooth_path) == len(slow.smooth_path)
+    assert np.allclose(np.array(quick.smooth_path), np.array(slow.smooth_path), rtol=0, atol=1e-9)
     open_ = np.isfinite(slow.log_v)
     assert np.array_equal(np.isfinite(quick.log_v), open_)
     assert np.allclose(quick.log_v[open_], slow.log_v[open_], rtol=1e-10, atol=1e-12)
