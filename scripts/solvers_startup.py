@@ -1,6 +1,7 @@
 """bench_solvers' ``startup`` section: the seconds ``python -X importtime`` gives
-``import harmonic_mpi.cli.plan``, the wall time of a ``harmonic-plan`` subprocess on
-a 256 x 256 map with warm kernel caches, and the time to answer a start that is not
+``import harmonic_mpi.cli.plan``, the wall time and peak RSS of a ``harmonic-plan``
+subprocess on a 256 x 256 map with warm kernel caches, the time a
+``harmonic-planner`` takes to serve, and the time to answer a start that is not
 connected to the goal."""
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from solvers_maps import largest_component
 STARTUP_IMPORT_TARGET_S = 0.3       # import harmonic_mpi.cli.plan
 STARTUP_PLAN_TARGET_S = 0.5         # harmonic-plan on a 256 x 256 map, wall, warm caches
 STARTUP_RSS_TARGET_MB = 120.0       # ... and its peak resident memory
+SERVING_TARGET_S = 1.5              # harmonic-planner on the office map: its "serving" line, warm
 STARTUP_MAP = "Berlin_1_256"        # else a generated 256 x 256 map
 STARTUP_RUNS = 5
 UNREACHABLE_TARGET_S = 1.0          # plan() answers an unconnected start (was a test's check)
@@ -122,6 +124,36 @@ def _run_measured(cmd, timeout: float = 300.0):
     return proc.returncode, out, "".join(err), usage.ru_maxrss / 1024.0
 
 
+def serving_seconds(runs: int = STARTUP_RUNS) -> dict:
+    """Seconds from starting ``harmonic-planner`` on the bundled office map (port 0) to
+    its ``serving`` line on stderr, after one start that warms the caches; each
+    planner is stopped with SIGTERM once it serves."""
+    import subprocess
+    office = Path(__file__).resolve().parents[1] / "harmonic_mpi" / "data" / "office.map"
+    cmd = [sys.executable, "-m", "harmonic_mpi.cli.serve", "--bind", "tcp://127.0.0.1:0", "--map", str(office)]
+    walls = []
+    for n in range(runs + 1):
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                env=_tree_env())
+        try:
+            line = proc.stderr.readline()        # the first line: serving, or the error
+            wall = time.perf_counter() - t0
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if "serving" not in line:
+            raise RuntimeError(f"harmonic-planner did not serve: {line.strip()[-300:]}")
+        if n:
+            walls.append(wall)
+    return {"map": office.name, "runs": runs, "serving_min_seconds": min(walls),
+            "serving_median_seconds": statistics.median(walls)}
+
+
 def unreachable_seconds() -> float:
     """plan() for a start on the other side of a wall: answered without a solve."""
     from harmonic_mpi.paths import plan
@@ -143,12 +175,16 @@ def bench_startup(maps_dir: Path) -> dict:
         path, name, start, goal = startup_map(maps_dir, Path(tmp))
         plan = plan_wall_seconds(path, start, goal)
     imp = import_seconds("harmonic_mpi.cli.plan")
+    serving = serving_seconds()
     plan.update(map=name, start=list(start), goal=list(goal))
-    return {"import": imp, "plan_256": plan, "unreachable_plan_seconds": unreachable_seconds(),
+    return {"import": imp, "plan_256": plan, "planner_serving": serving,
+            "unreachable_plan_seconds": unreachable_seconds(),
             "targets": {"import_seconds_max": STARTUP_IMPORT_TARGET_S,
                         "plan_peak_rss_mb_max": STARTUP_RSS_TARGET_MB,
                         "rss_pass": plan["peak_rss_mb_max"] <= STARTUP_RSS_TARGET_MB,
                         "import_pass": imp["min_seconds"] <= STARTUP_IMPORT_TARGET_S,
+                        "serving_seconds_max": SERVING_TARGET_S,
+                        "serving_pass": serving["serving_median_seconds"] <= SERVING_TARGET_S,
                         "plan_wall_seconds_max": STARTUP_PLAN_TARGET_S,
                         "plan_pass": plan["wall_median_seconds"] <= STARTUP_PLAN_TARGET_S}}
 
