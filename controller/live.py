@@ -77,8 +77,7 @@ class LiveServer(Recorder):
         """Only what a viewer subscribes to is converted: the channel is made (and so
         advertised) on first use, and the SDK's ``has_sinks`` is true while a client
         is subscribed to it."""
-        super()._wants(topic, make_channel)
-        return self._channels[topic].has_sinks()
+        return self._channel(topic, make_channel).has_sinks()
 
     def wants_field(self, level: int, steering: bool) -> bool:
         """Is a level's field worth asking the planner for (``PlannerWatch``'s thread)?

@@ -186,16 +186,20 @@ class Recorder:
     # -- channels -----------------------------------------------------------------------
 
     def _log(self, topic: str, make_channel, message, ns: int) -> None:
-        self._wants(topic, make_channel)
-        self._channels[topic].log(message, log_time=ns)
+        self._channel(topic, make_channel).log(message, log_time=ns)
         self.counts[topic] += 1
 
+    def _channel(self, topic: str, make_channel):
+        """``topic``'s channel, made on first use (a live server advertises it then)."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._channels[topic] = make_channel(topic)
+        return ch
+
     def _wants(self, topic: str, make_channel) -> bool:
-        """Is ``topic``'s message to be made now?  Its channel is made on first use (a
-        live server advertises it then); a file wants every message.  The live server
-        wants only what a viewer subscribes to (``LiveServer._wants``)."""
-        if topic not in self._channels:
-            self._channels[topic] = make_channel(topic)
+        """Is ``topic``'s message to be made now?  A file wants every one; the live
+        server only what a viewer subscribes to (``LiveServer._wants``)."""
+        self._channel(topic, make_channel)
         return True
 
     def _json_channel(self, schema):

@@ -287,9 +287,11 @@ def run(args) -> int:
     scene = _setup(args)
     run = PlanRun()
     with without_numba(scene.quick):
-        if scene.quick and scene.problem.reachable(*scene.local_start):
+        if not scene.problem.reachable(*scene.local_start):   # answered before any solve
+            pass
+        elif scene.quick:                                   # no numba, so no compile to time
             run = PlanRun(solve(scene.problem, args.solver, backend="numpy", **_solver_options(args)))
-        elif scene.problem.reachable(*scene.local_start):   # answered before any solve if not
+        else:
             from ..kernels.compile_clock import compile_clock
             with compile_clock() as compiling:            # first use in a fresh install
                 if args.levels > 1:
