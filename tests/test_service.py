@@ -287,14 +287,24 @@ def test_bad_arguments_exit_1_with_one_line(args, words):
     assert len(lines) == 1 and lines[0].startswith("harmonic-planner: error:") and words in lines[0]
 
 
-def _wait_refused(sock, timeout=10.0):
-    """Until ``sock`` has no peer to send to: the service refused its CURVE handshake,
-    and the DEALER is no longer writable."""
-    deadline = time.monotonic() + timeout
-    while sock.poll(0, zmq.POLLOUT):
-        if time.monotonic() > deadline:
-            pytest.fail(f"the service did not refuse the handshake within {timeout:g} s")
-        time.sleep(0.01)
+class _Watched(zmq.Context):
+    """A context whose every socket has a monitor of its CURVE refusals from the start,
+    attached before its connect: ``refused(timeout)`` waits for the first."""
+    _monitors: list
+
+    def socket(self, socket_type, **kw):
+        sock = super().socket(socket_type, **kw)
+        if socket_type == zmq.DEALER:           # not the monitor's own PAIR
+            self._monitors = getattr(self, "_monitors", [])
+            self._monitors.append(sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_FAILED_AUTH))
+        return sock
+
+    def refused(self, timeout: float) -> bool:
+        from zmq.utils.monitor import recv_monitor_message
+        mon = self._monitors[0]
+        if not mon.poll(int(timeout * 1e3)):
+            return False
+        return recv_monitor_message(mon)["event"] == zmq.EVENT_HANDSHAKE_FAILED_AUTH
 
 
 def _asks(client, kind: str, timeout: float) -> list:
@@ -332,13 +342,17 @@ def test_curve_admits_only_authorised_clients(tmp_path, planner):
                 with pytest.raises(PlannerTimeout):
                     other.request("status")
         assert c.request("status")["requests"]["status"] == seen + 1   # only alice's got in
-        # a refused client that asks only once its handshake has failed: its socket has
-        # no peer left, and a plain send there blocked for good (once in CI, by chance)
-        late = p.client(curve=mallory, timeout=0.3, retries=2)
-        _wait_refused(late.sock)
+        # a refused client that asks only once its handshake has failed.  libzmq most
+        # often drops the DEALER's pipe then, so a send has no peer (a plain send there
+        # blocked for good, once in CI); under load it sometimes keeps the pipe, with
+        # no reconnect (5 of 25 runs beside three busy loops).  Either way: a timeout.
+        watched = _Watched()
+        late = p.client(curve=mallory, timeout=0.3, retries=2, context=watched)
+        assert watched.refused(timeout=10.0), "the service did not refuse the handshake"
         got = _asks(late, "status", timeout=10.0)
         assert got and isinstance(got[0], PlannerTimeout), got or "the request hung"
         late.close()
+        watched.destroy(linger=0)
         c.close()
     finally:
         p.stop()

@@ -220,3 +220,33 @@ def test_client_retries_then_gives_up():
     with PlannerClient(endpoint, timeout=0.1, retries=2) as c:   # nobody there now
         with pytest.raises(PlannerTimeout, match="after 2 tries"):
             c.request("status")
+
+
+def test_a_client_with_no_peer_times_out_instead_of_blocking():
+    """A DEALER with no pipe (what a refused CURVE handshake most often leaves) blocks
+    a plain send for good; the client's try must end at its timeout all the same."""
+    ctx = zmq.Context()
+    ctx.setsockopt(zmq.IMMEDIATE, 1)         # no pipe until a connection is made
+    probe = ctx.socket(zmq.ROUTER)
+    port = probe.bind_to_random_port("tcp://127.0.0.1")
+    probe.close(linger=0)                    # a port with nobody behind it
+    out = []
+    try:
+        c = PlannerClient(f"tcp://127.0.0.1:{port}", timeout=0.2, retries=2, context=ctx)
+        assert not c.sock.poll(0, zmq.POLLOUT)   # the state meant: no peer to send to
+        t = threading.Thread(target=lambda: out.append(_raised(c.request, "status")),
+                             daemon=True)
+        t.start()
+        t.join(10.0)
+        assert out, "the request blocked"
+        assert isinstance(out[0], PlannerTimeout) and "after 2 tries" in str(out[0])
+        c.close()
+    finally:
+        ctx.destroy(linger=0)
+
+
+def _raised(f, *args):
+    try:
+        return f(*args)
+    except Exception as e:                   # noqa: BLE001 (what it raised is the answer)
+        return e
