@@ -255,3 +255,66 @@ def test_a_direct_solve_out_of_memory_falls_back_to_the_cycles_with_a_note(extra
     assert out["solver"] == "multigrid" and out["converged"], out
     assert out["notes"] == ["direct: the sparse LU of 1006547 relaxing cells needs more memory "
                             "than this process may use"], out["notes"]
+
+
+def test_work_side_by_side_goes_to_the_caller_where_a_thread_cannot_start():
+    """``threads.side_by_side``: each item once, in order, on threads; where none can
+    start it all runs on the calling thread; the first error is raised."""
+    import threading
+    from harmonic_mpi.multigrid.threads import side_by_side
+    seen = []
+
+    def square(k):
+        seen.append((k, threading.current_thread().name))   # idents are reused
+        return k * k
+    assert side_by_side(square, range(7), 3) == [k * k for k in range(7)]
+    assert sorted(k for k, _ in seen) == list(range(7)) and len({t for _, t in seen}) == 3
+    assert side_by_side(square, [5], 3) == [25] and side_by_side(square, [], 3) == []
+    with pytest.raises(ZeroDivisionError):
+        side_by_side(lambda k: 1 / (k - 4), range(7), 3)
+
+
+THREADLESS = """
+import json, resource, threading, numpy as np
+from harmonic_mpi.maps.synthetic import rooms
+from harmonic_mpi.multigrid import hierarchy
+from harmonic_mpi.multigrid.threads import side_by_side
+from harmonic_mpi.problem import Problem
+from harmonic_mpi.solvers import solve
+b = rooms(1024, seed=0)
+free = np.argwhere(~b)
+p = Problem.build(b, [tuple(int(v) for v in free[-1][::-1])])
+runs = len(hierarchy._ranges(int((~b).sum()) // 4))
+threaded = solve(p, "multigrid", direct_below=0)
+threading.stack_size(1 << 30)          # a thread now asks for 1 GiB of address space
+vm = int(open("/proc/self/status").read().split("VmSize:")[1].split()[0]) * 1024
+resource.setrlimit(resource.RLIMIT_AS, (vm + (512 << 20), resource.RLIM_INFINITY))
+try:
+    threading.Thread(target=lambda: None).start()
+    can = True
+except RuntimeError:
+    can = False
+who = side_by_side(lambda k: threading.get_ident(), range(4), 4)
+held = solve(p, "multigrid", direct_below=0)
+print(json.dumps({"runs": runs, "thread_started": can, "main": who == [threading.get_ident()] * 4,
+                  "solver": held.solver, "notes": held.notes,
+                  "same": bool(np.array_equal(threaded.log_v, held.log_v, equal_nan=True))}))
+"""
+
+
+@pytest.mark.slow                      # two multigrid solves of a 1024^2 map: ~10 s
+def test_multigrid_where_no_thread_can_start_solves_the_same_field():
+    """Run AZ: under an address-space limit the set-up's threads could not start, and
+    multigrid failed over to SOR ("can't start new thread").  Now the set-up's work
+    stays on the calling thread, and the field is the same bits."""
+    import json
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", THREADLESS], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if out["runs"] < 2:
+        pytest.skip("one usable core: the multigrid set-up runs on no thread of its own")
+    assert not out["thread_started"] and out["main"], out      # the limit bites
+    assert out["solver"] == "multigrid" and out["notes"] == [] and out["same"], out

@@ -13,13 +13,13 @@ field and are rebuilt every cycle (``galerkin``).
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..jit import njit
 from ..kernels.layout import DI, DJ
+from .threads import side_by_side
 
 INTERNAL = 255      # slot of a coupling inside one aggregate
 DIRICHLET = 254     # slot of a coupling to a held cell (goal, patch border)
@@ -212,10 +212,7 @@ def _spread(fn, n: int) -> list:
     """``fn(lo, hi)`` over ``_ranges(n)``, side by side on threads (the loops are
     numba's with the GIL let go); the results in order."""
     runs = _ranges(n)
-    if len(runs) == 1:
-        return [fn(*runs[0])]
-    with ThreadPoolExecutor(len(runs)) as pool:
-        return list(pool.map(lambda r: fn(*r), runs))
+    return side_by_side(lambda r: fn(*r), runs, len(runs))
 
 
 def fine_pattern(links, agg, members, mptr):

@@ -23,12 +23,12 @@ arrives after the part's own entries (the *cross* values), and ``tpos`` points t
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..jit import njit
+from .threads import side_by_side
 
 # a level is relaxed on the slaves while it has at least this many nodes a part.
 # Measured (scripts/mg_threshold.py, rooms 4096^2, two slaves, best of two runs):
@@ -205,16 +205,15 @@ def plan_levels(levels, dec, distributed: int) -> list[dict]:
     plans = [{"levels": [], "first": owns[0][s], "gathered": owns[distributed][s]}
              for s in range(parts)]
     workers = max(1, min(parts, len(os.sched_getaffinity(0))))
-    with ThreadPoolExecutor(workers) as pool:
-        for j in range(distributed):
-            lv, owner = levels[j], owners[j]
-            rows = list(pool.map(lambda s: _part_rows(lv, owner, s, owns[j][s]), range(parts)))
-            node_at = _positions(owns[j], lv.n)          # a node's id in its owner's numbering
-            entry_at = _positions([r[1] for r in rows], lv.indices.shape[0])
-            made = pool.map(lambda s: _part_level(levels, j, owners, owns, rows[s], s, node_at,
-                                                  entry_at), range(parts))
-            for s, pl in enumerate(made):
-                plans[s]["levels"].append(pl)
+    for j in range(distributed):
+        lv, owner = levels[j], owners[j]
+        rows = side_by_side(lambda s: _part_rows(lv, owner, s, owns[j][s]), range(parts), workers)
+        node_at = _positions(owns[j], lv.n)          # a node's id in its owner's numbering
+        entry_at = _positions([r[1] for r in rows], lv.indices.shape[0])
+        made = side_by_side(lambda s: _part_level(levels, j, owners, owns, rows[s], s, node_at,
+                                                  entry_at), range(parts), workers)
+        for s, pl in enumerate(made):
+            plans[s]["levels"].append(pl)
     # the send lists above are in the sender's numbering, but were filed under the
     # receiver: hand each to the part that sends it
     for j in range(distributed):
