@@ -51,6 +51,9 @@ PROG = "soak"
 START = (1.0, 6.0)                 # spott-demo's start (controller/demo.py)
 ARRIVED_M = 0.35
 BOXED_S, OBSTACLE_EVERY_S, OBSTACLE_FOR_S = 20.0, 45.0, 30.0
+# no kill in a run's last 30 s: its restart would miss the summary (the third hour's
+# run killed a slave at 3600 s, and its summary had no supervisor status)
+KILL_LAST_S = 30.0
 CLEARANCE_M = 0.5                  # a goal this far from every wall
 RSS_GROWTH, RSS_GROWTH_MB = 0.05, 20.0
 GOAL_LIMIT_S = 180.0               # a reachable goal reached within this (a drive takes < 60 s)
@@ -197,7 +200,7 @@ def drive(args, tmp: Path) -> dict:
                                 "robot": [round(v, 3) for v in pose] if pose else None,
                                 "rule": f.get("rule") if f else None})
                 next_sample += args.sample_every
-            if now >= next_kill:
+            if now >= next_kill and now < t0 + args.minutes * 60 - KILL_LAST_S:
                 victim = rank_workers(demo.pid).get(int(rng.integers(1, args.ranks)))
                 if victim is not None:
                     os.kill(victim, signal.SIGKILL)
