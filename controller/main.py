@@ -227,6 +227,14 @@ class Controller:
 
     # -- output ---------------------------------------------------------------------
 
+    def learn(self, pose, sonar):
+        """One ring of sonar into the map database: (cells to add, cells to clear) at
+        the planner (``_obstacle_changes``)."""
+        ranges, bearings, self.echoes, clear = self.sonar_filter.unexplained(pose, sonar)
+        self.mapdb.integrate(pose, ranges, bearings,
+                             mount_radius=MOUNT_RADIUS + self.mapdb.res * ECHO_DEPTH, clear=clear)
+        return self._obstacle_changes()
+
     def _obstacle_changes(self):
         """The cells to tell the planner of: discovered cells that are confident
         (log-odds >= SEND_LOGODDS) and not next to the a-priori map (those are echoes of
@@ -338,10 +346,7 @@ class Controller:
         if self.tele_new:
             self.tele_new = False
             pose = self.tele["pose"]
-            ranges, bearings, self.echoes = self.sonar_filter.unexplained(pose, self.tele["sonar"])
-            self.mapdb.integrate(pose, ranges, bearings,
-                                 mount_radius=MOUNT_RADIUS + self.mapdb.res * ECHO_DEPTH)
-            added, cleared = self._obstacle_changes()
+            added, cleared = self.learn(pose, self.tele["sonar"])
             if self.link.up:
                 if added:
                     self._send_cells("add_obstacles", added)

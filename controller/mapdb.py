@@ -38,18 +38,21 @@ class MapDB:
         y = self.h - 1 - int(math.floor((wy - self.origin[1]) / self.res))
         return x, y
 
-    def integrate(self, pose, ranges, bearings, mount_radius: float = 0.23):
-        """One ring of readings from ``pose`` = (x, y, theta) in world metres.
-        Returns (new obstacle cells, cleared cells), lists of (x, y)."""
+    def integrate(self, pose, ranges, bearings, mount_radius: float = 0.23, clear=()):
+        """One ring of readings from ``pose`` = (x, y, theta) in world metres; ``clear``
+        holds, per bearing, a range that only clears (NaN: none), as the readings the
+        a-priori map explains: they echo off a known wall, yet say that nothing stands
+        nearer on their axis.  Returns (new obstacle cells, cleared cells), lists of (x, y)."""
         px, py, th = pose
         step = self.res / 2
-        for r, b in zip(ranges, bearings):
+        readings = [(r, b, r < self.max_range - 1e-6) for r, b in zip(ranges, bearings)]
+        readings += [(r, b, False) for r, b in zip(clear, bearings)]
+        for r, b, echo in readings:
             if not (math.isfinite(r) and r > 0):
                 continue
             a = th + b
             ca, sa = math.cos(a), math.sin(a)
-            echo = r < self.max_range - 1e-6
-            end = r if echo else self.max_range
+            end = r if r < self.max_range - 1e-6 else self.max_range
             # ranges count from the transducer on the robot's surface: free along the
             # axis from there up to just before the echo
             for d in np.arange(mount_radius, mount_radius + max(0.0, end - self.res), step):

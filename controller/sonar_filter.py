@@ -39,9 +39,11 @@ class SonarFilter:
         from harmonic_mpi.maps import Raycaster
         self.rays, self.max_range = Raycaster.from_grid(grid), max_range
 
-    def unexplained(self, pose, sonar) -> tuple[list, list, list]:
-        """(ranges, bearings, echoes): the readings the map does not explain, the others
-        NaN (MapDB skips them); each one's bearing; whether each is an echo to learn.
+    def unexplained(self, pose, sonar) -> tuple[list, list, list, list]:
+        """(ranges, bearings, echoes, clear): the readings the map does not explain, the
+        others NaN (MapDB learns no echo from them); each one's bearing; whether each is
+        an echo to learn; the explained readings, the others NaN (MapDB clears along
+        them: without that, a misplaced echo in a hallway is never taken back).
         A wide cone echoes off walls at its edge, and MapDB puts an echo on the cone's
         axis: in a corridor that would be a phantom obstacle straight ahead.  Expected
         ranges are cast on the a-priori map over the same 25-degree cone."""
@@ -52,7 +54,7 @@ class SonarFilter:
         rays = (bearing[:, None] + CONE_OFFSETS[None, :]).ravel()
         expected = self.rays.cast(np.repeat(sx, k), np.repeat(sy, k), rays,
                                   self.max_range).reshape(len(BEARINGS), k).min(axis=1)
-        ranges, bearings, n = [], [], len(sonar)
+        ranges, bearings, clear, n = [], [], [], len(sonar)
         for i, (r, e) in enumerate(zip(sonar, expected)):
             explained = math.isfinite(e) and r >= e - (EXPLAINED_M + EXPLAINED_REL * e)
             b = BEARINGS[i]
@@ -63,6 +65,8 @@ class SonarFilter:
                 if near[0] != near[1]:
                     b += OVERLAP_SHIFT * (-1 if near[0] else 1)
             ranges.append(math.nan if explained or r > ECHO_MAX_M else r)
+            # up to where the explained band starts: nearer than that nothing echoed
+            clear.append(r - (EXPLAINED_M + EXPLAINED_REL * e) if explained else math.nan)
             bearings.append(b)
         echoes = [math.isfinite(r) and r < self.max_range - 1e-6 for r in ranges]
-        return ranges, bearings, echoes
+        return ranges, bearings, echoes, clear

@@ -2,7 +2,9 @@
 controls, the CLI's errors, and end-to-end runs with real processes on 127.0.0.1."""
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import queue
 import re
@@ -12,6 +14,7 @@ import sys
 import time
 
 import msgpack
+import numpy as np
 import pytest
 import zmq
 
@@ -336,32 +339,63 @@ def test_planner_killed_robot_stops_then_state_resent(procs, key_file, tmp_path)
 
 # -- the sonar filters (in-process: the simulated robot, no sockets used) -------------
 
-def _drive(world_file, key_file, ticks=150):
-    from controller.main import MOUNT_RADIUS, ECHO_DEPTH, Controller, build_parser
-    from sim_robot.robot import Robot, World
+@contextlib.contextmanager
+def _offline(key_file):
+    """A controller on the demo floor with no planner or robot behind its sockets."""
+    from controller.main import Controller, build_parser
     args = build_parser().parse_args(["--planner", "tcp://127.0.0.1:9", "--robot", "127.0.0.1:9",
                                       "--map", MAP, "--goal", "18", "3", "--key-file", key_file])
     ctl = Controller(args)
     try:
-        robot = Robot(World.load(world_file), (1.0, 5.8, 0.0), seed=0)
-        robot.command(0.4, 0.0)
-        sent = []
-        for _ in range(ticks):
-            for _ in range(5):
-                robot.step(0.02)
-            ctl.mapdb.integrate(robot.odom, *ctl.sonar_filter.unexplained(robot.odom, robot.sonar())[:2],
-                                mount_radius=MOUNT_RADIUS + ctl.mapdb.res * ECHO_DEPTH)
-            added, _ = ctl._obstacle_changes()
-            sent += ctl._cells_to_world(added)
-        return sent
+        yield ctl
     finally:
         ctl.link.close()
         ctl.udp.close()
         ctl.ctx.term()
 
 
+def _drive(world_file, key_file, ticks=150):
+    from sim_robot.robot import Robot, World
+    with _offline(key_file) as ctl:
+        robot = Robot(World.load(world_file), (1.0, 5.8, 0.0), seed=0)
+        robot.command(0.4, 0.0)
+        sent = []
+        for _ in range(ticks):
+            for _ in range(5):
+                robot.step(0.02)
+            added, _ = ctl.learn(robot.odom, robot.sonar())
+            sent += ctl._cells_to_world(added)
+        return sent
+
+
 def test_no_phantom_obstacles_in_the_known_hallway(key_file):
     assert _drive(MAP, key_file) == []
+
+
+@pytest.mark.slow
+def test_passes_under_the_crate_leave_no_phantom_in_the_passage_below_it(key_file):
+    """Up and down the hallway under the crate, 30 times.  An edge ray of a cone that
+    meets the crate's corner, its echo put on the far side of the axis, once left a
+    phantom cell in the passage between crate and door (in 12 of these 29 passes, 82
+    of 99 in a longer drive).  Padded, it blocked the passage and the door beside it:
+    the hour's soak stood 330 s at the west jamb.  Readings the map explains now
+    clear along their axes, and no pass leaves one."""
+    from sim_robot.robot import Robot, World
+    rng = np.random.default_rng(0)
+    with _offline(key_file) as ctl:
+        robot = Robot(World.load(WORLD), (7.0, 5.6, 0.0), seed=1)
+        passage = [ctl.mapdb.cell(x, y) for x in np.arange(7.05, 13.0, 0.1)
+                   for y in np.arange(5.05, 6.1, 0.1)]          # crate: y 6.2-6.8
+        held = []
+        for k in range(30):
+            y, th = rng.uniform(5.3, 5.9), (0.0 if k % 2 == 0 else math.pi)
+            for x in np.arange(7.0, 13.0, 0.05)[::1 if k % 2 == 0 else -1]:
+                robot.x, robot.y, robot.theta = x, y + rng.normal(0, 0.03), th + rng.normal(0, 0.2)
+                ctl.learn((robot.x, robot.y, robot.theta), robot.sonar())
+            held += [(k, c) for c in passage if ctl.sent[c[1], c[0]]]
+        assert held == [], held[:5]
+        found = ctl._cells_to_world([(int(x), int(y)) for y, x in zip(*ctl.sent.nonzero())])
+        assert any(9.6 <= x <= 10.4 and 6.2 <= y <= 6.8 for x, y in found)   # the crate still is
 
 
 def test_the_crate_is_found_near_where_it_is(key_file):

@@ -133,6 +133,18 @@ def test_mapdb_discovers_an_obstacle_missing_from_the_prior_map():
         _, cleared = db.integrate(pose, [6.5], [0.0])
         cleared_all += cleared
     assert set(cleared_all) == set(added_all)
+    # an echo learnt, then readings that only clear (the ones the map explains, which
+    # echo off a wall beyond it) take it back, and clear readings never add a cell
+    for _ in range(10):                 # (the clearing above left it well below zero)
+        db.integrate(pose, [truth_x - pose[0] - 0.23], [0.0])
+    assert db.blocked[db.cell(truth_x, 3.0)[1], db.cell(truth_x, 3.0)[0]]
+    cleared_all, added_all = [], []
+    for _ in range(12):
+        added, cleared = db.integrate(pose, [math.nan], [0.0], clear=[5.0 - pose[0] - 0.23])
+        cleared_all += cleared
+        added_all += added
+    assert cleared_all and not added_all
+    assert not db.blocked[db.cell(truth_x, 3.0)[1], db.cell(truth_x, 3.0)[0]]
     # prior obstacles are never cleared, whatever the sonar says
     for _ in range(20):
         db.integrate((0.5, 3.0, math.pi), [6.5], [0.0])
