@@ -196,9 +196,13 @@ def drive(args, tmp: Path) -> dict:
                 goals.append({"t": t, "goal": goal, "reachable": True})
             if now >= next_sample:
                 # where the robot is and the rule that fired: a goal not reached says why
+                cmd, st = (f.get("command") or {}, f.get("state") or {}) if f else ({}, {})
                 samples.append({"t": t, "processes": sample(demo.pid),
                                 "robot": [round(v, 3) for v in pose] if pose else None,
-                                "rule": f.get("rule") if f else None})
+                                "rule": f.get("rule") if f else None,
+                                # what steered: a stand says whether the field or the rules
+                                "command": {k: cmd.get(k) for k in ("direction", "level", "converged")},
+                                "front_range": st.get("front_range")})
                 next_sample += args.sample_every
             if now >= next_kill and now < t0 + args.minutes * 60 - KILL_LAST_S:
                 victim = rank_workers(demo.pid).get(int(rng.integers(1, args.ranks)))

@@ -290,21 +290,26 @@ def test_bad_arguments_exit_1_with_one_line(args, words):
 class _Watched(zmq.Context):
     """A context whose every socket has a monitor of its CURVE refusals from the start,
     attached before its connect: ``refused(timeout)`` waits for the first."""
-    _monitors: list
+    _monitors: list          # declared: pyzmq takes an undeclared attribute for an option
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self._monitors = []
 
     def socket(self, socket_type, **kw):
         sock = super().socket(socket_type, **kw)
         if socket_type == zmq.DEALER:           # not the monitor's own PAIR
-            self._monitors = getattr(self, "_monitors", [])
             self._monitors.append(sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_FAILED_AUTH))
         return sock
 
     def refused(self, timeout: float) -> bool:
+        """The monitor hears only refusals, so any event within ``timeout`` s is one."""
         from zmq.utils.monitor import recv_monitor_message
         mon = self._monitors[0]
         if not mon.poll(int(timeout * 1e3)):
             return False
-        return recv_monitor_message(mon)["event"] == zmq.EVENT_HANDSHAKE_FAILED_AUTH
+        recv_monitor_message(mon)
+        return True
 
 
 def _asks(client, kind: str, timeout: float) -> list:
