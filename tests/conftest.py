@@ -275,6 +275,22 @@ def tagged_process(tag: str, program: str, timeout: float = 30.0) -> int:
         time.sleep(0.1)
 
 
+def asked(client, kind: str, timeout: float) -> list:
+    """``client.request(kind)`` on a thread: what it raised or returned, or nothing if
+    it had not come back within ``timeout`` s (a hang fails the test, not the run)."""
+    out = []
+
+    def ask():
+        try:
+            out.append(client.request(kind))
+        except Exception as e:                    # noqa: BLE001 (what it raised is the answer)
+            out.append(e)
+    t = threading.Thread(target=ask, daemon=True)
+    t.start()
+    t.join(timeout)
+    return out
+
+
 @pytest.fixture
 def free_port():
     """``free_port()`` (TCP) or ``free_port(socket.SOCK_DGRAM)``: a free loopback port."""

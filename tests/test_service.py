@@ -9,7 +9,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import msgpack
@@ -25,7 +24,7 @@ from harmonic_mpi.service.client import Curve, PlannerClient, PlannerError, Plan
 from harmonic_mpi.service.engine import FieldEngine
 from harmonic_mpi.service.server import Service, serve
 from harmonic_mpi.window import SlidingWindow
-from conftest import OFFICE, PLANNER_START_S as START_S, start_planner, tool
+from conftest import OFFICE, PLANNER_START_S as START_S, asked, start_planner, tool
 
 RES, WINDOW = 0.1, 48
 COMMAND = [tool("harmonic-planner")] if tool("harmonic-planner") else \
@@ -312,22 +311,6 @@ class _Watched(zmq.Context):
         return True
 
 
-def _asks(client, kind: str, timeout: float) -> list:
-    """``client.request(kind)`` in a thread: what it raised or returned, or nothing if
-    it had not come back within ``timeout`` s (a hang fails the test, not the run)."""
-    out = []
-
-    def ask():
-        try:
-            out.append(client.request(kind))
-        except Exception as e:                    # noqa: BLE001 (what it raised is the answer)
-            out.append(e)
-    t = threading.Thread(target=ask, daemon=True)
-    t.start()
-    t.join(timeout)
-    return out
-
-
 def test_curve_admits_only_authorised_clients(tmp_path, planner):
     keys, clients = tmp_path / "keys", tmp_path / "keys" / "clients"
     clients.mkdir(parents=True)
@@ -354,7 +337,7 @@ def test_curve_admits_only_authorised_clients(tmp_path, planner):
         watched = _Watched()
         late = p.client(curve=mallory, timeout=0.3, retries=2, context=watched)
         assert watched.refused(timeout=10.0), "the service did not refuse the handshake"
-        got = _asks(late, "status", timeout=10.0)
+        got = asked(late, "status", timeout=10.0)
         assert got and isinstance(got[0], PlannerTimeout), got or "the request hung"
         late.close()
         watched.destroy(linger=0)

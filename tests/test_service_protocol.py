@@ -10,6 +10,8 @@ import pytest
 import zmq
 from hypothesis import given, settings, strategies as st
 
+from conftest import asked
+
 from harmonic_mpi.service import protocol as P
 from harmonic_mpi.service.client import PlannerClient, PlannerError, PlannerTimeout
 
@@ -230,23 +232,12 @@ def test_a_client_with_no_peer_times_out_instead_of_blocking():
     probe = ctx.socket(zmq.ROUTER)
     port = probe.bind_to_random_port("tcp://127.0.0.1")
     probe.close(linger=0)                    # a port with nobody behind it
-    out = []
     try:
         c = PlannerClient(f"tcp://127.0.0.1:{port}", timeout=0.2, retries=2, context=ctx)
         assert not c.sock.poll(0, zmq.POLLOUT)   # the state meant: no peer to send to
-        t = threading.Thread(target=lambda: out.append(_raised(c.request, "status")),
-                             daemon=True)
-        t.start()
-        t.join(10.0)
+        out = asked(c, "status", timeout=10.0)
         assert out, "the request blocked"
         assert isinstance(out[0], PlannerTimeout) and "after 2 tries" in str(out[0])
         c.close()
     finally:
         ctx.destroy(linger=0)
-
-
-def _raised(f, *args):
-    try:
-        return f(*args)
-    except Exception as e:                   # noqa: BLE001 (what it raised is the answer)
-        return e

@@ -285,11 +285,10 @@ def run(args) -> int:
                             f"{' or '.join(LEVEL_SOLVERS)} (under mpiexec: jacobi, rbgs or sor)")
     args.solver = args.solver or DEFAULT_SOLVER
     scene = _setup(args)
-    run = PlanRun()
     with without_numba(scene.quick):
         if not scene.problem.reachable(*scene.local_start):   # answered before any solve
-            pass
-        elif scene.quick:                                   # no numba, so no compile to time
+            return _report(args, scene, PlanRun())
+        if scene.quick:                                     # no numba, so no compile to time
             run = PlanRun(solve(scene.problem, args.solver, backend="numpy", **_solver_options(args)))
         else:
             from ..kernels.compile_clock import compile_clock
