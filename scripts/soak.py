@@ -309,11 +309,21 @@ def _misses(s: dict) -> dict:
 
 
 def _refused(run: dict, s: dict) -> dict:
-    """Each goal that cannot be reached is refused with its reason: the planner's
-    'not connected' note, which the controller counts under no_direction."""
-    boxed = sum(not g["reachable"] for g in run["goals"])
+    """Each goal that cannot be reached is refused with its reason: the robot stands
+    (``planner-lost``: no direction) in a sample between the goal and the next, and
+    the planner's 'not connected' note is among those the controller counted under
+    no_direction."""
     notes = {k: v for k, v in (s.get("no_direction") or {}).items() if "not connected" in k}
-    return {"value": boxed, "notes": notes, "pass": boxed == 0 or bool(notes)}
+    goals, stood = run["goals"], 0
+    for g, nxt in zip(goals, goals[1:] + [{"t": run["seconds"]}]):
+        if not g["reachable"]:
+            stood += any(g["t"] + 3.0 <= x["t"] <= nxt["t"] and x.get("rule") == "planner-lost"
+                         for x in run["samples"])
+    boxed = sum(not g["reachable"] for g in goals)
+    if not any("rule" in x for x in run["samples"]):       # a run from before rules were sampled
+        return {"value": None, "of": boxed, "notes": notes, "pass": boxed == 0 or bool(notes)}
+    return {"value": stood, "of": boxed, "notes": notes,
+            "pass": boxed == 0 or (stood == boxed and bool(notes))}
 
 
 def draw(result: dict, path: str) -> None:

@@ -34,4 +34,5 @@ def test_a_three_minute_soak_with_two_kills(tmp_path):
     assert {"spott-controller", "sim-robot", "radio-link", "harmonic-supervise",
             "planner rank 0", "planner rank 1", "planner rank 2"} <= roles, roles
     assert any(not g["reachable"] for g in run["goals"]) and run["obstacles"], run["goals"]
+    assert t["unreachable_refused"]["pass"], t["unreachable_refused"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
