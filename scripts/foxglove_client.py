@@ -31,7 +31,8 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
     """{"channels": {topic: advertised channel}, "messages": {topic: [(seconds after
     the subscription, decoded)]}, "subscribed_at": monotonic}; ``want``: {topic: count}
     to wait for."""
-    out = {"channels": {}, "messages": {t: [] for t in topics}, "subscribed_at": None}
+    out = {"channels": {}, "messages": {t: [] for t in topics}, "subscribed_at": None,
+           "ended": "timeout"}          # why the watch ended: a failed check says it
     subs, decoders = {}, {}
     end = time.monotonic() + timeout
     async with aiohttp.ClientSession() as session:
@@ -40,6 +41,7 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
             while time.monotonic() < end:
                 if out["subscribed_at"] is not None and all(
                         len(out["messages"][t]) >= n for t, n in want.items()):
+                    out["ended"] = "want met"
                     break
                 try:
                     msg = await ws.receive(timeout=max(0.01, end - time.monotonic()))
@@ -70,6 +72,8 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
                         out["messages"][subs[sid]].append((t, decoders[sid](data[13:])))
                 elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
                                   aiohttp.WSMsgType.ERROR):
+                    out["ended"] = f"{msg.type.name} after {time.monotonic() - end + timeout:.1f} s: " \
+                                   f"code {ws.close_code}, {msg.data!r} {msg.extra!r}"
                     break
     return out
 

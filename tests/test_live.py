@@ -155,6 +155,10 @@ def test_the_demo_live_in_a_foxglove_client(tmp_path):
     summary = json.loads((tmp_path / "demo.json").read_text())
     assert summary["reached"] and summary["collisions"] == 0
     poses = [m.pose.position for _, m in got["messages"]["/robot/pose"]]
-    assert len(poses) >= 20 and np.hypot(poses[-1].x - poses[0].x, poses[-1].y - poses[0].y) > 0.05
+    # run BD: no pose in a 19 s test, so the watch ended on a close or an error, not
+    # at its timeout (cause not found yet): say how it ended and what it had
+    seen = (got["ended"], sorted(got["channels"]), {t: len(m) for t, m in got["messages"].items()})
+    assert len(poses) >= 20, seen
+    assert np.hypot(poses[-1].x - poses[0].x, poses[-1].y - poses[0].y) > 0.05
     assert all(len(m.ranges) == 16 for _, m in got["messages"]["/sonar"])
     assert grid_cells(got["messages"]["/map"][0][1]).shape == (120, 200)
