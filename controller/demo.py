@@ -144,7 +144,8 @@ def summary(ctrl: dict | None, link: dict | None, robot: dict | None) -> dict:
             "planner_supervisor": ctrl.get("planner_supervisor"),
             "planner_errors": dict(ctrl.get("planner_errors") or {}),
             "no_direction": dict(ctrl.get("no_direction") or {}),
-            "goal": ctrl.get("goal"), "loop_ms": ctrl.get("loop_ms")}
+            "goal": ctrl.get("goal"), "loop_ms": ctrl.get("loop_ms"),
+            **({"live": ctrl["live"]} if ctrl.get("live") else {})}     # --foxglove: what it sent
 
 
 def _ticks(rules) -> int:

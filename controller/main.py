@@ -443,7 +443,10 @@ class Controller:
             return {}
 
     def finish(self, reached):
+        self.observers.close()          # first: what the live server sent is final then
         out = self.summary(reached)
+        if (live := self.observers.live_summary()) is not None:
+            out["live"] = live
         status = self._planner_status()
         out["planner_hosts"] = status.get("hosts")
         out["planner_supervisor"] = status.get("supervisor")
@@ -462,7 +465,6 @@ class Controller:
                     json.dump(full, f)
             except OSError as e:
                 print(f"spott-controller: cannot write {self.args.json}: {e.strerror}", file=sys.stderr)
-        self.observers.close()
         self.link.close()
         self.udp.close()
         self.ctx.term()

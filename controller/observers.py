@@ -145,6 +145,14 @@ class Observers:
             raise UserError(f"({x:g}, {y:g}) is outside the map")
         return x, y
 
+    def live_summary(self) -> dict | None:
+        """What ``--foxglove`` sent (after ``close``): each topic's messages converted
+        for a viewer, and those the writer dropped or failed on."""
+        if self.live is None:
+            return None
+        return {"url": self.live_url, "sent": dict(self.live.sink.counts),
+                "dropped": self.live.dropped, "failed": self.live.failed}
+
     def close(self):
         if self.watch is not None:
             self.watch.close()

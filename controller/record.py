@@ -344,7 +344,7 @@ class InThread:
     writer far behind) drops messages, counted, rather than hold the loop."""
 
     def __init__(self, sink, backlog: int = 4000):
-        self.sink, self.dropped = sink, 0
+        self.sink, self.dropped, self.failed = sink, 0, 0
         self._q = queue.Queue(maxsize=backlog)
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -364,13 +364,19 @@ class InThread:
                 continue
             if msg is None:
                 return
-            self.sink.send(msg)
+            try:
+                self.sink.send(msg)
+            except Exception as e:      # the SDK's own errors: this thread must outlive them,
+                self.failed += 1        # or every later message would go nowhere, unsaid
+                if self.failed == 1:
+                    print(f"spott-controller: {type(self.sink).__name__}: a {msg.get('kind')} "
+                          f"message not sent ({type(e).__name__}: {e})", file=sys.stderr, flush=True)
 
     def close(self, timeout: float = 30.0) -> None:
         """Write what is queued, then finish the file (its errors as OSError)."""
         self._q.put(None)
         self._thread.join(timeout)
-        if self.dropped:
-            print(f"spott-controller: the recording dropped {self.dropped} messages "
-                  "(the writer fell behind)", file=sys.stderr)
+        if self.dropped or self.failed:
+            print(f"spott-controller: {type(self.sink).__name__}: {self.dropped} messages dropped "
+                  f"(the writer fell behind), {self.failed} failed", file=sys.stderr)
         self.sink.close()

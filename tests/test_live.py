@@ -147,6 +147,8 @@ def test_the_demo_live_in_a_foxglove_client(tmp_path):
         assert url, "".join(said)[-2000:]
         got = watch(url, WANT, want={"/map": 1, "/robot/pose": 20, "/sonar": 20}, timeout=60)
         p.wait(timeout=180)
+        while (line := p.lines.get(timeout=5)) is not None:
+            said.append(line)
     finally:
         if p.poll() is None:
             p.kill()
@@ -157,8 +159,12 @@ def test_the_demo_live_in_a_foxglove_client(tmp_path):
     poses = [m.pose.position for _, m in got["messages"]["/robot/pose"]]
     # run BD: no pose in a 19 s test, so the watch ended on a close or an error, not
     # at its timeout (cause not found yet): say how it ended and what it had
-    seen = (got["ended"], sorted(got["channels"]), {t: len(m) for t, m in got["messages"].items()})
+    seen = (got["ended"], sorted(got["channels"]), {t: len(m) for t, m in got["messages"].items()},
+            summary.get("live"), "".join(said)[-3000:])
     assert len(poses) >= 20, seen
+    live = summary["live"]                 # the demo's summary says what went to viewers
+    assert live["url"] == url and live["failed"] == 0 and live["dropped"] == 0, seen
+    assert live["sent"]["/robot/pose"] >= len(poses) and live["sent"]["/map"] >= 1, seen
     assert np.hypot(poses[-1].x - poses[0].x, poses[-1].y - poses[0].y) > 0.05
     assert all(len(m.ranges) == 16 for _, m in got["messages"]["/sonar"])
     assert grid_cells(got["messages"]["/map"][0][1]).shape == (120, 200)

@@ -156,6 +156,35 @@ def test_in_a_thread_the_recording_is_the_same(recording, tmp_path):
         {t: [(m[0], m[1]) for m in v] for t, v in b.items()}
 
 
+def test_in_a_thread_a_sink_error_loses_one_message_and_is_said_once(capfd):
+    """An error the SDK raises in a sink's send (a live server's, say) must not end
+    the writer's thread: every later message would go nowhere, and nothing would say."""
+    from controller.record import InThread
+
+    class Flaky:
+        def __init__(self):
+            self.got = []
+
+        def send(self, msg):
+            if msg["n"] in (1, 2):
+                raise RuntimeError("the server refused it")
+            self.got.append(msg["n"])
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+    queued = InThread(Flaky())
+    for n in range(5):
+        queued.send({"kind": "frame", "n": n})
+    queued.close()
+    assert queued.sink.got == [0, 3, 4] and queued.failed == 2 and queued.dropped == 0
+    err = capfd.readouterr().err.splitlines()
+    assert err[0] == "spott-controller: Flaky: a frame message not sent (RuntimeError: the server refused it)"
+    assert err[1:] == ["spott-controller: Flaky: 0 messages dropped (the writer fell behind), 2 failed"]
+
+
 def test_every_channel_its_schema_and_counts(recording):
     path, msgs, rec = recording
     got, enc = read_back(path)
