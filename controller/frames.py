@@ -72,7 +72,7 @@ def frame_message(ctl, now: float, rule, v: float, w: float) -> dict:
         "robot_v": None if tele is None else tele.get("v"),
         "sonar": None if tele is None else [round(r, 3) for r in tele["sonar"]],
         "bearings": [round(b, 4) for b in ctl.bearings],
-        "echoes": [bool(e) for e in ctl.echoes],       # readings the map does not explain
+        "echoes": [bool(e) for e in ctl.sonar.echoes],       # readings the map does not explain
         "mount_radius": ctl.mount_radius, "radius": ctl.footprint,
         "rule": rule.name, "action": rule.do,
         "state": {k: (_num(x) if isinstance(x, float) else x) for k, x in state.items()},

@@ -14,7 +14,6 @@ import socket
 import sys
 import time
 
-import numpy as np
 import zmq
 
 from harmonic_mpi.errors import UserError
@@ -24,18 +23,15 @@ from harmonic_mpi.lines import write_line
 
 from . import tr
 from .behaviours import ACTIONS, DEFAULT_PROGRAM, STATE_NAMES
-from .mapdb import MapDB
 from .observers import Observers
 from .planner_link import PlannerLink
 from .series import Recent, Thinned, TickTimes
-from .sonar_filter import BEARINGS, MOUNT_RADIUS, SonarFilter, front_range
+from .sonar_filter import BEARINGS, MOUNT_RADIUS, front_range
+from .sonar_map import SonarMap
 from .summary import RunStats, run_summary
 
 CONTROLLER_ID = 1
 LEFT, RIGHT = (3, 4, 5), (11, 12, 13)
-ECHO_DEPTH = 1.0            # cells: an echo is put this far behind the surface it came from,
-#                             so that it lands in the obstacle's cell, not the free one in front
-SEND_LOGODDS = 3.0          # a discovered cell is sent once its log-odds reach this (3 echoes)
 GOAL_HOLD_S = 1.0
 STOP_REPEATS = 5
 CELLS_PER_REQUEST = 500      # obstacle cells per add/remove request (well under --max-frame)
@@ -132,14 +128,8 @@ class Controller:
                 curve = Curve.from_files(args.curve_server_key, args.curve_client_key)
             except (OSError, ValueError) as e:
                 raise UserError(f"CURVE keys: {e}") from None
-        self.mapdb = MapDB(grid.blocked, grid.resolution, grid.origin)
-        self.sonar_filter = SonarFilter(grid, self.mapdb.max_range)
-        self.sent = np.zeros_like(self.mapdb.prior)       # cells the planner was told of
-        p = np.pad(self.mapdb.prior, 1)
-        self.near_prior = np.zeros_like(self.mapdb.prior)
-        for dy in (0, 1, 2):
-            for dx in (0, 1, 2):
-                self.near_prior |= p[dy:dy + self.mapdb.h, dx:dx + self.mapdb.w]
+        self.sonar = SonarMap(grid)
+        self.mapdb = self.sonar.db
         self.ctx = zmq.Context()
         self.link = PlannerLink(args.planner, curve=curve, context=self.ctx)
         self.udp = socket.socket(self.family, socket.SOCK_DGRAM)
@@ -162,7 +152,7 @@ class Controller:
         self.collisions_at = Recent()    # [t, x, y] of each new bump the robot counted
         # what observers are shown (controller/frames.py)
         self.ticks, self.tele_unix, self.last_state = 0, None, None
-        self.bearings, self.echoes = BEARINGS, [False] * len(BEARINGS)
+        self.bearings = BEARINGS
         self.mount_radius = self.footprint = MOUNT_RADIUS
         self.user_rects = []             # obstacles a view added, world metres
         self.goals = Recent([[0.0, gx, gy]])   # the goal and each change of it: [t, x, y]
@@ -227,31 +217,8 @@ class Controller:
 
     # -- output ---------------------------------------------------------------------
 
-    def learn(self, pose, sonar):
-        """One ring of sonar into the map database: (cells to add, cells to clear) at
-        the planner (``_obstacle_changes``)."""
-        ranges, bearings, self.echoes, clear = self.sonar_filter.unexplained(pose, sonar)
-        self.mapdb.integrate(pose, ranges, bearings,
-                             mount_radius=MOUNT_RADIUS + self.mapdb.res * ECHO_DEPTH, clear=clear)
-        return self._obstacle_changes()
-
-    def _obstacle_changes(self):
-        """The cells to tell the planner of: discovered cells that are confident
-        (log-odds >= SEND_LOGODDS) and not next to the a-priori map (those are echoes of
-        known walls, already inside the planner's padding), kept while still found."""
-        db = self.mapdb
-        want = (self.sent & db.found) | (db.found & (db.logodds >= SEND_LOGODDS) & ~self.near_prior)
-        added = np.argwhere(want & ~self.sent)
-        cleared = np.argwhere(self.sent & ~want)
-        self.sent = want
-        return [(int(x), int(y)) for y, x in added], [(int(x), int(y)) for y, x in cleared]
-
-    def _cells_to_world(self, cells):
-        (ox, oy), r, h = self.mapdb.origin, self.mapdb.res, self.mapdb.h
-        return [[round(ox + (x + 0.5) * r, 6), round(oy + (h - 1 - y + 0.5) * r, 6)] for x, y in cells]
-
     def _send_cells(self, kind, cells):
-        pts = self._cells_to_world(cells)
+        pts = self.sonar.to_world(cells)
         for i in range(0, len(pts), CELLS_PER_REQUEST):
             if self.link.send(kind, cells=pts[i:i + CELLS_PER_REQUEST]) is not None:
                 self.run_stats.replans += 1
@@ -259,7 +226,7 @@ class Controller:
     def _send_state(self):
         """The goal, every discovered obstacle and the pose: at start and after a reconnect."""
         self.link.send("set_goal", x=self.goal[0], y=self.goal[1])
-        found = [(int(x), int(y)) for y, x in zip(*self.sent.nonzero())]
+        found = self.sonar.sent_cells()
         if found:
             self._send_cells("add_obstacles", found)
         if self.user_rects:
@@ -295,11 +262,7 @@ class Controller:
         self.events.append([round(now - self.t0, 3), "obstacle-removed"])
         self.link.send("remove_obstacles", rects=[r])
         self.run_stats.replans += 1
-        (cx0, cy0), (cx1, cy1) = self.mapdb.cell(r[0], r[1]), self.mapdb.cell(r[2], r[3])
-        ys, xs = slice(min(cy0, cy1), max(cy0, cy1) + 1), slice(min(cx0, cx1), max(cx0, cx1) + 1)
-        inside = np.zeros_like(self.sent)
-        inside[ys, xs] = True
-        found = [(int(x), int(y)) for y, x in zip(*(self.sent & inside).nonzero())]
+        found = self.sonar.sent_cells(r)
         if found:
             self._send_cells("add_obstacles", found)
         return True
@@ -346,7 +309,7 @@ class Controller:
         if self.tele_new:
             self.tele_new = False
             pose = self.tele["pose"]
-            added, cleared = self.learn(pose, self.tele["sonar"])
+            added, cleared = self.sonar.learn(pose, self.tele["sonar"])
             if self.link.up:
                 if added:
                     self._send_cells("add_obstacles", added)
@@ -458,8 +421,7 @@ class Controller:
                     "view_obstacles": self.user_rects,
                     "trajectory": self.trajectory, "speeds": self.speeds, "events": list(self.events),
                     "collisions_at": list(self.collisions_at),
-                    "obstacles": self._cells_to_world(
-                        [(int(x), int(y)) for y, x in zip(*self.mapdb.found.nonzero())])}
+                    "obstacles": self.sonar.to_world(self.sonar.found_cells())}
             try:
                 with open(self.args.json, "w") as f:
                     json.dump(full, f)

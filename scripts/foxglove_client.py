@@ -34,7 +34,8 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
     out = {"channels": {}, "messages": {t: [] for t in topics}, "subscribed_at": None,
            "ended": "timeout"}          # why the watch ended: a failed check says it
     subs, decoders = {}, {}
-    end = time.monotonic() + timeout
+    start = time.monotonic()
+    end = start + timeout
     async with aiohttp.ClientSession() as session:
         async with session.ws_connect(url, protocols=SUBPROTOCOLS,
                                       timeout=aiohttp.ClientWSTimeout(ws_close=timeout)) as ws:
@@ -72,7 +73,7 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
                         out["messages"][subs[sid]].append((t, decoders[sid](data[13:])))
                 elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
                                   aiohttp.WSMsgType.ERROR):
-                    out["ended"] = f"{msg.type.name} after {time.monotonic() - end + timeout:.1f} s: " \
+                    out["ended"] = f"{msg.type.name} after {time.monotonic() - start:.1f} s: " \
                                    f"code {ws.close_code}, {msg.data!r} {msg.extra!r}"
                     break
     return out

@@ -363,8 +363,8 @@ def _drive(world_file, key_file, ticks=150):
         for _ in range(ticks):
             for _ in range(5):
                 robot.step(0.02)
-            added, _ = ctl.learn(robot.odom, robot.sonar())
-            sent += ctl._cells_to_world(added)
+            added, _ = ctl.sonar.learn(robot.odom, robot.sonar())
+            sent += ctl.sonar.to_world(added)
         return sent
 
 
@@ -391,10 +391,10 @@ def test_passes_under_the_crate_leave_no_phantom_in_the_passage_below_it(key_fil
             y, th = rng.uniform(5.3, 5.9), (0.0 if k % 2 == 0 else math.pi)
             for x in np.arange(7.0, 13.0, 0.05)[::1 if k % 2 == 0 else -1]:
                 robot.x, robot.y, robot.theta = x, y + rng.normal(0, 0.03), th + rng.normal(0, 0.2)
-                ctl.learn((robot.x, robot.y, robot.theta), robot.sonar())
-            held += [(k, c) for c in passage if ctl.sent[c[1], c[0]]]
+                ctl.sonar.learn((robot.x, robot.y, robot.theta), robot.sonar())
+            held += [(k, c) for c in passage if ctl.sonar.sent[c[1], c[0]]]
         assert held == [], held[:5]
-        found = ctl._cells_to_world([(int(x), int(y)) for y, x in zip(*ctl.sent.nonzero())])
+        found = ctl.sonar.to_world(ctl.sonar.sent_cells())
         assert any(9.6 <= x <= 10.4 and 6.2 <= y <= 6.8 for x, y in found)   # the crate still is
 
 
@@ -419,7 +419,7 @@ def test_a_views_rect_added_once_removed_once_and_the_sonars_finds_told_again(ke
         assert ctl.add_rect(list(rect), 1.0) and not ctl.add_rect(list(rect), 1.5)
         assert ctl.user_rects == [rect] and ctl.link.outstanding("add_obstacles")
         cx, cy = ctl.mapdb.cell(5.2, 2.2)
-        ctl.sent[cy, cx] = True                  # the sonar found a cell inside the rect
+        ctl.sonar.sent[cy, cx] = True                  # the sonar found a cell inside the rect
         ctl.link.pending.clear()                 # nothing outstanding: what follows is remove's
         assert ctl.remove_rect(list(rect), 2.0) and not ctl.remove_rect(list(rect), 2.5)
         assert ctl.user_rects == [] and ctl.link.outstanding("remove_obstacles")
