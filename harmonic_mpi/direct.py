@@ -68,7 +68,8 @@ def _assemble(links, phi_p, index, w_edge, w_diag, n):
 def _assemble_numpy(links, phi_p, index, w_edge, w_diag, n):
     """``_assemble`` a neighbour direction at a time (``jit.without_numba``): the same
     entries, in the same order within each column, and each right-hand side summed in
-    the same order."""
+    the same order; equal to the bit where numpy's exp is libm's (on an AVX-512
+    machine numpy has its own, up to 1 ulp apart)."""
     ai, aj = np.nonzero(links)                  # row-major: the columns' order
     cols = np.arange(n)
     bits, here = links[ai, aj], phi_p[ai, aj]

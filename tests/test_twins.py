@@ -59,8 +59,14 @@ def test_each_twin_gives_its_compiled_function_s_answer(name, blocked):
     phi_p = np.full(links.shape, -np.inf)
     phi_p[1:-1, 1:-1] = corridor(p)
     args = (links, phi_p, index, *p.weights, len(ai))
-    for got, want in zip(_assemble.twin(*args), _assemble(*args)):
+    (*layout_twin, data_twin, rhs_twin) = _assemble.twin(*args)
+    (*layout, data, rhs) = _assemble(*args)
+    for got, want in zip(layout_twin, layout):              # indptr, indices: the same
         assert got.dtype == want.dtype and np.array_equal(got, want)
+    # the values to their last bits but exp's: on an AVX-512 machine numpy's exp is its
+    # own SIMD one, up to 1 ulp from libm's, which numba calls (run BF: 2 ulp of -w exp)
+    for got, want in ((data_twin, data), (rhs_twin, rhs)):
+        assert got.dtype == want.dtype and np.allclose(got, want, rtol=4 * np.finfo(float).eps, atol=0)
 
 
 def test_a_plan_without_numba_is_the_compiled_plan():
