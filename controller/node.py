@@ -252,9 +252,12 @@ def planner_head():
     # Supervised: a lost worker (a killed or stopped container, a host gone) ends the MPI
     # job, and it starts again at once on the workers that answer; one that comes back
     # joins at the next restart (docs/service.md, "The supervisor").
-    from harmonic_mpi.service.supervisor import HostPool, Policy, Supervisor
+    # The workers are asked while the job runs too: one gone whole can leave MPI
+    # waiting for minutes (a slave's set-up) with no word of it.
+    from harmonic_mpi.service.supervisor import HOST_WATCH_S, HostPool, Policy, Supervisor
     pool = HostPool(_worker_names(workers), _worker_probe(), least=_min_workers())
-    sup = Supervisor(planner_argv, Policy(), f"{PROG}: planner-head", pool=pool)
+    sup = Supervisor(planner_argv, Policy(), f"{PROG}: planner-head", pool=pool,
+                     watch_s=HOST_WATCH_S)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, sup.stop)
     return sup.run()

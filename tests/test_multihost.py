@@ -104,11 +104,13 @@ def _supervised_status(endpoint, want, proc, timeout=120.0) -> dict:
 def test_a_lost_host_is_dropped_and_taken_back_once_it_answers(hosts, tmp_path):
     """harmonic-supervise --hosts h1,h2,h3 --probe-exec (the launcher): h3 lost (its
     network down, its processes killed) makes the job start again on h1 and h2; once
-    h3 answers again, the next restart (h2's rank killed) takes it back."""
+    h3 answers again, the next restart (h2's rank killed) takes it back.  ``--watch 0``:
+    the job itself finds the loss (rank 0's ping), not the supervisor's asking
+    (test_netns_demo's lost worker, and test_supervisor, have that)."""
     from conftest import read_lines
     endpoint = f"ipc://{tmp_path}/planner.sock"      # one file system: every namespace reaches it
     proc = read_lines(hosts.supervised([tool("harmonic-planner"), "--map", OFFICE, "--bind", endpoint,
-                                        "--mpi-timeout", 10], ["--window", 1]))
+                                        "--mpi-timeout", 10], ["--window", 1, "--watch", 0]))
     h1, h2, h3 = hosts.names
     try:
         st = _supervised_status(endpoint, lambda s: True, proc)

@@ -52,7 +52,7 @@ def test_the_compose_topology_on_namespace_hosts_reaches_the_goal_with_a_worker_
                                          "NETNS_LOSE_WORKER": "8",
                                          "PATH": f"{os.path.dirname(tool('spott-node'))}{os.pathsep}"
                                                  f"{os.environ.get('PATH', '')}"})
-    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-3000:]     # the controller's summary
     lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
     summary = next(x for x in lines if "reached" in x)          # the controller's
     final = next(x for x in lines if "hosts" in x)              # the planner's, at its exit

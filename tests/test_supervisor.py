@@ -106,6 +106,45 @@ def test_a_host_gone_whole_is_named_in_the_cause_and_asked_once(tmp_path):
     assert sorted(asked) == ["a", "a", "b", "b"], asked     # 2 starts, each host asked once a start
 
 
+def test_a_host_lost_while_the_job_runs_ends_it_and_the_job_starts_again_without_it(tmp_path):
+    """The running job's hosts are asked every watch_s: b misses two answers in a row,
+    so the job (which would sleep a minute: MPI waiting on a host gone whole) is ended
+    by the supervisor and started again on a alone; a one-off miss (c) is no loss."""
+    import io
+    import sys
+    from harmonic_mpi.service.supervisor import Supervisor
+    answers = {"a": iter([True] * 1000), "b": iter([True] * 2 + [False] * 1000),
+               "c": iter([True, False] + [True] * 1000)}
+    marker = tmp_path / "ran"
+    starts = []
+
+    def job(hosts):
+        starts.append(hosts)
+        return [sys.executable, "-c", f"import pathlib, sys, time; p = pathlib.Path({str(marker)!r}); "
+                f"first = not p.exists(); p.touch(); time.sleep(60 if first else 0)"]
+
+    pool = HostPool(["a", "b", "c"], lambda h: next(answers[h]))
+    err = io.StringIO()
+    sup = Supervisor(job, Policy(backoff_s=0.01), "sup", err=err, pool=pool, watch_s=0.05)
+    assert sup.run() == 0
+    lines = err.getvalue().splitlines()
+    assert starts == [["a", "b", "c"], ["a", "c"]], lines
+    restart = [x for x in lines if x.startswith("sup: restart 1")]
+    assert restart == ["sup: restart 1 in 0.01 s: b stopped answering while the job ran; "
+                       "the job ended by the supervisor"], lines
+    assert "sup: hosts a, c (b dropped (not answering))" in lines, lines
+
+
+def test_without_a_watch_the_hosts_are_asked_only_before_a_start(tmp_path):
+    import sys
+    from harmonic_mpi.service.supervisor import Supervisor
+    asked = []
+    pool = HostPool(["a"], lambda h: asked.append(h) or True)
+    sup = Supervisor(lambda hosts: [sys.executable, "-c", "import time; time.sleep(0.5)"],
+                     Policy(), "sup", pool=pool)
+    assert sup.run() == 0 and asked == ["a"]
+
+
 @pytest.mark.parametrize("args, words", [
     ([], "after --"),
     (["--"], "after --"),
@@ -117,6 +156,8 @@ def test_a_host_gone_whole_is_named_in_the_cause_and_asked_once(tmp_path):
     (["--hosts", "a,b", "--", "mpiexec", "-n", "2"], "must name {hosts}"),
     (["--hosts", ",", "--", "x", "{hosts}"], "at least one host"),
     (["--hosts", "a", "--min-hosts", "0", "--", "x", "{hosts}"], "--min-hosts >= 1"),
+    (["--hosts", "a", "--watch", "-1", "--", "x", "{hosts}"], "--watch -1: give seconds"),
+    (["--hosts", "a", "--watch", "inf", "--", "x", "{hosts}"], "--watch inf: give seconds"),
     (["--hosts", "a", "--probe-port", "70000", "--", "x", "{hosts}"], "1 to 65535"),
     (["--hosts", "a", "--probe-exec", "ssh", "--probe-port", "22", "--", "x", "{hosts}"],
      "not allowed with"),

@@ -24,7 +24,8 @@ import socket
 import sys
 
 from ..errors import ArgumentParser as _Parser, UserError
-from ..service.supervisor import PROBE_S, HostPool, Policy, Supervisor, exec_probe, tcp_probe
+from ..service.supervisor import (HOST_MISSES, HOST_WATCH_S, PROBE_S, HostPool, Policy, Supervisor,
+                                  exec_probe, tcp_probe)
 
 PROG = "harmonic-supervise"
 
@@ -49,6 +50,10 @@ def build_parser():
     how.add_argument("--probe-port", type=int, metavar="P",
                      help="a host answers when it takes a TCP connection on port P "
                           "(default 22, with --hosts)")
+    p.add_argument("--watch", type=float, default=HOST_WATCH_S, metavar="S",
+                   help=f"with --hosts: ask the running job's hosts every S seconds, and end "
+                        f"the job when one misses {HOST_MISSES} in a row, to start it again on "
+                        f"those that answer (default {HOST_WATCH_S:g}; 0: only before a start)")
     p.add_argument("--min-hosts", type=int, default=1, metavar="N",
                    help="fewer answering is a failed start, retried as a failed job is "
                         "(default 1)")
@@ -122,11 +127,13 @@ def main(argv=None) -> int:
             policy = Policy(args.max_restarts, args.window, args.backoff)
         except ValueError as e:
             raise UserError(str(e)) from None
+        if not (args.watch >= 0 and args.watch < float("inf")):
+            raise UserError(f"--watch {args.watch:g}: give seconds, at least 0")
         pool, job = host_pool(args, fixed_endpoint(argv[cut + 1:]))
     except UserError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
-    sup = Supervisor(job, policy, PROG, pool=pool)
+    sup = Supervisor(job, policy, PROG, pool=pool, watch_s=args.watch or None)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, sup.stop)
     return sup.run()

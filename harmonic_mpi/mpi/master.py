@@ -164,8 +164,6 @@ class Master:
             from ..multigrid.replan import Replanner
             self.replanner = Replanner(comm, self.levels, plans, self.timeout)
         send_config(comm, RoundSetup(job, tuple(self.levels), self.timeout), self.timeout)
-        from mpi4py import MPI
-        comm.Split(MPI.UNDEFINED, 0)                     # the slaves' communicator: not ours
         sends = []
         for lv, p, init in zip(self.levels, problems, initials):
             for s, slave in enumerate(lv.group):

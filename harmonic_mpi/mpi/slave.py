@@ -310,7 +310,14 @@ def slave_main(prog: str, timeout: float, persistent: bool = False) -> int:
 def _slave_round(comm, cfg: RoundSetup) -> int:
     """One configuration's relaxation: set up, report, relax, finish; 1 if some
     slave could not start (rank 0 says why)."""
-    slaves = comm.Split(1, comm.Get_rank())
+    # the slaves' own communicator, made among them alone: rank 0 takes part in no
+    # collective that a slave lost with its host would hold for good (a Split here
+    # left rank 0 spinning in it, the service deaf, and no restart: run BF)
+    world = comm.Get_group()
+    others = world.Excl([0])
+    slaves = comm.Create_group(others)
+    others.Free()
+    world.Free()
     status = np.zeros(STATUS_BYTES, dtype=np.uint8)
     host = socket.gethostname().encode()[:HOST_BYTES]
     status[:len(host)] = np.frombuffer(host, dtype=np.uint8)

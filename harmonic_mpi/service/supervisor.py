@@ -32,6 +32,8 @@ ENV = "SPOTT_SUPERVISOR"          # the job's restart count and last cause (JSON
 TAIL_LINES = 40                   # of the job's output, kept for the cause
 STOP_GRACE_S = 10.0               # a stopped job's time to exit before SIGKILL
 PROBE_S = 5.0                     # a host that has not answered by then is down
+HOST_WATCH_S = 5.0                # a running job's hosts are asked this often, and one
+HOST_MISSES = 2                   # that misses this many in a row is lost whole
 
 # A killed rank names itself: its sentinel (``mpi.sentinel``) says "harmonic-planner:
 # error: lost rank 2 (pid 1234 on w2): killed by SIGKILL" on stderr.  Hydra's own
@@ -139,16 +141,20 @@ class HostPool:
     def names(self) -> list:
         return list(self._names() if callable(self._names) else self._names)
 
+    def ask(self, names: list) -> list:
+        """Whether each of ``names`` answers, asked at once: a host gone costs its
+        probe's timeout, not one a host."""
+        if len(names) <= 1:
+            return [self.probe(h) for h in names]
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(min(len(names), 16)) as pool:
+            return list(pool.map(self.probe, names))
+
     def pick(self) -> tuple[list, str | None]:
         """The hosts that answer, in order, and a line on what changed since the last
         start (None if nothing did); NoHosts when fewer than ``least`` answer."""
         names = self.names()
-        if len(names) > 1:              # at once: a host gone costs its probe's timeout
-            from concurrent.futures import ThreadPoolExecutor
-            with ThreadPoolExecutor(min(len(names), 16)) as pool:
-                answers = list(pool.map(self.probe, names))
-        else:
-            answers = [self.probe(h) for h in names]
+        answers = self.ask(names)
         up = [h for h, ok in zip(names, answers) if ok]
         down = [h for h in names if h not in up]
         if len(up) < self.least:
@@ -202,10 +208,11 @@ class Supervisor:
     ``run`` gives the exit status: 0 after a clean end or a stop, 1 after giving up."""
 
     def __init__(self, argv, policy: Policy, prog: str = "harmonic-supervise",
-                 out=None, err=None, pool: HostPool | None = None):
+                 out=None, err=None, pool: HostPool | None = None, watch_s: float | None = None):
         # argv: the job's command, or with a pool a callable of the hosts that answer
         self.job = argv if callable(argv) else (lambda hosts, fixed=list(argv): fixed)
         self.policy, self.prog, self.pool = policy, prog, pool
+        self.watch_s = watch_s           # with a pool: ask the running job's hosts this often
         self.out, self.err = out or sys.stdout, err or sys.stderr
         self.history = History(policy)
         self.proc = None
@@ -302,11 +309,37 @@ class Supervisor:
             proc, readers, tail, lost = self._start(argv, hosts)
         except OSError as e:
             raise NoStart(f"cannot start {argv[0]}: {e.strerror or e}") from None
+        gone, done = [], threading.Event()
+        if self.watch_s and hosts:
+            watch = threading.Thread(target=self._watch_hosts, args=(hosts, lost, gone, done),
+                                     daemon=True)
+            watch.start()
         code = self._wait(proc, lost)
+        done.set()
         exit_unix = time.time()
         for t in readers:
             t.join(timeout=5.0)
-        return code, cause_of(code, list(tail)), exit_unix
+        cause = cause_of(code, list(tail))
+        if gone:
+            cause = f"{', '.join(gone)} stopped answering while the job ran; {cause}"
+        return code, cause, exit_unix
+
+    def _watch_hosts(self, hosts: list, lost: threading.Event, gone: list,
+                     done: threading.Event) -> None:
+        """While the job runs, ask its hosts every ``watch_s``; one that misses
+        HOST_MISSES answers in a row is lost whole, and the job is ended (``lost``).
+        MPI cannot say so in bounded time wherever the job waits: a slave's set-up
+        status may take minutes (a cold compile), and a host whose network went down
+        before its sockets closed leaves no reset and no sentinel."""
+        misses = dict.fromkeys(hosts, 0)
+        while not done.wait(self.watch_s):
+            for h, ok in zip(hosts, self.pool.ask(hosts)):
+                misses[h] = 0 if ok else misses[h] + 1
+            out = [h for h in hosts if misses[h] >= HOST_MISSES]
+            if out and not done.is_set():
+                gone.extend(out)
+                lost.set()
+                return
 
     def _hosts_now(self, cause: str) -> str:
         """A job that ended with no rank named (a host gone whole: its sentinel with it,
@@ -321,7 +354,7 @@ class Supervisor:
         except NoHosts as e:
             return f"{cause}; {e}"
         self._asked = (time.monotonic(), picked)
-        gone = [h for h in before if h not in picked[0]]
+        gone = [h for h in before if h not in picked[0] and h not in cause]
         return f"{cause}; {', '.join(gone)} not answering" if gone else cause
 
     def run(self) -> int:
