@@ -6,7 +6,11 @@ foxglove-sdk's WebSocket server with the channels and schemas of the recording
 conversions, into a context of its own whose sink is the server, made only for the
 channels a viewer subscribes to.  A viewer that
 connects late would miss what is sent once (the map) or only on change (the sonar
-map, a converged field), so a new subscription has those sent again, stamped now.
+map, a converged field), so a new subscription has its topic's latest sent again,
+stamped now.  The SDK's thread lists each subscription's topic and the writer's
+thread takes them from the list: one flag for all, set there and cleared here, could
+lose a subscription's resend to the writer's clear (run BG's drive got no map in
+17 s; that race is the one found by reading, not reproduced).
 
 The view's rules hold: loopback only.  The SDK's server checks no token, so a
 remote viewer reaches it through a tunnel (``ssh -L 8765:127.0.0.1:8765 host``)."""
@@ -22,7 +26,7 @@ from harmonic_mpi.service.protocol import is_loopback
 from .bind import parse_bind
 from .record import Recorder
 
-LATCHED = ("map", "sonar_map")          # sent again to a new subscriber
+LATCHED = {"/map": "map", "/sonar_map": "sonar_map"}   # topic: the kind sent again to a new subscriber
 
 
 def live_bind(spec: str) -> tuple:
@@ -39,7 +43,7 @@ class _Listener(foxglove.ServerListener):
         self.live = live
 
     def on_subscribe(self, client, channel) -> None:     # the SDK's thread
-        self.live.resend = True
+        self.live.subscribed.append(channel.topic)       # list.append: atomic, read by the writer
 
 
 class LiveServer(Recorder):
@@ -48,7 +52,7 @@ class LiveServer(Recorder):
     def __init__(self, spec: str):
         host, port = live_bind(spec)
         ctx = foxglove.Context()
-        self.resend, self._latched = False, {}
+        self.subscribed, self._latched = [], {}
         try:
             self._server = foxglove.start_server(name="spott", host=host, port=port, context=ctx,
                                                  server_listener=_Listener(self))
@@ -62,15 +66,14 @@ class LiveServer(Recorder):
     def send(self, msg: dict) -> None:
         if self.closed:
             return
-        if msg.get("kind") in LATCHED:
+        if msg.get("kind") in LATCHED.values():
             self._latched[msg["kind"]] = msg
-        if self.resend:
-            self.resend = False
-            self._fields.clear()                     # the levels' fields go again too
-            now = time.time()
-            for kind in LATCHED:
-                if kind in self._latched and self._latched[kind] is not msg:
-                    super().send({**self._latched[kind], "unix": now})
+        while self.subscribed:                       # each new subscription, its topic's latch
+            topic = self.subscribed.pop(0)
+            self._fields.clear()                     # the levels' fields go again at their next update
+            latched = self._latched.get(LATCHED.get(topic))
+            if latched is not None and latched is not msg:
+                super().send({**latched, "unix": time.time()})
         super().send(msg)
 
     def _wants(self, topic: str, make_channel) -> bool:

@@ -329,13 +329,18 @@ def test_blocks_follow_the_calibration(hosts, scene, even, tmp_path):
 
 def _setup_seconds(hosts, argv, sweeps=1000) -> float:
     """How long this job takes to reach its loop here (start, calibration, blocks; a
-    fresh tree's compiles show up as well): a short run's wall time less its loop."""
-    t0 = time.time()
-    got = hosts.job(3, [*argv, "--max-sweeps", sweeps], timeout=240)
-    assert got.returncode in (0, 3), got.stderr
-    log = json.loads(got.stdout)["balance"]["log"]
-    assert log, "the short run logged no rate exchange"
-    return log[0]["unix"] - log[0]["t"] - t0
+    fresh tree's compiles show up as well): a short run's wall time less its loop.
+    The run must last one rate window (balance.WINDOW_SECONDS) to log its clock, so
+    on a machine fast enough to finish ``sweeps`` sooner it runs 4 and 16 times as
+    long (run BF's VM did 40 multigrid cycles inside one window)."""
+    for n in (sweeps, 4 * sweeps, 16 * sweeps):
+        t0 = time.time()
+        got = hosts.job(3, [*argv, "--max-sweeps", n], timeout=240)
+        assert got.returncode in (0, 3), got.stderr
+        log = json.loads(got.stdout)["balance"]["log"]
+        if log:
+            return log[0]["unix"] - log[0]["t"] - t0
+    raise AssertionError(f"a run of {n} sweeps logged no rate exchange")
 
 
 @pytest.mark.exclusive

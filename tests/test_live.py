@@ -164,7 +164,7 @@ def test_the_demo_live_in_a_foxglove_client(tmp_path):
     assert len(poses) >= 20, seen
     live = summary["live"]                 # the demo's summary says what went to viewers
     assert live["url"] == url and live["failed"] == 0 and live["dropped"] == 0, seen
-    assert live["sent"]["/robot/pose"] >= len(poses) and live["sent"]["/map"] >= 1, seen
+    assert live["sent"].get("/robot/pose", 0) >= len(poses) and live["sent"].get("/map", 0) >= 1, seen
     assert np.hypot(poses[-1].x - poses[0].x, poses[-1].y - poses[0].y) > 0.05
     assert all(len(m.ranges) == 16 for _, m in got["messages"]["/sonar"])
     assert grid_cells(got["messages"]["/map"][0][1]).shape == (120, 200)
