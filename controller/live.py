@@ -7,10 +7,8 @@ conversions, into a context of its own whose sink is the server, made only for t
 channels a viewer subscribes to.  A viewer that
 connects late would miss what is sent once (the map) or only on change (the sonar
 map, a converged field), so a new subscription has its topic's latest sent again,
-stamped now.  The SDK's thread lists each subscription's topic and the writer's
-thread takes them from the list: one flag for all, set there and cleared here, could
-lose a subscription's resend to the writer's clear (run BG's drive got no map in
-17 s; that race is the one found by reading, not reproduced).
+stamped now: the SDK's thread lists each subscription's topic, and the writer's
+thread resends that topic's latest (only it: a viewer of the poses gets no map).
 
 The view's rules hold: loopback only.  The SDK's server checks no token, so a
 remote viewer reaches it through a tunnel (``ssh -L 8765:127.0.0.1:8765 host``)."""
