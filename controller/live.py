@@ -60,6 +60,12 @@ class LiveServer(Recorder):
         self.path = self.url
         self._writer = None
         self._start(ctx)
+        # every channel but the levels' (their number comes with the fields) is made and
+        # advertised before a viewer can know where to connect, so that none is made
+        # while one connects (runs BD and BG: a client that never had one channel's
+        # messages, as if it missed its advertisement; not shown to be the cause)
+        for topic, make in self._fixed_makers():
+            self._channel(topic, make)
 
     def send(self, msg: dict) -> None:
         if self.closed:

@@ -208,6 +208,15 @@ class Recorder:
     def _proto(self, cls):
         return lambda topic: cls(topic, context=self._ctx)
 
+    def _fixed_makers(self) -> list:
+        """(topic, maker) of every channel a run has whatever its levels."""
+        grid, poses = self._proto(C.GridChannel), self._proto(C.PosesInFrameChannel)
+        return [("/map", grid), ("/sonar_map", grid), ("/robot/pose", self._proto(C.PoseInFrameChannel)),
+                ("/tf", self._proto(C.FrameTransformChannel)), ("/sonar", self._proto(C.LaserScanChannel)),
+                ("/paths/trajectory", poses), ("/paths/descent", poses),
+                ("/controller/rule", self._json_channel(RULE_SCHEMA)),
+                ("/planner/status", self._json_channel(STATUS_SCHEMA))]
+
     # -- the kinds ----------------------------------------------------------------------
 
     def _map(self, msg, ns):

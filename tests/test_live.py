@@ -19,7 +19,7 @@ from conftest import ROOT, read_lines
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from foxglove_client import watch  # noqa: E402
-from test_record import T0, TICK, frame_msg, grid_cells, map_msg, synthetic_run
+from test_record import CHANNELS, T0, TICK, frame_msg, grid_cells, map_msg, synthetic_run
 
 from controller.live import LiveServer, live_bind
 from harmonic_mpi.errors import UserError
@@ -71,6 +71,18 @@ def test_a_viewer_sees_the_channels_subscribes_and_decodes():
     assert pose.frame_id == "map" and pose.pose.position.y == pytest.approx(3.5)
     _, scan = got["messages"]["/sonar"][0]
     assert len(scan.ranges) == 16 and scan.frame_id == "robot"
+
+
+def test_every_channel_but_the_levels_is_advertised_before_anything_is_sent():
+    """A viewer may connect the moment the controller says where: no channel is made
+    then (a level's field channel comes with its first field)."""
+    server = LiveServer("127.0.0.1:0")
+    try:
+        got = watch(server.url, ["/map"], timeout=1.0)       # nothing sent: it times out
+    finally:
+        server.close()
+    assert set(got["channels"]) == set(CHANNELS) - {"/field/level_0", "/field/level_1"}
+    assert got["ended"] == "timeout" and got["messages"]["/map"] == []
 
 
 def test_a_viewer_that_comes_late_still_gets_the_map():
