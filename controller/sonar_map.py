@@ -48,10 +48,9 @@ class SonarMap:
         the a-priori map, kept while still found."""
         db = self.db
         want = (self.sent & db.found) | (db.found & (db.logodds >= SEND_LOGODDS) & ~self.near_prior)
-        added = np.argwhere(want & ~self.sent)
-        cleared = np.argwhere(self.sent & ~want)
+        added, cleared = _cells(want & ~self.sent), _cells(self.sent & ~want)
         self.sent = want
-        return [(int(x), int(y)) for y, x in added], [(int(x), int(y)) for y, x in cleared]
+        return added, cleared
 
     def sent_cells(self, rect=None) -> list:
         """The cells the planner holds from the sonar, (x, y); within ``rect`` (world

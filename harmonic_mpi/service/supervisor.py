@@ -289,9 +289,10 @@ class Supervisor:
                     proc.kill()
                     return proc.wait()
 
-    def _once(self) -> tuple[int | None, str, float]:
+    def _once(self) -> tuple[int | None, str, float, list]:
         """Start the job and wait for it: its exit status (None: it could not start
-        for want of hosts), the cause of a failure, and when the exit was seen."""
+        for want of hosts), the cause of a failure, when the exit was seen, and the
+        hosts the watch found gone (named in the cause)."""
         hosts = None
         if self.pool is not None:
             asked, self._asked = self._asked, None
@@ -301,7 +302,7 @@ class Supervisor:
                 try:
                     hosts, change = self.pool.pick()
                 except NoHosts as e:
-                    return None, str(e), time.time()
+                    return None, str(e), time.time(), []
             if change:
                 self._say(change)
         argv = self.job(hosts)
@@ -322,7 +323,7 @@ class Supervisor:
         cause = cause_of(code, list(tail))
         if gone:
             cause = f"{', '.join(gone)} stopped answering while the job ran; {cause}"
-        return code, cause, exit_unix
+        return code, cause, exit_unix, gone
 
     def _watch_hosts(self, hosts: list, lost: threading.Event, gone: list,
                      done: threading.Event) -> None:
@@ -341,11 +342,11 @@ class Supervisor:
                 lost.set()
                 return
 
-    def _hosts_now(self, cause: str) -> str:
+    def _hosts_now(self, cause: str, named=()) -> str:
         """A job that ended with no rank named (a host gone whole: its sentinel with it,
         and mpiexec says only ``exit status 255``): the hosts are asked now, and those
-        that no longer answer join the cause.  The answer serves the restart that
-        follows, so that no host is asked twice."""
+        that no longer answer join the cause (but those ``named`` there already).  The
+        answer serves the restart that follows, so that no host is asked twice."""
         if self.pool is None or "lost rank" in cause:
             return cause
         before = list(self.pool.used or [])
@@ -354,13 +355,13 @@ class Supervisor:
         except NoHosts as e:
             return f"{cause}; {e}"
         self._asked = (time.monotonic(), picked)
-        gone = [h for h in before if h not in picked[0] and h not in cause]
+        gone = [h for h in before if h not in picked[0] and h not in named]
         return f"{cause}; {', '.join(gone)} not answering" if gone else cause
 
     def run(self) -> int:
         while True:
             try:
-                code, cause, exit_unix = self._once()
+                code, cause, exit_unix, named = self._once()
             except NoStart as e:
                 self._say(f"error: {e}")
                 return 1
@@ -372,7 +373,7 @@ class Supervisor:
                 self._say(f"error: gave up after {len(self.history.times)} restarts within "
                           f"{p.window_s:g} s; the last cause: {cause}")
                 return 1
-            cause = self._hosts_now(cause)
+            cause = self._hosts_now(cause, named)
             delay = self.history.record(now, cause, exit_unix)
             self._say(f"restart {self.history.count} in {delay:g} s: {cause}")
             deadline = time.monotonic() + delay
