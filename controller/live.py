@@ -64,8 +64,8 @@ class LiveServer(Recorder):
         # advertised before a viewer can know where to connect, so that none is made
         # while one connects (runs BD and BG: a client that never had one channel's
         # messages, as if it missed its advertisement; not shown to be the cause)
-        for topic, make in self._fixed_makers():
-            self._channel(topic, make)
+        for topic, _ in self._fixed_makers():
+            self._channel(topic)
 
     def send(self, msg: dict) -> None:
         if self.closed:
@@ -80,11 +80,11 @@ class LiveServer(Recorder):
                 super().send({**latched, "unix": time.time()})
         super().send(msg)
 
-    def _wants(self, topic: str, make_channel) -> bool:
+    def _wants(self, topic: str) -> bool:
         """Only what a viewer subscribes to is converted: the channel is made (and so
         advertised) on first use, and the SDK's ``has_sinks`` is true while a client
         is subscribed to it."""
-        return self._channel(topic, make_channel).has_sinks()
+        return self._channel(topic).has_sinks()
 
     def wants_field(self, level: int, steering: bool) -> bool:
         """Is a level's field worth asking the planner for (``PlannerWatch``'s thread)?

@@ -185,22 +185,29 @@ class Recorder:
 
     # -- channels -----------------------------------------------------------------------
 
-    def _log(self, topic: str, make_channel, message, ns: int) -> None:
-        self._channel(topic, make_channel).log(message, log_time=ns)
+    def _log(self, topic: str, message, ns: int) -> None:
+        self._channel(topic).log(message, log_time=ns)
         self.counts[topic] += 1
 
-    def _channel(self, topic: str, make_channel):
+    def _channel(self, topic: str):
         """``topic``'s channel, made on first use (a live server advertises it then)."""
         ch = self._channels.get(topic)
         if ch is None:
-            ch = self._channels[topic] = make_channel(topic)
+            ch = self._channels[topic] = self._maker(topic)(topic)
         return ch
 
-    def _wants(self, topic: str, make_channel) -> bool:
+    def _wants(self, topic: str) -> bool:
         """Is ``topic``'s message to be made now?  A file wants every one; the live
         server only what a viewer subscribes to (``LiveServer._wants``)."""
-        self._channel(topic, make_channel)
+        self._channel(topic)
         return True
+
+    def _maker(self, topic: str):
+        """The one registry of the channels' schemas: the fixed topics', and a level's
+        field, a grid like the map's."""
+        if topic.startswith("/field/level_"):
+            return self._proto(C.GridChannel)
+        return dict(self._fixed_makers())[topic]
 
     def _json_channel(self, schema):
         return lambda topic: foxglove.Channel(topic, schema=schema, context=self._ctx)
@@ -223,18 +230,17 @@ class Recorder:
         h, w = msg["shape"]
         res, origin = float(msg["resolution"]), (float(msg["origin"][0]), float(msg["origin"][1]))
         self.map_info = {"shape": (int(h), int(w)), "resolution": res, "origin": origin}
-        if not self._wants("/map", self._proto(C.GridChannel)):
+        if not self._wants("/map"):
             return
         cells = unpack_bits(msg["blocked"], (h, w)).astype(np.uint8) * OCCUPIED
-        self._log("/map", self._proto(C.GridChannel),
-                  _grid(ns, cells, res, origin, "occupancy", NUMERIC.Uint8), ns)
+        self._log("/map", _grid(ns, cells, res, origin, "occupancy", NUMERIC.Uint8), ns)
 
     def _sonar_map(self, msg, ns):
-        if not self._wants("/sonar_map", self._proto(C.GridChannel)):
+        if not self._wants("/sonar_map"):
             return
         logodds = frames.unpack_logodds(msg).astype("<f4")
-        self._log("/sonar_map", self._proto(C.GridChannel),
-                  _grid(ns, logodds, msg["resolution"], msg["origin"], "log_odds", NUMERIC.Float32), ns)
+        self._log("/sonar_map", _grid(ns, logodds, msg["resolution"], msg["origin"], "log_odds",
+                                      NUMERIC.Float32), ns)
 
     def _field(self, msg, ns):
         """One level's log V, -inf kept as the protocol's -3e38 (finite: a colour map's
@@ -243,7 +249,7 @@ class Recorder:
             self.skipped["field before map"] += 1
             return
         level, (fh, fw), (col, row) = int(msg["level"]), msg["shape"], msg["origin"]
-        if not self._wants(f"/field/level_{level}", self._proto(C.GridChannel)):
+        if not self._wants(f"/field/level_{level}"):
             return
         key = (msg["log_v"], tuple(msg["shape"]), tuple(msg["origin"]))
         if self._fields.get(level) == key:      # unchanged (converged): the last one stands
@@ -254,20 +260,19 @@ class Recorder:
         res, (ox, oy), f = self.map_info["resolution"], self.map_info["origin"], int(msg["factor"])
         corner = (ox + col * res, oy + (H - (row + fh * f)) * res)
         log_v = np.frombuffer(msg["log_v"], dtype="<f4").reshape(fh, fw)
-        self._log(f"/field/level_{level}", self._proto(C.GridChannel),
+        self._log(f"/field/level_{level}",
                   _grid(ns, log_v, msg["resolution"], corner, "log_v", NUMERIC.Float32), ns)
 
     def _path(self, msg, ns):
-        if not self._wants("/paths/descent", self._proto(C.PosesInFrameChannel)):
+        if not self._wants("/paths/descent"):
             return
-        self._log("/paths/descent", self._proto(C.PosesInFrameChannel),
+        self._log("/paths/descent",
                   M.PosesInFrame(timestamp=_stamp(ns), frame_id=WORLD, poses=_along(msg["points"])), ns)
 
     def _planner(self, msg, ns):
-        if not self._wants("/planner/status", self._json_channel(STATUS_SCHEMA)):
+        if not self._wants("/planner/status"):
             return
-        self._log("/planner/status", self._json_channel(STATUS_SCHEMA),
-                  _json({"status": msg.get("status"), "error": msg.get("error")}), ns)
+        self._log("/planner/status", _json({"status": msg.get("status"), "error": msg.get("error")}), ns)
 
     def _frame(self, msg, ns):
         # every message of the tick is built before any is written: a malformed frame
@@ -275,22 +280,22 @@ class Recorder:
         rule = _json({k: v for k, v in msg.items() if k not in FRAME_SKIP})
         pose = msg.get("pose")
         if pose is None:                    # no telemetry yet: nothing to place
-            if self._wants("/controller/rule", self._json_channel(RULE_SCHEMA)):
-                self._log("/controller/rule", self._json_channel(RULE_SCHEMA), rule, ns)
+            if self._wants("/controller/rule"):
+                self._log("/controller/rule", rule, ns)
             return
         x, y, th = (float(c) for c in pose)
         stamp = _stamp(ns)
-        makers = [("/controller/rule", self._json_channel(RULE_SCHEMA), lambda: rule),
-                  ("/robot/pose", self._proto(C.PoseInFrameChannel),
+        builds = [("/controller/rule", lambda: rule),
+                  ("/robot/pose",
                    lambda: M.PoseInFrame(timestamp=stamp, frame_id=WORLD, pose=_pose(x, y, th))),
-                  ("/tf", self._proto(C.FrameTransformChannel),
+                  ("/tf",
                    lambda: M.FrameTransform(timestamp=stamp, parent_frame_id=WORLD, child_frame_id=ROBOT,
                                             translation=M.Vector3(x=x, y=y, z=0.0), rotation=_yaw(th)))]
         if msg.get("sonar") is not None:
-            makers.append(("/sonar", self._proto(C.LaserScanChannel), lambda: _scan(msg, stamp)))
-        out = [(topic, make, build()) for topic, make, build in makers if self._wants(topic, make)]
-        for topic, make, m in out:
-            self._log(topic, make, m, ns)
+            builds.append(("/sonar", lambda: _scan(msg, stamp)))
+        out = [(topic, build()) for topic, build in builds if self._wants(topic)]
+        for topic, m in out:
+            self._log(topic, m, ns)
         self._extend_trajectory(x, y, th)
         if self._trajectory_ns is None or ns - self._trajectory_ns >= 1e9 / TRAJECTORY_HZ:
             self._write_trajectory(ns)
@@ -309,11 +314,10 @@ class Recorder:
 
     def _write_trajectory(self, ns):
         self._trajectory_ns, self._trajectory_dirty = ns, False
-        if not self._wants("/paths/trajectory", self._proto(C.PosesInFrameChannel)):
+        if not self._wants("/paths/trajectory"):
             return
         poses = [_pose(x, y, th) for x, y, th in self.trajectory]
-        self._log("/paths/trajectory", self._proto(C.PosesInFrameChannel),
-                  M.PosesInFrame(timestamp=_stamp(ns), frame_id=WORLD, poses=poses), ns)
+        self._log("/paths/trajectory", M.PosesInFrame(timestamp=_stamp(ns), frame_id=WORLD, poses=poses), ns)
 
 
 def _scan(msg, stamp):
