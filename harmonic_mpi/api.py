@@ -134,7 +134,6 @@ class Field:
         # time of a small plan (``jit.without_numba``); the paths use numba, which many
         # starts pay for, but for ``plan``'s one
         self.quick = direct_serves(self.grid.blocked, self.solver)
-        self._plain_paths = False
         with without_numba(self.quick):
             self.problem = Problem.build(self.grid.blocked, [self.goal], kernel=kernel)
         self._options = {"tol": tol, "max_sweeps": max_sweeps,
@@ -167,13 +166,18 @@ class Field:
 
     def path_from(self, start: Sequence[float]) -> Plan:
         """Steepest descent from ``start`` down this field."""
+        return self._path_from(start, plain=False)
+
+    def _path_from(self, start: Sequence[float], plain: bool) -> Plan:
+        """``plain``: the path's loops as numba's twins, for a field's one path (the
+        load of numba would cost more than they save)."""
         x, y = place(self.grid, start, "start", self.padding, self.world)
         if not self.problem.reachable(x, y):          # nothing to solve for this start
             unreached = np.where(self.problem.goal, 0.0, -np.inf)
             log_v = self._result.log_v if self._result is not None else unreached
             return Plan(False, False, [], 0.0, [], 0.0, log_v)
         res = self.result
-        with without_numba(self._plain_paths):
+        with without_numba(plain):
             p = _descend(self.problem, res.log_v, (x, y))
         return Plan(True, p.arrived, [(int(a), int(b)) for a, b in p.path], p.length,
                     [(float(a), float(b)) for a, b in p.smooth_path], p.smooth_length,
@@ -189,5 +193,4 @@ def plan(grid: GridLike, start: Sequence[float], goal: Sequence[float], *, kerne
     costs no solve."""
     f = Field(grid, goal, kernel=kernel, solver=solver, radius=radius, tol=tol,
               max_sweeps=max_sweeps, estimate=estimate, world=world)
-    f._plain_paths = f.quick
-    return f.path_from(start)
+    return f._path_from(start, plain=f.quick)

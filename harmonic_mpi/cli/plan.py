@@ -172,10 +172,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _cell(grid, xy, world, what, padding):
-    return place(grid, xy, what, padding, world)      # the API's checks and messages
-
-
 def _setup(args):
     """Validate the options, load and pad the map, place start and goal."""
     if args.radius < 0 or not np.isfinite(args.radius):
@@ -202,8 +198,8 @@ def _setup(args):
     padding = args.radius / grid.resolution
     if padding:
         grid = inflate(grid, padding)
-    start = _cell(grid, args.start, args.world, "start", padding)
-    goal = _cell(grid, args.goal, args.world, "goal", padding)
+    start = place(grid, args.start, "start", padding, args.world)   # the API's checks and messages
+    goal = place(grid, args.goal, "goal", padding, args.world)
     scene = _Scene(grid, start, goal)
     if args.window:
         _place_window(args, scene)
