@@ -403,7 +403,7 @@ def _check_view(p, args):
     from harmonic_mpi.errors import UserError
     from harmonic_mpi.service.protocol import is_loopback
     if args.foxglove:
-        from .live import live_bind
+        from .bind import live_bind
         try:
             live_bind(args.foxglove)
         except UserError as e:

@@ -18,22 +18,10 @@ import time
 
 import foxglove
 
-from harmonic_mpi.errors import UserError
-from harmonic_mpi.service.protocol import is_loopback
-
-from .bind import parse_bind
+from .bind import live_bind
 from .record import Recorder
 
 LATCHED = {"/map": "map", "/sonar_map": "sonar_map"}   # topic: the kind sent again to a new subscriber
-
-
-def live_bind(spec: str) -> tuple:
-    """(host, port) of ``--foxglove [HOST:]PORT``; UserError when bad or not loopback."""
-    host, port = parse_bind(spec, "--foxglove")
-    if not is_loopback(host):
-        raise UserError(f"--foxglove {spec}: loopback only (the server checks no token; "
-                        f"reach it through a tunnel, e.g. ssh -L {port}:127.0.0.1:{port})")
-    return host, port
 
 
 class _Listener(foxglove.ServerListener):
@@ -47,8 +35,8 @@ class _Listener(foxglove.ServerListener):
 class LiveServer(Recorder):
     """The controller's messages, live on a Foxglove WebSocket server at ``spec``."""
 
-    def __init__(self, spec: str):
-        host, port = live_bind(spec)
+    def __init__(self, spec: str, flag: str = "--foxglove"):
+        host, port = live_bind(spec, flag)
         ctx = foxglove.Context()
         self.subscribed, self._latched = [], {}
         try:

@@ -39,25 +39,24 @@ class Observers:
                 raise UserError(f"--record {record}: {e.strerror or e}") from None
             self.sinks.append(self.recorder)
         if foxglove:
-            from .live import LiveServer
-            from .record import InThread
+            from .live_link import LiveLink
             try:
-                server = LiveServer(foxglove)
+                self.live = LiveLink(ctl.ctx, foxglove, ctl.args.planner,
+                                     (ctl.args.curve_server_key, ctl.args.curve_client_key))
             except UserError:
                 self.close()                     # the recording made already, closed
                 raise
             except OSError as e:
                 self.close()
                 raise UserError(f"--foxglove {foxglove}: {e.strerror or e}") from None
-            self.live = InThread(server)
             self.sinks.append(self.live)
-            self.live_url = server.url
-        if record or foxglove:
+            self.live_url = self.live.url
+        if record:
             from .watch import PlannerWatch
-            # a recording needs less than a live page: fewer requests, less to convert;
-            # live alone, only the fields a viewer subscribes to
+            # a recording needs less than a live page: fewer requests, less to convert
+            # (the live bridge asks the planner itself: controller/foxglove_bridge.py)
             self.watch = PlannerWatch(ctl.args.planner, curve=curve, status_hz=2.0, field_hz=1.0,
-                                      pyramid_s=5.0, wants=None if record else server.wants_field)
+                                      pyramid_s=5.0)
 
     def __bool__(self) -> bool:
         return bool(self.sinks)
@@ -69,9 +68,8 @@ class Observers:
             print(f"spott-controller: views at {self.ui.endpoint}", file=sys.stderr, flush=True)
         if self.live is not None:
             print(f"spott-controller: foxglove at {self.live_url}", file=sys.stderr, flush=True)
-        for sink in (self.recorder, self.live):
-            if sink is not None:
-                sink.send(frames.map_message(self.ctl.grid))
+        if self.recorder is not None:         # the live bridge has it with its subscription
+            self.recorder.send(frames.map_message(self.ctl.grid))
 
     def publish(self, now, rule, v, w):
         """This tick's messages, to every sink."""
@@ -102,6 +100,8 @@ class Observers:
         if self.ui is not None:
             for peer, req in self.ui.poll(self.snapshot):
                 self._steer(now, peer, req)
+        if self.live is not None:
+            self.live.poll(self.snapshot)
 
     def _steer(self, now, peer, req):
         """A view's request, checked as the planner would, acted on through the
@@ -147,11 +147,9 @@ class Observers:
 
     def live_summary(self) -> dict | None:
         """What ``--foxglove`` sent (after ``close``): each topic's messages converted
-        for a viewer, and those the writer dropped or failed on."""
-        if self.live is None:
-            return None
-        return {"url": self.live_url, "sent": dict(self.live.sink.counts),
-                "dropped": self.live.dropped, "failed": self.live.failed}
+        for a viewer, those the bridge lost by reading too slowly, and those its
+        server's send failed on."""
+        return None if self.live is None else self.live.summary()
 
     def close(self):
         if self.watch is not None:

@@ -19,9 +19,11 @@ from conftest import ROOT, read_lines
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from foxglove_client import watch  # noqa: E402
-from test_record import CHANNELS, T0, TICK, frame_msg, grid_cells, map_msg, synthetic_run
+from test_record import CHANNELS, T0, TICK, field_msg, frame_msg, grid_cells, map_msg, synthetic_run
 
-from controller.live import LiveServer, live_bind
+from controller.bind import live_bind
+from controller.live import LiveServer
+from harmonic_mpi import data
 from harmonic_mpi.errors import UserError
 
 WANT = ("/map", "/robot/pose", "/sonar")
@@ -136,6 +138,88 @@ def test_a_port_in_use_is_one_line():
             LiveServer(f"127.0.0.1:{port}")
     finally:
         server.close()
+
+
+def _bridge(*args):
+    return subprocess.Popen([sys.executable, "-m", "controller.foxglove_bridge", *args], cwd=ROOT,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_the_bridge_says_where_serves_and_ends_when_its_stdin_closes(tmp_path):
+    """spott-foxglove as the controller's child: its first line says where, its
+    channels are advertised, and when its stdin closes (the controller gone, however)
+    it ends, its last line what it sent."""
+    p = _bridge("--stdin", "--controller", f"ipc://{tmp_path}/nobody", "--bind", "127.0.0.1:0")
+    try:
+        first = p.stdout.readline().strip()
+        assert first.startswith("foxglove at ws://127.0.0.1:"), first + p.stderr.read()
+        got = watch(first.split(" at ")[1], ["/map"], timeout=1.0)   # no controller: nothing sent
+        p.stdin.close()
+        assert p.wait(timeout=15) == 0
+        said = json.loads(p.stdout.read().strip().splitlines()[-1])
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert set(got["channels"]) == set(CHANNELS) - {"/field/level_0", "/field/level_1"}
+    assert said["url"] == first.split(" at ")[1] and said["sent"] == {} and said["failed"] == 0
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--controller", "tcp://127.0.0.1:9", "--bind", "0.0.0.0:0"], "--bind 0.0.0.0:0: loopback only"),
+    (["--controller", "nowhere", "--bind", "127.0.0.1:0"], "--controller nowhere: expected tcp://"),
+    (["--controller", "tcp://127.0.0.1:9", "--curve-server-key", "k"], "go together"),
+])
+def test_the_bridge_s_bad_arguments_are_one_line(args, words):
+    p = _bridge(*args)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 1 and err == "" and out.strip().splitlines() == [f"error: {out.strip()[7:]}"]
+    assert words in out
+
+
+def test_a_bridge_that_dies_is_said_once_and_the_controller_goes_on(capfd):
+    """The controller's side (LiveLink): a bridge killed mid-run is said once on
+    stderr, the tick's poll goes on, and the summary gives its exit."""
+    import signal
+
+    import zmq
+
+    from controller.live_link import LiveLink
+    ctx = zmq.Context()
+    link = LiveLink(ctx, "127.0.0.1:0", None)
+    try:
+        assert link.url.startswith("ws://127.0.0.1:")
+        link.proc.send_signal(signal.SIGKILL)
+        link.proc.wait(timeout=10)
+        for _ in range(3):
+            link.poll(dict)
+            link.send({"kind": "frame", "unix": time.time()})
+    finally:
+        link.close()
+        ctx.term()
+    said = [line for line in capfd.readouterr().err.splitlines() if "bridge exited" in line]
+    assert said == [f"spott-controller: --foxglove: the bridge exited {-signal.SIGKILL}; "
+                    "the run goes on without it"]
+    assert link.summary()["bridge_exit"] == -signal.SIGKILL and link.summary()["sent"] == {}
+    assert not os.path.exists(link.dir)
+
+
+def test_a_port_in_use_stops_the_controller_in_one_line(tmp_path):
+    """The bridge's error, as the controller's own one line, before the robot moves."""
+    held = LiveServer("127.0.0.1:0")
+    port = held.url.rsplit(":", 1)[1]
+    key = tmp_path / "radio.key"
+    key.write_text(os.urandom(32).hex())
+    try:
+        r = subprocess.run([sys.executable, "-m", "controller.main", "--planner", "tcp://127.0.0.1:9",
+                            "--robot", "127.0.0.1:9", "--map", str(data.path(data.DEMO_FLOOR)),
+                            "--goal", "18", "3", "--key-file", str(key), "--foxglove", f"127.0.0.1:{port}"],
+                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+    finally:
+        held.close()
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"spott-controller: error: --foxglove 127.0.0.1:{port}: cannot serve on")
 
 
 @pytest.mark.slow

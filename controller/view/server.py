@@ -32,7 +32,7 @@ import zmq.asyncio
 from harmonic_mpi.errors import ArgumentParser, UserError
 from harmonic_mpi.service.protocol import is_loopback
 
-from ..bind import parse_bind
+from ..bind import check_peers, parse_bind
 
 from ..ui import STEERING
 from ..watch import PlannerWatch
@@ -339,12 +339,7 @@ def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
         host, port = parse_bind(args.bind)
-        for name in ("controller", "planner"):
-            ep = getattr(args, name)
-            if ep is not None and not ep.startswith(("tcp://", "ipc://")):
-                raise UserError(f"--{name} {ep}: expected tcp://HOST:PORT or ipc://PATH")
-        if bool(args.curve_server_key) != bool(args.curve_client_key):
-            raise UserError("--curve-server-key and --curve-client-key go together")
+        check_peers(args)
         token = args.token or os.environ.get("SPOTT_VIEW_TOKEN") or None
         if token is not None and (len(token) < 16 or not token.isascii() or not token.isprintable()):
             raise UserError("--token: at least 16 printable ASCII characters")
