@@ -49,9 +49,12 @@ class LiveServer(Recorder):
         self._writer = None
         self._start(ctx)
         # every channel but the levels' (their number comes with the fields) is made and
-        # advertised before a viewer can know where to connect, so that none is made
-        # while one connects (runs BD and BG: a client that never had one channel's
-        # messages, as if it missed its advertisement; not shown to be the cause)
+        # advertised before a viewer can know where to connect, so that a viewer has
+        # them all in the advertisement at its connect.  (foxglove-sdk 0.30.3 sends an
+        # advertisement before it records the channel for that client, so a client
+        # that subscribes at once can be refused, "Unknown channel ID": runs BD and BG.
+        # A client must ask again; scripts/foxglove_client.py does, and
+        # docs/recording.md says it.)
         for topic, _ in self._fixed_makers():
             self._channel(topic)
 

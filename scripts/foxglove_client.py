@@ -2,12 +2,18 @@
 (https://github.com/foxglove/ws-protocol), for ``--foxglove``'s test and benchmark: it
 connects, reads the channels the server advertises, subscribes to some, and
 decodes their messages (protobuf from the advertised FileDescriptorSet, or JSON).
-tests/test_live.py and scripts/bench_live.py use it.  Every wait is bounded."""
+tests/test_live.py and scripts/bench_live.py use it.  Every wait is bounded.
+
+A subscription the server refuses as ``Unknown channel ID: N`` is made again, a
+few times, 20 ms apart: foxglove-sdk (0.30.3) sends a channel's advertisement
+before it records the channel for that client, so a client that answers at once
+may ask before the server knows what it asks for (docs/recording.md, "Live")."""
 from __future__ import annotations
 
 import asyncio
 import base64
 import json
+import re
 import struct
 import time
 from types import SimpleNamespace
@@ -16,6 +22,8 @@ import aiohttp
 
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 MESSAGE_DATA = 0x01
+RESUBSCRIBE_TRIES, RESUBSCRIBE_S = 10, 0.02
+UNKNOWN = re.compile(r"Unknown channel ID: (\d+)")
 
 
 def _decoder(channel: dict):
@@ -32,8 +40,9 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
     the subscription, decoded)]}, "subscribed_at": monotonic}; ``want``: {topic: count}
     to wait for."""
     out = {"channels": {}, "messages": {t: [] for t in topics}, "subscribed_at": None,
-           "ended": "timeout"}          # why the watch ended: a failed check says it
-    subs, decoders = {}, {}
+           "ended": "timeout",          # why the watch ended: a failed check says it
+           "status": [], "resubscribed": 0}
+    subs, decoders, tries = {}, {}, {}
     start = time.monotonic()
     end = start + timeout
     async with aiohttp.ClientSession() as session:
@@ -50,6 +59,9 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
                     break
                 if msg.type == aiohttp.WSMsgType.TEXT:
                     body = json.loads(msg.data)
+                    if body.get("op") == "status":
+                        out["status"].append(body.get("message"))
+                        await _resubscribe(ws, body, subs, out, tries)
                     if body.get("op") != "advertise":
                         continue
                     fresh = []
@@ -77,6 +89,22 @@ async def _watch(url: str, topics: set, want: dict, timeout: float) -> dict:
                                    f"code {ws.close_code}, {msg.data!r} {msg.extra!r}"
                     break
     return out
+
+
+async def _resubscribe(ws, status: dict, subs: dict, out: dict, tries: dict) -> None:
+    """The subscription a status refused as an unknown channel, asked again (bounded)."""
+    m = UNKNOWN.search(str(status.get("message", "")))
+    if m is None:
+        return
+    channel_id = int(m.group(1))
+    for sid, topic in subs.items():
+        ch = out["channels"].get(topic)
+        if ch is not None and ch["id"] == channel_id and tries.get(sid, 0) < RESUBSCRIBE_TRIES:
+            tries[sid] = tries.get(sid, 0) + 1
+            await asyncio.sleep(RESUBSCRIBE_S)
+            again = {"op": "subscribe", "subscriptions": [{"id": sid, "channelId": channel_id}]}
+            await ws.send_str(json.dumps(again))
+            out["resubscribed"] += 1
 
 
 def watch(url: str, topics, want: dict | None = None, timeout: float = 20.0) -> dict:

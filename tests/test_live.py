@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import subprocess
 import sys
@@ -85,6 +86,36 @@ def test_every_channel_but_the_levels_is_advertised_before_anything_is_sent():
         server.close()
     assert set(got["channels"]) == set(CHANNELS) - {"/field/level_0", "/field/level_1"}
     assert got["ended"] == "timeout" and got["messages"]["/map"] == []
+
+
+def test_a_viewer_that_connects_as_a_level_s_channel_is_made_gets_its_fields():
+    """A level's channel is made with its first field (its number comes with it), so
+    perhaps while a viewer connects: in 12 such races, at moments spread over the
+    connect, each viewer has the channel advertised and gets a field on it."""
+    ends = []
+    for trial in range(12):
+        server = LiveServer("127.0.0.1:0")
+        stop, rng = threading.Event(), random.Random(trial)
+
+        def run():
+            time.sleep(rng.uniform(0.0, 0.08))
+            server.send(map_msg(time.time()))
+            for k in range(200):             # a changed field each 20 ms, 4 s at most
+                if stop.is_set():
+                    break
+                server.send(field_msg(time.time(), 0, (15, 20), (0, 0), 2, seed=k))
+                time.sleep(0.02)
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        try:
+            got = watch(server.url, ["/field/level_0"], timeout=5)
+        finally:
+            stop.set()
+            t.join(5)
+            server.close()
+        ends.append((got["ended"], "/field/level_0" in got["channels"],
+                     len(got["messages"]["/field/level_0"])))
+    assert all(ended == "want met" and advertised and n >= 1 for ended, advertised, n in ends), ends
 
 
 def test_a_viewer_that_comes_late_still_gets_the_map():
@@ -253,9 +284,10 @@ def test_the_demo_live_in_a_foxglove_client(tmp_path):
     summary = json.loads((tmp_path / "demo.json").read_text())
     assert summary["reached"] and summary["collisions"] == 0
     poses = [m.pose.position for _, m in got["messages"]["/robot/pose"]]
-    # run BD: no pose in a 19 s test, so the watch ended on a close or an error, not
-    # at its timeout (cause not found yet): say how it ended and what it had
-    seen = (got["ended"], sorted(got["channels"]), {t: len(m) for t, m in got["messages"].items()},
+    # runs BD (no pose) and BG (no map): a subscription the SDK refused as an unknown
+    # channel (scripts/foxglove_client.py now makes it again); say what the watch had
+    seen = (got["ended"], got["status"], sorted(got["channels"]),
+            {t: len(m) for t, m in got["messages"].items()},
             summary.get("live"), "".join(said)[-3000:])
     assert len(poses) >= 20, seen
     live = summary["live"]                 # the demo's summary says what went to viewers
