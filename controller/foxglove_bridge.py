@@ -77,7 +77,11 @@ class Bridge:
         renew otherwise."""
         fresh = self._last is None or now - self._last > LOST_S
         self._id += 1
-        self.sock.send(msgpack.packb({"v": 1, "type": "subscribe" if fresh else "renew", "id": self._id}))
+        try:                        # never blocks: a controller not there yet queues none
+            self.sock.send(msgpack.packb({"v": 1, "type": "subscribe" if fresh else "renew",
+                                          "id": self._id}), zmq.NOBLOCK)
+        except zmq.Again:
+            pass
         self._renew_at = now + RENEW_S
         if fresh:
             self._last = now

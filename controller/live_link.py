@@ -33,14 +33,23 @@ class LiveLink:
         live_bind(spec)                      # a bad or non-loopback spec, before any process
         self.spec, self.url, self._summary, self._said_gone = spec, None, None, False
         self.dir = tempfile.mkdtemp(prefix="spott-foxglove-")     # mode 0700
-        self.ui = UiSocket(ctx, f"ipc://{self.dir}/view")
+        try:
+            self.ui = UiSocket(ctx, f"ipc://{self.dir}/view")
+        except BaseException:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            raise
         cmd = [sys.executable, "-m", "controller.foxglove_bridge", "--stdin",
                "--controller", self.ui.endpoint, "--bind", spec]
         if planner:
             cmd += ["--planner", planner]
         if curve_keys[0]:
             cmd += ["--curve-server-key", curve_keys[0], "--curve-client-key", curve_keys[1]]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        try:
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        except OSError:
+            self.ui.close()
+            shutil.rmtree(self.dir, ignore_errors=True)
+            raise
         self._lines = queue.Queue()
         threading.Thread(target=self._read, name="foxglove-bridge", daemon=True).start()
         first = self._line(START_S)

@@ -174,8 +174,8 @@ def main(argv=None) -> int:
     misses = max(r["deadline_misses"] for r in runs["foxglove"])
     result = {"runs": runs, "controller_cpu": cpu,
               "reader_cpu_added": round(floor, 4),     # a bridge process's floor: no target
-              "bridge_cpu": statistics.median(r["bridge_cpu"] for r in runs["foxglove"]
-                                              if r["bridge_cpu"] is not None),
+              "bridge_cpu": statistics.median(b) if (b := [r["bridge_cpu"] for r in runs["foxglove"]
+                                                           if r["bridge_cpu"] is not None]) else None,
               "targets": {"controller_cpu_added": {"target": TARGET_CPU_ADDED, "measured": round(added, 4),
                                                    "pass": added <= TARGET_CPU_ADDED},
                           "deadline_misses": {"target": 0, "measured": misses, "pass": misses == 0},
