@@ -23,6 +23,7 @@ from .ui import UiSocket
 START_S = 60.0              # the bridge's first line: its imports, on a loaded machine
 END_S = 10.0                # its last line, once its stdin closes
 PASSED = ("frame", "sonar_map")      # the map comes with the bridge's subscription
+IPC_BASE = 64               # bytes of $TMPDIR kept for the bridge's ipc endpoint
 
 
 class LiveLink:
@@ -32,9 +33,14 @@ class LiveLink:
     def __init__(self, ctx, spec: str, planner: str | None, curve_keys=(None, None)):
         live_bind(spec)                      # a bad or non-loopback spec, before any process
         self.spec, self.url, self._summary, self._said_gone = spec, None, None, False
-        self.dir = tempfile.mkdtemp(prefix="spott-foxglove-")     # mode 0700
+        # mode 0700; an ipc path has at most 107 bytes, so a long $TMPDIR gives way to /tmp
+        base = tempfile.gettempdir()
+        self.dir = tempfile.mkdtemp(prefix="spott-foxglove-", dir=base if len(base) <= IPC_BASE else "/tmp")
         try:
             self.ui = UiSocket(ctx, f"ipc://{self.dir}/view")
+        except UserError as e:
+            shutil.rmtree(self.dir, ignore_errors=True)
+            raise UserError(f"--foxglove {spec}: the bridge's endpoint: {e}") from None
         except BaseException:
             shutil.rmtree(self.dir, ignore_errors=True)
             raise
