@@ -107,9 +107,13 @@ class Bridge:
         if body.get("kind") not in PASSED:
             return                  # replies, and what the controller's own watch sends
         self.read += 1
-        if body["kind"] == "frame":
-            self.pose = body.get("pose")
-            self.level = (body.get("command") or {}).get("level")
+        if body["kind"] == "frame":           # for the watch's descent path: checked first
+            pose, command = body.get("pose"), body.get("command")
+            if isinstance(pose, list) and len(pose) == 3 and all(isinstance(c, (int, float)) for c in pose):
+                self.pose = pose
+            level = command.get("level") if isinstance(command, dict) else None
+            if isinstance(level, int) and not isinstance(level, bool):
+                self.level = level
         self._send(body)
 
     def step(self) -> None:
@@ -126,7 +130,7 @@ class Bridge:
                 self._last = time.monotonic()
                 try:
                     body = msgpack.unpackb(raw, raw=False)
-                except ValueError:
+                except Exception:   # msgpack's errors for bytes that are not one message
                     body = None
                 self._take(body)
         if self.watch is not None:

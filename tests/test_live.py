@@ -208,6 +208,28 @@ def test_the_bridge_s_bad_arguments_are_one_line(args, words):
     assert words in out
 
 
+def test_the_bridge_takes_bad_messages_without_falling(tmp_path, capfd):
+    """What comes from a view endpoint is checked: bytes that are not a map, a frame
+    with a bad pose or level or time, a map without its shape, lose themselves, each
+    kind said once; a good frame still goes."""
+    from controller.foxglove_bridge import Bridge
+    bridge = Bridge(LiveServer("127.0.0.1:0"), f"ipc://{tmp_path}/nobody", None)
+    try:
+        for body in (None, "x", [1, 2], {"kind": "frame", "pose": "abc", "command": 5},
+                     {"kind": "frame", "pose": [1, 2, "3"], "command": {"level": "x"}, "unix": "now"},
+                     {"kind": "map", "unix": 1.0}, {"type": "subscribe_ok", "map": "x"}):
+            bridge._take(body)
+        assert bridge.pose is None and bridge.level is None
+        bridge._take({**frame_msg(time.time(), 1, [0.5, 3.5, 0.1]), "command": {"level": 1}})
+        assert bridge.pose == [0.5, 3.5, 0.1] and bridge.level == 1
+    finally:
+        bridge.close()
+    assert bridge.bad == 3 and bridge.failed == 0
+    assert bridge.server.skipped["bad frame"] == 2 and bridge.server.skipped["bad map"] == 1
+    warned = [line for line in capfd.readouterr().err.splitlines() if "not written" in line]
+    assert len(warned) == 2            # once per kind
+
+
 def test_a_bridge_that_dies_is_said_once_and_the_controller_goes_on(capfd):
     """The controller's side (LiveLink): a bridge killed mid-run is said once on
     stderr, the tick's poll goes on, and the summary gives its exit."""
