@@ -5,6 +5,7 @@ the start, slowed mid-run and let go again."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -17,6 +18,7 @@ from harmonic_mpi.maps.synthetic import rooms
 from harmonic_mpi.mpi.balance import (MG_DRIFT, RateMeter, damp_reversals, leans_alike, move_ways,
                                       neighbour_cuts, predicted_seconds, split_shares, strip_estimate,
                                       weighted_split, worth_moving)
+from harmonic_mpi.mpi.balance_trace import TRACE_ENV
 from harmonic_mpi.mpi.decomposition import Decomposition
 
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -327,20 +329,24 @@ def test_blocks_follow_the_calibration(hosts, scene, even, tmp_path):
     assert np.array_equal(np.load(tmp_path / "b.npy"), np.load(ref_field))
 
 
-def _setup_seconds(hosts, argv, sweeps=1000) -> float:
-    """How long this job takes to reach its loop here (start, calibration, blocks; a
-    fresh tree's compiles show up as well): a short run's wall time less its loop.
-    The run must last one rate window (balance.WINDOW_SECONDS) to log its clock, so
-    on a machine fast enough to finish ``sweeps`` sooner it runs 4 and 16 times as
-    long (run BF's VM did 40 multigrid cycles inside one window)."""
-    for n in (sweeps, 4 * sweeps, 16 * sweeps):
-        t0 = time.time()
-        got = hosts.job(3, [*argv, "--max-sweeps", n], timeout=240)
-        assert got.returncode in (0, 3), got.stderr
-        log = json.loads(got.stdout)["balance"]["log"]
-        if log:
-            return log[0]["unix"] - log[0]["t"] - t0
-    raise AssertionError(f"a run of {n} sweeps logged no rate exchange")
+def _start_traced(hosts, argv, trace):
+    """A 3-rank job whose rate windows go to ``trace`` as they are logged
+    (``$HARMONIC_BALANCE_TRACE``)."""
+    return hosts.start(3, argv, env={**os.environ, TRACE_ENV: str(trace)})
+
+
+def _windows(trace, n, proc, timeout=240.0) -> int:
+    """Wait until the job has logged ``n`` rate windows: its loop is under way, the
+    start and the calibration behind it, however long they took here (run BM: the
+    start took a second longer than a set-up run had measured, and the hold began
+    before the loop)."""
+    end, seen = time.monotonic() + timeout, 0
+    while time.monotonic() < end and proc.poll() is None:
+        seen = len(trace.read_text().splitlines()) if trace.exists() else 0
+        if seen >= n:
+            return seen
+        time.sleep(0.02)
+    raise AssertionError(f"the job logged {seen} rate windows of {n} (exit {proc.poll()})")
 
 
 @pytest.mark.exclusive
@@ -349,10 +355,10 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, even, tmp_path):
     _, args, cells = scene
     slow = hosts.names[2]
     argv = [PLAN, *args, "--balance", "dynamic"]
-    setup = _setup_seconds(hosts, argv)
-    proc = hosts.start(3, [*argv, "--max-sweeps", 6000, "--save-field", tmp_path / "bal.npy"])
+    trace = tmp_path / "windows.jsonl"
+    proc = _start_traced(hosts, [*argv, "--max-sweeps", 6000, "--save-field", tmp_path / "bal.npy"], trace)
     try:
-        time.sleep(setup + 1.5)                       # a few rate windows into the loop
+        _windows(trace, 3, proc)                      # a few rate windows into the loop
         slowed = time.time()
         hosts.limit(slow, HOLD)
         time.sleep(3.0)
@@ -371,7 +377,7 @@ def test_a_host_slowed_mid_run_then_let_go(hosts, scene, even, tmp_path):
     before = [e for e in log if e["unix"] < slowed]
     held = [e for e in log if slowed < e["unix"] < lifted]
     after = [e for e in log if e["unix"] > lifted]
-    assert before and held and after, (setup, slowed, lifted, [e["unix"] for e in log])
+    assert before and held and after, (slowed, lifted, [e["unix"] for e in log])
     # the split the hold starts from: both hosts unheld, but not always even (in one
     # clean-clone run 0.36, the machine to itself: the start's calibration had seen the
     # host slower), so the hold's effect is measured from it, not from 0.5
@@ -393,13 +399,13 @@ def _trace(cells, b, held=None) -> list:
     return [f"held at unix {held}", *rows] if held else rows
 
 
-def _held_after(hosts, argv, delay, share, timeout) -> tuple:
-    """A 3-rank job whose second slave's host is held to ``share`` ``delay`` s after
-    it starts (after the calibration, so the cuts must move); its JSON, and the unix
-    time of the hold."""
-    proc = hosts.start(3, argv)
+def _held_after(hosts, argv, trace, share, timeout) -> tuple:
+    """A 3-rank job whose second slave's host is held to ``share`` once the loop has
+    logged its first rate window (after the calibration, so the cuts must move); its
+    JSON, and the unix time of the hold."""
+    proc = _start_traced(hosts, argv, trace)
     try:
-        time.sleep(delay)
+        _windows(trace, 1, proc)
         hosts.limit(hosts.names[2], share)
         held = time.time()
         out, err = proc.communicate(timeout=timeout)
@@ -421,9 +427,8 @@ def test_moves_keep_every_solver_bit_for_bit(hosts, scene, even, solver, tmp_pat
     the cuts must move."""
     _, args, _ = scene
     extra = ["--solver", solver, "--levels", 2]
-    setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"])
     got, held = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", 2000, "--balance", "dynamic",
-                              "--save-field", tmp_path / "b.npy"], setup + 0.5, 0.4, 180)
+                              "--save-field", tmp_path / "b.npy"], tmp_path / "w.jsonl", 0.4, 180)
     ref, ref_field = even(*extra, sweeps=2000)
     b = got["balance"]
     # the cuts follow the hold: judged over its windows from the first move on, not
@@ -452,9 +457,8 @@ def test_multigrid_moves_its_cuts_between_cycles_and_keeps_the_field(hosts, scen
     _, args, _ = scene
     extra = ["--solver", "multigrid"]
     cycles = 250                          # tol 0: every run does the same cycles
-    setup = _setup_seconds(hosts, [PLAN, *args, *extra, "--balance", "dynamic"], sweeps=40)
     got, _ = _held_after(hosts, [PLAN, *args, *extra, "--max-sweeps", cycles, "--balance", "dynamic",
-                              "--save-field", tmp_path / "b.npy"], setup + 0.5, HOLD, 240)
+                              "--save-field", tmp_path / "b.npy"], tmp_path / "w.jsonl", HOLD, 240)
     ref, ref_field = even(*extra, sweeps=cycles)
     b = got["balance"]
     assert b["repartitions"] >= 1 and b["shares"][1] < 0.42, b

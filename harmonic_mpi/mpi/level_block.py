@@ -17,6 +17,7 @@ from ..field import ExtField
 from ..kernels.layout import DI, DJ, STEP
 from .balance import (DRIFT, LOG_ENTRIES, LOG_WIDTH, MG_DRIFT, WINDOWS_KEPT, RateMeter, damp_reversals,
                       leans_alike, move_ways, neighbour_cuts, strip_estimate, worth_moving)
+from .balance_trace import trace_window
 from .config import JobConfig, LevelConfig
 from .decomposition import Decomposition
 from . import guard
@@ -345,6 +346,8 @@ class LevelBlock:
             cuts = [a for a, _ in self.dec.row_ranges] + [self.dec.row_ranges[-1][1]]
             self.log.append((time.perf_counter() - since, time.time(), self.sweeps, moved,
                              *cuts, *rates))
+            if moved >= 0:
+                trace_window(*self.log[-1][:4], cuts)
 
     def log_end(self, since):
         """The loop is over: a last row (moved = -1) with the cuts as they ended."""
